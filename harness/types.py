@@ -1,0 +1,140 @@
+"""Data exchanged between the closed-loop parts (vehicle, sensors, link, estimator, controller).
+
+Frames: positions and velocities NED relative to the run's origin (the
+air-start point projected on the ground, x north, y east, z down); body rates
+``omega_b`` and specific force ``f_b`` in the body frame (x fwd, y right,
+z down); Euler angles phi (bank, right wing down +), theta (pitch, nose up +),
+psi (heading from north, clockwise +), all radians. Geodetic lat/lon appear
+only in the MAVLink adapter.
+"""
+
+from __future__ import annotations
+
+import enum
+from dataclasses import dataclass, field
+from typing import Any, Protocol
+
+import numpy as np
+
+
+class ExitStatus(str, enum.Enum):
+    """How a closed-loop run ended."""
+
+    COMPLETED = "completed"
+    DIVERGED = "diverged"
+    ENVELOPE_EXCEEDED = "envelope_exceeded"
+    GROUND_CONTACT = "ground_contact"
+    ROTOR_RPM = "rotor_rpm_out_of_range"
+    LINK_LOST = "link_lost"
+    ESTIMATOR_DIVERGED = "estimator_diverged"
+
+
+class LinkTimeout(TimeoutError):
+    """A MAVLink peer stayed silent longer than the watchdog allows."""
+
+
+class SimulationDiverged(RuntimeError):
+    """The flight model produced NaN or left its sane bounds; ``status`` says which."""
+
+    def __init__(self, message: str, status: ExitStatus = ExitStatus.DIVERGED):
+        super().__init__(message)
+        self.status = status
+
+
+@dataclass(frozen=True)
+class TruthState:
+    """The flight model's state at ``t_s`` (what no flight computer sees)."""
+
+    t_s: float
+    p_ned_m: np.ndarray  # (3,)
+    v_ned_mps: np.ndarray  # (3,)
+    euler_rad: np.ndarray  # (3,) phi, theta, psi (psi unwrapped is not guaranteed; wrap to (-pi, pi])
+    omega_b_rps: np.ndarray  # (3,) p, q, r
+    f_b_mps2: np.ndarray  # (3,) specific force (what an accelerometer measures)
+    airspeed_mps: float  # true airspeed
+    beta_rad: float  # sideslip
+    alt_msl_m: float
+    agl_m: float
+    lat_deg: float
+    lon_deg: float
+    rotor_rpm: float
+
+
+@dataclass(frozen=True)
+class ActuatorCommand:
+    """Pilot-station controls. collective in [0, 1]; the others in [-1, 1] (JSBSim's *-cmd-norm)."""
+
+    collective: float
+    lateral: float  # fcs/aileron-cmd-norm (lateral cyclic, + rolls right)
+    longitudinal: float  # fcs/elevator-cmd-norm (longitudinal cyclic)
+    pedal: float  # fcs/rudder-cmd-norm (+ yaws the nose LEFT on the AH-1S, see DESIGN.md)
+
+    def as_array(self) -> np.ndarray:
+        return np.array([self.collective, self.lateral, self.longitudinal, self.pedal])
+
+
+@dataclass(frozen=True)
+class SensorFrame:
+    """What the flight computer receives at one sensor tick.
+
+    ``gyro_rps``/``accel_mps2`` always present (IMU every tick). The others are
+    None when that sensor has no new sample this tick.
+    """
+
+    t_s: float
+    gyro_rps: np.ndarray  # (3,) body
+    accel_mps2: np.ndarray  # (3,) body specific force
+    mag_b_gauss: np.ndarray | None = None  # (3,) body-frame magnetic field
+    baro_alt_m: float | None = None  # pressure altitude above the origin's MSL reference [m]
+    airspeed_mps: float | None = None  # pitot-static indicated airspeed
+    gps_p_ned_m: np.ndarray | None = None  # (3,) GPS position (already delayed by its latency)
+    gps_v_ned_mps: np.ndarray | None = None  # (3,)
+
+
+@dataclass(frozen=True)
+class EstimateState:
+    """The estimator's state at ``t_s``."""
+
+    t_s: float
+    p_ned_m: np.ndarray
+    v_ned_mps: np.ndarray
+    euler_rad: np.ndarray  # phi, theta, psi
+    omega_b_rps: np.ndarray
+    phi_dot_rps: float  # Euler roll rate
+    airspeed_mps: float
+    ay_mps2: float  # lateral specific force (the "ball"), filtered
+
+
+class Vehicle(Protocol):
+    def reset(self, airspeed_kt: float, altitude_ft: float, heading_deg: float) -> TruthState: ...
+    def step(self, cmd: ActuatorCommand, dt_s: float) -> TruthState: ...
+    def trim_command(self) -> ActuatorCommand: ...
+
+
+class Estimator(Protocol):
+    def update(self, frame: SensorFrame) -> EstimateState: ...
+
+
+class Controller(Protocol):
+    def command(self, est: EstimateState) -> ActuatorCommand: ...
+
+
+@dataclass
+class RunResult:
+    """Everything a closed-loop run produced. Series are dicts of equal-length numpy arrays."""
+
+    status: ExitStatus
+    message: str
+    plan: Any  # planner.Trajectory
+    truth: dict[str, np.ndarray] = field(default_factory=dict)
+    estimate: dict[str, np.ndarray] = field(default_factory=dict)
+    sensors: dict[str, np.ndarray] = field(default_factory=dict)
+    reconstructed: Any = None  # planner.Trajectory from the offline smoother
+    metrics: dict[str, Any] = field(default_factory=dict)
+    link_stats: dict[str, Any] = field(default_factory=dict)
+    files: dict[str, str] = field(default_factory=dict)
+    seed: int = 0
+
+    @property
+    def ok(self) -> bool:
+        return self.status == ExitStatus.COMPLETED
