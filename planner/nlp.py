@@ -6,7 +6,9 @@ Multiple shooting, ``N`` intervals (``N + 1`` nodes), one RK4 step per
 interval, free final time ``T``.
 
 * state ``[psi, v, phi, phi_dot]`` per node, controls ``[phi_ddot, a]`` per
-  interval (piecewise constant);
+  interval (piecewise constant). When the request allows no speed change
+  (``speed_band_kt == 0``, the default) a smaller transcription is used with
+  ``v`` a parameter (state ``[psi, phi, phi_dot]``, control ``phi_ddot``);
 * dynamics: ``psi' = g tan(phi) / v`` (the coordinated-turn relation
   ``tan(phi) = v psi' / g``), ``v' = a``, ``phi'' = phi_ddot``;
 * boundary: wings level and roll rate zero at both ends, ``psi(0) = 0``,
@@ -47,14 +49,12 @@ from dataclasses import dataclass
 import casadi as ca
 import numpy as np
 
-from .types import G_MPS2, Envelope, EnvelopeError, PlannerInfeasible, PlanResult, Trajectory, TurnRequest, Weights
+from .types import FT_TO_M, G_MPS2, KT_TO_MPS, Envelope, EnvelopeError, PlannerInfeasible, PlanResult, Trajectory, TurnRequest, Weights
 
 L_REF_M = 1.0
 S_REF = 3.0e-6
 WARM_START_MAX_DLOG10 = 0.3
 _SATURATION_FRACTION = 0.995
-_NX = 4  # psi, v, phi, phi_dot
-_NU = 2  # phi_ddot, a
 
 
 @dataclass
@@ -66,78 +66,62 @@ class _Solution:
     request_key: tuple[float, float, float]
 
 
-class TurnPlanner:
-    """Plans coordinated turns for one envelope and mesh size; re-solves cheaply.
+class _Transcription:
+    """One compiled NLP: constant airspeed (state psi, phi, phi_dot; v a parameter)
+    or variable airspeed (state psi, v, phi, phi_dot; control a)."""
 
-    Parameters
-    ----------
-    envelope : Envelope
-    nodes : int
-        Number of shooting intervals N (the trajectory has N + 1 samples).
-    warm_start : bool
-        Warm-start from the previous solution when the request is the same and
-        ``|d log10(w_t/w_s)| <= 0.3``.
-    """
-
-    def __init__(self, envelope: Envelope, nodes: int = 100, warm_start: bool = True, max_iter: int = 500):
-        if not isinstance(nodes, int) or nodes < 10 or nodes > 2000:
-            raise EnvelopeError(f"nodes must be an integer in [10, 2000], got {nodes!r}")
-        self.envelope = envelope
-        self.nodes = nodes
-        self.warm_start = warm_start
-        self._last: _Solution | None = None
-        self.solves = 0
-        self._build(max_iter)
-
-    # ------------------------------------------------------------------ build
-    def _build(self, max_iter: int) -> None:
-        N = self.nodes
-        env = self.envelope
-        X = ca.SX.sym("X", _NX, N + 1)
-        U = ca.SX.sym("U", _NU, N)
+    def __init__(self, envelope: Envelope, N: int, variable_speed: bool, max_iter: int):
+        self.N = N
+        self.variable_speed = variable_speed
+        nx = 4 if variable_speed else 3
+        nu = 2 if variable_speed else 1
+        self.nx, self.nu = nx, nu
+        X = ca.SX.sym("X", nx, N + 1)
+        U = ca.SX.sym("U", nu, N)
         T = ca.SX.sym("T")
-        # parameters: the weights. The request enters only through variable
-        # bounds (airspeed, heading change), so it too re-solves without rebuilding.
-        P = ca.SX.sym("P", 2)
-        w_t, w_s = P[0], P[1]
-
-        xs = ca.SX.sym("xs", _NX)
-        us = ca.SX.sym("us", _NU)
-        ode = ca.vertcat(G_MPS2 * ca.tan(xs[2]) / xs[1], us[1], xs[3], us[0])
-        f = ca.Function("f", [xs, us], [ode])
+        # parameters: the weights (and the airspeed when it is constant). The
+        # rest of the request enters through variable bounds, so a new request
+        # or weight re-solves without rebuilding.
+        P = ca.SX.sym("P", 3)
+        w_t, w_s, v_par = P[0], P[1], P[2]
+        xs = ca.SX.sym("xs", nx)
+        us = ca.SX.sym("us", nu)
+        if variable_speed:  # psi, v, phi, phi_dot | phi_ddot, a
+            ode = ca.vertcat(G_MPS2 * ca.tan(xs[2]) / xs[1], us[1], xs[3], us[0])
+        else:  # psi, phi, phi_dot | phi_ddot
+            ode = ca.vertcat(G_MPS2 * ca.tan(xs[1]) / v_par, xs[2], us[0])
+        f = ca.Function("f", [xs, us, v_par], [ode])
         h = T / N
-        k1 = f(xs, us)
-        k2 = f(xs + h / 2 * k1, us)
-        k3 = f(xs + h / 2 * k2, us)
-        k4 = f(xs + h * k3, us)
-        step = ca.Function("step", [xs, us, T], [xs + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)])
+        k1 = f(xs, us, v_par)
+        k2 = f(xs + h / 2 * k1, us, v_par)
+        k3 = f(xs + h / 2 * k2, us, v_par)
+        k4 = f(xs + h * k3, us, v_par)
+        step = ca.Function("step", [xs, us, T, v_par], [xs + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)])
 
-        g_list = []
-        lbg: list[float] = []
-        ubg: list[float] = []
-        for k in range(N):
-            g_list.append(step(X[:, k], U[:, k], T) - X[:, k + 1])
-            lbg += [0.0] * _NX
-            ubg += [0.0] * _NX
-        # total horizontal acceleration and jerk at every node
-        a_node = ca.horzcat(U[1, :], U[1, N - 1])
-        acc2 = a_node**2 + (G_MPS2 * ca.tan(X[2, :])) ** 2
-        jerk = G_MPS2 * X[3, :] / ca.cos(X[2, :]) ** 2
-        g_list.append(acc2.T)
-        lbg += [-ca.inf] * (N + 1)
-        ubg += [env.horizontal_accel_max_mps2**2] * (N + 1)
-        g_list.append(jerk.T)
-        lbg += [-env.horizontal_jerk_max_mps3] * (N + 1)
-        ubg += [env.horizontal_jerk_max_mps3] * (N + 1)
-
-        length = ca.sum2(h * (X[1, :-1] + X[1, 1:]) / 2)
+        g_list = [step(X[:, k], U[:, k], T, v_par) - X[:, k + 1] for k in range(N)]
+        lbg: list[float] = [0.0] * (nx * N)
+        ubg: list[float] = [0.0] * (nx * N)
+        i_phi, i_pd = (2, 3) if variable_speed else (1, 2)
+        phi, phid = X[i_phi, :], X[i_pd, :]
+        # horizontal acceleration (centripetal g tan(phi), plus a) and jerk at every node
+        if variable_speed:
+            a_node = ca.horzcat(U[1, :], U[1, N - 1])
+            g_list.append((a_node**2 + (G_MPS2 * ca.tan(phi)) ** 2).T)
+            lbg += [-ca.inf] * (N + 1)
+            ubg += [envelope.horizontal_accel_max_mps2**2] * (N + 1)
+            length = ca.sum2(h * (X[1, :-1] + X[1, 1:]) / 2)
+        else:
+            length = v_par * T
+        g_list.append((G_MPS2 * phid / ca.cos(phi) ** 2).T)
+        lbg += [-envelope.horizontal_jerk_max_mps3] * (N + 1)
+        ubg += [envelope.horizontal_jerk_max_mps3] * (N + 1)
         smooth = ca.sum2(h * U[0, :] ** 2)
         cost = (w_t * length / L_REF_M + w_s * smooth / S_REF) / (w_t + w_s)
 
         z = ca.vertcat(ca.vec(X), ca.vec(U), T)
         nlp = {"x": z, "p": P, "f": cost, "g": ca.vertcat(*g_list)}
-        self._lbg = np.array(lbg)
-        self._ubg = np.array(ubg)
+        self.lbg = np.array(lbg)
+        self.ubg = np.array(ubg)
         base = {
             "print_time": False,
             "ipopt.print_level": 0,
@@ -148,7 +132,7 @@ class TurnPlanner:
             "ipopt.mu_strategy": "adaptive",
             "ipopt.linear_solver": "mumps",
         }
-        self._cold = ca.nlpsol("turn_cold", "ipopt", nlp, dict(base))
+        self.cold = ca.nlpsol("turn_cold", "ipopt", nlp, dict(base))
         warm = dict(base)
         warm.update(
             {
@@ -161,41 +145,77 @@ class TurnPlanner:
                 "ipopt.mu_init": 1e-6,
             }
         )
-        self._warm = ca.nlpsol("turn_warm", "ipopt", nlp, warm)
-        self._nz = int(z.shape[0])
+        self.warm = ca.nlpsol("turn_warm", "ipopt", nlp, warm)
+        self.nz = int(z.shape[0])
+
+    def split(self, z: np.ndarray, v_mps: float) -> tuple[np.ndarray, np.ndarray, float]:
+        """(states (N+1, 4) as psi, v, phi, phi_dot), (controls (N, 2) as phi_ddot, a), T."""
+        N, nx, nu = self.N, self.nx, self.nu
+        X = z[: nx * (N + 1)].reshape(N + 1, nx)
+        U = z[nx * (N + 1): nx * (N + 1) + nu * N].reshape(N, nu)
+        if not self.variable_speed:
+            X = np.column_stack([X[:, 0], np.full(N + 1, v_mps), X[:, 1], X[:, 2]])
+            U = np.column_stack([U[:, 0], np.zeros(N)])
+        return X, U, float(z[-1])
+
+    def pack(self, X: np.ndarray, U: np.ndarray, T: float) -> np.ndarray:
+        if not self.variable_speed:
+            X, U = X[:, [0, 2, 3]], U[:, [0]]
+        return np.concatenate([X.ravel(), U.ravel(), [T]])
+
+
+class TurnPlanner:
+    """Plans coordinated turns for one envelope and mesh size; re-solves cheaply.
+
+    Parameters
+    ----------
+    envelope : Envelope
+    nodes : int
+        Number of shooting intervals N (the trajectory has N + 1 samples).
+    warm_start : bool
+        Warm-start from the previous solution when the request is the same and
+        ``|d log10(w_t/w_s)| <= 0.3`` (larger steps solve cold: measured faster).
+    """
+
+    def __init__(self, envelope: Envelope, nodes: int = 100, warm_start: bool = True, max_iter: int = 500):
+        if not isinstance(nodes, int) or isinstance(nodes, bool) or nodes < 10 or nodes > 2000:
+            raise EnvelopeError(f"nodes must be an integer in [10, 2000], got {nodes!r}")
+        self.envelope = envelope
+        self.nodes = nodes
+        self.warm_start = warm_start
+        self.max_iter = max_iter
+        self._last: _Solution | None = None
+        self._tx: dict[bool, _Transcription] = {}
+        self.solves = 0
+        self._transcription(False)  # build the common (constant-speed) problem up front
+
+    def _transcription(self, variable_speed: bool) -> _Transcription:
+        if variable_speed not in self._tx:
+            self._tx[variable_speed] = _Transcription(self.envelope, self.nodes, variable_speed, self.max_iter)
+        return self._tx[variable_speed]
 
     # ------------------------------------------------------------------ helpers
-    def _index(self) -> tuple[slice, slice, int]:
-        N = self.nodes
-        return slice(0, _NX * (N + 1)), slice(_NX * (N + 1), _NX * (N + 1) + _NU * N), self._nz - 1
-
-    def _bounds(self, req: TurnRequest) -> tuple[np.ndarray, np.ndarray]:
+    def _bounds(self, req: TurnRequest, tx: _Transcription) -> tuple[np.ndarray, np.ndarray]:
         env, N = self.envelope, self.nodes
         phi_max = env.effective_bank_max_rad
         p_max = math.radians(env.roll_rate_max_deg_s)
         pdd_max = math.radians(env.roll_accel_max_deg_s2)
         band = req.speed_band_kt
-        v_lo = max(env.airspeed_min_kt, req.airspeed_kt - band) * 0.514444
-        v_hi = min(env.airspeed_max_kt, req.airspeed_kt + band) * 0.514444
-        a_max = env.longitudinal_accel_max_mps2 if band > 0 else 0.0
+        v_lo = max(env.airspeed_min_kt, req.airspeed_kt - band) * KT_TO_MPS
+        v_hi = min(env.airspeed_max_kt, req.airspeed_kt + band) * KT_TO_MPS
+        a_max = env.longitudinal_accel_max_mps2
         big = 1e3
         lbX = np.tile([-big, v_lo, -phi_max, -p_max], (N + 1, 1))
         ubX = np.tile([big, v_hi, phi_max, p_max], (N + 1, 1))
-        for k in (0, N):  # wings level, roll rate zero at both ends
-            lbX[k, 2:] = 0.0
-            ubX[k, 2:] = 0.0
+        for k in (0, N):  # wings level, roll rate zero, requested airspeed at both ends
+            lbX[k, 1:] = ubX[k, 1:] = [req.airspeed_mps, 0.0, 0.0]
         lbX[0, 0] = ubX[0, 0] = 0.0
         lbX[N, 0] = ubX[N, 0] = req.heading_change_rad  # heading change met exactly
-        for k in (0, N):  # enter and leave the turn at the requested airspeed
-            lbX[k, 1] = ubX[k, 1] = req.airspeed_mps
         lbU = np.tile([-pdd_max, -a_max], (N, 1))
         ubU = np.tile([pdd_max, a_max], (N, 1))
-        t_min = 1.0
-        lbx = np.concatenate([lbX.ravel(), lbU.ravel(), [t_min]])
-        ubx = np.concatenate([ubX.ravel(), ubU.ravel(), [env.duration_max_s]])
-        return lbx, ubx
+        return tx.pack(lbX, lbU, 1.0), tx.pack(ubX, ubU, env.duration_max_s)
 
-    def _initial_guess(self, req: TurnRequest) -> np.ndarray:
+    def _initial_guess(self, req: TurnRequest, tx: _Transcription) -> np.ndarray:
         N = self.nodes
         v = req.airspeed_mps
         dpsi = req.heading_change_rad
@@ -213,7 +233,7 @@ class TurnPlanner:
         X = np.stack([psi, np.full(N + 1, v), phi, phid], axis=1)
         pdd = sign * phi_pk * 2 * (np.pi / T) ** 2 * np.cos(2 * np.pi * (s[:-1] + 0.5 / N))
         U = np.stack([pdd, np.zeros(N)], axis=1)
-        return np.concatenate([X.ravel(), U.ravel(), [T]])
+        return tx.pack(X, U, T)
 
     # ------------------------------------------------------------------ solve
     def plan(self, request: TurnRequest, weights: Weights, *, warm: bool | None = None) -> PlanResult:
@@ -221,13 +241,13 @@ class TurnPlanner:
         request.validate(self.envelope)
         if not isinstance(weights, Weights):
             raise EnvelopeError(f"weights must be a Weights, got {type(weights).__name__}")
+        tx = self._transcription(request.speed_band_kt > 0)
         # the ratio is all that matters; normalising keeps IPOPT well conditioned
         wn = weights.normalized(1.0)
-        p = np.array([wn.w_t, wn.w_s])
-        lbx, ubx = self._bounds(request)
+        p = np.array([wn.w_t, wn.w_s, request.airspeed_mps])
+        lbx, ubx = self._bounds(request, tx)
         key = (request.airspeed_kt, request.heading_change_deg, request.speed_band_kt)
-        lr = weights.log10_ratio
-        lr_c = float(np.clip(lr, -12, 12))
+        lr_c = float(np.clip(weights.log10_ratio, -12, 12))
         use_warm = self.warm_start if warm is None else warm
         last = self._last
         can_warm = (
@@ -239,19 +259,20 @@ class TurnPlanner:
         t0 = time.perf_counter()
         if can_warm:
             assert last is not None
-            sol = self._warm(x0=last.x, lam_x0=last.lam_x, lam_g0=last.lam_g, p=p, lbx=lbx, ubx=ubx,
-                             lbg=self._lbg, ubg=self._ubg)
-            stats = self._warm.stats()
+            solver = tx.warm
+            sol = solver(x0=last.x, lam_x0=last.lam_x, lam_g0=last.lam_g, p=p, lbx=lbx, ubx=ubx,
+                         lbg=tx.lbg, ubg=tx.ubg)
         else:
-            sol = self._cold(x0=self._initial_guess(request), p=p, lbx=lbx, ubx=ubx, lbg=self._lbg, ubg=self._ubg)
-            stats = self._cold.stats()
+            solver = tx.cold
+            sol = solver(x0=self._initial_guess(request, tx), p=p, lbx=lbx, ubx=ubx, lbg=tx.lbg, ubg=tx.ubg)
+        stats = solver.stats()
         dt = time.perf_counter() - t0
         self.solves += 1
         status = str(stats.get("return_status", "unknown"))
         iters = int(stats.get("iter_count", 0))
-        if not stats.get("success", False) and status not in ("Solve_Succeeded", "Solved_To_Acceptable_Level"):
+        if status not in ("Solve_Succeeded", "Solved_To_Acceptable_Level"):
+            self._last = None
             if can_warm:  # a failed warm start is retried cold before giving up
-                self._last = None
                 return self.plan(request, weights, warm=False)
             raise PlannerInfeasible(
                 f"planner found no feasible turn for {request.heading_change_deg:g} deg at {request.airspeed_kt:g} kt "
@@ -261,7 +282,7 @@ class TurnPlanner:
             )
         z = np.asarray(sol["x"]).ravel()
         self._last = _Solution(z, np.asarray(sol["lam_x"]).ravel(), np.asarray(sol["lam_g"]).ravel(), lr_c, key)
-        traj = self._trajectory(z, request)
+        traj = self._trajectory(z, request, tx)
         return PlanResult(
             success=True,
             trajectory=traj,
@@ -274,23 +295,19 @@ class TurnPlanner:
             saturation=self._saturation(traj),
         )
 
-    def _trajectory(self, z: np.ndarray, req: TurnRequest) -> Trajectory:
+    def _trajectory(self, z: np.ndarray, req: TurnRequest, tx: _Transcription) -> Trajectory:
         N = self.nodes
-        sx, su, it = self._index()
-        X = z[sx].reshape(N + 1, _NX)
-        T = float(z[it])
+        X, U, T = tx.split(z, req.airspeed_mps)
         t = np.linspace(0.0, T, N + 1)
         psi, v, phi, phid = X[:, 0], X[:, 1], X[:, 2], X[:, 3]
-        # positions: trapezoidal integration of the (RK4-consistent) node states
-        psi0 = math.radians(req.initial_heading_deg)
-        hd = psi + psi0
+        # positions: trapezoidal integration of the node states
+        hd = psi + math.radians(req.initial_heading_deg)
         dx = v * np.cos(hd)
         dy = v * np.sin(hd)
         h = T / N
         x = np.concatenate([[0.0], np.cumsum(h * (dx[:-1] + dx[1:]) / 2)])
         y = np.concatenate([[0.0], np.cumsum(h * (dy[:-1] + dy[1:]) / 2)])
-        z_down = np.full(N + 1, -req.altitude_ft * 0.3048)
-        U = z[su].reshape(N, _NU)
+        z_down = np.full(N + 1, -req.altitude_ft * FT_TO_M)
         return Trajectory(t, x, y, z_down, hd, phi, phid, v,
                           meta={"source": "planner", "phi_ddot": U[:, 0].tolist(), "nodes": N})
 
