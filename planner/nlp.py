@@ -147,6 +147,17 @@ class _Transcription:
         )
         self.warm = ca.nlpsol("turn_warm", "ipopt", nlp, warm)
         self.nz = int(z.shape[0])
+        self._nlp = nlp
+
+    def functions(self) -> dict[str, ca.Function]:
+        """Cost, constraints and their derivatives as CasADi functions of (z, p), for other solvers."""
+        z, p, f, g = self._nlp["x"], self._nlp["p"], self._nlp["f"], self._nlp["g"]
+        return {
+            "f": ca.Function("f", [z, p], [f]),
+            "grad_f": ca.Function("grad_f", [z, p], [ca.gradient(f, z)]),
+            "g": ca.Function("g", [z, p], [g]),
+            "jac_g": ca.Function("jac_g", [z, p], [ca.jacobian(g, z)]),
+        }
 
     def split(self, z: np.ndarray, v_mps: float) -> tuple[np.ndarray, np.ndarray, float]:
         """(states (N+1, 4) as psi, v, phi, phi_dot), (controls (N, 2) as phi_ddot, a), T."""
