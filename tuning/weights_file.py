@@ -1,0 +1,112 @@
+"""Learned-weights files (TOML) with provenance.
+
+Layout::
+
+    [weights]            wt, ws, log10_ratio
+    [result]             method, source, converged, identifiable, saturation, message,
+                         upsilon_target_deg_s, upsilon_learned_deg_s, percentage_error, planner_solves
+    [criterion]          epsilon_deg_s (or epsilon_sigmas), accepted
+    [validation]         k, train_error_pct, test_error_pct           (when cross-validated)
+    [provenance]         demo_set_hash, demo_files, heliturn_version, created_utc, seeds, ...
+    [piecewise."90"]     wt, ws, ...   one table per heading-change class (optional)
+
+A scenario or ``heliturn fly --weights`` reads ``[weights]`` only; piecewise
+tables are picked by :func:`load_weights` with ``heading_change_deg``.
+"""
+
+from __future__ import annotations
+
+import datetime as _dt
+import math
+import tomllib
+from pathlib import Path
+from typing import Any
+
+import tomli_w
+
+from planner import Weights
+
+
+def heliturn_version() -> str:
+    try:
+        from importlib.metadata import version
+
+        return version("heliturn")
+    except Exception:  # not installed (running from a checkout)
+        return "0+checkout"
+
+
+def _clean(d: dict[str, Any]) -> dict[str, Any]:
+    """TOML has no null: drop None values, stringify what TOML cannot hold."""
+    out: dict[str, Any] = {}
+    for k, v in d.items():
+        if v is None:
+            continue
+        if isinstance(v, dict):
+            out[str(k)] = _clean(v)
+        elif isinstance(v, float) and not math.isfinite(v):
+            out[str(k)] = str(v)
+        elif isinstance(v, (list, tuple)):
+            out[str(k)] = [(_clean(x) if isinstance(x, dict) else x) for x in v if x is not None]
+        elif hasattr(v, "item"):
+            out[str(k)] = v.item()
+        else:
+            out[str(k)] = v
+    return out
+
+
+def write_weights(path: str | Path, weights: Weights, result: dict[str, Any] | None = None,
+                  provenance: dict[str, Any] | None = None, criterion: dict[str, Any] | None = None,
+                  validation: dict[str, Any] | None = None,
+                  piecewise: dict[float, dict[str, Any]] | None = None) -> Path:
+    path = Path(path)
+    prov = {"heliturn_version": heliturn_version(),
+            "created_utc": _dt.datetime.now(_dt.timezone.utc).strftime("%Y-%m-%dT%H:%M:%SZ")}
+    prov.update(provenance or {})
+    doc: dict[str, Any] = {
+        "weights": {"wt": float(weights.w_t), "ws": float(weights.w_s), "log10_ratio": float(weights.log10_ratio)},
+    }
+    if result:
+        doc["result"] = result
+    if criterion:
+        doc["criterion"] = criterion
+    if validation:
+        doc["validation"] = validation
+    doc["provenance"] = prov
+    if piecewise:
+        doc["piecewise"] = {f"{cls:g}": v for cls, v in sorted(piecewise.items())}
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(tomli_w.dumps(_clean(doc)))
+    return path
+
+
+def read_weights_file(path: str | Path) -> dict[str, Any]:
+    path = Path(path)
+    try:
+        with open(path, "rb") as fh:
+            return tomllib.load(fh)
+    except FileNotFoundError:
+        raise ValueError(f"{path}: weights file not found") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise ValueError(f"{path}: not valid TOML: {exc}") from None
+
+
+def load_weights(path: str | Path, heading_change_deg: float | None = None) -> Weights:
+    """``[weights]`` of a learned-weights file, or the piecewise table nearest the heading change."""
+    doc = read_weights_file(path)
+    table = doc.get("weights")
+    if heading_change_deg is not None and isinstance(doc.get("piecewise"), dict) and doc["piecewise"]:
+        classes = {float(k): v for k, v in doc["piecewise"].items()}
+        best = min(classes, key=lambda c: abs(abs(heading_change_deg) - c))
+        table = classes[best]
+    if not isinstance(table, dict):
+        raise ValueError(f"{path}: missing [weights] table")
+    for key in ("wt", "ws"):
+        if key not in table:
+            raise ValueError(f"{path}: missing key weights.{key}")
+        if isinstance(table[key], bool) or not isinstance(table[key], (int, float)):
+            raise ValueError(f"{path}: weights.{key} must be a number, got {table[key]!r}")
+    try:
+        return Weights(float(table["wt"]), float(table["ws"]))
+    except ValueError as exc:
+        raise ValueError(f"{path}: {exc}") from None
