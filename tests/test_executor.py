@@ -1,0 +1,36 @@
+"""The local pool and Ray run the same jobs to the same results, in job order."""
+
+from __future__ import annotations
+
+import pytest
+
+from harness.executor import JobError, run_jobs
+
+
+def square_or_fail(x: int) -> int:
+    if x == 3:
+        raise ValueError("three is bad")
+    return x * x
+
+
+@pytest.mark.parametrize("workers", [1, 2])
+def test_local_pool_results_in_order(workers):
+    out = run_jobs(square_or_fail, list(range(6)), workers=workers, progress=False)
+    assert out[:3] == [0, 1, 4] and out[4:] == [16, 25]
+    assert isinstance(out[3], JobError) and out[3].message == "ValueError: three is bad"
+
+
+def test_bad_executor_and_workers():
+    with pytest.raises(ValueError, match="unknown executor 'slurm'"):
+        run_jobs(square_or_fail, [1], executor="slurm")
+    with pytest.raises(ValueError, match="--workers must be >= 1"):
+        run_jobs(square_or_fail, [1], workers=0)
+
+
+@pytest.mark.slow
+def test_ray_matches_local():
+    pytest.importorskip("ray")
+    local = run_jobs(square_or_fail, list(range(6)), workers=2, progress=False)
+    remote = run_jobs(square_or_fail, list(range(6)), executor="ray", workers=2, progress=False)
+    assert [r if not isinstance(r, JobError) else r.message for r in remote] == \
+        [r if not isinstance(r, JobError) else r.message for r in local]
