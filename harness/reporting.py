@@ -1,0 +1,167 @@
+"""Outputs of the regression runner: JUnit XML, JSON summary, baselines, the terminal table.
+
+An *outcome* is one flown scenario sample as plain data (a dict), so it
+crosses process and Ray boundaries and is written as-is to JSON:
+``name``, ``scenario`` (file), ``passed``, ``status``, ``failures`` (list of
+one-line messages), ``metrics`` (units in keys), ``files``, ``wall_s``,
+``seed``, and after :func:`compare_baseline` ``regressions``.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import xml.etree.ElementTree as ET
+from pathlib import Path
+from typing import Any, Sequence
+
+# metric -> (absolute tolerance, relative tolerance); a move beyond BOTH is a regression
+BASELINE_TOLERANCES: dict[str, tuple[float, float]] = {
+    "bank_rms_err_deg": (0.15, 0.25),
+    "bank_max_err_deg": (0.4, 0.25),
+    "sideslip_rms_deg": (0.15, 0.25),
+    "sideslip_max_deg": (0.4, 0.25),
+    "altitude_max_dev_ft": (2.0, 0.25),
+    "airspeed_max_dev_kt": (0.5, 0.25),
+    "heading_change_error_deg": (0.3, 0.5),
+    "cross_track_max_m": (3.0, 0.25),
+    "upsilon_flown_deg_s": (0.2, 0.05),
+}
+BASELINE_FORMAT = "heliturn-baseline"
+
+
+def write_junit(outcomes: Sequence[dict[str, Any]], path: str | Path, suite_name: str = "heliturn.regress") -> Path:
+    """One <testcase> per outcome (scenario, or Monte Carlo sample); failures name the violated expectation."""
+    failures = sum(1 for o in outcomes if not o["passed"])
+    total_t = sum(float(o.get("wall_s", 0.0)) for o in outcomes)
+    suite = ET.Element("testsuite", name=suite_name, tests=str(len(outcomes)), failures=str(failures),
+                       errors="0", time=f"{total_t:.3f}")
+    for o in outcomes:
+        case = ET.SubElement(suite, "testcase", classname=Path(o.get("scenario", "scenario")).stem,
+                             name=o["name"], time=f"{float(o.get('wall_s', 0.0)):.3f}")
+        if not o["passed"]:
+            msgs = list(o.get("failures") or []) + list(o.get("regressions") or [])
+            f = ET.SubElement(case, "failure", message=(msgs[0] if msgs else o.get("status", "failed")),
+                              type=o.get("status", "failed"))
+            f.text = "\n".join(msgs)
+        props = ET.SubElement(case, "properties")
+        for k, v in sorted((o.get("metrics") or {}).items()):
+            if isinstance(v, (int, float)) and not isinstance(v, bool):
+                ET.SubElement(props, "property", name=k, value=f"{v:.6g}")
+        for k, v in sorted((o.get("files") or {}).items()):
+            ET.SubElement(props, "property", name=f"file.{k}", value=str(v))
+    tree = ET.ElementTree(ET.Element("testsuites"))
+    tree.getroot().append(suite)
+    ET.indent(tree)
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tree.write(path, encoding="utf-8", xml_declaration=True)
+    return path
+
+
+def summary_dict(outcomes: Sequence[dict[str, Any]]) -> dict[str, Any]:
+    """Deterministic summary: no wall times or paths (those depend on the machine and worker count)."""
+    rows = []
+    for o in outcomes:
+        rows.append({
+            "name": o["name"],
+            "scenario": Path(o.get("scenario", "")).name,
+            "passed": o["passed"],
+            "status": o.get("status"),
+            "failures": o.get("failures", []),
+            "regressions": o.get("regressions", []),
+            "seed": o.get("seed"),
+            "metrics": {k: v for k, v in sorted((o.get("metrics") or {}).items())
+                        if k not in ("real_time_factor", "wall_s")},
+        })
+    return {
+        "total": len(rows),
+        "passed": sum(r["passed"] for r in rows),
+        "failed": sum(not r["passed"] for r in rows),
+        "results": rows,
+    }
+
+
+def write_json(obj: Any, path: str | Path) -> Path:
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(json.dumps(obj, indent=2, default=str))
+    return path
+
+
+def load_baseline(path: str | Path) -> dict[str, dict[str, float]]:
+    path = Path(path)
+    if not path.exists():
+        return {}
+    try:
+        doc = json.loads(path.read_text())
+    except json.JSONDecodeError as exc:
+        raise ValueError(f"{path}: baseline is not valid JSON: {exc}") from None
+    if not isinstance(doc, dict) or doc.get("format") != BASELINE_FORMAT or not isinstance(doc.get("scenarios"), dict):
+        raise ValueError(f"{path}: not a heliturn baseline (expected format={BASELINE_FORMAT!r} and a 'scenarios' table)")
+    return doc["scenarios"]
+
+
+def compare_baseline(outcomes: list[dict[str, Any]], baseline: dict[str, dict[str, float]],
+                     tolerances: dict[str, tuple[float, float]] = BASELINE_TOLERANCES) -> None:
+    """Mark outcomes whose metrics moved beyond tolerance from the baseline (in place): they fail."""
+    for o in outcomes:
+        ref = baseline.get(o["name"])
+        o.setdefault("regressions", [])
+        if not ref or not o.get("metrics"):
+            continue
+        for key, (atol, rtol) in tolerances.items():
+            if key not in ref or key not in o["metrics"]:
+                continue
+            new, old = o["metrics"][key], ref[key]
+            if new is None or old is None or not all(map(math.isfinite, (new, old))):
+                continue
+            d = abs(new - old)
+            if d > atol and d > rtol * abs(old):
+                o["regressions"].append(
+                    f"regression: {key} moved from {old:.4g} to {new:.4g} (tolerance {atol:g} abs and {rtol:.0%} rel)")
+        if o["regressions"]:
+            o["passed"] = False
+
+
+def updated_baseline(outcomes: Sequence[dict[str, Any]], old: dict[str, dict[str, float]]) -> dict[str, Any]:
+    """Baseline with the metrics of every outcome whose expectations held (a regression against the old
+    baseline is accepted: that is what updating means); failing ones keep their old entry."""
+    scen = dict(old)
+    for o in outcomes:
+        if not o.get("failures") and o.get("status") == "completed":
+            scen[o["name"]] = {k: o["metrics"][k] for k in BASELINE_TOLERANCES if k in o.get("metrics", {})}
+    return {"format": BASELINE_FORMAT, "version": 1, "tolerances": {k: list(v) for k, v in BASELINE_TOLERANCES.items()},
+            "scenarios": dict(sorted(scen.items()))}
+
+
+def print_table(outcomes: Sequence[dict[str, Any]], console=None) -> None:
+    from rich.console import Console
+    from rich.table import Table
+
+    console = console or Console()
+    t = Table(title="heliturn scenarios")
+    for col in ("scenario", "result", "bank rms/max deg", "sideslip rms/max deg", "alt dev ft", "hdg err deg",
+                "upsilon flown deg/s", "reason"):
+        t.add_column(col)
+    for o in outcomes:
+        m = o.get("metrics") or {}
+
+        def f(key: str, fmt: str = ".2f") -> str:
+            v = m.get(key)
+            return "-" if v is None else format(v, fmt)
+
+        reasons = list(o.get("failures") or []) + list(o.get("regressions") or [])
+        t.add_row(
+            o["name"],
+            "[green]PASS[/green]" if o["passed"] else "[red]FAIL[/red]",
+            f"{f('bank_rms_err_deg')}/{f('bank_max_err_deg')}",
+            f"{f('sideslip_rms_deg')}/{f('sideslip_max_deg')}",
+            f("altitude_max_dev_ft", ".1f"),
+            f("heading_change_error_deg"),
+            f("upsilon_flown_deg_s"),
+            reasons[0] if reasons else "",
+        )
+    console.print(t)
+    n_fail = sum(not o["passed"] for o in outcomes)
+    console.print(f"{len(outcomes) - n_fail} passed, {n_fail} failed")
