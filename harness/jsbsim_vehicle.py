@@ -1,0 +1,347 @@
+"""JSBSim AH-1S adapter: the one place that talks to JSBSim.
+
+The model is loaded from the jsbsim package's own data directory
+(``jsbsim.get_default_root_dir()``); nothing of its XML is copied.
+
+Air start (``simulation/do_simple_trim`` fails for the AH-1S, see
+shared/DESIGN.md): set ``ic/*`` for speed, heading and height; select linear
+control mappings, the steady-flight trim tables and the rpm governor; spin the
+rotor up for ``spinup_s`` of sim time with the body frozen
+(``simulation/models/FGPropagate/enabled=0``); copy the AFCS trim attitude
+(``ap/afcs/automatic/{theta,phi}-trim-rad``) into ``ic/*`` and ``run_ic()``
+again; engage the AFCS pitch, roll and yaw channels with the stick
+feed-forward gains at 0, the roll-attitude term at 0 (lateral cyclic is then
+a roll-rate command) and the heading hold off (it would fight every turn).
+Pilot commands are then deviations from the speed-scheduled trim, so
+:meth:`JsbsimVehicle.trim_command` is all zeros.
+
+Frames and origin: NED, origin = the air-start point's latitude/longitude at
+MSL altitude 0 (terrain elevation is set to 0 there), so ``p_ned_m[2] ==
+-alt_msl_m`` and ``agl_m == alt_msl_m``. North/east come from the geodetic
+offset to the start point on a local flat-earth tangent plane (exact enough
+over a few km).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+import jsbsim
+
+from harness.types import ActuatorCommand, ExitStatus, SimulationDiverged, TruthState
+
+FT_TO_M = 0.3048
+KT_TO_FPS = 1.6878098571
+KT_TO_MPS = 0.514444
+_EARTH_RADIUS_M = 6378137.0
+
+#: turbulence level -> (atmosphere/turbulence/milspec/windspeed_at_20ft_AGL-fps, severity),
+#: the reference values of FGWinds.h (MIL-F-8785C figures 7 and 9).
+TURBULENCE_LEVELS: dict[str, tuple[float, int]] = {
+    "none": (0.0, 0),
+    "light": (25.0, 3),
+    "moderate": (50.0, 4),
+    "severe": (75.0, 6),
+}
+_TURB_TYPE_MILSPEC = 3  # FGWinds::ttMilspec (Dryden spectrum)
+
+
+@dataclass(frozen=True)
+class DivergenceLimits:
+    """Bounds beyond which a run is declared diverged (see :class:`SimulationDiverged`)."""
+
+    bank_max_deg: float = 80.0
+    pitch_max_deg: float = 60.0
+    rate_max_deg_s: float = 200.0
+    agl_min_ft: float = 8.0  # JSBSim's h-agl is the cg's; it sits ~6.3 ft above the skids (reset00.xml)
+    rotor_rpm_min: float = 260.0
+    rotor_rpm_max: float = 380.0
+
+
+class JsbsimVehicle:
+    """JSBSim's ``ah1s`` behind the :class:`harness.types.Vehicle` protocol.
+
+    Parameters
+    ----------
+    rate_hz : JSBSim integration rate [Hz]; each :meth:`step` runs
+        ``round(dt_s * rate_hz)`` substeps (``dt_s`` must be an integer multiple).
+    wind_speed_kt, wind_from_deg : steady wind, speed [kt] and the direction it
+        blows FROM [deg true, clockwise from north].
+    turbulence : one of :data:`TURBULENCE_LEVELS` (JSBSim's MIL-F-8785C Dryden model).
+    seed : ``atmosphere/randomseed`` for the turbulence generator.
+    lat_deg, lon_deg : geodetic position of the air start (the NED origin).
+    spinup_s : rotor spin-up time with the body frozen [s].
+    limits : divergence bounds.
+    """
+
+    model = "ah1s"
+
+    def __init__(
+        self,
+        rate_hz: float = 150.0,
+        wind_speed_kt: float = 0.0,
+        wind_from_deg: float = 0.0,
+        turbulence: str = "none",
+        seed: int = 0,
+        lat_deg: float = 34.95,
+        lon_deg: float = -117.87,
+        spinup_s: float = 5.0,
+        limits: DivergenceLimits = DivergenceLimits(),
+    ) -> None:
+        if turbulence not in TURBULENCE_LEVELS:
+            raise ValueError(
+                f"turbulence {turbulence!r} is not one of {', '.join(TURBULENCE_LEVELS)}"
+            )
+        if not (rate_hz > 0 and math.isfinite(rate_hz)):
+            raise ValueError(f"rate_hz must be a positive number, got {rate_hz!r}")
+        if wind_speed_kt < 0 or not math.isfinite(wind_speed_kt):
+            raise ValueError(f"wind_speed_kt must be a finite number >= 0, got {wind_speed_kt!r}")
+        self.rate_hz = float(rate_hz)
+        self.wind_speed_kt = float(wind_speed_kt)
+        self.wind_from_deg = float(wind_from_deg)
+        self.turbulence = turbulence
+        self.seed = int(seed)
+        self.lat0_deg = float(lat_deg)
+        self.lon0_deg = float(lon_deg)
+        self.spinup_s = float(spinup_s)
+        self.limits = limits
+        self.trim_bank_rad = 0.0
+        self.trim_pitch_rad = 0.0
+        self.trim_ay_mps2 = 0.0
+        self.trim_airspeed_kt = 0.0
+        self.trim_altitude_ft = 0.0
+        self._fdm: jsbsim.FGFDMExec | None = None
+        self._t0_s = 0.0
+
+    @classmethod
+    def from_profile(cls, aircraft: str = "ah1s", **kwargs: object) -> "JsbsimVehicle":
+        """A vehicle with ``rate_hz``/``spinup_s`` from ``[airstart]`` of the aircraft profile.
+
+        Other keyword arguments (wind, turbulence, seed, ...) pass through.
+        """
+        from aircraft import load_profile
+
+        path, data = load_profile(aircraft)
+        table = data.get("airstart")
+        if not isinstance(table, dict):
+            raise ValueError(f"{path}: no [airstart] table")
+        out: dict[str, object] = {}
+        for key in ("rate_hz", "spinup_s"):
+            v = table.get(key)
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v <= 0:
+                raise ValueError(f"{path}: [airstart].{key} must be a positive number, got {v!r}")
+            out[key] = float(v)
+        out.update(kwargs)
+        return cls(**out)  # type: ignore[arg-type]
+
+    # -- setup ---------------------------------------------------------------
+    def _new_fdm(self) -> jsbsim.FGFDMExec:
+        fdm = jsbsim.FGFDMExec(jsbsim.get_default_root_dir())
+        fdm.set_debug_level(0)
+        fdm["atmosphere/randomseed"] = self.seed
+        if not fdm.load_model(self.model):
+            raise RuntimeError(f"JSBSim could not load model {self.model!r} from {jsbsim.get_default_root_dir()}")
+        fdm.set_dt(1.0 / self.rate_hz)
+        return fdm
+
+    def _set_ic(self, fdm: jsbsim.FGFDMExec, airspeed_kt: float, altitude_ft: float, heading_deg: float,
+                theta_rad: float, phi_rad: float) -> None:
+        fdm["ic/lat-geod-deg"] = self.lat0_deg
+        fdm["ic/long-gc-deg"] = self.lon0_deg
+        fdm["ic/terrain-elevation-ft"] = 0.0
+        fdm["ic/h-sl-ft"] = altitude_ft
+        fdm["ic/psi-true-deg"] = heading_deg
+        fdm["ic/theta-rad"] = theta_rad
+        fdm["ic/phi-rad"] = phi_rad
+        # Level flight at the requested true airspeed: set the NED ground
+        # velocity = air velocity along the heading + the steady wind.
+        psi = math.radians(heading_deg)
+        wn, we = self._wind_ned_fps()
+        v_fps = airspeed_kt * KT_TO_FPS
+        fdm["ic/vn-fps"] = v_fps * math.cos(psi) + wn
+        fdm["ic/ve-fps"] = v_fps * math.sin(psi) + we
+        fdm["ic/vd-fps"] = 0.0
+        fdm["ic/p-rad_sec"] = 0.0
+        fdm["ic/q-rad_sec"] = 0.0
+        fdm["ic/r-rad_sec"] = 0.0
+
+    def _wind_ned_fps(self) -> tuple[float, float]:
+        w = self.wind_speed_kt * KT_TO_FPS
+        frm = math.radians(self.wind_from_deg)
+        return -w * math.cos(frm), -w * math.sin(frm)
+
+    def _apply_atmosphere(self, fdm: jsbsim.FGFDMExec, turbulence_on: bool) -> None:
+        wn, we = self._wind_ned_fps()
+        fdm["atmosphere/wind-north-fps"] = wn
+        fdm["atmosphere/wind-east-fps"] = we
+        fdm["atmosphere/wind-down-fps"] = 0.0
+        ws, sev = TURBULENCE_LEVELS[self.turbulence]
+        if turbulence_on and sev > 0:
+            fdm["atmosphere/turb-type"] = _TURB_TYPE_MILSPEC
+            fdm["atmosphere/turbulence/milspec/windspeed_at_20ft_AGL-fps"] = ws
+            fdm["atmosphere/turbulence/milspec/severity"] = sev
+        else:
+            fdm["atmosphere/turb-type"] = 0
+
+    def reset(self, airspeed_kt: float, altitude_ft: float, heading_deg: float) -> TruthState:
+        """Air-start at ``airspeed_kt`` true airspeed, ``altitude_ft`` MSL, ``heading_deg`` true.
+
+        Returns the truth at the end of the air start, which is ``t_s == 0``.
+        """
+        for name, v in (("airspeed_kt", airspeed_kt), ("altitude_ft", altitude_ft), ("heading_deg", heading_deg)):
+            if not math.isfinite(v):
+                raise ValueError(f"air start {name} must be finite, got {v!r}")
+        if not 30.0 <= airspeed_kt <= 130.0:
+            raise ValueError(f"air start airspeed_kt={airspeed_kt:g} outside the supported 30..130 kt")
+        if altitude_ft < 50.0:
+            raise ValueError(f"air start altitude_ft={altitude_ft:g} below the 50 ft minimum")
+        fdm = self._new_fdm()
+        self._apply_atmosphere(fdm, turbulence_on=False)
+        self._set_ic(fdm, airspeed_kt, altitude_ft, heading_deg, 0.0, 0.0)
+        if not fdm.run_ic():
+            raise RuntimeError("JSBSim run_ic failed for the AH-1S air start")
+        fdm["fcs/adj/collective-profile"] = 0.0
+        fdm["fcs/adj/center-sensitivity"] = 1.0
+        fdm["fcs/automatic/steady-flight-data-enable"] = 1.0
+        fdm["fcs/rpm-governor-active-norm"] = 1.0
+        fdm["simulation/models/FGPropagate/enabled"] = 0
+        for _ in range(int(round(self.spinup_s * self.rate_hz))):
+            fdm.run()
+        theta = fdm["ap/afcs/automatic/theta-trim-rad"]
+        phi = fdm["ap/afcs/automatic/phi-trim-rad"]
+        fdm["simulation/models/FGPropagate/enabled"] = 1
+        self._set_ic(fdm, airspeed_kt, altitude_ft, heading_deg, theta, phi)
+        if not fdm.run_ic():
+            raise RuntimeError("JSBSim run_ic (after rotor spin-up) failed for the AH-1S air start")
+        fdm["ap/afcs/adj/lateral-ctrl-gain"] = 0.0
+        fdm["ap/afcs/adj/longitudinal-ctrl-gain"] = 0.0
+        # The AFCS roll-attitude hold would need more lateral authority than
+        # the stick has to hold 25-30 deg of bank (measured: ~21 deg per unit
+        # of stick); keep only its roll-rate damping, so lateral cyclic is a
+        # roll-rate command.
+        fdm["ap/afcs/adj/roll-err-ctrl-gain"] = 0.0
+        fdm["ap/afcs/heading-hold-enable"] = 0.0
+        fdm["ap/afcs/psi-trim-rad"] = math.radians(heading_deg)
+        for ch in ("pitch", "roll", "yaw"):
+            fdm[f"ap/afcs/{ch}-channel-active-norm"] = 1.0
+        self._apply_atmosphere(fdm, turbulence_on=True)
+        self._fdm = fdm
+        self._t0_s = fdm.get_sim_time()
+        self.trim_bank_rad = float(phi)
+        self.trim_pitch_rad = float(theta)
+        self.trim_airspeed_kt = float(airspeed_kt)
+        self.trim_altitude_ft = float(altitude_ft)
+        self._apply(self.trim_command())
+        truth = self._truth()
+        self.trim_ay_mps2 = float(truth.f_b_mps2[1])
+        return truth
+
+    def trim_command(self) -> ActuatorCommand:
+        """The command that holds the air-start trim (the trim tables add the trim itself)."""
+        return ActuatorCommand(collective=0.0, lateral=0.0, longitudinal=0.0, pedal=0.0)
+
+    # -- stepping ------------------------------------------------------------
+    def _apply(self, cmd: ActuatorCommand) -> None:
+        fdm = self._require()
+        fdm["fcs/collective-cmd-norm"] = cmd.collective
+        fdm["fcs/aileron-cmd-norm"] = cmd.lateral
+        fdm["fcs/elevator-cmd-norm"] = cmd.longitudinal
+        fdm["fcs/rudder-cmd-norm"] = cmd.pedal
+
+    def _require(self) -> jsbsim.FGFDMExec:
+        if self._fdm is None:
+            raise RuntimeError("JsbsimVehicle.reset() must be called before step()")
+        return self._fdm
+
+    def substeps(self, dt_s: float) -> int:
+        """JSBSim frames per control period ``dt_s`` (must be an integer multiple of 1/rate_hz)."""
+        n = int(round(dt_s * self.rate_hz))
+        if n < 1 or abs(n - dt_s * self.rate_hz) > 1e-6:
+            raise ValueError(f"dt_s={dt_s!r} is not a positive integer multiple of 1/{self.rate_hz:g} s")
+        return n
+
+    def step(self, cmd: ActuatorCommand, dt_s: float) -> TruthState:
+        """Hold ``cmd`` for ``dt_s`` seconds; return the truth at the end.
+
+        Raises
+        ------
+        SimulationDiverged
+            on a non-finite command or state (DIVERGED), attitude or rates out
+            of bounds (DIVERGED), AGL below the limit (GROUND_CONTACT) or rotor
+            rpm out of range (ROTOR_RPM).
+        """
+        fdm = self._require()
+        arr = cmd.as_array()
+        if not np.all(np.isfinite(arr)):
+            raise SimulationDiverged(f"actuator command is not finite: {arr.tolist()}", ExitStatus.DIVERGED)
+        self._apply(ActuatorCommand(
+            collective=float(np.clip(cmd.collective, -1.0, 1.0)), lateral=float(np.clip(cmd.lateral, -1.0, 1.0)),
+            longitudinal=float(np.clip(cmd.longitudinal, -1.0, 1.0)), pedal=float(np.clip(cmd.pedal, -1.0, 1.0)),
+        ))
+        for _ in range(self.substeps(dt_s)):
+            fdm.run()
+        truth = self._truth()
+        self._check(truth)
+        return truth
+
+    def _check(self, s: TruthState) -> None:
+        lim = self.limits
+        vals = np.concatenate([s.p_ned_m, s.v_ned_mps, s.euler_rad, s.omega_b_rps, s.f_b_mps2,
+                               [s.airspeed_mps, s.rotor_rpm]])
+        if not np.all(np.isfinite(vals)):
+            raise SimulationDiverged(f"JSBSim state is not finite at t={s.t_s:.2f} s", ExitStatus.DIVERGED)
+        phi, theta = math.degrees(s.euler_rad[0]), math.degrees(s.euler_rad[1])
+        if abs(phi) > lim.bank_max_deg:
+            raise SimulationDiverged(f"bank {phi:.1f} deg beyond +-{lim.bank_max_deg:g} at t={s.t_s:.2f} s",
+                                     ExitStatus.DIVERGED)
+        if abs(theta) > lim.pitch_max_deg:
+            raise SimulationDiverged(f"pitch {theta:.1f} deg beyond +-{lim.pitch_max_deg:g} at t={s.t_s:.2f} s",
+                                     ExitStatus.DIVERGED)
+        rate = float(np.max(np.abs(np.degrees(s.omega_b_rps))))
+        if rate > lim.rate_max_deg_s:
+            raise SimulationDiverged(f"body rate {rate:.0f} deg/s beyond {lim.rate_max_deg_s:g} at t={s.t_s:.2f} s",
+                                     ExitStatus.DIVERGED)
+        agl_ft = s.agl_m / FT_TO_M
+        if agl_ft < lim.agl_min_ft:
+            raise SimulationDiverged(f"ground contact: AGL {agl_ft:.1f} ft below {lim.agl_min_ft:g} ft at "
+                                     f"t={s.t_s:.2f} s", ExitStatus.GROUND_CONTACT)
+        if not lim.rotor_rpm_min <= s.rotor_rpm <= lim.rotor_rpm_max:
+            raise SimulationDiverged(f"rotor rpm {s.rotor_rpm:.0f} outside [{lim.rotor_rpm_min:g}, "
+                                     f"{lim.rotor_rpm_max:g}] at t={s.t_s:.2f} s", ExitStatus.ROTOR_RPM)
+
+    def _truth(self) -> TruthState:
+        f = self._require()
+        lat, lon = f["position/lat-geod-deg"], f["position/long-gc-deg"]
+        north = math.radians(lat - self.lat0_deg) * _EARTH_RADIUS_M
+        east = math.radians(lon - self.lon0_deg) * _EARTH_RADIUS_M * math.cos(math.radians(self.lat0_deg))
+        alt_m = f["position/h-sl-ft"] * FT_TO_M
+        psi = math.atan2(math.sin(f["attitude/psi-rad"]), math.cos(f["attitude/psi-rad"]))
+        return TruthState(
+            t_s=f.get_sim_time() - self._t0_s,
+            p_ned_m=np.array([north, east, -alt_m]),
+            v_ned_mps=np.array([f["velocities/v-north-fps"], f["velocities/v-east-fps"],
+                                f["velocities/v-down-fps"]]) * FT_TO_M,
+            euler_rad=np.array([f["attitude/phi-rad"], f["attitude/theta-rad"], psi]),
+            omega_b_rps=np.array([f["velocities/p-rad_sec"], f["velocities/q-rad_sec"], f["velocities/r-rad_sec"]]),
+            f_b_mps2=np.array([f["accelerations/a-pilot-x-ft_sec2"], f["accelerations/a-pilot-y-ft_sec2"],
+                               f["accelerations/a-pilot-z-ft_sec2"]]) * FT_TO_M,
+            airspeed_mps=f["velocities/vt-fps"] * FT_TO_M,
+            beta_rad=f["aero/beta-rad"],
+            alt_msl_m=alt_m,
+            agl_m=f["position/h-agl-ft"] * FT_TO_M,
+            lat_deg=lat,
+            lon_deg=lon,
+            rotor_rpm=f["propulsion/engine/rotor-rpm"],
+        )
+
+    # -- diagnostics ---------------------------------------------------------
+    def property(self, name: str) -> float:
+        """Read a JSBSim property by its JSBSim name (for tests and diagnostics)."""
+        return float(self._require()[name])
+
+    def set_property(self, name: str, value: float) -> None:
+        """Write a JSBSim property (tests use it to force failures)."""
+        self._require()[name] = value

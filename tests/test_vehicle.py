@@ -1,0 +1,156 @@
+"""JsbsimVehicle: air start, wind/turbulence properties, divergence detection, determinism."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from harness.jsbsim_vehicle import DivergenceLimits, JsbsimVehicle
+from harness.types import ActuatorCommand, ExitStatus, SimulationDiverged
+
+KT = 0.514444
+FT = 0.3048
+
+
+def _series(v: JsbsimVehicle, cmd: ActuatorCommand, seconds: float, dt: float = 0.02) -> np.ndarray:
+    rows = []
+    for _ in range(int(round(seconds / dt))):
+        s = v.step(cmd, dt)
+        rows.append(np.concatenate([s.p_ned_m, s.v_ned_mps, s.euler_rad, s.omega_b_rps, s.f_b_mps2,
+                                    [s.airspeed_mps, s.rotor_rpm]]))
+    return np.array(rows)
+
+
+def test_airstart_state_and_frames():
+    v = JsbsimVehicle()
+    s = v.reset(70.0, 1000.0, 90.0)
+    assert s.t_s == pytest.approx(0.0)
+    assert s.airspeed_mps / KT == pytest.approx(70.0, abs=0.05)
+    assert s.alt_msl_m == pytest.approx(1000 * FT, abs=0.01)
+    assert s.p_ned_m[2] == pytest.approx(-s.alt_msl_m)  # origin at MSL 0 below the start point
+    assert s.agl_m == pytest.approx(s.alt_msl_m, abs=0.01)  # terrain at 0 ft
+    assert np.hypot(*s.p_ned_m[:2]) < 0.01
+    assert math.degrees(s.euler_rad[2]) == pytest.approx(90.0, abs=0.01)
+    assert s.v_ned_mps[1] == pytest.approx(70 * KT, abs=0.1)  # flying east
+    assert s.f_b_mps2[2] == pytest.approx(-9.8, abs=0.3)  # accelerometer reads -g in level flight
+    assert 315 < s.rotor_rpm < 330
+    assert -2.5 < math.degrees(v.trim_bank_rad) < -0.5  # DESIGN.md: ~-1.5 deg of bank in straight flight
+    assert v.trim_command().as_array().tolist() == [0.0, 0.0, 0.0, 0.0]
+
+
+def test_open_loop_trim_holds_for_20s():
+    v = JsbsimVehicle()
+    v.reset(70.0, 1000.0, 0.0)
+    x = _series(v, v.trim_command(), 20.0)
+    alt_ft = -x[:, 2] / FT
+    assert np.max(np.abs(alt_ft - 1000.0)) < 3.0
+    assert np.max(np.abs(x[:, 15] / KT - 70.0)) < 0.5
+
+
+@pytest.mark.slow
+def test_airstart_holds_60s_with_controller_straight():
+    """Air start + the controller in its lead-in (straight-and-level) mode: 60 s within 5 ft and 1 kt."""
+    from harness.control import TurnController, load_gains, perfect_estimate
+    from planner import TurnPlanner, TurnRequest, Weights, load_envelope
+
+    plan = TurnPlanner(load_envelope("ah1s"), 40).plan(TurnRequest(70, 90), Weights(909, 91)).trajectory
+    v = JsbsimVehicle()
+    s = v.reset(70.0, 1000.0, 0.0)
+    ctl = TurnController(plan, load_gains(), v.trim_bank_rad, turn_start_s=1e6, origin_ned_m=s.p_ned_m + [1e6 * 36.0, 0, 0],
+                         altitude_ref_m=s.alt_msl_m, airspeed_ref_mps=70 * KT)
+    alt, spd = [], []
+    est = perfect_estimate(s)
+    for _ in range(3000):
+        s = v.step(ctl.command(est), 0.02)
+        est = perfect_estimate(s, est)
+        alt.append(s.alt_msl_m / FT)
+        spd.append(s.airspeed_mps / KT)
+    assert np.max(np.abs(np.array(alt) - 1000.0)) < 5.0
+    assert np.max(np.abs(np.array(spd) - 70.0)) < 1.0
+
+
+def test_steady_wind_changes_ground_speed_not_airspeed():
+    v = JsbsimVehicle(wind_speed_kt=20.0, wind_from_deg=270.0)  # from the west: blows towards east
+    s0 = v.reset(70.0, 1000.0, 0.0)
+    assert s0.v_ned_mps[1] == pytest.approx(20 * KT, abs=0.05)
+    assert v.property("atmosphere/wind-east-fps") == pytest.approx(20 * 1.6878, abs=0.01)
+    x = _series(v, v.trim_command(), 3.0)
+    assert x[-1, 15] / KT == pytest.approx(70.0, abs=1.0)  # airspeed unchanged
+    assert x[-1, 4] == pytest.approx(20 * KT, abs=1.0)  # east ground speed = wind
+    assert x[-1, 3] == pytest.approx(70 * KT, abs=1.0)
+
+
+def test_turbulence_is_seeded_and_takes_effect():
+    def run(turb: str, seed: int) -> np.ndarray:
+        v = JsbsimVehicle(turbulence=turb, seed=seed)
+        v.reset(70.0, 1000.0, 0.0)
+        assert v.property("atmosphere/turb-type") == (3 if turb != "none" else 0)
+        return _series(v, v.trim_command(), 4.0)
+
+    calm, a, b, c = run("none", 1), run("moderate", 1), run("moderate", 1), run("moderate", 2)
+    np.testing.assert_array_equal(a, b)  # same seed, same gusts
+    assert np.max(np.abs(a[:, 9:12] - calm[:, 9:12])) > np.radians(0.5)  # body rates disturbed
+    assert np.max(np.abs(a - c)) > 1e-3  # the seed matters
+
+
+def test_unknown_turbulence_level_is_rejected():
+    with pytest.raises(ValueError, match="turbulence 'stormy' is not one of none, light, moderate, severe"):
+        JsbsimVehicle(turbulence="stormy")
+
+
+def test_dt_must_be_integer_multiple_of_rate():
+    v = JsbsimVehicle(rate_hz=150)
+    v.reset(70, 1000, 0)
+    with pytest.raises(ValueError, match="not a positive integer multiple of 1/150"):
+        v.step(v.trim_command(), 0.015)
+
+
+def test_nan_command_diverges():
+    v = JsbsimVehicle()
+    v.reset(70, 1000, 0)
+    with pytest.raises(SimulationDiverged, match="not finite") as info:
+        v.step(ActuatorCommand(float("nan"), 0, 0, 0), 0.02)
+    assert info.value.status == ExitStatus.DIVERGED
+
+
+def test_full_lateral_stick_rolls_past_the_bank_limit():
+    v = JsbsimVehicle()
+    v.reset(70, 1000, 0)
+    with pytest.raises(SimulationDiverged, match="bank") as info:
+        _series(v, ActuatorCommand(0, 1.0, 0, 0), 15.0)
+    assert info.value.status == ExitStatus.DIVERGED
+
+
+def test_low_air_start_with_collective_down_hits_the_ground():
+    v = JsbsimVehicle()
+    v.reset(70, 60, 0)
+    with pytest.raises(SimulationDiverged, match="ground contact") as info:
+        _series(v, ActuatorCommand(-0.25, 0, 0.0, 0), 30.0)
+    assert info.value.status == ExitStatus.GROUND_CONTACT
+
+
+def test_rotor_rpm_out_of_range():
+    v = JsbsimVehicle(limits=DivergenceLimits(rotor_rpm_min=100.0, rotor_rpm_max=300.0))
+    v.reset(70, 1000, 0)
+    with pytest.raises(SimulationDiverged, match="rotor rpm") as info:
+        v.step(v.trim_command(), 0.02)
+    assert info.value.status == ExitStatus.ROTOR_RPM
+
+
+def test_same_inputs_give_identical_truth():
+    cmds = [ActuatorCommand(0.02 * math.sin(0.1 * i), 0.05 * math.sin(0.05 * i), 0.0, 0.01) for i in range(150)]
+
+    def run() -> np.ndarray:
+        v = JsbsimVehicle(turbulence="light", seed=7)
+        v.reset(70, 1000, 45)
+        return np.array([np.concatenate([s.p_ned_m, s.euler_rad, s.omega_b_rps])
+                         for s in (v.step(c, 0.02) for c in cmds)])
+
+    np.testing.assert_array_equal(run(), run())
+
+
+def test_from_profile_reads_airstart_table():
+    v = JsbsimVehicle.from_profile("ah1s", seed=3)
+    assert v.rate_hz == 150.0 and v.spinup_s == 5.0 and v.seed == 3
