@@ -281,7 +281,9 @@ class PlanResult:
     weights: Weights
     request: TurnRequest
     saturation: str | None = None
-    """``"roll_rate"``, ``"roll_accel"``, ``"bank"`` or ``"duration"`` when the optimum sits on that bound, else None."""
+    """``"roll_rate"`` or ``"duration"`` when the optimum sits on that bound (upsilon then no longer
+    responds to the weights), else None. A turn that only touches the bank limit is not saturated:
+    its upsilon still grows with ``w_t / w_s`` through a faster roll-in."""
 
     def summary(self) -> dict[str, Any]:
         out: dict[str, Any] = {"success": self.success}

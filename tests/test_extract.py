@@ -1,0 +1,239 @@
+"""Segmentation and turn extraction on synthetic flights with known answers."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from planner import G_MPS2, TurnPlanner, TurnRequest, Weights, load_envelope
+from tuning.extract import (
+    SegmentConfig,
+    count_peaks,
+    extract_turns,
+    label_samples,
+    record_from_trajectory,
+    segment,
+)
+from tuning.record import FlightRecord
+
+DT_S = 0.1
+V_MPS = 70 * 0.514444
+
+
+@pytest.fixture(scope="module")
+def planned_turn():
+    planner = TurnPlanner(load_envelope("ah1s"), 100)
+    return planner.plan(TurnRequest(airspeed_kt=70, heading_change_deg=90), Weights(970, 30)).trajectory
+
+
+class Flight:
+    """Builds a FlightRecord chunk by chunk at 10 Hz, integrating position and heading."""
+
+    def __init__(self, altitude_m: float = 300.0):
+        self.cols: dict[str, list[np.ndarray]] = {k: [] for k in
+                                                  ("phi", "theta", "v", "psi_rate", "vd", "phi_dot", "track_off")}
+        self.altitude_m = altitude_m
+
+    def add(self, phi, v, psi_rate=None, theta=None, vd=None, phi_dot=None, track_off=None):
+        phi = np.asarray(phi, float)
+        n = phi.size
+        v = np.broadcast_to(np.asarray(v, float), (n,)).copy()
+        if psi_rate is None:  # coordinated
+            psi_rate = G_MPS2 * np.tan(phi) / np.maximum(v, 0.1)
+        psi_rate = np.broadcast_to(np.asarray(psi_rate, float), (n,))
+        if phi_dot is None:
+            phi_dot = np.gradient(phi, DT_S) if n > 1 else np.zeros(n)
+        for key, val in (("phi", phi), ("v", v), ("psi_rate", psi_rate), ("phi_dot", phi_dot),
+                         ("theta", 0.0 if theta is None else theta), ("vd", 0.0 if vd is None else vd),
+                         ("track_off", 0.0 if track_off is None else track_off)):
+            self.cols[key].append(np.broadcast_to(np.asarray(val, float), (n,)).copy())
+        return self
+
+    def straight(self, duration_s: float, v: float = V_MPS):
+        return self.add(np.zeros(int(round(duration_s / DT_S))), v)
+
+    def turn(self, traj, mirrored: bool = False):
+        t = np.arange(0.0, traj.duration, DT_S)
+        s = -1.0 if mirrored else 1.0
+        return self.add(s * np.interp(t, traj.t, traj.phi), np.interp(t, traj.t, traj.v),
+                        phi_dot=s * np.interp(t, traj.t, traj.phi_dot))
+
+    def record(self, source: str = "synthetic.csv") -> FlightRecord:
+        c = {k: np.concatenate(v) for k, v in self.cols.items()}
+        n = c["phi"].size
+        t = np.arange(n) * DT_S
+        psi = np.concatenate([[0.0], np.cumsum(c["psi_rate"][:-1] * DT_S)])
+        track = psi + c["track_off"]
+        vn, ve = c["v"] * np.cos(track), c["v"] * np.sin(track)
+        x = np.concatenate([[0.0], np.cumsum(vn[:-1] * DT_S)])
+        y = np.concatenate([[0.0], np.cumsum(ve[:-1] * DT_S)])
+        z = -self.altitude_m + np.concatenate([[0.0], np.cumsum(c["vd"][:-1] * DT_S)])
+        phi = np.angle(np.exp(1j * c["phi"]))  # a log's bank is wrapped to (-pi, pi]
+        return FlightRecord(t=t, x=x, y=y, z=z, vn=vn, ve=ve, vd=c["vd"], phi=phi, theta=c["theta"], psi=psi,
+                            p=c["phi_dot"], q=c["psi_rate"] * np.sin(phi), r=c["psi_rate"] * np.cos(phi),
+                            source=source, format="synthetic")
+
+
+def pirouette(flight: Flight, duration_s: float = 10.0, heading_change_deg: float = 90.0):
+    n = int(round(duration_s / DT_S))
+    flight.add(np.zeros(n), 0.3, psi_rate=math.radians(heading_change_deg) / duration_s)
+
+
+def test_turn_found_and_pirouette_rejected(planned_turn):
+    f = Flight().straight(20)
+    f.turn(planned_turn)
+    f.straight(15)
+    f.add(np.zeros(150), np.linspace(V_MPS, 0.3, 150))  # decelerate to hover
+    f.add(np.zeros(30), 0.3)
+    pirouette(f)
+    f.add(np.zeros(50), 0.3)
+    rec = f.record()
+    rep = extract_turns(rec, 90, 15)
+    assert len(rep.candidates) == 2
+    turn, pir = rep.candidates
+    assert turn.kept, turn.reason
+    # the record integrates psi by Euler steps: heading change within 1 deg of the planned 90
+    assert turn.heading_change_deg == pytest.approx(90.0, abs=1.0)
+    assert turn.peak_bank_deg == pytest.approx(math.degrees(planned_turn.max_bank), abs=0.5)
+    assert turn.t_start_s < 20.0 < 20.0 + planned_turn.duration < turn.t_end_s
+    demo = turn.demonstration
+    assert demo is not None
+    assert demo.meta["source"] == "synthetic.csv" and demo.meta["direction"] == "right"
+    assert demo.meta["t_start_log_s"] == pytest.approx(turn.t_start_s)
+    assert abs(demo.phi[0]) < math.radians(1) and abs(demo.phi[-1]) < math.radians(1)
+    assert math.degrees(demo.upsilon) == pytest.approx(math.degrees(planned_turn.upsilon), rel=0.03)
+    assert not pir.kept
+    assert "pirouette" in pir.reason and "hover" in pir.reason
+    assert pir.heading_change_deg == pytest.approx(90.0, abs=2.0)
+    assert pir.demonstration is None
+
+
+def test_segments_label_straight_turn_hover(planned_turn):
+    f = Flight().straight(20)
+    f.turn(planned_turn)
+    f.straight(15)
+    f.add(np.zeros(100), np.linspace(V_MPS, 0.3, 100))
+    f.add(np.zeros(100), 0.3)
+    segs = segment(f.record())
+    labels = [s.label for s in segs]
+    assert labels[:3] == ["straight_level", "turning", "straight_level"]
+    assert labels[-1] == "hover"
+    turning = segs[1]
+    assert turning.heading_change_deg == pytest.approx(90, abs=5)
+    assert 18 < turning.t_start_s < 22
+
+
+def test_climb_descent_and_takeoff_labels():
+    f = Flight(altitude_m=0.0)
+    f.add(np.zeros(50), 0.0)                  # on the ground
+    f.add(np.zeros(80), 0.5, vd=-2.5)          # vertical take-off
+    f.add(np.zeros(100), V_MPS)                # level
+    f.add(np.zeros(100), V_MPS, vd=-3.0)       # climb
+    f.add(np.zeros(100), V_MPS, vd=+3.0)       # descent
+    f.add(np.zeros(100), V_MPS)
+    labels = label_samples(f.record())
+    assert labels[20] == "takeoff_landing" and labels[90] == "takeoff_landing"
+    assert labels[180] == "straight_level"
+    assert labels[280] == "climb" and labels[380] == "descent"
+
+
+def test_roll_rejected(planned_turn):
+    f = Flight().straight(20)
+    n = 40  # a 360 deg aileron roll in 4 s, heading held
+    f.add(np.linspace(0, 2 * np.pi, n), V_MPS, psi_rate=0.0, phi_dot=np.full(n, 2 * np.pi / 4))
+    f.straight(20)
+    f.turn(planned_turn)
+    f.straight(10)
+    rep = extract_turns(f.record())
+    assert len(rep.candidates) == 2
+    roll, turn = rep.candidates
+    assert not roll.kept and "roll or loop" in roll.reason
+    assert turn.kept
+
+
+def test_turn_cut_by_log_end(planned_turn):
+    f = Flight().straight(15)
+    t = np.arange(0.0, 0.6 * planned_turn.duration, DT_S)  # log stops mid-turn
+    f.add(np.interp(t, planned_turn.t, planned_turn.phi), V_MPS)
+    rep = extract_turns(f.record())
+    assert len(rep.candidates) == 1
+    assert not rep.candidates[0].kept and "end of the log" in rep.candidates[0].reason
+
+
+def test_turn_cut_by_log_start(planned_turn):
+    f = Flight()
+    t = np.arange(0.4 * planned_turn.duration, planned_turn.duration, DT_S)
+    f.add(np.interp(t, planned_turn.t, planned_turn.phi), V_MPS)
+    f.straight(15)
+    rep = extract_turns(f.record())
+    assert not rep.candidates[0].kept and "start of the log" in rep.candidates[0].reason
+
+
+def test_left_turn_kept_and_flagged_wrong_size_rejected(planned_turn):
+    f = Flight().straight(15)
+    f.turn(planned_turn, mirrored=True)
+    f.straight(15)
+    half = planned_turn.duration / 2  # a smaller (~35 deg) turn: same bank shape, scaled
+    t = np.arange(0.0, half, DT_S)
+    f.add(0.5 * np.interp(t * 2, planned_turn.t, planned_turn.phi), V_MPS)
+    f.straight(15)
+    rep = extract_turns(f.record(), 90, 15)
+    left, small = rep.candidates
+    assert left.kept and left.heading_change_deg == pytest.approx(-90, abs=1.0)
+    assert left.demonstration.meta["direction"] == "left" and "mirror" in left.reason
+    mirrored = left.demonstration.mirrored()
+    assert math.degrees(mirrored.delta_psi) == pytest.approx(90, abs=1.0)
+    assert not small.kept and "outside 90 +- 15" in small.reason
+    rep_r = extract_turns(f.record(), 90, 15, direction="right")
+    assert "wrong direction" in rep_r.candidates[0].reason
+
+
+def test_double_peak_and_yaw_without_bank_rejected(planned_turn):
+    f = Flight().straight(15)
+    t = np.arange(0.0, 30.0, DT_S)  # two bank lobes (25 and 20 deg) with a dip to 8 deg: ~90 deg heading
+    bank = np.radians(8 + 17 * np.sin(np.pi * t / 15) ** 2 * (t < 15) + 12 * np.sin(np.pi * t / 15) ** 2 * (t >= 15))
+    bank *= np.clip(t / 3, 0, 1) * np.clip((30 - t) / 3, 0, 1)
+    f.add(bank, V_MPS)
+    f.straight(15)
+    f.add(np.zeros(150), V_MPS, psi_rate=math.radians(6.0))  # flat (pedal) turn at speed
+    f.straight(15)
+    rep = extract_turns(f.record(), 90, 60)
+    double, flat = rep.candidates
+    assert not double.kept and "2 bank peaks" in double.reason
+    assert not flat.kept and "yaw without bank" in flat.reason
+
+
+def test_sideways_flight_rejected():
+    f = Flight().straight(15)
+    phi = np.radians(25) * np.sin(np.linspace(0, np.pi, 200)) ** 2
+    f.add(phi, V_MPS, track_off=np.radians(90))  # moving sideways relative to the nose
+    f.straight(15, )
+    rep = extract_turns(f.record(), 90, 90)
+    assert "ground track differs" in rep.candidates[0].reason
+
+
+def test_count_peaks_and_config_validation():
+    x = np.linspace(0, 1, 200)
+    assert count_peaks(np.sin(np.pi * x), 0.1) == 1
+    assert count_peaks(np.sin(3 * np.pi * x) ** 2, 0.1) == 3
+    with pytest.raises(ValueError, match="SegmentConfig.margin_s"):
+        SegmentConfig(margin_s=-1)
+    rec = record_from_trajectory(planned_turn_stub())
+    with pytest.raises(ValueError, match="direction must be"):
+        extract_turns(rec, direction="up")
+
+
+def planned_turn_stub():
+    from planner import Trajectory
+    t = np.linspace(0, 10, 11)
+    z = np.zeros_like(t)
+    return Trajectory(t, t, z, z, z, z, z, np.full_like(t, 30.0))
+
+
+def test_record_from_trajectory_roundtrip(planned_turn):
+    rec = record_from_trajectory(planned_turn)
+    assert np.allclose(rec.ground_speed, planned_turn.v)
+    assert np.allclose(rec.p, planned_turn.phi_dot)
+    assert rec.t[0] == 0.0
