@@ -6,7 +6,7 @@ import math
 import time
 from typing import Any
 
-from planner import TurnPlanner, TurnRequest, Weights, load_envelope
+from planner import TurnPlanner, TurnRequest, load_envelope
 
 from .tuners import PlannerSource, tune
 
@@ -21,24 +21,22 @@ DEFINITION = (
 def run_table1(method: str = "bracket", airspeed_kt: float = 60.0, heading_change_deg: float = 90.0,
                nodes: int = 100, envelope_name: str = "ah1s") -> dict[str, Any]:
     """Three sets of ten self-generated turns (Table 1's per-trajectory weights) -> learned weights."""
-    from .demos import TABLE1_SETS
+    from .demos import TABLE1_LEARNED, TABLE1_PERCENT_ERROR, TABLE1_SETS, generate_self_set
 
     env = load_envelope(envelope_name)
     planner = TurnPlanner(env, nodes)
     req = TurnRequest(airspeed_kt=airspeed_kt, heading_change_deg=heading_change_deg)
     sets = []
     for name, weights in TABLE1_SETS.items():
-        trajs = []
-        for wt, ws in weights:
-            r = planner.plan(req, Weights(wt, ws))
-            trajs.append({"wt": wt, "ws": ws, "upsilon_deg_s": math.degrees(r.trajectory.upsilon),
-                          "saturation": r.saturation})
-        target = math.radians(sum(t["upsilon_deg_s"] for t in trajs) / len(trajs))
+        demos = generate_self_set(list(weights), req, planner, name=name)
+        trajs = [{"wt": d.meta["w_t"], "ws": d.meta["w_s"], "upsilon_deg_s": math.degrees(d.upsilon),
+                  "saturation": d.meta.get("saturation")} for d in demos.demonstrations]
+        target = demos.mean_upsilon
         t0 = time.perf_counter()
         res = tune(target, PlannerSource(planner, req), method)
         wall = time.perf_counter() - t0
-        mean_wt = sum(w[0] for w in weights) / len(weights)
-        mean_ws = sum(w[1] for w in weights) / len(weights)
+        mean_wt = sum(w.w_t for w in weights) / len(weights)
+        mean_ws = sum(w.w_s for w in weights) / len(weights)
         sets.append({
             "name": name,
             "true_wt": mean_wt,
@@ -51,6 +49,9 @@ def run_table1(method: str = "bracket", airspeed_kt: float = 60.0, heading_chang
             "identifiable": res.identifiable,
             "converged": res.converged,
             "message": res.message,
+            "paper_learned_wt": TABLE1_LEARNED[name].w_t,
+            "paper_learned_ws": TABLE1_LEARNED[name].w_s,
+            "paper_percentage_error": TABLE1_PERCENT_ERROR[name],
             "upsilon_target_deg_s": math.degrees(target),
             "upsilon_learned_deg_s": math.degrees(res.upsilon_learned),
             "trajectories": trajs,
@@ -75,6 +76,8 @@ def format_table1(out: dict[str, Any]) -> str:
         lines.append(row)
     lines.append("Learned     " + "".join(f"{s['learned_wt']:12.4f} {s['learned_ws']:12.4f} " for s in sets))
     lines.append("Pct error   " + "".join(f"{s['percentage_error']:^26.3g}" for s in sets))
+    lines.append("Paper learn " + "".join(f"{s['paper_learned_wt']:12.4f} {s['paper_learned_ws']:12.4f} " for s in sets))
+    lines.append("Paper error " + "".join(f"{s['paper_percentage_error']:^26.3g}" for s in sets))
     lines.append("Solves      " + "".join(f"{s['planner_solves']:^26d}" for s in sets))
     lines.append("Wall [s]    " + "".join(f"{s['wall_s']:^26.3f}" for s in sets))
     lines.append("Identifiable" + "".join(f"{str(s['identifiable']):^26}" for s in sets))

@@ -1,0 +1,408 @@
+"""MAVLink 2 encode/decode for the harness: the ONLY place with MAVLink units and geodetic frames.
+
+Everything outside this module speaks SI units in the NED frame of the run's
+origin (see ``harness.types``). Here those values become MAVLink's integer
+units (degE7, mm, cm/s, cdeg, mG, hPa) and WGS-84 latitude/longitude, via a
+flat-earth projection about a :class:`GeoOrigin`.
+
+Messages (dialect ``pymavlink.dialects.v20.common``, imported directly so
+that no environment variable picks the dialect):
+
+* ``HIL_SENSOR``: IMU gyro [rad/s] and accel [m/s^2] (float32), mag [gauss],
+  ``pressure_alt`` [m] = ``SensorFrame.baro_alt_m`` and ``abs_pressure`` [hPa]
+  from the ISA, ``diff_pressure`` [hPa] = ``0.5 * 1.225 * airspeed^2`` (so the
+  airspeed is an indicated/equivalent airspeed), ``temperature`` ISA [degC].
+  ``fields_updated`` says which are fresh (``0`` = a tick without sample).
+* ``HIL_GPS``: lat/lon [degE7], alt MSL [mm], vn/ve/vd [cm/s], vel [cm/s],
+  cog [cdeg], fix 3-D.
+* ``HIL_STATE_QUATERNION``: truth, for the record. Its lat/lon/alt are
+  computed from ``TruthState.p_ned_m`` with the same flat-earth projection
+  as GPS (not from JSBSim's own geodetic position), so the two agree.
+* ``HIL_ACTUATOR_CONTROLS``: ``controls[0..3]`` = collective, lateral,
+  longitudinal, pedal (float32), ``flags`` = lockstep bit, ``mode`` = armed +
+  HIL, ``time_usec`` = the step it answers.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import math
+import struct
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from pymavlink.dialects.v20 import common as mavlink2
+
+from harness.types import ActuatorCommand, SensorFrame, TruthState
+
+MAV = mavlink2
+G0_MPS2 = 9.80665
+RHO0_KGPM3 = 1.225
+P0_PA = 101325.0
+T0_K = 288.15
+LAPSE_KPM = 0.0065
+ISA_EXP = 5.25588
+WGS84_A_M = 6378137.0
+WGS84_E2 = 6.69437999014e-3
+
+# HIL_SENSOR fields_updated bits (HIL_SENSOR_UPDATED_FLAGS)
+IMU_BITS = 0x3F  # xacc..zacc, xgyro..zgyro
+MAG_BITS = 0x1C0
+ABS_PRESSURE_BIT = 0x200
+DIFF_PRESSURE_BIT = 0x400
+PRESSURE_ALT_BIT = 0x800
+TEMPERATURE_BIT = 0x1000
+BARO_BITS = ABS_PRESSURE_BIT | PRESSURE_ALT_BIT | TEMPERATURE_BIT
+
+LOCKSTEP_FLAG = mavlink2.HIL_ACTUATOR_CONTROLS_FLAGS_LOCKSTEP
+HIL_MODE = mavlink2.MAV_MODE_FLAG_SAFETY_ARMED | mavlink2.MAV_MODE_FLAG_HIL_ENABLED
+
+MSG_ID_HIL_SENSOR = mavlink2.MAVLINK_MSG_ID_HIL_SENSOR
+MSG_ID_HIL_GPS = mavlink2.MAVLINK_MSG_ID_HIL_GPS
+MSG_ID_HIL_STATE_QUATERNION = mavlink2.MAVLINK_MSG_ID_HIL_STATE_QUATERNION
+MSG_ID_HIL_ACTUATOR_CONTROLS = mavlink2.MAVLINK_MSG_ID_HIL_ACTUATOR_CONTROLS
+
+SIGNING_EPOCH_UNIX_S = 1420070400.0  # 2015-01-01T00:00:00Z, MAVLink signing timestamps count 10 us from here
+
+
+class SigningKeyError(ValueError):
+    """A signing key file is missing or holds neither 32 raw bytes nor 64 hex digits."""
+
+
+def load_signing_key(path: str | Path) -> bytes:
+    """Read a 32-byte MAVLink 2 signing key.
+
+    The file holds either exactly 32 raw bytes, or 64 hexadecimal digits
+    (surrounding whitespace and a ``0x`` prefix allowed), e.g. made with
+    ``python -c "import secrets; print(secrets.token_hex(32))" > key.hex``.
+    """
+    p = Path(path)
+    try:
+        data = p.read_bytes()
+    except OSError as exc:
+        raise SigningKeyError(f"{p}: cannot read signing key ({exc.strerror})") from exc
+    text = data.strip()
+    if text.lower().startswith(b"0x"):
+        text = text[2:]
+    if len(text) == 64:
+        try:
+            return bytes.fromhex(text.decode("ascii"))
+        except (UnicodeDecodeError, ValueError):
+            pass
+    if len(data) == 32:
+        return data
+    raise SigningKeyError(f"{p}: signing key must be 32 raw bytes or 64 hex digits, got {len(data)} bytes")
+
+
+@dataclass(frozen=True)
+class GeoOrigin:
+    """Geodetic origin of the run's NED frame (the air-start point on the ground)."""
+
+    lat_deg: float = 37.6188
+    lon_deg: float = -122.3756
+    alt_msl_m: float = 0.0
+
+    @classmethod
+    def from_truth(cls, truth: TruthState) -> "GeoOrigin":
+        """The origin that puts ``truth``'s NED position at its own lat/lon/alt."""
+        r_m, r_n = _radii_m(truth.lat_deg)
+        lat0 = truth.lat_deg - math.degrees(truth.p_ned_m[0] / r_m)
+        lon0 = truth.lon_deg - math.degrees(truth.p_ned_m[1] / (r_n * math.cos(math.radians(lat0))))
+        return cls(lat_deg=lat0, lon_deg=lon0, alt_msl_m=truth.alt_msl_m + float(truth.p_ned_m[2]))
+
+    def ned_to_geodetic(self, p_ned_m: np.ndarray) -> tuple[float, float, float]:
+        """Flat-earth (lat_deg, lon_deg, alt_msl_m) of a NED position [m] about this origin."""
+        r_m, r_n = _radii_m(self.lat_deg)
+        lat = self.lat_deg + math.degrees(float(p_ned_m[0]) / r_m)
+        lon = self.lon_deg + math.degrees(float(p_ned_m[1]) / (r_n * math.cos(math.radians(self.lat_deg))))
+        return lat, lon, self.alt_msl_m - float(p_ned_m[2])
+
+    def geodetic_to_ned(self, lat_deg: float, lon_deg: float, alt_msl_m: float) -> np.ndarray:
+        """Inverse of :meth:`ned_to_geodetic`; (3,) NED [m]."""
+        r_m, r_n = _radii_m(self.lat_deg)
+        n = math.radians(lat_deg - self.lat_deg) * r_m
+        e = math.radians(lon_deg - self.lon_deg) * r_n * math.cos(math.radians(self.lat_deg))
+        return np.array([n, e, self.alt_msl_m - alt_msl_m])
+
+
+def _radii_m(lat_deg: float) -> tuple[float, float]:
+    """WGS-84 meridian and prime-vertical radii of curvature [m] at ``lat_deg``."""
+    s2 = math.sin(math.radians(lat_deg)) ** 2
+    w = 1.0 - WGS84_E2 * s2
+    return WGS84_A_M * (1.0 - WGS84_E2) / w**1.5, WGS84_A_M / math.sqrt(w)
+
+
+def isa_pressure_hpa(alt_m: float) -> float:
+    """ISA static pressure [hPa] at pressure altitude ``alt_m`` (troposphere)."""
+    return P0_PA * (1.0 - LAPSE_KPM * alt_m / T0_K) ** ISA_EXP / 100.0
+
+
+def isa_temperature_degc(alt_m: float) -> float:
+    return T0_K - LAPSE_KPM * alt_m - 273.15
+
+
+def euler_to_quaternion(euler_rad: np.ndarray) -> list[float]:
+    """ZYX Euler (phi, theta, psi) [rad] -> body-to-NED quaternion [w, x, y, z]."""
+    hp, ht, hs = 0.5 * float(euler_rad[0]), 0.5 * float(euler_rad[1]), 0.5 * float(euler_rad[2])
+    cp, sp, ct, st, cs, ss = math.cos(hp), math.sin(hp), math.cos(ht), math.sin(ht), math.cos(hs), math.sin(hs)
+    return [cp * ct * cs + sp * st * ss, sp * ct * cs - cp * st * ss, cp * st * cs + sp * ct * ss, cp * ct * ss - sp * st * cs]
+
+
+def quaternion_to_euler(q: list[float]) -> np.ndarray:
+    """Quaternion [w, x, y, z] -> (3,) ZYX Euler (phi, theta, psi) [rad], psi in (-pi, pi]."""
+    w, x, y, z = q
+    phi = math.atan2(2.0 * (w * x + y * z), 1.0 - 2.0 * (x * x + y * y))
+    theta = math.asin(max(-1.0, min(1.0, 2.0 * (w * y - z * x))))
+    psi = math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
+    return np.array([phi, theta, psi])
+
+
+def t_to_usec(t_s: float) -> int:
+    return int(round(t_s * 1e6))
+
+
+def _i16(x: float) -> int:
+    return max(-32767, min(32767, int(round(x))))
+
+
+def _u16(x: float) -> int:
+    return max(0, min(65534, int(round(x))))
+
+
+# Field tuples below are in WIRE order (pymavlink's ``ordered_fieldnames``,
+# arrays flattened), ready for ``FastCodec.pack`` / from ``FastCodec.unpack``.
+
+def hil_sensor_fields(time_usec: int, frame: SensorFrame | None) -> tuple:
+    """HIL_SENSOR for one tick; ``frame=None`` gives ``fields_updated=0`` (tick without sample)."""
+    if frame is None:
+        return (time_usec, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0, 0)
+    bits = IMU_BITS
+    a, g = frame.accel_mps2, frame.gyro_rps
+    mx = my = mz = 0.0
+    if frame.mag_b_gauss is not None:
+        mx, my, mz = (float(v) for v in frame.mag_b_gauss)
+        bits |= MAG_BITS
+    abs_p = alt = temp = 0.0
+    if frame.baro_alt_m is not None:
+        alt = float(frame.baro_alt_m)
+        abs_p, temp = isa_pressure_hpa(alt), isa_temperature_degc(alt)
+        bits |= BARO_BITS
+    dp = 0.0
+    if frame.airspeed_mps is not None:
+        v = float(frame.airspeed_mps)
+        dp = math.copysign(0.5 * RHO0_KGPM3 * v * v / 100.0, v)
+        bits |= DIFF_PRESSURE_BIT
+    return (time_usec, float(a[0]), float(a[1]), float(a[2]), float(g[0]), float(g[1]), float(g[2]),
+            mx, my, mz, abs_p, dp, alt, temp, bits, 0)
+
+
+def hil_gps_fields(time_usec: int, p_ned_m: np.ndarray, v_ned_mps: np.ndarray, origin: GeoOrigin) -> tuple:
+    """HIL_GPS from a (delayed) GPS NED position [m] and velocity [m/s]; 3-D fix, HDOP/VDOP 1.0, 10 sats."""
+    lat, lon, alt = origin.ned_to_geodetic(p_ned_m)
+    vn, ve, vd = float(v_ned_mps[0]), float(v_ned_mps[1]), float(v_ned_mps[2])
+    cog = int(round(math.degrees(math.atan2(ve, vn)) % 360.0 * 100.0)) % 36000
+    return (time_usec, int(round(lat * 1e7)), int(round(lon * 1e7)), int(round(alt * 1000.0)), 100, 100,
+            _u16(math.hypot(vn, ve) * 100.0), _i16(vn * 100.0), _i16(ve * 100.0), _i16(vd * 100.0), cog, 3, 10, 0, 0)
+
+
+def sensor_frame_from_fields(sensor: tuple, gps: tuple | None, origin: GeoOrigin) -> SensorFrame | None:
+    """SensorFrame from HIL_SENSOR fields (and the HIL_GPS fields of the same tick); None if nothing is fresh."""
+    (time_usec, xacc, yacc, zacc, xgyro, ygyro, zgyro, xmag, ymag, zmag,
+     _abs_p, diff_p, p_alt, _temp, bits, _id) = sensor
+    if not bits & IMU_BITS:
+        return None
+    mag = np.array([xmag, ymag, zmag]) if bits & MAG_BITS else None
+    baro = p_alt if bits & PRESSURE_ALT_BIT else None
+    airspeed = None
+    if bits & DIFF_PRESSURE_BIT:
+        dp_pa = diff_p * 100.0
+        airspeed = math.copysign(math.sqrt(2.0 * abs(dp_pa) / RHO0_KGPM3), dp_pa)
+    gps_p = gps_v = None
+    if gps is not None:
+        gps_p = origin.geodetic_to_ned(gps[1] * 1e-7, gps[2] * 1e-7, gps[3] * 1e-3)
+        gps_v = np.array([gps[7], gps[8], gps[9]]) * 0.01
+    return SensorFrame(
+        t_s=time_usec * 1e-6, gyro_rps=np.array([xgyro, ygyro, zgyro]), accel_mps2=np.array([xacc, yacc, zacc]),
+        mag_b_gauss=mag, baro_alt_m=baro, airspeed_mps=airspeed, gps_p_ned_m=gps_p, gps_v_ned_mps=gps_v,
+    )
+
+
+def hil_state_quaternion_fields(time_usec: int, truth: TruthState, origin: GeoOrigin) -> tuple:
+    """HIL_STATE_QUATERNION from the truth (indicated airspeed = ISA equivalent airspeed)."""
+    lat, lon, alt = origin.ned_to_geodetic(truth.p_ned_m)
+    w, v, f = truth.omega_b_rps, truth.v_ned_mps, truth.f_b_mps2
+    sigma = max(0.0, 1.0 - LAPSE_KPM * truth.alt_msl_m / T0_K) ** (ISA_EXP - 1.0)
+    mg = 1000.0 / G0_MPS2
+    return (time_usec, *euler_to_quaternion(truth.euler_rad), float(w[0]), float(w[1]), float(w[2]),
+            int(round(lat * 1e7)), int(round(lon * 1e7)), int(round(alt * 1000.0)),
+            _i16(v[0] * 100.0), _i16(v[1] * 100.0), _i16(v[2] * 100.0),
+            _u16(truth.airspeed_mps * math.sqrt(sigma) * 100.0), _u16(truth.airspeed_mps * 100.0),
+            _i16(f[0] * mg), _i16(f[1] * mg), _i16(f[2] * mg))
+
+
+def truth_from_state_quaternion(msg: Any, origin: GeoOrigin) -> dict[str, Any]:
+    """The truth a pymavlink HIL_STATE_QUATERNION message carries, in harness units (TruthState keys)."""
+    return {
+        "t_s": msg.time_usec * 1e-6,
+        "p_ned_m": origin.geodetic_to_ned(msg.lat * 1e-7, msg.lon * 1e-7, msg.alt * 1e-3),
+        "v_ned_mps": np.array([msg.vx, msg.vy, msg.vz]) * 0.01,
+        "euler_rad": quaternion_to_euler(list(msg.attitude_quaternion)),
+        "omega_b_rps": np.array([msg.rollspeed, msg.pitchspeed, msg.yawspeed]),
+        "f_b_mps2": np.array([msg.xacc, msg.yacc, msg.zacc]) * (G0_MPS2 / 1000.0),
+        "airspeed_mps": msg.true_airspeed * 0.01,
+    }
+
+
+_ZERO12 = (0.0,) * 12
+
+
+def actuator_fields(time_usec: int, cmd: ActuatorCommand) -> tuple:
+    """HIL_ACTUATOR_CONTROLS: time, flags (lockstep), controls[16], mode (armed + HIL)."""
+    return (time_usec, LOCKSTEP_FLAG, float(cmd.collective), float(cmd.lateral), float(cmd.longitudinal),
+            float(cmd.pedal), *_ZERO12, HIL_MODE)
+
+
+def command_from_fields(fields: tuple) -> ActuatorCommand:
+    return ActuatorCommand(collective=fields[2], lateral=fields[3], longitudinal=fields[4], pedal=fields[5])
+
+
+class CodecError(ValueError):
+    """A packet failed to decode; ``kind`` is 'unsigned', 'bad_signature', 'crc', 'unknown' or 'malformed'."""
+
+    def __init__(self, kind: str, message: str) -> None:
+        super().__init__(message)
+        self.kind = kind
+
+
+_MCRF4XX = getattr(mavlink2, "mcrf4xx", None)
+
+
+def _crc16(buf: bytes) -> int:
+    if _MCRF4XX is not None:
+        return _MCRF4XX(buf, 0xFFFF)
+    return mavlink2.x25crc(buf).crc
+
+
+_HEADER = struct.Struct("<BBBBBBBHB")
+_SIGN_TS = struct.Struct("<BQ")
+
+
+class FastCodec:
+    """Wire-compatible MAVLink 2 pack/unpack (with signing) for the per-step HIL messages.
+
+    Uses pymavlink's message metadata (``unpacker``, ``crc_extra``) but skips
+    its per-message object construction; packets are byte-identical to
+    ``pymavlink.MAVLink.send`` output (tested). ``unsigned``/``bad signature``
+    follow the MAVLink 2 rules: wrong HMAC, or a timestamp not newer than the
+    last one of its (link, system, component) stream, is rejected.
+    """
+
+    def __init__(self, system_id: int, component_id: int, key: bytes | None = None, link_id: int = 0,
+                 timestamp0: int = 0) -> None:
+        self.system_id, self.component_id = system_id, component_id
+        self.key, self.link_id = key, link_id
+        self.timestamp = timestamp0  # 10 us units since 2015-01-01
+        self.seq = 0
+        self._streams: dict[tuple[int, int, int], int] = {}
+
+    def pack(self, msgid: int, fields: tuple) -> bytes:
+        cls = mavlink2.mavlink_map[msgid]
+        payload = cls.unpacker.pack(*fields).rstrip(b"\0") or b"\0"
+        header = _HEADER.pack(0xFD, len(payload), 1 if self.key is not None else 0, 0, self.seq,
+                              self.system_id, self.component_id, msgid & 0xFFFF, msgid >> 16)
+        self.seq = (self.seq + 1) & 0xFF
+        body = header + payload
+        pkt = body + struct.pack("<H", _crc16(body[1:] + bytes((cls.crc_extra,))))
+        if self.key is not None:
+            pkt += _SIGN_TS.pack(self.link_id, self.timestamp)[:7]
+            pkt += hashlib.sha256(self.key + pkt).digest()[:6]
+            self.timestamp += 1
+        return pkt
+
+    def unpack(self, pkt: bytes) -> tuple[int, tuple]:
+        """(msgid, wire-order fields) of one complete MAVLink 2 packet; raises CodecError."""
+        if len(pkt) < 12 or pkt[0] != 0xFD:
+            raise CodecError("malformed", "mavlink_adapter: not a MAVLink 2 packet")
+        mlen, iflags = pkt[1], pkt[2]
+        signed = iflags & 0x01
+        end = 10 + mlen
+        if len(pkt) != end + 2 + (13 if signed else 0):
+            raise CodecError("malformed", f"mavlink_adapter: packet length {len(pkt)} does not match header")
+        msgid = pkt[7] | (pkt[8] << 8) | (pkt[9] << 16)
+        cls = mavlink2.mavlink_map.get(msgid)
+        if cls is None:
+            raise CodecError("unknown", f"mavlink_adapter: unknown message id {msgid}")
+        if _crc16(pkt[1:end] + bytes((cls.crc_extra,))) != (pkt[end] | (pkt[end + 1] << 8)):
+            raise CodecError("crc", f"mavlink_adapter: bad CRC in {cls.msgname}")
+        if self.key is not None:
+            if not signed:
+                raise CodecError("unsigned", f"mavlink_adapter: unsigned {cls.msgname} rejected (signing is on)")
+            sig_start = end + 2
+            if hashlib.sha256(self.key + pkt[: sig_start + 7]).digest()[:6] != pkt[sig_start + 7 :]:
+                raise CodecError("bad_signature", f"mavlink_adapter: bad signature on {cls.msgname}")
+            ts = int.from_bytes(pkt[sig_start + 1 : sig_start + 7], "little")
+            stream = (pkt[sig_start], pkt[5], pkt[6])
+            if ts <= self._streams.get(stream, -1):
+                raise CodecError("bad_signature", f"mavlink_adapter: replayed signature timestamp on {cls.msgname}")
+            self._streams[stream] = ts
+            self.timestamp = max(self.timestamp, ts)
+        payload = pkt[10:end]
+        size = cls.unpacker.size
+        if len(payload) < size:
+            payload = payload + bytes(size - len(payload))
+        return msgid, cls.unpacker.unpack(payload[:size])
+
+
+def split_packets(data: bytes) -> list[tuple[int, bytes]]:
+    """Split a datagram holding back-to-back MAVLink 2 packets into ``(msgid, packet)``.
+
+    Stops at the first byte that does not start a complete MAVLink 2 packet
+    (the rest is returned as one ``(-1, rest)`` item so the caller can count it).
+    """
+    out: list[tuple[int, bytes]] = []
+    i, n = 0, len(data)
+    while i < n:
+        if data[i] != 0xFD or i + 10 > n:
+            out.append((-1, data[i:]))
+            break
+        length = 12 + data[i + 1] + (13 if data[i + 2] & 0x01 else 0)
+        if i + length > n:
+            out.append((-1, data[i:]))
+            break
+        msgid = data[i + 7] | (data[i + 8] << 8) | (data[i + 9] << 16)
+        out.append((msgid, data[i : i + length]))
+        i += length
+    return out
+
+
+def encode_heartbeat(mav: mavlink2.MAVLink) -> mavlink2.MAVLink_heartbeat_message:
+    """HEARTBEAT of a helicopter in HIL, armed and active."""
+    return mav.heartbeat_encode(
+        mavlink2.MAV_TYPE_HELICOPTER, mavlink2.MAV_AUTOPILOT_GENERIC,
+        HIL_MODE | mavlink2.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, 0, mavlink2.MAV_STATE_ACTIVE,
+    )
+
+
+def encode_gcs_state(mav: mavlink2.MAVLink, t_s: float, truth: TruthState, origin: GeoOrigin, throttle_pct: int = 0) -> list[Any]:
+    """ATTITUDE, GLOBAL_POSITION_INT and VFR_HUD for a ground station from a state at ``t_s`` [s].
+
+    ``truth`` may be a TruthState or anything with the same ``p_ned_m``,
+    ``v_ned_mps``, ``euler_rad``, ``omega_b_rps``, ``airspeed_mps`` (an
+    EstimateState); ``agl_m`` falls back to height above the origin.
+    """
+    t_ms = int(t_s * 1000.0) & 0xFFFFFFFF
+    e, w, v = truth.euler_rad, truth.omega_b_rps, truth.v_ned_mps
+    lat, lon, alt = origin.ned_to_geodetic(truth.p_ned_m)
+    agl = float(getattr(truth, "agl_m", -float(truth.p_ned_m[2])))
+    hdg_deg = math.degrees(float(e[2])) % 360.0
+    return [
+        mav.attitude_encode(t_ms, float(e[0]), float(e[1]), float(e[2]), float(w[0]), float(w[1]), float(w[2])),
+        mav.global_position_int_encode(
+            t_ms, int(round(lat * 1e7)), int(round(lon * 1e7)), int(round(alt * 1000.0)), int(round(agl * 1000.0)),
+            _i16(v[0] * 100.0), _i16(v[1] * 100.0), _i16(v[2] * 100.0), int(round(hdg_deg * 100.0)) % 36000,
+        ),
+        mav.vfr_hud_encode(float(truth.airspeed_mps), math.hypot(float(v[0]), float(v[1])), int(round(hdg_deg)) % 360,
+                           int(throttle_pct), float(alt), -float(v[2])),
+    ]

@@ -1,0 +1,583 @@
+"""MAVLink 2 lockstep link between the simulator node and the flight-control node.
+
+Two UDP endpoints (127.0.0.1 by default, port 0 = any free port). Per control
+step the sim node sends ONE datagram holding ``HIL_SENSOR`` (always: it is the
+step tick), ``HIL_GPS`` (when the delivered sample has a GPS fix) and
+``HIL_STATE_QUATERNION`` (truth, every ``truth_every_n_steps``); the FC node
+answers with ``HIL_ACTUATOR_CONTROLS`` whose ``time_usec`` echoes the tick.
+The sim does not advance until that answer arrives (lockstep), so a run does
+not depend on the machine's speed; a silent peer raises ``LinkTimeout`` after
+``watchdog_s`` of wall time.
+
+Impairments (:class:`Impairment`) are applied by the sim node at the
+application level, with the link's seeded ``numpy.random.Generator``, so that
+they are deterministic:
+
+* sensor direction: a lost sample is replaced by a tick with
+  ``fields_updated=0`` (the FC's ``recv_step`` returns ``frame=None``); a
+  delayed sample is sent ``d`` whole steps later, stamped with the tick time
+  of the step that carries it (as a receiver would stamp it on arrival); when
+  several samples fall due together the newest is sent and older ones are
+  counted ``late``.
+* actuator direction: the message always arrives (lockstep needs it); if
+  "lost" the sim keeps applying the previous command; if delayed it takes
+  effect ``d`` steps later. Before any command took effect, the hold command
+  is ``hold_cmd`` (give the trim) or else the first command received.
+* ``d = ceil(max(0, latency_ms + jitter_ms * z) / step_ms)``, ``z ~ N(0, 1)``
+  drawn per message (jitter is one sigma). Per step and direction exactly
+  one uniform (loss) and one normal (jitter) are drawn, in a fixed order.
+
+The FC's ``step_index`` is its own count of ticks (0, 1, ...); the binding
+identity between the two nodes is ``time_usec``.
+
+Signing: give both ends the same 32-byte key (:func:`load_signing_key`).
+Outgoing packets are signed; incoming unsigned or wrongly signed packets are
+dropped and counted (``rejected_unsigned``, ``rejected_bad_signature``), so a
+wrong key ends in ``LinkTimeout``. Signing timestamps start at
+``epoch_unix_s`` so that signed byte streams are reproducible.
+
+The tlog (:class:`TlogWriter`) is written by the sim node: every packet it
+sends and every accepted packet it receives, stamped ``epoch_unix_s + t_s``.
+"""
+
+from __future__ import annotations
+
+import math
+import select
+import socket
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, BinaryIO
+
+import numpy as np
+
+from harness import mavlink_adapter as ad
+from harness.mavlink_adapter import GeoOrigin, load_signing_key  # noqa: F401  (re-exported)
+from harness.types import ActuatorCommand, LinkTimeout, SensorFrame, TruthState
+
+SIM_SYSTEM_ID, SIM_COMPONENT_ID = 1, 200
+FC_SYSTEM_ID, FC_COMPONENT_ID = 1, 1  # the flight controller is the "autopilot"
+_MAX_DATAGRAM = 65535
+
+
+@dataclass(frozen=True)
+class Impairment:
+    """Application-level link faults for one direction: loss probability, one-way latency, jitter (1 sigma)."""
+
+    loss_prob: float = 0.0
+    latency_ms: float = 0.0
+    jitter_ms: float = 0.0
+
+    def __post_init__(self) -> None:
+        if not 0.0 <= self.loss_prob <= 1.0:
+            raise ValueError(f"Impairment.loss_prob: must be in [0, 1], got {self.loss_prob}")
+        if self.latency_ms < 0.0 or self.jitter_ms < 0.0:
+            raise ValueError(f"Impairment.latency_ms/jitter_ms: must be >= 0, got {self.latency_ms}/{self.jitter_ms}")
+
+    @property
+    def active(self) -> bool:
+        return self.loss_prob > 0.0 or self.latency_ms > 0.0 or self.jitter_ms > 0.0
+
+    def delay_steps(self, z: float, step_ms: float) -> int:
+        """Whole control steps of delay for a standard-normal draw ``z`` (jitter is one sigma)."""
+        return max(0, math.ceil((self.latency_ms + self.jitter_ms * z) / step_ms - 1e-9))
+
+
+@dataclass(frozen=True)
+class LinkConfig:
+    """Link settings shared by both nodes (give both the same one)."""
+
+    host: str = "127.0.0.1"
+    sim_port: int = 0
+    fc_port: int = 0
+    watchdog_s: float = 2.0
+    control_rate_hz: float = 50.0  # converts impairment ms to whole steps
+    truth_every_n_steps: int = 1
+    origin: GeoOrigin = field(default_factory=GeoOrigin)
+    signing_key: bytes | None = None
+    signing_link_id: int = 0
+    epoch_unix_s: float = 1.7e9  # tlog and signing timestamps = epoch + sim time (reproducible bytes)
+    sensor_impairment: Impairment = field(default_factory=Impairment)
+    actuator_impairment: Impairment = field(default_factory=Impairment)
+
+    def __post_init__(self) -> None:
+        if self.watchdog_s <= 0.0:
+            raise ValueError(f"LinkConfig.watchdog_s: must be > 0, got {self.watchdog_s}")
+        if self.control_rate_hz <= 0.0:
+            raise ValueError(f"LinkConfig.control_rate_hz: must be > 0, got {self.control_rate_hz}")
+        if self.truth_every_n_steps < 0:
+            raise ValueError(f"LinkConfig.truth_every_n_steps: must be >= 0 (0 = never), got {self.truth_every_n_steps}")
+        if self.signing_key is not None and len(self.signing_key) != 32:
+            raise ValueError(f"LinkConfig.signing_key: must be 32 bytes, got {len(self.signing_key)}")
+
+
+@dataclass
+class LinkStats:
+    """Counters of one endpoint. ``*_by_type`` map MAVLink message names to counts/bytes."""
+
+    sent_msgs_by_type: dict[str, int] = field(default_factory=dict)
+    sent_bytes_by_type: dict[str, int] = field(default_factory=dict)
+    recv_msgs_by_type: dict[str, int] = field(default_factory=dict)
+    recv_bytes_by_type: dict[str, int] = field(default_factory=dict)
+    datagrams_sent: int = 0
+    datagrams_received: int = 0
+    rejected_unsigned: int = 0
+    rejected_bad_signature: int = 0
+    parse_errors: int = 0
+    send_errors: int = 0
+    dropped_by_impairment: dict[str, int] = field(default_factory=lambda: {"sensor": 0, "actuator": 0})
+    delayed_by_impairment: dict[str, int] = field(default_factory=lambda: {"sensor": 0, "actuator": 0})
+    late: dict[str, int] = field(default_factory=lambda: {"sensor": 0, "actuator": 0})
+
+    def as_dict(self) -> dict[str, Any]:
+        return {k: (dict(v) if isinstance(v, dict) else v) for k, v in self.__dict__.items()}
+
+
+_NAMES: dict[int, str] = {mid: cls.msgname for mid, cls in ad.MAV.mavlink_map.items()}
+
+
+class _PacketSink:
+    """File-like object pymavlink's ``MAVLink`` writes packed messages into."""
+
+    def __init__(self) -> None:
+        self.packets: list[bytes] = []
+
+    def write(self, buf: bytes) -> None:
+        self.packets.append(buf)
+
+
+class _Endpoint:
+    """One UDP socket + a raw pymavlink ``MAVLink`` object (no mavutil)."""
+
+    def __init__(self, config: LinkConfig, port: int, system_id: int, component_id: int) -> None:
+        self.config = config
+        self.stats = LinkStats()
+        ts0 = int((config.epoch_unix_s - ad.SIGNING_EPOCH_UNIX_S) * 1e5)
+        self.codec = ad.FastCodec(system_id, component_id, config.signing_key, config.signing_link_id, ts0)
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 20)
+        self.sock.bind((config.host, port))
+        self.sock.setblocking(False)
+        self.peer: tuple[str, int] | None = None
+
+    @property
+    def address(self) -> tuple[str, int]:
+        return self.sock.getsockname()
+
+    def close(self) -> None:
+        self.sock.close()
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def _pack(self, msgid: int, fields: tuple) -> bytes:
+        pkt = self.codec.pack(msgid, fields)
+        name = _NAMES[msgid]
+        st = self.stats
+        st.sent_msgs_by_type[name] = st.sent_msgs_by_type.get(name, 0) + 1
+        st.sent_bytes_by_type[name] = st.sent_bytes_by_type.get(name, 0) + len(pkt)
+        return pkt
+
+    def _send_datagram(self, packets: list[bytes]) -> None:
+        if self.peer is None:
+            raise RuntimeError("mavlink_link: no peer address yet (nothing received from the sim node)")
+        try:
+            self.sock.sendto(b"".join(packets), self.peer)
+        except OSError:  # ICMP port unreachable from a dead peer: the watchdog reports it
+            self.stats.send_errors += 1
+            return
+        self.stats.datagrams_sent += 1
+
+    def _recv_datagram(self, deadline: float, waiting_for: str) -> bytes:
+        """Next datagram, or LinkTimeout at ``deadline`` (time.monotonic())."""
+        while True:
+            try:
+                data, addr = self.sock.recvfrom(_MAX_DATAGRAM)
+            except (BlockingIOError, ConnectionRefusedError):
+                remaining = deadline - time.monotonic()
+                if remaining <= 0.0:
+                    st = self.stats
+                    raise LinkTimeout(
+                        f"mavlink_link: no {waiting_for} within watchdog_s={self.config.watchdog_s} s "
+                        f"(rejected unsigned={st.rejected_unsigned}, bad signature={st.rejected_bad_signature}, "
+                        f"parse errors={st.parse_errors})"
+                    ) from None
+                select.select([self.sock], [], [], remaining)
+                continue
+            if self.peer is None:
+                self.peer = addr
+            self.stats.datagrams_received += 1
+            return data
+
+    def _decode(self, msgid: int, pkt: bytes) -> tuple | None:
+        """Wire-order fields of one packet; None (and counted) if rejected by signing or malformed."""
+        st = self.stats
+        if msgid < 0:
+            st.parse_errors += 1
+            return None
+        try:
+            _, fields = self.codec.unpack(pkt)
+        except ad.CodecError as exc:
+            if exc.kind == "unsigned":
+                st.rejected_unsigned += 1
+            elif exc.kind == "bad_signature":
+                st.rejected_bad_signature += 1
+            else:
+                st.parse_errors += 1
+            return None
+        self._count_recv(msgid, pkt)
+        return fields
+
+    def _count_recv(self, msgid: int, pkt: bytes) -> None:
+        name = _NAMES.get(msgid, str(msgid))
+        st = self.stats
+        st.recv_msgs_by_type[name] = st.recv_msgs_by_type.get(name, 0) + 1
+        st.recv_bytes_by_type[name] = st.recv_bytes_by_type.get(name, 0) + len(pkt)
+
+
+class SimLink(_Endpoint):
+    """The simulator node's end: sends sensor ticks, waits for the actuator answer.
+
+    Parameters
+    ----------
+    config : LinkConfig
+    fc_address : (host, port) of the FcLink socket.
+    rng : numpy Generator for the impairments (required if any is active).
+    tlog : optional TlogWriter receiving both directions.
+    hold_cmd : command applied before any actuator message took effect (trim).
+    """
+
+    def __init__(self, config: LinkConfig, fc_address: tuple[str, int], rng: np.random.Generator | None = None,
+                 tlog: "TlogWriter | None" = None, hold_cmd: ActuatorCommand | None = None) -> None:
+        super().__init__(config, config.sim_port, SIM_SYSTEM_ID, SIM_COMPONENT_ID)
+        if (config.sensor_impairment.active or config.actuator_impairment.active) and rng is None:
+            raise ValueError("SimLink: rng (numpy.random.Generator) is required when an impairment is active")
+        self.peer = fc_address
+        self.rng = rng
+        self.tlog = tlog
+        self.hold_cmd = hold_cmd
+        self._step_ms = 1000.0 / config.control_rate_hz
+        self._epoch_us = int(round(config.epoch_unix_s * 1e6))
+        self._pending_step: int | None = None
+        self._pending_us = 0
+        self._sensor_queue: list[tuple[int, int, SensorFrame]] = []  # (due step, sample step, frame)
+        self._last_sensor_step = -1
+        self._act_queue: list[tuple[int, int, ActuatorCommand]] = []
+        self._last_act_step = -1
+
+    def send_step(self, step_index: int, t_s: float, frame: SensorFrame | None, truth: TruthState | None) -> None:
+        """Send the tick of ``step_index`` at sim time ``t_s`` [s] with this step's sensor sample and truth."""
+        if self._pending_step is not None:
+            raise RuntimeError(f"SimLink.send_step({step_index}): step {self._pending_step} still awaits its actuators")
+        t_us = ad.t_to_usec(t_s)
+        frame = self._impair_sensor(step_index, frame)
+        origin = self.config.origin
+        packets = [self._pack(ad.MSG_ID_HIL_SENSOR, ad.hil_sensor_fields(t_us, frame))]
+        if frame is not None and frame.gps_p_ned_m is not None and frame.gps_v_ned_mps is not None:
+            packets.append(self._pack(ad.MSG_ID_HIL_GPS, ad.hil_gps_fields(t_us, frame.gps_p_ned_m, frame.gps_v_ned_mps, origin)))
+        n = self.config.truth_every_n_steps
+        if truth is not None and n and step_index % n == 0:
+            packets.append(self._pack(ad.MSG_ID_HIL_STATE_QUATERNION, ad.hil_state_quaternion_fields(t_us, truth, origin)))
+        self._send_datagram(packets)
+        if self.tlog is not None:
+            for pkt in packets:
+                self.tlog.write(self._epoch_us + t_us, pkt)
+        self._pending_step, self._pending_us = step_index, t_us
+
+    def wait_actuators(self, step_index: int) -> ActuatorCommand:
+        """Block until the FC answers ``step_index``; return the command to apply this step.
+
+        Raises LinkTimeout if no valid answer arrives within ``watchdog_s``.
+        """
+        if self._pending_step != step_index:
+            raise RuntimeError(f"SimLink.wait_actuators({step_index}): the last tick sent was step {self._pending_step}")
+        deadline = time.monotonic() + self.config.watchdog_s
+        want_us = self._pending_us
+        while True:
+            data = self._recv_datagram(deadline, f"HIL_ACTUATOR_CONTROLS for step {step_index} (t={want_us} us)")
+            for msgid, pkt in ad.split_packets(data):
+                fields = self._decode(msgid, pkt)
+                if fields is None:
+                    continue
+                if self.tlog is not None:
+                    self.tlog.write(self._epoch_us + want_us, pkt)
+                if msgid != ad.MSG_ID_HIL_ACTUATOR_CONTROLS:
+                    continue
+                if fields[0] != want_us:
+                    self.stats.late["actuator"] += 1  # answer to an earlier tick (or garbage time)
+                    continue
+                self._pending_step = None
+                return self._impair_actuator(step_index, ad.command_from_fields(fields))
+
+    def _impair_sensor(self, step: int, frame: SensorFrame | None) -> SensorFrame | None:
+        imp = self.config.sensor_impairment
+        if not imp.active:
+            return frame
+        u_loss, u_jit = self.rng.random(), self.rng.standard_normal()
+        if frame is not None:
+            if u_loss < imp.loss_prob:
+                self.stats.dropped_by_impairment["sensor"] += 1
+            else:
+                d = imp.delay_steps(u_jit, self._step_ms)
+                if d > 0:
+                    self.stats.delayed_by_impairment["sensor"] += 1
+                self._sensor_queue.append((step + d, step, frame))
+        got = self._pop_due(self._sensor_queue, step, "sensor", "_last_sensor_step")
+        return got
+
+    def _impair_actuator(self, step: int, cmd: ActuatorCommand) -> ActuatorCommand:
+        if self.hold_cmd is None:
+            self.hold_cmd = cmd
+        imp = self.config.actuator_impairment
+        if not imp.active:
+            self.hold_cmd = cmd
+            return cmd
+        u_loss, u_jit = self.rng.random(), self.rng.standard_normal()
+        if u_loss < imp.loss_prob:
+            self.stats.dropped_by_impairment["actuator"] += 1
+        else:
+            d = imp.delay_steps(u_jit, self._step_ms)
+            if d > 0:
+                self.stats.delayed_by_impairment["actuator"] += 1
+            self._act_queue.append((step + d, step, cmd))
+        got = self._pop_due(self._act_queue, step, "actuator", "_last_act_step")
+        if got is not None:
+            self.hold_cmd = got
+        return self.hold_cmd
+
+    def _pop_due(self, queue: list, step: int, kind: str, last_attr: str) -> Any | None:
+        """Remove items due at ``step``; return the newest one not older than what was delivered."""
+        due = [item for item in queue if item[0] <= step]
+        if not due:
+            return None
+        queue[:] = [item for item in queue if item[0] > step]
+        best = max(due, key=lambda item: item[1])
+        self.stats.late[kind] += len(due) - 1
+        if best[1] <= getattr(self, last_attr):
+            self.stats.late[kind] += 1
+            return None
+        setattr(self, last_attr, best[1])
+        return best[2]
+
+
+class FcLink(_Endpoint):
+    """The flight-control node's end: receives ticks, answers with actuator commands.
+
+    Replies go to the address the ticks come from, so the FC needs only its
+    own port (``config.fc_port``; 0 = any free port, read ``.address``).
+    """
+
+    def __init__(self, config: LinkConfig) -> None:
+        super().__init__(config, config.fc_port, FC_SYSTEM_ID, FC_COMPONENT_ID)
+        self._ticks = 0
+
+    def recv_step(self, timeout_s: float | None = None) -> tuple[int, float, SensorFrame | None]:
+        """Wait for the next tick; return (step_index, t_s [s], frame or None).
+
+        Raises LinkTimeout after ``timeout_s`` (default ``watchdog_s``) without a valid tick.
+        """
+        deadline = time.monotonic() + (self.config.watchdog_s if timeout_s is None else timeout_s)
+        while True:
+            data = self._recv_datagram(deadline, "HIL_SENSOR tick from the sim node")
+            sensor = gps = None
+            for msgid, pkt in ad.split_packets(data):
+                if msgid == ad.MSG_ID_HIL_STATE_QUATERNION:
+                    self._count_recv(msgid, pkt)  # truth is for the record: not decoded here
+                    continue
+                msg = self._decode(msgid, pkt)
+                if msgid == ad.MSG_ID_HIL_SENSOR:
+                    sensor = msg
+                elif msgid == ad.MSG_ID_HIL_GPS:
+                    gps = msg
+            if sensor is None:
+                continue
+            step = self._ticks
+            self._ticks += 1
+            return step, sensor[0] * 1e-6, ad.sensor_frame_from_fields(sensor, gps, self.config.origin)
+
+    def send_actuators(self, step_index: int, t_s: float, cmd: ActuatorCommand) -> None:
+        """Answer the tick at ``t_s`` [s] (as returned by recv_step) with ``cmd``."""
+        self._send_datagram([self._pack(ad.MSG_ID_HIL_ACTUATOR_CONTROLS, ad.actuator_fields(ad.t_to_usec(t_s), cmd))])
+
+
+def make_link_pair(config: LinkConfig | None = None, rng: np.random.Generator | None = None,
+                   tlog: "TlogWriter | None" = None, hold_cmd: ActuatorCommand | None = None) -> tuple[SimLink, FcLink]:
+    """A connected (SimLink, FcLink) on loopback, usable alternately from one thread."""
+    config = config or LinkConfig()
+    fc = FcLink(config)
+    try:
+        sim = SimLink(config, fc.address, rng=rng, tlog=tlog, hold_cmd=hold_cmd)
+    except Exception:
+        fc.close()
+        raise
+    return sim, fc
+
+
+class TlogWriter:
+    """A MAVLink ``.tlog``: per packet an 8-byte big-endian Unix time [us] then the raw packet.
+
+    Flushed every ``flush_interval_s`` of wall time (and on close), so a run
+    that dies leaves a readable file (at most the last interval is lost).
+    """
+
+    def __init__(self, path: str | Path, flush_interval_s: float = 0.5) -> None:
+        self.path = Path(path)
+        self._fh: BinaryIO = open(self.path, "wb")
+        self._flush_interval_s = flush_interval_s
+        self._next_flush = time.monotonic() + flush_interval_s
+        self.packets = 0
+
+    def write(self, time_unix_us: int, packet: bytes) -> None:
+        self._fh.write(time_unix_us.to_bytes(8, "big") + packet)
+        self.packets += 1
+        now = time.monotonic()
+        if now >= self._next_flush:
+            self._fh.flush()
+            self._next_flush = now + self._flush_interval_s
+
+    def close(self) -> None:
+        if not self._fh.closed:
+            self._fh.close()
+
+    def __enter__(self) -> "TlogWriter":
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+
+def _next_due(prev_s: float, period_s: float, t_s: float) -> float:
+    """Next send time on a fixed grid; restart the grid at ``t_s`` if we fell behind (no bursts)."""
+    nxt = prev_s + period_s
+    return nxt if nxt > t_s else t_s + period_s
+
+
+class GcsTelemetry:
+    """Ground-station telemetry stream on its own UDP socket (unsigned, non-blocking).
+
+    ``url`` is ``udpout:HOST:PORT`` (send to a listening GCS, e.g. MAVProxy
+    ``--master=udpin:HOST:PORT``) or ``udpin:HOST:PORT`` (bind there, answer
+    whoever sends first). Rates are in SIM time: HEARTBEAT
+    (``MAV_TYPE_HELICOPTER``) at ``heartbeat_hz``, ATTITUDE,
+    GLOBAL_POSITION_INT and VFR_HUD at ``stream_hz``. Incoming traffic is
+    drained on every :meth:`update` without blocking: COMMAND_LONG is answered
+    with COMMAND_ACK ``MAV_RESULT_UNSUPPORTED``; everything else
+    (PARAM_REQUEST_LIST, REQUEST_DATA_STREAM, FILE_TRANSFER_PROTOCOL,
+    HEARTBEAT, ...) is counted in ``stats.recv_msgs_by_type`` and ignored.
+    Send/receive errors are counted, never raised.
+    """
+
+    def __init__(self, url: str = "udpout:127.0.0.1:14550", origin: GeoOrigin | None = None,
+                 heartbeat_hz: float = 1.0, stream_hz: float = 10.0, system_id: int = FC_SYSTEM_ID,
+                 component_id: int = FC_COMPONENT_ID, tlog: TlogWriter | None = None, epoch_unix_s: float = 1.7e9) -> None:
+        kind, _, rest = url.partition(":")
+        host, _, port_s = rest.rpartition(":")
+        if kind not in ("udpout", "udpin") or not host or not port_s.isdigit():
+            raise ValueError(f"GcsTelemetry url: expected 'udpout:HOST:PORT' or 'udpin:HOST:PORT', got {url!r}")
+        if heartbeat_hz <= 0.0 or stream_hz <= 0.0:
+            raise ValueError(f"GcsTelemetry: heartbeat_hz and stream_hz must be > 0, got {heartbeat_hz}, {stream_hz}")
+        self.origin = origin or GeoOrigin()
+        self.stats = LinkStats()
+        self.tlog = tlog
+        self._epoch_us = int(round(epoch_unix_s * 1e6))
+        self._sink = _PacketSink()
+        self.mav = ad.MAV.MAVLink(self._sink, system_id, component_id)
+        self.mav.robust_parsing = True
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        if kind == "udpin":
+            self.sock.bind((host, int(port_s)))
+            self.peer: tuple[str, int] | None = None
+        else:
+            self.sock.bind((host, 0))
+            self.peer = (host, int(port_s))
+        self.sock.setblocking(False)
+        self._hb_period_s, self._stream_period_s = 1.0 / heartbeat_hz, 1.0 / stream_hz
+        self._next_hb_s = self._next_stream_s = -math.inf
+        self._t_s = 0.0
+
+    @property
+    def address(self) -> tuple[str, int]:
+        return self.sock.getsockname()
+
+    def update(self, t_s: float, state: Any, throttle_pct: int = 0) -> None:
+        """Send what is due at sim time ``t_s`` [s] from ``state`` (TruthState or EstimateState); drain input."""
+        self._t_s = t_s
+        msgs = []
+        if t_s >= self._next_hb_s:
+            msgs.append(ad.encode_heartbeat(self.mav))
+            self._next_hb_s = _next_due(self._next_hb_s, self._hb_period_s, t_s)
+        if t_s >= self._next_stream_s:
+            msgs.extend(ad.encode_gcs_state(self.mav, t_s, state, self.origin, throttle_pct))
+            self._next_stream_s = _next_due(self._next_stream_s, self._stream_period_s, t_s)
+        if msgs:
+            self._send(msgs)
+        self.poll()
+
+    def poll(self) -> int:
+        """Read and handle every pending incoming datagram; return how many messages were handled."""
+        handled = 0
+        while True:
+            try:
+                data, addr = self.sock.recvfrom(_MAX_DATAGRAM)
+            except (BlockingIOError, ConnectionRefusedError):
+                return handled
+            except OSError:
+                self.stats.parse_errors += 1
+                return handled
+            self.stats.datagrams_received += 1
+            if self.peer is None:
+                self.peer = addr
+            self.mav.buf, self.mav.buf_index = bytearray(), 0
+            msg = self.mav.parse_char(data)
+            while msg is not None:
+                handled += 1
+                self._handle(msg)
+                msg = self.mav.parse_char(b"")
+
+    def _handle(self, msg: Any) -> None:
+        name = msg.get_type()
+        st = self.stats
+        if name == "BAD_DATA":
+            st.parse_errors += 1
+            return
+        raw = msg.get_msgbuf()
+        st.recv_msgs_by_type[name] = st.recv_msgs_by_type.get(name, 0) + 1
+        st.recv_bytes_by_type[name] = st.recv_bytes_by_type.get(name, 0) + len(raw)
+        if self.tlog is not None:
+            self.tlog.write(self._epoch_us + ad.t_to_usec(self._t_s), bytes(raw))
+        if name == "COMMAND_LONG":
+            self._send([self.mav.command_ack_encode(msg.command, ad.MAV.MAV_RESULT_UNSUPPORTED, 0, 0,
+                                                    msg.get_srcSystem(), msg.get_srcComponent())])
+
+    def _send(self, msgs: list[Any]) -> None:
+        packets = []
+        for msg in msgs:
+            self.mav.send(msg)
+            pkt = self._sink.packets.pop()
+            packets.append(pkt)
+            name = msg.msgname
+            self.stats.sent_msgs_by_type[name] = self.stats.sent_msgs_by_type.get(name, 0) + 1
+            self.stats.sent_bytes_by_type[name] = self.stats.sent_bytes_by_type.get(name, 0) + len(pkt)
+            if self.tlog is not None:
+                self.tlog.write(self._epoch_us + ad.t_to_usec(self._t_s), pkt)
+        if self.peer is None:
+            return
+        try:
+            self.sock.sendto(b"".join(packets), self.peer)
+            self.stats.datagrams_sent += 1
+        except OSError:  # no GCS listening (ICMP port unreachable) must not disturb a run
+            self.stats.send_errors += 1
+
+    def close(self) -> None:
+        self.sock.close()
+
+    def __enter__(self) -> "GcsTelemetry":
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
