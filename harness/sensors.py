@@ -1,0 +1,290 @@
+"""Noisy flight-computer sensors: IMU, GNSS, barometer, magnetometer, pitot.
+
+:class:`SensorModel` turns the flight model's :class:`~harness.types.TruthState`
+into the :class:`~harness.types.SensorFrame` a flight computer would receive,
+once per control step. The IMU (gyro, accelerometer) is sampled every call
+with white noise plus a bias random walk; GNSS, baro, magnetometer and pitot
+arrive at their own rates; GNSS is delayed by its latency (truth is buffered,
+so the latency is quantised to the IMU step). Every random number is drawn
+from the ``numpy.random.Generator`` handed in, in a fixed order, so a seed
+reproduces a run exactly.
+
+Frames as in :mod:`harness.types`: NED navigation frame, FRD body frame,
+``R_nb`` maps body vectors to NED.
+
+:func:`synthetic_turn_truth` builds a kinematically consistent truth sequence
+from a planned coordinated turn, for testing without JSBSim.
+"""
+
+from __future__ import annotations
+
+import collections
+import dataclasses
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from aircraft import load_profile
+from planner.types import G_MPS2, Trajectory
+
+from .types import SensorFrame, TruthState
+
+G_NED_MPS2 = np.array([0.0, 0.0, G_MPS2])
+
+
+class SensorConfigError(ValueError):
+    """A bad [sensors] table or override; the message names the file/key."""
+
+
+@dataclass(frozen=True)
+class SensorConfig:
+    """Sensor noise and rates (defaults in ``aircraft/<name>.toml`` [sensors]).
+
+    ``*_noise_*``/``*_sigma_*`` are 1-sigma of one sample; ``*_walk_*_rts`` are
+    random-walk intensities (per root second); ``*_init_*`` the 1-sigma of the
+    bias drawn at start. The IMU rate is the control rate (given to
+    :class:`SensorModel`), the other sensors have their own ``*_rate_hz``.
+    """
+
+    gyro_noise_dps: float
+    gyro_bias_walk_dps_rts: float
+    gyro_bias_init_dps: float
+    accel_noise_mps2: float
+    accel_bias_walk_mps2_rts: float
+    accel_bias_init_mps2: float
+    gps_rate_hz: float
+    gps_latency_s: float
+    gps_pos_sigma_m: float  # horizontal, per axis
+    gps_alt_sigma_m: float  # vertical
+    gps_vel_sigma_mps: float  # per axis
+    baro_rate_hz: float
+    baro_sigma_m: float
+    mag_rate_hz: float
+    mag_sigma_gauss: float  # per axis
+    mag_field_ned_gauss: tuple[float, float, float]  # earth field at the site, NED
+    airspeed_rate_hz: float
+    airspeed_sigma_mps: float
+
+    def __post_init__(self) -> None:
+        for f in dataclasses.fields(self):
+            v = getattr(self, f.name)
+            if f.name == "mag_field_ned_gauss":
+                ok = (isinstance(v, (tuple, list)) and len(v) == 3
+                      and all(isinstance(c, (int, float)) and not isinstance(c, bool) and math.isfinite(c) for c in v))
+                if not ok or math.hypot(*v) == 0:
+                    raise SensorConfigError(f"sensors.{f.name} must be 3 finite numbers (not all 0), got {v!r}")
+                object.__setattr__(self, f.name, tuple(float(c) for c in v))
+                continue
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+                raise SensorConfigError(f"sensors.{f.name} must be a finite number, got {v!r}")
+            if f.name.endswith("_rate_hz") and v <= 0:
+                raise SensorConfigError(f"sensors.{f.name} must be > 0, got {v!r}")
+            if v < 0:
+                raise SensorConfigError(f"sensors.{f.name} must be >= 0, got {v!r}")
+            object.__setattr__(self, f.name, float(v))
+
+    @property
+    def mag_field_ned(self) -> np.ndarray:
+        return np.array(self.mag_field_ned_gauss)
+
+
+_FIELDS = tuple(f.name for f in dataclasses.fields(SensorConfig))
+
+
+def load_sensor_config(aircraft: str = "ah1s", overrides: dict | None = None) -> SensorConfig:
+    """The [sensors] table of an aircraft profile, with ``overrides`` (e.g. from a scenario) applied.
+
+    Raises :class:`SensorConfigError` naming the file and key for a missing
+    table, a missing/unknown key or a bad value, and naming the key for a bad
+    override.
+    """
+    path, data = load_profile(aircraft)
+    table = data.get("sensors")
+    if not isinstance(table, dict):
+        raise SensorConfigError(f"{path}: missing [sensors] table")
+    unknown = sorted(set(table) - set(_FIELDS))
+    if unknown:
+        raise SensorConfigError(f"{path}: unknown key sensors.{unknown[0]} (expected one of {', '.join(_FIELDS)})")
+    missing = [k for k in _FIELDS if k not in table]
+    if missing:
+        raise SensorConfigError(f"{path}: missing key sensors.{missing[0]}")
+    values = dict(table)
+    for k, v in (overrides or {}).items():
+        if k not in _FIELDS:
+            raise SensorConfigError(f"sensor override {k!r}: unknown key (expected one of {', '.join(_FIELDS)})")
+        values[k] = v
+    try:
+        return SensorConfig(**values)
+    except SensorConfigError as exc:
+        where = "sensor overrides" if any(str(exc).startswith(f"sensors.{k} ") for k in (overrides or {})) else str(path)
+        raise SensorConfigError(f"{where}: {exc}") from None
+
+
+# -- rotations ---------------------------------------------------------------
+
+def euler_to_R_nb(euler_rad: np.ndarray) -> np.ndarray:
+    """Body-to-NED rotation from (phi, theta, psi), ZYX order."""
+    phi, theta, psi = euler_rad
+    cf, sf, ct, st, cp, sp = math.cos(phi), math.sin(phi), math.cos(theta), math.sin(theta), math.cos(psi), math.sin(psi)
+    return np.array([
+        [ct * cp, sf * st * cp - cf * sp, cf * st * cp + sf * sp],
+        [ct * sp, sf * st * sp + cf * cp, cf * st * sp - sf * cp],
+        [-st, sf * ct, cf * ct],
+    ])
+
+
+def R_nb_to_euler(R_nb: np.ndarray) -> np.ndarray:
+    """(phi, theta, psi) [rad] of a body-to-NED rotation; psi in (-pi, pi]."""
+    return np.array([
+        math.atan2(R_nb[2, 1], R_nb[2, 2]),
+        -math.asin(max(-1.0, min(1.0, R_nb[2, 0]))),
+        math.atan2(R_nb[1, 0], R_nb[0, 0]),
+    ])
+
+
+def euler_rates(euler_rad: np.ndarray, omega_b_rps: np.ndarray) -> np.ndarray:
+    """Euler angle rates (phi_dot, theta_dot, psi_dot) [rad/s] from body rates. Works on (3,) or (n, 3)."""
+    e = np.asarray(euler_rad, dtype=float)
+    w = np.asarray(omega_b_rps, dtype=float)
+    phi, theta = e[..., 0], e[..., 1]
+    p, q, r = w[..., 0], w[..., 1], w[..., 2]
+    sf, cf, tt, ct = np.sin(phi), np.cos(phi), np.tan(theta), np.cos(theta)
+    return np.stack([p + (q * sf + r * cf) * tt, q * cf - r * sf, (q * sf + r * cf) / ct], axis=-1)
+
+
+# -- the sensor model ----------------------------------------------------------
+
+class _Schedule:
+    """Fires on average ``rate_hz`` times per second of ``base_hz`` ticks, the first at tick 0."""
+
+    def __init__(self, rate_hz: float, base_hz: float, key: str):
+        if rate_hz > base_hz * (1 + 1e-9):
+            raise SensorConfigError(f"sensors.{key} = {rate_hz:g} Hz exceeds the IMU/control rate {base_hz:g} Hz")
+        self._ratio = rate_hz / base_hz
+
+    def due(self, tick: int) -> bool:
+        return tick == 0 or math.floor(tick * self._ratio + 1e-9) != math.floor((tick - 1) * self._ratio + 1e-9)
+
+
+class SensorModel:
+    """Noisy sensors sampled once per control step.
+
+    Parameters
+    ----------
+    config : SensorConfig
+    rng : numpy.random.Generator
+        The only random source (initial biases are drawn here, at construction).
+    imu_rate_hz : float
+        Rate of :meth:`sample` calls (the control rate).
+    """
+
+    def __init__(self, config: SensorConfig, rng: np.random.Generator, imu_rate_hz: float):
+        if not (math.isfinite(imu_rate_hz) and imu_rate_hz > 0):
+            raise SensorConfigError(f"imu_rate_hz must be > 0, got {imu_rate_hz!r}")
+        self.config = config
+        self.rng = rng
+        self.dt_s = 1.0 / imu_rate_hz
+        c = config
+        self._gps = _Schedule(c.gps_rate_hz, imu_rate_hz, "gps_rate_hz")
+        self._baro = _Schedule(c.baro_rate_hz, imu_rate_hz, "baro_rate_hz")
+        self._mag = _Schedule(c.mag_rate_hz, imu_rate_hz, "mag_rate_hz")
+        self._pitot = _Schedule(c.airspeed_rate_hz, imu_rate_hz, "airspeed_rate_hz")
+        self.gyro_bias_rps = rng.normal(0.0, math.radians(c.gyro_bias_init_dps), 3)
+        self.accel_bias_mps2 = rng.normal(0.0, c.accel_bias_init_mps2, 3)
+        self._tick = 0
+        self._buffer: collections.deque[TruthState] = collections.deque(maxlen=int(math.ceil(c.gps_latency_s / self.dt_s)) + 2)
+
+    def sample(self, truth: TruthState) -> SensorFrame:
+        """The frame for this control step (IMU always; other sensors when due)."""
+        c, rng, dt = self.config, self.rng, self.dt_s
+        tick = self._tick
+        self._tick += 1
+        self._buffer.append(truth)
+        # Bias random walks advance once per IMU sample.
+        self.gyro_bias_rps = self.gyro_bias_rps + rng.normal(0.0, math.radians(c.gyro_bias_walk_dps_rts) * math.sqrt(dt), 3)
+        self.accel_bias_mps2 = self.accel_bias_mps2 + rng.normal(0.0, c.accel_bias_walk_mps2_rts * math.sqrt(dt), 3)
+        gyro = np.asarray(truth.omega_b_rps, float) + self.gyro_bias_rps + rng.normal(0.0, math.radians(c.gyro_noise_dps), 3)
+        accel = np.asarray(truth.f_b_mps2, float) + self.accel_bias_mps2 + rng.normal(0.0, c.accel_noise_mps2, 3)
+        frame: dict = {"t_s": truth.t_s, "gyro_rps": gyro, "accel_mps2": accel}
+        if self._gps.due(tick):
+            old = self._delayed(truth.t_s - c.gps_latency_s)
+            if old is not None:  # no fix until the receiver has had its latency's worth of data
+                sig = np.array([c.gps_pos_sigma_m, c.gps_pos_sigma_m, c.gps_alt_sigma_m])
+                frame["gps_p_ned_m"] = np.asarray(old.p_ned_m, float) + sig * rng.standard_normal(3)
+                frame["gps_v_ned_mps"] = np.asarray(old.v_ned_mps, float) + rng.normal(0.0, c.gps_vel_sigma_mps, 3)
+        if self._baro.due(tick):
+            frame["baro_alt_m"] = float(truth.alt_msl_m + rng.normal(0.0, c.baro_sigma_m))
+        if self._mag.due(tick):
+            R_nb = euler_to_R_nb(truth.euler_rad)
+            frame["mag_b_gauss"] = R_nb.T @ c.mag_field_ned + rng.normal(0.0, c.mag_sigma_gauss, 3)
+        if self._pitot.due(tick):
+            frame["airspeed_mps"] = float(truth.airspeed_mps + rng.normal(0.0, c.airspeed_sigma_mps))
+        return SensorFrame(**frame)
+
+    def _delayed(self, t_s: float) -> TruthState | None:
+        """Newest buffered truth at or before ``t_s``."""
+        for old in reversed(self._buffer):
+            if old.t_s <= t_s + 1e-9:
+                return old
+        return None
+
+
+# -- synthetic truth (tests, and runs without JSBSim) ------------------------------
+
+def synthetic_turn_truth(plan: Trajectory, dt_s: float, *, straight_before_s: float = 5.0,
+                         straight_after_s: float = 5.0, theta_rad: float = math.radians(2.0),
+                         ground_msl_m: float = 0.0) -> list[TruthState]:
+    """Truth states of a level coordinated turn following ``plan``, with straight flight around it.
+
+    Roll rate is interpolated linearly between plan nodes (the planner's roll
+    acceleration is piecewise constant) and integrated exactly to bank;
+    heading follows ``psi_dot = g tan(phi) / v``; speed, pitch and altitude are
+    constant; there is no wind and no sideslip. Body rates and specific force
+    are computed from these, so the sequence is kinematically consistent:
+    ``f_b = R_bn (a_ned - g_ned)``. Height is the plan's ``-z``, above ground
+    at ``ground_msl_m``.
+    """
+    t_plan = plan.t - plan.t[0]
+    n = int(round((straight_before_s + t_plan[-1] + straight_after_s) / dt_s)) + 1
+    t = np.arange(n) * dt_s
+    tau = t - straight_before_s
+    inside = (tau >= 0) & (tau <= t_plan[-1])
+    phi_dot = np.where(inside, np.interp(tau, t_plan, plan.phi_dot), 0.0)
+    phi = plan.phi[0] + np.concatenate([[0.0], np.cumsum(0.5 * (phi_dot[1:] + phi_dot[:-1]) * dt_s)])
+    v = np.interp(tau, t_plan, plan.v)
+    psi_dot = G_MPS2 * np.tan(phi) / v
+    psi = plan.psi[0] + np.concatenate([[0.0], np.cumsum(0.5 * (psi_dot[1:] + psi_dot[:-1]) * dt_s)])
+    vn, ve = v * np.cos(psi), v * np.sin(psi)
+    k0 = int(np.argmax(tau >= 0))  # the sample where the plan starts: it passes through the plan's first node
+    x = np.concatenate([[0.0], np.cumsum(0.5 * (vn[1:] + vn[:-1]) * dt_s)])
+    y = np.concatenate([[0.0], np.cumsum(0.5 * (ve[1:] + ve[:-1]) * dt_s)])
+    x += plan.x[0] - x[k0]
+    y += plan.y[0] - y[k0]
+    a_ned = np.stack([-v * psi_dot * np.sin(psi), v * psi_dot * np.cos(psi), np.zeros(n)], axis=1)
+    alt_msl_m = ground_msl_m - float(plan.z[0])
+    st, ct = math.sin(theta_rad), math.cos(theta_rad)
+    out = []
+    for k in range(n):
+        euler = np.array([phi[k], theta_rad, math.atan2(math.sin(psi[k]), math.cos(psi[k]))])
+        sf, cf = math.sin(phi[k]), math.cos(phi[k])
+        omega = np.array([phi_dot[k] - psi_dot[k] * st, psi_dot[k] * sf * ct, psi_dot[k] * cf * ct])
+        R_nb = euler_to_R_nb(euler)
+        out.append(TruthState(
+            t_s=float(t[k]), p_ned_m=np.array([x[k], y[k], plan.z[0]]),
+            v_ned_mps=np.array([vn[k], ve[k], 0.0]), euler_rad=euler, omega_b_rps=omega,
+            f_b_mps2=R_nb.T @ (a_ned[k] - G_NED_MPS2), airspeed_mps=float(v[k]), beta_rad=0.0,
+            alt_msl_m=alt_msl_m, agl_m=-float(plan.z[0]), lat_deg=0.0, lon_deg=0.0, rotor_rpm=323.0,
+        ))
+    return out
+
+
+def trajectory_from_truth(truth: list[TruthState]) -> Trajectory:
+    """The flown trajectory as a planner :class:`Trajectory` (phi_dot = Euler roll rate, v = horizontal speed)."""
+    t = np.array([s.t_s for s in truth])
+    p = np.array([s.p_ned_m for s in truth])
+    v = np.array([s.v_ned_mps for s in truth])
+    e = np.array([s.euler_rad for s in truth])
+    w = np.array([s.omega_b_rps for s in truth])
+    return Trajectory(t, p[:, 0], p[:, 1], p[:, 2], np.unwrap(e[:, 2]), e[:, 0], euler_rates(e, w)[:, 0],
+                      np.hypot(v[:, 0], v[:, 1]), meta={"source": "truth"})
