@@ -1,0 +1,494 @@
+"""The closed loop: a planned turn flown by the JSBSim AH-1S, over MAVLink, on Kalman-filtered sensors.
+
+:func:`fly` is handed its parts and builds none of them; :func:`run_flight`
+builds them from a :class:`FlightConfig` (what the CLI, the scenario runner
+and the flown tuner call).
+
+One control step ``k`` (lockstep, one thread, deterministic):
+
+1. the sensor model samples the vehicle's truth -> ``SensorFrame``;
+2. the sim node sends it (``HIL_SENSOR``, ``HIL_GPS``, ``HIL_STATE_QUATERNION``);
+3. the flight-control node receives it, the online filter updates, the
+   controller computes ``ActuatorCommand`` from the *estimate* only;
+4. the FC sends ``HIL_ACTUATOR_CONTROLS``; the sim waits for it (watchdog),
+   then advances JSBSim by one control period.
+
+A sensor packet lost on the link reaches the FC as a tick without data: the
+filter then coasts on the last IMU sample it had (as a real FC holds its last
+reading), with no aiding. After the run, the offline RTS smoother reconstructs
+the flown trajectory from the sensor frames the FC received; the flown
+``upsilon`` comes from that reconstruction, not from the truth.
+
+Errors for the scenario corridors are computed on the *truth* (safety is about
+what the aircraft did) against the controller's reference at the same time.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+from typing import Any, Callable
+
+import numpy as np
+
+from planner import FT_TO_M, KT_TO_MPS, Trajectory, TurnPlanner, TurnRequest, Weights, load_envelope
+
+from .control import TurnController, load_gains
+from .estimator import OnlineEstimator, reconstruct
+from .jsbsim_vehicle import JsbsimVehicle
+from .sensors import SensorConfig, SensorModel, euler_rates, load_sensor_config
+from .types import (
+    ActuatorCommand,
+    EstimateState,
+    ExitStatus,
+    LinkTimeout,
+    RunResult,
+    SensorFrame,
+    SimulationDiverged,
+    TruthState,
+)
+
+UPSILON_WINDOW_BEFORE_S = 1.0
+UPSILON_WINDOW_AFTER_S = 3.0
+ESTIMATOR_SETTLE_S = 3.0
+SIM_BASE_RATE_HZ = 150.0
+
+
+@dataclass(frozen=True)
+class FlightConfig:
+    """Everything one closed-loop run needs (units in names)."""
+
+    airspeed_kt: float = 70.0
+    altitude_ft: float = 1000.0
+    heading_deg: float = 0.0
+    heading_change_deg: float = 90.0
+    weights: Weights = field(default_factory=lambda: Weights.from_log10_ratio(1.0))
+    aircraft: str = "ah1s"
+    nodes: int = 100
+    control_hz: float = 50.0
+    seed: int = 1
+    engage_s: float = 2.0
+    lead_in_s: float = 8.0
+    lead_out_s: float = 8.0
+    wind_kt: float = 0.0
+    wind_from_deg: float = 0.0
+    turbulence: str = "none"
+    turbulence_seed: int | None = None
+    sensor_overrides: dict[str, float] = field(default_factory=dict)
+    sensor_noise_scale: float = 1.0
+    link_loss_pct: float = 0.0
+    link_latency_ms: float = 0.0
+    link_jitter_ms: float = 0.0
+    signing_key_file: str | None = None
+    watchdog_s: float = 2.0
+    gcs_url: str | None = None
+    tlog_path: str | None = None
+    name: str = "run"
+
+    def turn_request(self) -> TurnRequest:
+        return TurnRequest(airspeed_kt=self.airspeed_kt, heading_change_deg=self.heading_change_deg,
+                           altitude_ft=self.altitude_ft, initial_heading_deg=self.heading_deg)
+
+
+# ----------------------------------------------------------------------------- direct link
+class DirectLink:
+    """In-memory stand-in for the MAVLink pair (same four calls): for benchmarks and tests."""
+
+    def __init__(self) -> None:
+        self._frame: tuple[int, float, SensorFrame | None] | None = None
+        self._cmd: ActuatorCommand | None = None
+        self.stats = _NoStats()
+
+    def send_step(self, step_index: int, t_s: float, frame: SensorFrame | None, truth: TruthState | None) -> None:
+        self._frame = (step_index, t_s, frame)
+
+    def recv_step(self, timeout_s: float | None = None) -> tuple[int, float, SensorFrame | None]:
+        if self._frame is None:
+            raise LinkTimeout("direct link: no step pending")
+        f, self._frame = self._frame, None
+        return f
+
+    def send_actuators(self, step_index: int, t_s: float, cmd: ActuatorCommand) -> None:
+        self._cmd = cmd
+
+    def wait_actuators(self, step_index: int) -> ActuatorCommand:
+        if self._cmd is None:
+            raise LinkTimeout("direct link: controller did not answer")
+        c, self._cmd = self._cmd, None
+        return c
+
+    def close(self) -> None:
+        pass
+
+
+class _NoStats:
+    def as_dict(self) -> dict[str, Any]:
+        return {"transport": "direct"}
+
+
+# ----------------------------------------------------------------------------- recorder of series
+class _Series:
+    """Preallocated per-step arrays; ``dict(n_used)`` trims to what was filled."""
+
+    def __init__(self, n: int, keys: tuple[str, ...]):
+        self.a = {k: np.full(n, np.nan) for k in keys}
+        self.n = 0
+
+    def put(self, i: int, **vals: float) -> None:
+        a = self.a
+        for k, v in vals.items():
+            a[k][i] = v
+        self.n = i + 1
+
+    def out(self) -> dict[str, np.ndarray]:
+        return {k: v[: self.n].copy() for k, v in self.a.items()}
+
+
+_TRUTH_KEYS = ("t_s", "x_m", "y_m", "z_m", "phi_deg", "theta_deg", "psi_deg", "phi_dot_deg_s", "p_deg_s", "q_deg_s",
+               "r_deg_s", "beta_deg", "alt_ft", "airspeed_kt", "rotor_rpm", "tau_s", "plan_phi_deg", "plan_psi_deg",
+               "ref_x_m", "ref_y_m", "bank_cmd_deg", "bank_error_deg", "heading_error_deg", "altitude_error_ft",
+               "airspeed_error_kt", "cross_track_m", "in_turn", "collective", "lateral", "longitudinal", "pedal")
+_EST_KEYS = ("t_s", "x_m", "y_m", "z_m", "phi_deg", "theta_deg", "psi_deg", "phi_dot_deg_s", "airspeed_kt", "ay_mps2",
+             "vn_mps", "ve_mps", "vd_mps")
+_SENSOR_KEYS = ("t_s", "received", "gyro_x_dps", "gyro_y_dps", "gyro_z_dps", "accel_x_mps2", "accel_y_mps2",
+                "accel_z_mps2", "gps_x_m", "gps_y_m", "gps_z_m", "baro_alt_m", "airspeed_mps")
+
+
+def _wrap_deg(a: float) -> float:
+    return (a + 180.0) % 360.0 - 180.0
+
+
+# ----------------------------------------------------------------------------- the loop
+def fly(
+    plan: Trajectory,
+    *,
+    vehicle: Any,
+    sensors: SensorModel,
+    sim_link: Any,
+    fc_link: Any,
+    estimator: OnlineEstimator,
+    make_controller: Callable[[TruthState], TurnController],
+    control_hz: float,
+    duration_s: float,
+    sensor_config: SensorConfig,
+    initial: tuple[float, float, float],
+    gcs: Any = None,
+    progress: Callable[[float], None] | None = None,
+    engage_s: float = 0.0,
+) -> RunResult:
+    """Fly ``plan`` closed-loop. ``initial`` = (airspeed_kt, altitude_ft, heading_deg) of the air start.
+
+    Never raises for a run that ends badly: divergence, ground contact, rotor
+    rpm, a lost link or a diverged estimator end the run with their
+    :class:`ExitStatus` and the series recorded so far.
+    """
+    dt = 1.0 / control_hz
+    n = int(round(duration_s * control_hz)) + 1
+    tr = _Series(n, _TRUTH_KEYS)
+    es = _Series(n, _EST_KEYS)
+    se = _Series(n, _SENSOR_KEYS)
+    frames: list[SensorFrame] = []
+    status, message = ExitStatus.COMPLETED, "turn flown to its end"
+    wall0 = time.perf_counter()
+    truth = vehicle.reset(*initial)
+    controller = make_controller(truth)
+    hold = vehicle.trim_command()
+    t_engage = truth.t_s + engage_s
+    trim_bank_deg = math.degrees(vehicle.trim_bank_rad)
+    alt_ref_ft = initial[1]
+    v_ref_kt = initial[0]
+    last_imu: SensorFrame | None = None
+    k = 0
+    try:
+        for k in range(n):
+            t = truth.t_s
+            frame = sensors.sample(truth)
+            sim_link.send_step(k, t, frame, truth)
+            _, t_fc, rx = fc_link.recv_step()
+            received = rx is not None
+            if rx is None:  # lost on the link: coast on the last IMU sample, no aiding
+                base = last_imu if last_imu is not None else frame
+                rx = SensorFrame(t_s=t_fc, gyro_rps=base.gyro_rps, accel_mps2=base.accel_mps2)
+            elif abs(rx.t_s - t_fc) > 1e-9:  # delayed sample: processed at the time it arrives
+                rx = replace(rx, t_s=t_fc)
+            last_imu = rx
+            frames.append(rx)
+            est = estimator.update(rx)
+            cmd = controller.command(est) if t_fc >= t_engage else hold
+            if t_fc < t_engage:
+                controller.last = {"tau_s": t_fc - controller.turn_start_s}
+            fc_link.send_actuators(k, t_fc, cmd)
+            applied = sim_link.wait_actuators(k)
+            if gcs is not None:
+                gcs.update(t, truth)
+            # -- record step k (truth at t, with the reference the controller used)
+            info = controller.last
+            tau = float(info.get("tau_s", t - controller.turn_start_s))
+            xr, yr, psir, phir, _ = controller.reference(tau)
+            phi, theta, psi = truth.euler_rad
+            e_rates = euler_rates(truth.euler_rad, truth.omega_b_rps)
+            alt_ft = truth.alt_msl_m / FT_TO_M
+            aspd_kt = truth.airspeed_mps / KT_TO_MPS
+            dx, dy = truth.p_ned_m[0] - xr, truth.p_ned_m[1] - yr
+            tr.put(
+                k, t_s=t, x_m=truth.p_ned_m[0], y_m=truth.p_ned_m[1], z_m=truth.p_ned_m[2],
+                phi_deg=math.degrees(phi), theta_deg=math.degrees(theta), psi_deg=math.degrees(psi),
+                phi_dot_deg_s=math.degrees(e_rates[0]), p_deg_s=math.degrees(truth.omega_b_rps[0]),
+                q_deg_s=math.degrees(truth.omega_b_rps[1]), r_deg_s=math.degrees(truth.omega_b_rps[2]),
+                beta_deg=math.degrees(truth.beta_rad), alt_ft=alt_ft, airspeed_kt=aspd_kt,
+                rotor_rpm=truth.rotor_rpm, tau_s=tau, plan_phi_deg=math.degrees(phir),
+                plan_psi_deg=math.degrees(psir), ref_x_m=xr, ref_y_m=yr,
+                bank_cmd_deg=math.degrees(info.get("bank_cmd_rad", math.nan)),
+                bank_error_deg=math.degrees(phi - phir) - trim_bank_deg,
+                heading_error_deg=_wrap_deg(math.degrees(psi - psir)),
+                altitude_error_ft=alt_ft - alt_ref_ft, airspeed_error_kt=aspd_kt - v_ref_kt,
+                cross_track_m=-dx * math.sin(psir) + dy * math.cos(psir),
+                in_turn=float(0.0 <= tau <= plan.duration),
+                collective=applied.collective, lateral=applied.lateral, longitudinal=applied.longitudinal,
+                pedal=applied.pedal,
+            )
+            es.put(
+                k, t_s=est.t_s, x_m=est.p_ned_m[0], y_m=est.p_ned_m[1], z_m=est.p_ned_m[2],
+                phi_deg=math.degrees(est.euler_rad[0]), theta_deg=math.degrees(est.euler_rad[1]),
+                psi_deg=math.degrees(est.euler_rad[2]), phi_dot_deg_s=math.degrees(est.phi_dot_rps),
+                airspeed_kt=est.airspeed_mps / KT_TO_MPS, ay_mps2=est.ay_mps2, vn_mps=est.v_ned_mps[0],
+                ve_mps=est.v_ned_mps[1], vd_mps=est.v_ned_mps[2],
+            )
+            gps = frame.gps_p_ned_m
+            se.put(
+                k, t_s=t, received=float(received),
+                gyro_x_dps=math.degrees(frame.gyro_rps[0]), gyro_y_dps=math.degrees(frame.gyro_rps[1]),
+                gyro_z_dps=math.degrees(frame.gyro_rps[2]), accel_x_mps2=frame.accel_mps2[0],
+                accel_y_mps2=frame.accel_mps2[1], accel_z_mps2=frame.accel_mps2[2],
+                gps_x_m=math.nan if gps is None else gps[0], gps_y_m=math.nan if gps is None else gps[1],
+                gps_z_m=math.nan if gps is None else gps[2],
+                baro_alt_m=math.nan if frame.baro_alt_m is None else frame.baro_alt_m,
+                airspeed_mps=math.nan if frame.airspeed_mps is None else frame.airspeed_mps,
+            )
+            if progress is not None and k % int(control_hz) == 0:
+                progress(t)
+            if k == n - 1:
+                break
+            truth = vehicle.step(applied, dt)
+    except SimulationDiverged as exc:  # includes EstimatorDiverged
+        status, message = exc.status, str(exc)
+    except LinkTimeout as exc:
+        status, message = ExitStatus.LINK_LOST, str(exc)
+    wall = time.perf_counter() - wall0
+    truth_s = tr.out()
+    truth_s["psi_deg"] = np.degrees(np.unwrap(np.radians(truth_s["psi_deg"]))) if truth_s["psi_deg"].size else truth_s["psi_deg"]
+    truth_s["in_turn"] = truth_s["in_turn"] > 0.5
+    truth_s["trim_bank_deg"] = np.full(truth_s["t_s"].size, trim_bank_deg)
+    est_s = es.out()
+    if est_s["psi_deg"].size:
+        est_s["psi_deg"] = np.degrees(np.unwrap(np.radians(est_s["psi_deg"])))
+    result = RunResult(status=status, message=message.splitlines()[0] if message else "", plan=plan,
+                       truth=truth_s, estimate=est_s, sensors=se.out(),
+                       link_stats=_link_stats(sim_link, fc_link, gcs))
+    result.metrics["sim_time_s"] = float(truth_s["t_s"][-1]) if truth_s["t_s"].size else 0.0
+    result.metrics["loop_wall_s"] = wall
+    result.metrics["real_time_factor"] = result.metrics["sim_time_s"] / wall if wall > 0 else math.nan
+    t_rec = time.perf_counter()
+    if len(frames) > 10:
+        try:
+            result.reconstructed = reconstruct(frames, sensor_config, dt)
+        except SimulationDiverged as exc:
+            result.metrics["reconstruction_error"] = str(exc).splitlines()[0]
+    result.metrics["reconstruct_wall_s"] = time.perf_counter() - t_rec
+    result.metrics.update(compute_metrics(result, controller.turn_start_s, initial))
+    result.metrics["exit_status"] = status.value
+    return result
+
+
+def _link_stats(sim_link: Any, fc_link: Any, gcs: Any) -> dict[str, Any]:
+    out: dict[str, Any] = {"sim": sim_link.stats.as_dict(), "fc": fc_link.stats.as_dict()}
+    if gcs is not None and hasattr(gcs, "stats"):
+        s = gcs.stats
+        out["gcs"] = s.as_dict() if hasattr(s, "as_dict") else dict(s)
+    return out
+
+
+def _rms(x: np.ndarray) -> float:
+    x = x[np.isfinite(x)]
+    return float(np.sqrt(np.mean(x**2))) if x.size else math.nan
+
+
+def _maxabs(x: np.ndarray) -> float:
+    x = x[np.isfinite(x)]
+    return float(np.max(np.abs(x))) if x.size else math.nan
+
+
+def compute_metrics(result: RunResult, turn_start_s: float, initial: tuple[float, float, float]) -> dict[str, Any]:
+    """The run's metrics, units in the keys (corridor statistics over turn entry .. exit)."""
+    tr, es = result.truth, result.estimate
+    plan = result.plan
+    m: dict[str, Any] = {}
+    if tr["t_s"].size < 2:
+        return m
+    inside = tr["in_turn"]
+    if not inside.any():
+        inside = np.ones_like(inside)
+    m["bank_rms_err_deg"] = _rms(tr["bank_error_deg"][inside])
+    m["bank_max_err_deg"] = _maxabs(tr["bank_error_deg"][inside])
+    m["sideslip_rms_deg"] = _rms(tr["beta_deg"][inside])
+    m["sideslip_max_deg"] = _maxabs(tr["beta_deg"][inside])
+    m["altitude_rms_dev_ft"] = _rms(tr["altitude_error_ft"][inside])
+    m["altitude_max_dev_ft"] = _maxabs(tr["altitude_error_ft"])
+    m["airspeed_max_dev_kt"] = _maxabs(tr["airspeed_error_kt"])
+    m["cross_track_max_m"] = _maxabs(tr["cross_track_m"][inside])
+    i0 = int(np.argmax(tr["tau_s"] >= 0.0)) if (tr["tau_s"] >= 0).any() else 0
+    dpsi = float(tr["psi_deg"][-1] - tr["psi_deg"][i0])
+    request_deg = math.degrees(plan.delta_psi)
+    m["heading_change_deg"] = dpsi
+    m["heading_change_error_deg"] = dpsi - request_deg
+    m["final_heading_error_deg"] = _wrap_deg(float(tr["psi_deg"][-1]) - (initial[2] + request_deg))
+    # upsilon: planned, true (Euler roll rate from the truth) and flown (reconstruction) over one window
+    t0 = turn_start_s - UPSILON_WINDOW_BEFORE_S
+    t1 = turn_start_s + plan.duration + UPSILON_WINDOW_AFTER_S
+    m["upsilon_planned_deg_s"] = math.degrees(plan.upsilon)
+    w = (tr["t_s"] >= t0) & (tr["t_s"] <= t1)
+    m["upsilon_true_deg_s"] = float(np.ptp(tr["phi_dot_deg_s"][w])) if w.any() else math.nan
+    rec = result.reconstructed
+    if rec is not None:
+        wr = (rec.t >= t0) & (rec.t <= t1)
+        m["upsilon_flown_deg_s"] = float(np.degrees(np.ptp(rec.phi_dot[wr]))) if wr.any() else math.nan
+        # reconstruction accuracy on the same time base
+        rp = np.interp(tr["t_s"], rec.t, np.degrees(rec.phi_dot))
+        m["recon_roll_rate_rms_deg_s"] = _rms((rp - tr["phi_dot_deg_s"])[w])
+        rb = np.interp(tr["t_s"], rec.t, np.degrees(rec.phi))
+        m["recon_roll_rms_deg"] = _rms((rb - tr["phi_deg"])[w])
+    else:
+        m["upsilon_flown_deg_s"] = math.nan
+    if m["upsilon_planned_deg_s"] > 0 and math.isfinite(m["upsilon_flown_deg_s"]):
+        m["upsilon_flown_vs_planned_pct"] = 100.0 * (m["upsilon_flown_deg_s"] / m["upsilon_planned_deg_s"] - 1.0)
+    # online estimator accuracy (after it has settled)
+    settled = tr["t_s"] >= tr["t_s"][0] + ESTIMATOR_SETTLE_S
+    m["est_roll_rms_deg"] = _rms((es["phi_deg"] - tr["phi_deg"])[settled])
+    m["est_roll_rate_rms_deg_s"] = _rms((es["phi_dot_deg_s"] - tr["phi_dot_deg_s"])[settled])
+    dpsi_e = (es["psi_deg"] - tr["psi_deg"] + 180.0) % 360.0 - 180.0
+    m["est_heading_rms_deg"] = _rms(dpsi_e[settled])
+    dpos = np.sqrt((es["x_m"] - tr["x_m"]) ** 2 + (es["y_m"] - tr["y_m"]) ** 2 + (es["z_m"] - tr["z_m"]) ** 2)
+    m["est_position_rms_m"] = _rms(dpos[settled])
+    return m
+
+
+# ----------------------------------------------------------------------------- building a run
+def sim_rate_for(control_hz: float) -> float:
+    """A JSBSim rate that is a whole multiple of the control rate and at least 150 Hz."""
+    mult = max(1, math.ceil(SIM_BASE_RATE_HZ / control_hz - 1e-9))
+    return control_hz * mult
+
+
+def scaled_sensor_config(aircraft: str, overrides: dict[str, float], noise_scale: float) -> SensorConfig:
+    cfg = load_sensor_config(aircraft, dict(overrides))
+    if noise_scale == 1.0:
+        return cfg
+    scaled = {k: v * noise_scale for k, v in cfg.__dict__.items()
+              if isinstance(v, float) and ("noise" in k or "sigma" in k or "walk" in k or "bias_init" in k)}
+    return replace(cfg, **scaled)
+
+
+def plan_for(cfg: FlightConfig, planner: TurnPlanner | None = None):
+    planner = planner or TurnPlanner(load_envelope(cfg.aircraft), cfg.nodes)
+    return planner.plan(cfg.turn_request(), cfg.weights)
+
+
+def run_flight(cfg: FlightConfig, plan: Trajectory | None = None, planner: TurnPlanner | None = None,
+               transport: str = "mavlink", progress: Callable[[float], None] | None = None) -> RunResult:
+    """Plan (unless ``plan`` is given) and fly one turn; writes the tlog if ``cfg.tlog_path``."""
+    from .mavlink_adapter import GeoOrigin, load_signing_key
+    from .mavlink_link import GcsTelemetry, Impairment, LinkConfig, TlogWriter, make_link_pair
+
+    if plan is None:
+        plan = plan_for(cfg, planner).trajectory
+    sensor_cfg = scaled_sensor_config(cfg.aircraft, cfg.sensor_overrides, cfg.sensor_noise_scale)
+    ss = np.random.SeedSequence(cfg.seed)
+    rng_sensors, rng_link = (np.random.default_rng(s) for s in ss.spawn(2))
+    turb_seed = cfg.turbulence_seed if cfg.turbulence_seed is not None else cfg.seed
+    vehicle = JsbsimVehicle.from_profile(cfg.aircraft, rate_hz=sim_rate_for(cfg.control_hz), wind_speed_kt=cfg.wind_kt,
+                                         wind_from_deg=cfg.wind_from_deg, turbulence=cfg.turbulence,
+                                         seed=int(turb_seed) % (2**31))
+    sensors = SensorModel(sensor_cfg, rng_sensors, cfg.control_hz)
+    estimator = OnlineEstimator(sensor_cfg, 1.0 / cfg.control_hz)
+    gains = load_gains(cfg.aircraft)
+    v_mps = cfg.airspeed_kt * KT_TO_MPS
+    psi0 = math.radians(cfg.heading_deg)
+
+    def make_controller(truth0: TruthState) -> TurnController:
+        origin = truth0.p_ned_m[:2] + v_mps * cfg.lead_in_s * np.array([math.cos(psi0), math.sin(psi0)])
+        return TurnController(plan, gains, vehicle.trim_bank_rad, truth0.t_s + cfg.lead_in_s, origin,
+                              altitude_ref_m=cfg.altitude_ft * FT_TO_M, airspeed_ref_mps=v_mps,
+                              trim_ay_mps2=getattr(vehicle, "trim_ay_mps2", 0.0))
+
+    duration = cfg.lead_in_s + plan.duration + cfg.lead_out_s
+    tlog = TlogWriter(cfg.tlog_path) if cfg.tlog_path else None
+    gcs = None
+    sim_link = fc_link = None
+    try:
+        if transport == "direct":
+            sim_link = fc_link = DirectLink()
+        elif transport == "mavlink":
+            imp = Impairment(loss_prob=cfg.link_loss_pct / 100.0, latency_ms=cfg.link_latency_ms,
+                             jitter_ms=cfg.link_jitter_ms)
+            key = load_signing_key(cfg.signing_key_file) if cfg.signing_key_file else None
+            lc = LinkConfig(watchdog_s=cfg.watchdog_s, control_rate_hz=cfg.control_hz, signing_key=key,
+                            sensor_impairment=imp, actuator_impairment=imp,
+                            origin=GeoOrigin(vehicle.lat_deg, vehicle.lon_deg, 0.0) if hasattr(vehicle, "lat_deg")
+                            else GeoOrigin())
+            sim_link, fc_link = make_link_pair(lc, rng=rng_link, tlog=tlog, hold_cmd=vehicle.trim_command())
+            if cfg.gcs_url:
+                gcs = GcsTelemetry(cfg.gcs_url, origin=lc.origin, tlog=None)
+        else:
+            raise ValueError(f"unknown transport {transport!r} (expected 'mavlink' or 'direct')")
+        result = fly(plan, vehicle=vehicle, sensors=sensors, sim_link=sim_link, fc_link=fc_link, estimator=estimator,
+                     make_controller=make_controller, control_hz=cfg.control_hz, duration_s=duration,
+                     sensor_config=sensor_cfg, initial=(cfg.airspeed_kt, cfg.altitude_ft, cfg.heading_deg), gcs=gcs,
+                     progress=progress, engage_s=cfg.engage_s)
+    finally:
+        for obj in {id(o): o for o in (sim_link, fc_link, gcs, tlog) if o is not None}.values():
+            obj.close()
+    result.seed = cfg.seed
+    if cfg.tlog_path:
+        result.files["tlog"] = str(cfg.tlog_path)
+    return result
+
+
+def flown_turn(result: RunResult) -> Trajectory | None:
+    """The reconstructed flown turn cut to the upsilon window, time from turn entry (for tuning and plots)."""
+    rec = result.reconstructed
+    if rec is None:
+        return None
+    t_entry = float(result.truth["t_s"][0]) + float(-result.truth["tau_s"][0]) if result.truth["t_s"].size else 0.0
+    t0 = t_entry - UPSILON_WINDOW_BEFORE_S
+    t1 = t_entry + result.plan.duration + UPSILON_WINDOW_AFTER_S
+    w = (rec.t >= t0) & (rec.t <= t1)
+    if w.sum() < 2:
+        return None
+    return Trajectory(rec.t[w] - t_entry, rec.x[w], rec.y[w], rec.z[w], rec.psi[w], rec.phi[w], rec.phi_dot[w], rec.v[w],
+                      meta={"source": "flown", "seed": result.seed})
+
+
+def result_to_json(result: RunResult) -> dict[str, Any]:
+    """Metrics and status as a JSON-ready dict (what ``heliturn fly --json`` prints)."""
+    out = {"exit_status": result.status.value, "message": result.message, "seed": result.seed}
+    for k, v in result.metrics.items():
+        if isinstance(v, (float, np.floating)):
+            out[k] = None if not math.isfinite(float(v)) else float(v)
+        else:
+            out[k] = v
+    out["files"] = dict(result.files)
+    return out
+
+
+def write_recording(result: RunResult, path: str | Path | None, connect: Any = False, name: str = "run") -> None:
+    if not path and not connect:
+        return
+    from .recording import Recorder
+
+    with Recorder.open(save_path=path, connect=connect) as rec:
+        rec.send_default_blueprint("run")
+        rec.log_run(result, prefix=f"runs/{name}")
+    if path:
+        result.files["rrd"] = str(path)
