@@ -10,7 +10,6 @@ from __future__ import annotations
 import argparse
 import json
 import math
-import os
 import sys
 from pathlib import Path
 from typing import Any, Sequence
@@ -29,12 +28,6 @@ class _Parser(argparse.ArgumentParser):
 
     def error(self, message: str) -> None:  # type: ignore[override]
         self.exit(EXIT_USAGE, f"{self.prog}: error: {message}\n")
-
-
-def _quiet_rerun_analytics() -> None:
-    # the Rerun SDK/CLI would otherwise print a notice and phone home
-    os.environ.setdefault("RERUN_ANALYTICS", "0")
-    os.environ.setdefault("RERUN_TELEMETRY_ENABLED", "false")
 
 
 def _add_rerun_args(p: argparse.ArgumentParser) -> None:
@@ -116,6 +109,224 @@ def cmd_table1(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
+# ---------------------------------------------------------------------------- fly
+def _weights_from_args(args: argparse.Namespace):
+    from planner import Weights
+
+    if args.weights and (args.wt is not None or args.ws is not None):
+        raise UsageError("give either --weights FILE or --wt/--ws, not both")
+    if args.weights:
+        from tuning.weights_file import load_weights
+
+        return load_weights(args.weights, heading_change_deg=getattr(args, "heading_change_deg", None))
+    if (args.wt is None) != (args.ws is None):
+        raise UsageError("--wt and --ws go together")
+    if args.wt is None:
+        return Weights.from_log10_ratio(1.0)
+    return Weights(args.wt, args.ws)
+
+
+def cmd_fly(args: argparse.Namespace) -> int:
+    from harness.loop import FlightConfig, result_to_json, run_flight, write_recording
+
+    cfg = FlightConfig(
+        airspeed_kt=args.airspeed_kt, altitude_ft=args.altitude_ft, heading_deg=args.heading_deg,
+        heading_change_deg=args.heading_change_deg, weights=_weights_from_args(args), aircraft=args.aircraft,
+        control_hz=args.control_hz, seed=args.seed, wind_kt=args.wind_kt, wind_from_deg=args.wind_from_deg,
+        turbulence=args.turbulence, link_loss_pct=args.link_loss_pct, link_latency_ms=args.link_latency_ms,
+        signing_key_file=args.signing_key, gcs_url=args.gcs, tlog_path=args.tlog, watchdog_s=args.watchdog_s,
+    )
+    result = run_flight(cfg)
+    write_recording(result, args.save, args.connect, name="fly")
+    out = result_to_json(result)
+    if args.json:
+        _emit(out)
+    else:
+        m = result.metrics
+        print(f"flew {cfg.heading_change_deg:+g} deg at {cfg.airspeed_kt:g} kt, {cfg.altitude_ft:g} ft "
+              f"(seed {cfg.seed}): {result.status.value}" + ("" if result.ok else f" - {result.message}"))
+        rows = [("bank error RMS / max", "bank_rms_err_deg", "bank_max_err_deg", "deg"),
+                ("sideslip RMS / max", "sideslip_rms_deg", "sideslip_max_deg", "deg"),
+                ("altitude dev RMS / max", "altitude_rms_dev_ft", "altitude_max_dev_ft", "ft")]
+        for label, a, b, unit in rows:
+            if a in m:
+                print(f"  {label:<26} {m[a]:7.2f} / {m[b]:7.2f} {unit}")
+        for label, k, unit in (("airspeed dev max", "airspeed_max_dev_kt", "kt"),
+                               ("heading change error", "heading_change_error_deg", "deg"),
+                               ("cross-track max", "cross_track_max_m", "m"),
+                               ("upsilon planned", "upsilon_planned_deg_s", "deg/s"),
+                               ("upsilon flown (reconstructed)", "upsilon_flown_deg_s", "deg/s"),
+                               ("upsilon true", "upsilon_true_deg_s", "deg/s"),
+                               ("roll-rate reconstruction RMS", "recon_roll_rate_rms_deg_s", "deg/s"),
+                               ("real-time factor", "real_time_factor", "x")):
+            if k in m and m[k] is not None:
+                print(f"  {label:<26} {m[k]:7.2f} {unit}")
+        for k, v in result.files.items():
+            print(f"  {k} written to {v}")
+    return EXIT_OK if result.ok else EXIT_FAIL
+
+
+# ---------------------------------------------------------------------------- extract
+def cmd_extract(args: argparse.Namespace) -> int:
+    from tuning.pipeline import extract_demos
+
+    ex = extract_demos(args.logs, heading_change_deg=args.heading_change_deg, tolerance_deg=args.tolerance_deg,
+                       direction=args.direction)
+    ex.demo_set.save(args.output)
+    if args.save or args.connect:
+        from harness.recording import Recorder
+
+        with Recorder.open(save_path=args.save, connect=args.connect) as rec:
+            rec.send_default_blueprint("demo")
+            rec.log_demonstrations(ex.raw, ex.processed)
+    if args.json:
+        _emit(ex.to_json() | {"output": args.output})
+        return EXIT_OK
+    from rich.console import Console
+    from rich.table import Table
+
+    t = Table(title=f"turns near {args.heading_change_deg:g} deg (tolerance {args.tolerance_deg:g} deg)")
+    for col in ("log", "t [s]", "heading chg deg", "peak bank deg", "speed kt", "upsilon deg/s", "kept", "reason"):
+        t.add_column(col)
+    for r in ex.rows:
+        t.add_row(Path(r["source"]).name, f"{r['t_start_s']:.1f}-{r['t_end_s']:.1f}", f"{r['heading_change_deg']:+.1f}",
+                  f"{r['peak_bank_deg']:.1f}", f"{r['mean_speed_kt']:.1f}",
+                  "-" if r["upsilon_deg_s"] is None else f"{r['upsilon_deg_s']:.2f}",
+                  "[green]yes[/green]" if r["kept"] else "[red]no[/red]", r["reason"])
+    con = Console()
+    con.print(t)
+    ds = ex.demo_set
+    con.print(f"{ex.turns_kept} of {ex.turns_found} turns kept; mean upsilon "
+              f"{math.degrees(ds.mean_upsilon):.3f} deg/s"
+              + (f" (std {math.degrees(ds.std_upsilon):.3f})" if len(ds) > 1 else "") + f"; written to {args.output}")
+    return EXIT_OK
+
+
+# ---------------------------------------------------------------------------- tune
+def cmd_tune(args: argparse.Namespace) -> int:
+    from tuning.demos import DemoSet
+    from tuning.pipeline import demo_request, learn_weights, save_learned
+
+    demos = DemoSet.load(args.demos)
+    request = demo_request(demos)
+    source = None
+    extra: dict[str, Any] = {"method": args.method}
+    if args.source == "flown":
+        from harness.flown import FlownSource
+        from harness.loop import FlightConfig
+
+        base = FlightConfig()
+        if args.scenario:
+            from harness.regress import load_scenarios, sample_config
+
+            sc = load_scenarios([args.scenario])[0]
+            smp = sc.nominal()
+            if smp.weights is None:
+                from planner import Weights
+
+                smp = type(smp)(**{**smp.__dict__, "weights": Weights(500, 500)})
+            base = sample_config(smp)
+        source = FlownSource(request, base, seeds=args.seeds, workers=min(args.seeds, 2))
+        extra.update({"seeds": source.seeds, "scenario": args.scenario})
+    history: list[dict] = []
+    try:
+        res, sections = learn_weights(demos, method=args.method, source=source, request=request,
+                                      source_name=args.source, on_iteration=history.append,
+                                      extra_provenance=extra)
+    finally:
+        if source is not None:
+            source.close()
+    save_learned(args.output, res, sections)
+    if args.save or args.connect:
+        from harness.recording import Recorder
+
+        with Recorder.open(save_path=args.save, connect=args.connect) as rec:
+            rec.send_default_blueprint("tuning")
+            rec.log_tuning_history(res.history, target_upsilon_deg_s=math.degrees(res.upsilon_target))
+    summary = res.summary() | {"source": args.source, "output": args.output,
+                               "criterion_accepted": sections["criterion"]["accepted"]}
+    if args.json:
+        _emit(summary)
+    else:
+        status = "converged" if res.converged else ("NOT identifiable" if not res.identifiable else "not converged")
+        print(f"{args.method} on {len(demos)} demonstrations ({args.source} turns): {status}")
+        print(f"  learned w_t = {res.weights.w_t:.6g}, w_s = {res.weights.w_s:.6g} "
+              f"(log10 ratio {res.weights.log10_ratio:.4f})")
+        print(f"  upsilon target {math.degrees(res.upsilon_target):.4f} deg/s, learned "
+              f"{math.degrees(res.upsilon_learned):.4f} deg/s, {res.solves} planner solves")
+        print(f"  {res.message}")
+        print(f"  written to {args.output}")
+    return EXIT_OK if res.converged else EXIT_FAIL
+
+
+# ---------------------------------------------------------------------------- regress
+def cmd_regress(args: argparse.Namespace) -> int:
+    from harness import reporting
+    from harness.regress import load_scenarios, run_suite
+
+    if args.update_baseline and not args.baseline:
+        raise UsageError("--update-baseline needs --baseline FILE")
+    paths = args.paths or [str(_shipped_scenarios())]
+    scen = load_scenarios(paths, args.filter)
+    baseline = reporting.load_baseline(args.baseline) if args.baseline else {}
+    record_dir = args.record_dir or "heliturn-runs"
+    outcomes = run_suite(scen, record_dir=record_dir, keep_passing=bool(args.record_dir), workers=args.workers,
+                         executor=args.executor, ray_address=args.ray_address, progress=not args.quiet)
+    if baseline and not args.update_baseline:
+        reporting.compare_baseline(outcomes, baseline)
+    if args.update_baseline:
+        reporting.write_json(reporting.updated_baseline(outcomes, baseline), args.baseline)
+    if args.junit:
+        reporting.write_junit(outcomes, args.junit)
+    if args.json:
+        reporting.write_json(reporting.summary_dict(outcomes), args.json)
+    reporting.print_table(outcomes)
+    failed = [o for o in outcomes if not o["passed"]]
+    for o in failed:
+        files = o.get("files") or {}
+        if files:
+            print(f"  {o['name']}: recordings kept: {', '.join(files.values())}")
+    return EXIT_FAIL if failed else EXIT_OK
+
+
+def _shipped_scenarios() -> Path:
+    from scenarios import shipped_dir
+
+    return shipped_dir()
+
+
+# ---------------------------------------------------------------------------- validate
+def cmd_validate(args: argparse.Namespace) -> int:
+    from harness.validate import validate
+
+    out = validate(args.weights_file, demos_path=args.demos, suite=args.suite, monte_carlo=args.monte_carlo,
+                   report_dir=args.report, workers=args.workers, executor=args.executor,
+                   ray_address=args.ray_address, progress=not args.quiet)
+    print(f"{'GO' if out['go'] else 'NO-GO'}: {len(out['outcomes'])} runs, "
+          f"{sum(o['passed'] for o in out['outcomes'])} passed")
+    for r in out["reasons"]:
+        print(f"  - {r}")
+    print(f"report: {out['report']}")
+    return EXIT_OK if out["go"] else EXIT_FAIL
+
+
+# ---------------------------------------------------------------------------- demo
+def cmd_demo(args: argparse.Namespace) -> int:
+    from harness.demo import run_demo
+
+    out = run_demo(args.out, quick=args.quick, seeds=args.seeds, workers=args.workers, connect=args.connect)
+    return EXIT_OK if out["ok"] else EXIT_FAIL
+
+
+def cmd_make_demos(args: argparse.Namespace) -> int:
+    from harness.pilot import generate_demo_logs
+
+    files = generate_demo_logs(args.out, seed=args.seed, n_flights=args.flights, turns_per_flight=args.turns)
+    for f in files:
+        print(f)
+    return EXIT_OK
+
+
 # ---------------------------------------------------------------------------- entry
 def build_parser() -> argparse.ArgumentParser:
     ap = _Parser(prog="heliturn", description="Learn, plan and fly coordinated helicopter turns.")
@@ -142,6 +353,93 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=cmd_table1)
 
+    p = sub.add_parser("fly", help="plan a turn and fly it closed-loop in JSBSim over MAVLink")
+    p.add_argument("--heading-change-deg", type=float, required=True)
+    p.add_argument("--airspeed-kt", type=float, required=True)
+    p.add_argument("--altitude-ft", type=float, default=1000.0)
+    p.add_argument("--heading-deg", type=float, default=0.0, help="initial heading")
+    p.add_argument("--wt", type=float)
+    p.add_argument("--ws", type=float)
+    p.add_argument("--weights", metavar="weights.toml", help="learned-weights file")
+    p.add_argument("--aircraft", default="ah1s")
+    p.add_argument("--seed", type=int, default=1)
+    p.add_argument("--control-hz", type=float, default=50.0)
+    p.add_argument("--wind-kt", type=float, default=0.0)
+    p.add_argument("--wind-from-deg", type=float, default=0.0)
+    p.add_argument("--turbulence", choices=["none", "light", "moderate", "severe"], default="none")
+    p.add_argument("--link-loss-pct", type=float, default=0.0)
+    p.add_argument("--link-latency-ms", type=float, default=0.0)
+    p.add_argument("--signing-key", metavar="FILE", help="MAVLink 2 signing key (32 bytes raw or 64 hex digits)")
+    p.add_argument("--watchdog-s", type=float, default=2.0, help="link watchdog")
+    p.add_argument("--gcs", metavar="URL", help="ground-station telemetry, e.g. udpout:127.0.0.1:14550")
+    p.add_argument("--tlog", metavar="run.tlog", help="write every MAVLink message to this telemetry log")
+    p.add_argument("--json", action="store_true")
+    _add_rerun_args(p)
+    p.set_defaults(func=cmd_fly)
+
+    p = sub.add_parser("extract", help="find and post-process demonstration turns in flight logs")
+    p.add_argument("logs", nargs="+", metavar="LOG", help=".tlog, .bin, .log, .ulg, heliturn .csv, or a mavlogdump CSV folder")
+    p.add_argument("--heading-change-deg", type=float, default=90.0)
+    p.add_argument("--tolerance-deg", type=float, default=15.0)
+    p.add_argument("--direction", choices=["any", "right", "left"], default="any")
+    p.add_argument("-o", "--output", required=True, metavar="demos.json")
+    p.add_argument("--json", action="store_true")
+    _add_rerun_args(p)
+    p.set_defaults(func=cmd_extract)
+
+    p = sub.add_parser("tune", help="learn planner weights from a demonstration set")
+    p.add_argument("demos", metavar="demos.json")
+    p.add_argument("--method", choices=["algorithm1", "bracket"], default="bracket")
+    p.add_argument("--source", choices=["planned", "flown"], default="planned",
+                   help="match planned turns (the paper) or turns flown closed-loop")
+    p.add_argument("--seeds", type=int, default=2, help="flown runs averaged per iteration (--source flown)")
+    p.add_argument("--scenario", metavar="FILE", help="conditions to fly in (--source flown)")
+    p.add_argument("-o", "--output", required=True, metavar="weights.toml")
+    p.add_argument("--json", action="store_true")
+    _add_rerun_args(p)
+    p.set_defaults(func=cmd_tune)
+
+    for name, helptext in (("regress", "run scenario files as a regression suite"),
+                           ("validate", "fly learned weights across a validation suite: go / no-go")):
+        p = sub.add_parser(name, help=helptext)
+        if name == "regress":
+            p.add_argument("paths", nargs="*", metavar="PATH", help="scenario files or folders (default: shipped)")
+            p.add_argument("--junit", metavar="report.xml")
+            p.add_argument("--json", metavar="summary.json")
+            p.add_argument("--record-dir", metavar="DIR", help="keep every run's .tlog and .rrd here "
+                           "(failures are always kept, in ./heliturn-runs by default)")
+            p.add_argument("--baseline", metavar="FILE")
+            p.add_argument("--update-baseline", action="store_true")
+            p.add_argument("--filter", metavar="PATTERN", help="glob on scenario names")
+            p.set_defaults(func=cmd_regress)
+        else:
+            p.add_argument("weights_file", metavar="weights.toml")
+            p.add_argument("--demos", metavar="demos.json")
+            p.add_argument("--suite", nargs="+", metavar="PATH", help="default: the shipped validation suite")
+            p.add_argument("--monte-carlo", type=int, default=0, metavar="N", help="dispersed runs per scenario")
+            p.add_argument("--report", metavar="DIR", default="heliturn-validation")
+            p.set_defaults(func=cmd_validate)
+        p.add_argument("--workers", type=int, default=None, help="parallel runs (default: cores)")
+        p.add_argument("--executor", choices=["local", "ray"], default="local")
+        p.add_argument("--ray-address", metavar="ADDR", help="Ray cluster address (with --executor ray)")
+        p.add_argument("--quiet", action="store_true", help="no progress bar")
+
+    p = sub.add_parser("demo", help="the main job on the bundled demonstrations: extract, tune, validate")
+    p.add_argument("--out", default="heliturn-demo", metavar="DIR")
+    p.add_argument("--seeds", type=int, default=2, help="flown runs averaged per tuning iteration")
+    p.add_argument("--workers", type=int, default=None)
+    p.add_argument("--quick", action="store_true", help="reduced mode (fewer runs), for tests")
+    p.add_argument("--connect", nargs="?", const=True, default=False, metavar="URL",
+                   help="also stream to a running Rerun viewer")
+    p.set_defaults(func=cmd_demo)
+
+    p = sub.add_parser("make-demos", help="regenerate the bundled pilot demonstration logs from a seed")
+    p.add_argument("--out", required=True, metavar="DIR")
+    p.add_argument("--seed", type=int, default=7, help="the bundled set uses 7")
+    p.add_argument("--flights", type=int, default=3)
+    p.add_argument("--turns", type=int, default=6, help="complete turns per flight (each flight then ends mid-turn)")
+    p.set_defaults(func=cmd_make_demos)
+
     return ap
 
 
@@ -150,16 +448,16 @@ def _user_errors() -> tuple[type[BaseException], ...]:
 
     errs: list[type[BaseException]] = [ValueError, PlannerInfeasible, OSError, UsageError]
     try:
+        from harness.flown import FlownEvaluationFailed
         from harness.types import LinkTimeout, SimulationDiverged
 
-        errs += [LinkTimeout, SimulationDiverged]
+        errs += [LinkTimeout, SimulationDiverged, FlownEvaluationFailed]
     except ImportError:  # pragma: no cover
         pass
     return tuple(errs)
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    _quiet_rerun_analytics()
     parser = build_parser()
     args = parser.parse_args(argv)
     try:

@@ -90,7 +90,9 @@ class Verdict:
 def load_demo_upsilons(path: str | Path) -> list[float]:
     """Upsilon values [deg/s] of the demonstrations in a JSON file.
 
-    Accepted shapes: a list of numbers; ``{"upsilon_deg_s": [...]}``; or
+    Accepted shapes: a heliturn demonstration set (``tuning.demos.DemoSet``,
+    upsilon computed from each demonstration's smoothed roll-rate profile); a
+    list of numbers; ``{"upsilon_deg_s": [...]}``; or
     ``{"demonstrations": [{"upsilon_deg_s": x, ...}, ...]}``.
     """
     p = Path(path)
@@ -98,6 +100,16 @@ def load_demo_upsilons(path: str | Path) -> list[float]:
         data = json.loads(p.read_text())
     except (OSError, json.JSONDecodeError) as exc:
         raise DemosFormatError(f"{p}: cannot read demos JSON: {exc}".replace("\n", " ")) from None
+    if isinstance(data, dict) and data.get("format") == "heliturn-demoset":
+        from tuning.demos import DemoSet
+
+        try:
+            demos = DemoSet.from_dict(data, where=str(p))
+        except ValueError as exc:
+            raise DemosFormatError(str(exc)) from None
+        if len(demos) == 0:
+            raise DemosFormatError(f"{p}: the demonstration set is empty")
+        return [math.degrees(u) for u in demos.upsilons()]
     if isinstance(data, dict) and "upsilon_deg_s" in data:
         values = data["upsilon_deg_s"]
     elif isinstance(data, dict) and isinstance(data.get("demonstrations"), list):

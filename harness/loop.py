@@ -297,6 +297,7 @@ def fly(
         except SimulationDiverged as exc:
             result.metrics["reconstruction_error"] = str(exc).splitlines()[0]
     result.metrics["reconstruct_wall_s"] = time.perf_counter() - t_rec
+    result.metrics["plan_t0_s"] = controller.turn_start_s
     result.metrics.update(compute_metrics(result, controller.turn_start_s, initial))
     result.metrics["exit_status"] = status.value
     return result
@@ -482,12 +483,14 @@ def result_to_json(result: RunResult) -> dict[str, Any]:
     return out
 
 
-def write_recording(result: RunResult, path: str | Path | None, connect: Any = False, name: str = "run") -> None:
+def write_recording(result: RunResult, path: str | Path | None, connect: Any = False, name: str = "run",
+                    recording_id: str | None = None) -> None:
+    """The run as a Rerun recording (file and/or live viewer); runs sharing ``recording_id`` merge."""
     if not path and not connect:
         return
     from .recording import Recorder
 
-    with Recorder.open(save_path=path, connect=connect) as rec:
+    with Recorder.open(save_path=path, connect=connect, recording_id=recording_id) as rec:
         rec.send_default_blueprint("run")
         rec.log_run(result, prefix=f"runs/{name}")
     if path:

@@ -26,14 +26,7 @@ import tomli_w
 
 from planner import Weights
 
-
-def heliturn_version() -> str:
-    try:
-        from importlib.metadata import version
-
-        return version("heliturn")
-    except Exception:  # not installed (running from a checkout)
-        return "0+checkout"
+from .demos import heliturn_version
 
 
 def _clean(d: dict[str, Any]) -> dict[str, Any]:

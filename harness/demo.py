@@ -1,0 +1,128 @@
+"""``heliturn demo``: the main job on the bundled pilot demonstrations.
+
+1. extract the ~90 deg turns from the bundled MAVLink telemetry logs and
+   post-process them (paper section 3.3);
+2. tune the planner weights on *planned* turns (the paper's method, bracketing tuner);
+3. tune again on turns *flown* closed-loop (JSBSim AH-1S, MAVLink, noisy
+   sensors, Kalman filter; the reconstructed upsilon, averaged over seeds),
+   starting from the planned answer;
+4. validate the flown-tuned weights across the validation suite;
+5. write ``weights.toml``, ``demos.json``, the validation report and one Rerun
+   recording (``heliturn.rrd``: demonstrations, both tuning histories, every
+   validation run; one recording id) into the output folder.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+import uuid
+from importlib import resources
+from pathlib import Path
+from typing import Any
+
+from rich.console import Console
+
+from tuning.pipeline import demo_request, extract_demos, learn_weights, save_learned
+
+from .flown import FlownSource
+from .loop import FlightConfig
+
+
+def bundled_demo_logs() -> list[Path]:
+    root = resources.files("tuning") / "data" / "demos"
+    logs = sorted(Path(str(p)) for p in root.iterdir() if p.name.endswith(".tlog"))
+    if not logs:
+        raise ValueError(f"{root}: no bundled demonstration logs (*.tlog); regenerate with heliturn make-demos")
+    return logs
+
+
+def run_demo(out_dir: str | Path = "heliturn-demo", *, quick: bool = False, seeds: int = 2,
+             workers: int | None = None, connect: Any = False, console: Console | None = None) -> dict[str, Any]:
+    from .recording import Recorder
+    from .validate import validate
+
+    con = console or Console()
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    t_start = time.perf_counter()
+    rec_id = str(uuid.uuid4())
+    rrd = out / "heliturn.rrd"
+    summary: dict[str, Any] = {"out": str(out)}
+    with Recorder.open(recording_id=rec_id, save_path=rrd, connect=connect) as rec:
+        rec.send_default_blueprint("all")
+
+        con.rule("[bold]1/4 demonstrations")
+        logs = bundled_demo_logs()
+        ex = extract_demos(logs, heading_change_deg=90.0, tolerance_deg=15.0)
+        demos_path = ex.demo_set.save(out / "demos.json")
+        rec.log_demonstrations(ex.raw, ex.processed)
+        ups = [math.degrees(u) for u in ex.demo_set.upsilons()]
+        con.print(f"{len(logs)} logs, {ex.turns_found} candidate turns, {ex.turns_kept} kept; upsilon "
+                  f"{sum(ups) / len(ups):.3f} deg/s mean over {len(ups)} demonstrations -> {demos_path}")
+        for r in ex.rows:
+            if not r["kept"]:
+                con.print(f"  [dim]rejected {Path(r['source']).name} t={r['t_start_s']:.0f}s: {r['reason']}[/dim]")
+
+        con.rule("[bold]2/4 tune on planned turns")
+        request = demo_request(ex.demo_set)
+        res_p, sec_p = learn_weights(ex.demo_set, method="bracket", request=request, source_name="planned")
+        rec.log_tuning_history(res_p.history, prefix="tuning/planned",
+                               target_upsilon_deg_s=math.degrees(res_p.upsilon_target))
+        save_learned(out / "weights_planned.toml", res_p, sec_p)
+        con.print(f"planned: log10(w_t/w_s) = {res_p.weights.log10_ratio:.4f} "
+                  f"(w_t {res_p.weights.w_t:.4g}, w_s {res_p.weights.w_s:.4g}), {res_p.solves} planner solves, "
+                  f"{res_p.message}")
+
+        con.rule("[bold]3/4 tune on flown turns (closed loop, Kalman-filter reconstruction)")
+        k = 1 if quick else seeds
+        base = FlightConfig(airspeed_kt=request.airspeed_kt, heading_change_deg=request.heading_change_deg)
+        t0 = time.perf_counter()
+        with FlownSource(request, base, seeds=k, workers=min(k, workers or 2)) as src:
+            def show(row: dict) -> None:
+                con.print(f"  iteration {row['iteration']}: log10 ratio {row['log10_ratio']:.3f}, upsilon planned "
+                          f"{row['upsilon_planned_deg_s']:.3f}, flown {row['upsilon_flown_deg_s']:.3f}, target "
+                          f"{row['upsilon_target_deg_s']:.3f} deg/s")
+
+            from tuning.tuners import bracket
+
+            res_f = bracket(res_p.upsilon_target, src, initial=res_p.weights, rtol=2e-3 if not quick else 1e-2,
+                            on_iteration=show)
+            sec_f = dict(sec_p)
+            sec_f["result"] = {kk: v for kk, v in res_f.summary().items() if v is not None} | {
+                "source": "flown", "seeds": k, "flights": src.flights,
+                "planned_source_log10_ratio": res_p.weights.log10_ratio}
+            sec_f["provenance"] = dict(sec_p["provenance"]) | {"flown_seeds": src.seeds}
+        rec.log_tuning_history(res_f.history, prefix="tuning/flown",
+                               target_upsilon_deg_s=math.degrees(res_f.upsilon_target))
+        weights_path = save_learned(out / "weights.toml", res_f, sec_f)
+        con.print(f"flown: log10(w_t/w_s) = {res_f.weights.log10_ratio:.4f} (w_t {res_f.weights.w_t:.4g}, "
+                  f"w_s {res_f.weights.w_s:.4g}), {src.flights} flights in {time.perf_counter() - t0:.0f} s, "
+                  f"{res_f.message}")
+
+        con.rule("[bold]4/4 validate the flown-tuned weights")
+        suite = None
+        if quick:
+            from scenarios import shipped_dir
+
+            suite = [shipped_dir() / "validation" / "val_right90_70kt_calm.toml"]
+        # the runs fly in worker processes; their .rrd files share this recording's id, so
+        # `rerun heliturn.rrd report/runs/*.rrd` shows one recording
+        val = validate(weights_path, demos_path=demos_path, suite=suite, report_dir=out / "report",
+                       workers=workers, progress=True, recording_id=rec_id)
+    elapsed = time.perf_counter() - t_start
+    ok = res_p.converged and res_f.identifiable
+    con.rule("[bold]done")
+    con.print(f"{'GO' if val['go'] else 'NO-GO'} for {weights_path} ({elapsed:.0f} s)")
+    for r in val["reasons"]:
+        con.print(f"  - {r}")
+    con.print(f"learned weights      {weights_path}")
+    con.print(f"planned-only weights {out / 'weights_planned.toml'}")
+    con.print(f"demonstrations       {demos_path}")
+    con.print(f"validation report    {val['report']}")
+    con.print(f"Rerun recording      {rrd}")
+    con.print(f"flown runs           {out / 'report' / 'runs'}/*.rrd (same recording id)")
+    con.print(f"open them together:  rerun {rrd} {out / 'report' / 'runs'}/*.rrd")
+    summary.update(ok=ok, go=val["go"], weights=str(weights_path), report=val["report"], rrd=str(rrd),
+                   demos=str(demos_path), elapsed_s=elapsed, planned=res_p.summary(), flown=res_f.summary())
+    return summary

@@ -1,0 +1,113 @@
+"""A trajectory source for the tuners that *flies* each candidate turn.
+
+For every weight pair the tuner tries, :class:`FlownSource` plans the turn,
+flies it closed-loop (JSBSim AH-1S, MAVLink, noisy sensors, Kalman filter) for
+``seeds`` different sensor/turbulence seeds, reconstructs each flown turn with
+the offline smoother and returns the mean reconstructed ``upsilon`` (plus the
+planned one). ``objective="flown"`` makes the tuner match what the helicopter
+did; ``"planned"`` matches the plan but still reports the flown value.
+
+The seeds are the same for every weight pair (common random numbers), so the
+noise does not move the objective between iterations.
+"""
+
+from __future__ import annotations
+
+import math
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import replace
+from typing import Any
+
+import numpy as np
+
+from planner import TurnPlanner, TurnRequest, Weights, load_envelope
+from tuning.tuners import SourceSample
+
+from .loop import FlightConfig, run_flight
+
+
+class FlownEvaluationFailed(RuntimeError):
+    """A closed-loop run inside a tuning iteration did not complete; exit code 1."""
+
+    exit_code = 1
+
+
+def _fly_one(args: tuple[FlightConfig, Any]) -> dict[str, Any]:
+    cfg, plan = args
+    r = run_flight(cfg, plan=plan)
+    return {"status": r.status.value, "message": r.message, "upsilon_flown_deg_s": r.metrics.get("upsilon_flown_deg_s"),
+            "upsilon_true_deg_s": r.metrics.get("upsilon_true_deg_s"), "seed": cfg.seed,
+            "bank_rms_err_deg": r.metrics.get("bank_rms_err_deg")}
+
+
+class FlownSource:
+    """Plan with the weights, fly ``seeds`` closed-loop runs, return the reconstructed upsilon.
+
+    Parameters
+    ----------
+    request : the turn to plan (airspeed, heading change, altitude).
+    base : FlightConfig template (environment, sensors, link); its weights, turn and seed are replaced.
+    seeds : how many seeded runs are averaged per weight pair.
+    objective : "flown" or "planned".
+    workers : processes flying the seeds in parallel (1 = in this process).
+    """
+
+    def __init__(self, request: TurnRequest, base: FlightConfig | None = None, seeds: int = 2,
+                 objective: str = "flown", workers: int = 1, aircraft: str = "ah1s", nodes: int = 100,
+                 first_seed: int = 1):
+        if objective not in ("flown", "planned"):
+            raise ValueError(f"objective must be 'flown' or 'planned', got {objective!r}")
+        if seeds < 1:
+            raise ValueError(f"--seeds must be >= 1, got {seeds}")
+        self.request = request
+        self.base = base or FlightConfig()
+        self.seeds = [first_seed + i for i in range(seeds)]
+        self.objective = objective
+        self.planner = TurnPlanner(load_envelope(aircraft), nodes)
+        self.workers = workers
+        self._pool: ProcessPoolExecutor | None = None
+        self.flights = 0
+        self.runs: list[dict[str, Any]] = []
+
+    def _configs(self, weights: Weights) -> list[FlightConfig]:
+        r = self.request
+        return [replace(self.base, airspeed_kt=r.airspeed_kt, altitude_ft=r.altitude_ft,
+                        heading_change_deg=r.heading_change_deg, heading_deg=r.initial_heading_deg,
+                        weights=weights, seed=s, turbulence_seed=None, tlog_path=None) for s in self.seeds]
+
+    def __call__(self, weights: Weights) -> SourceSample:
+        res = self.planner.plan(self.request, weights)
+        plan = res.trajectory
+        jobs = [(c, plan) for c in self._configs(weights)]
+        if self.workers > 1 and len(jobs) > 1:
+            if self._pool is None:
+                self._pool = ProcessPoolExecutor(max_workers=min(self.workers, len(jobs)))
+            outs = list(self._pool.map(_fly_one, jobs))
+        else:
+            outs = [_fly_one(j) for j in jobs]
+        self.flights += len(outs)
+        bad = [o for o in outs if o["status"] != "completed" or o["upsilon_flown_deg_s"] is None
+               or not math.isfinite(o["upsilon_flown_deg_s"])]
+        if bad:
+            raise FlownEvaluationFailed(f"a flown evaluation failed (seed {bad[0]['seed']}): {bad[0]['status']}: "
+                               f"{bad[0]['message']}")
+        flown = [o["upsilon_flown_deg_s"] for o in outs]
+        u_flown = math.radians(float(np.mean(flown)))
+        self.runs.append({"wt": weights.w_t, "ws": weights.w_s, "flown_deg_s": flown})
+        return SourceSample(
+            upsilon=u_flown if self.objective == "flown" else plan.upsilon,
+            upsilon_planned=plan.upsilon, upsilon_flown=u_flown, saturation=res.saturation,
+            extra={"flown_per_seed_deg_s": flown, "flown_std_deg_s": float(np.std(flown, ddof=1)) if len(flown) > 1
+                   else 0.0},
+        )
+
+    def close(self) -> None:
+        if self._pool is not None:
+            self._pool.shutdown()
+            self._pool = None
+
+    def __enter__(self) -> "FlownSource":
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()

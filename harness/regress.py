@@ -1,0 +1,172 @@
+"""Scenario regression runs and weights validation (``heliturn regress`` / ``heliturn validate``).
+
+Each scenario sample is one job: plan, fly closed-loop, evaluate the
+scenario's expectations, and keep the run's ``.tlog`` (always written while
+flying, so a run that dies leaves it on disk) and ``.rrd``. Jobs run on
+:func:`harness.executor.run_jobs` (a local process pool or Ray) and their
+outcomes are plain dicts in job order, so the summary does not depend on the
+number of workers.
+"""
+
+from __future__ import annotations
+
+import math
+import re
+import time
+from dataclasses import dataclass, replace
+from pathlib import Path
+from typing import Any, Sequence
+
+import numpy as np
+
+from planner import PlannerInfeasible, Weights
+
+from .executor import JobError, run_jobs
+from .expect import evaluate
+from .loop import FlightConfig, run_flight, write_recording
+from .scenario import Distribution, MonteCarlo, Scenario, ScenarioSample, load_suite
+
+
+@dataclass(frozen=True)
+class Job:
+    scenario: Scenario
+    sample: ScenarioSample
+    record_dir: str | None
+    keep_passing: bool
+    demos_upsilon_deg_s: tuple[float, ...] | None = None
+    recording_id: str | None = None
+
+
+def _safe(name: str) -> str:
+    return re.sub(r"[^A-Za-z0-9_.-]+", "_", name)
+
+
+def sample_config(sample: ScenarioSample, tlog_path: str | None = None) -> FlightConfig:
+    if sample.weights is None:
+        raise ValueError(f"scenario {sample.scenario_name}: no weights to fly (give [weights] or use heliturn validate)")
+    env, link = sample.environment, sample.link
+    return FlightConfig(
+        airspeed_kt=sample.initial.airspeed_kt, altitude_ft=sample.initial.altitude_ft,
+        heading_deg=sample.initial.heading_deg, heading_change_deg=sample.turn.heading_change_deg,
+        weights=sample.weights, aircraft=sample.aircraft, control_hz=sample.control_hz, seed=sample.seed,
+        wind_kt=env.wind_kt, wind_from_deg=env.wind_from_deg, turbulence=env.turbulence,
+        turbulence_seed=sample.turbulence_seed, sensor_overrides=dict(sample.sensors),
+        sensor_noise_scale=sample.sensor_noise_scale, link_loss_pct=link.loss_pct,
+        link_latency_ms=link.latency_ms, link_jitter_ms=link.jitter_ms, tlog_path=tlog_path, name=sample.name,
+    )
+
+
+def run_job(job: Job) -> dict[str, Any]:
+    """Fly one scenario sample; never raises for an expected failure (it becomes a failed outcome)."""
+    t0 = time.perf_counter()
+    s = job.sample
+    out: dict[str, Any] = {"name": s.name, "scenario": str(job.scenario.path), "seed": s.seed, "files": {},
+                           "metrics": {}, "failures": [], "regressions": []}
+    rec_dir = Path(job.record_dir) if job.record_dir else None
+    tlog = None
+    if rec_dir is not None:
+        rec_dir.mkdir(parents=True, exist_ok=True)
+        tlog = str(rec_dir / f"{_safe(s.name)}.tlog")
+    try:
+        cfg = sample_config(s, tlog)
+        result = run_flight(cfg)
+    except (PlannerInfeasible, ValueError) as exc:
+        out.update(passed=False, status="error", failures=[f"{type(exc).__name__}: {str(exc).splitlines()[0]}"],
+                   wall_s=time.perf_counter() - t0)
+        return out
+    verdict = evaluate(job.scenario, result, demos_upsilon_deg_s=list(job.demos_upsilon_deg_s)
+                       if job.demos_upsilon_deg_s else None)
+    out["status"] = result.status.value
+    out["passed"] = bool(verdict.passed)
+    out["failures"] = [c.message for c in verdict.checks if not c.passed]
+    out["checks"] = [{"name": c.name, "passed": c.passed, "value": c.value, "bound": c.bound, "unit": c.unit,
+                      "message": c.message} for c in verdict.checks]
+    out["metrics"] = {k: (float(v) if isinstance(v, (float, np.floating)) else v) for k, v in result.metrics.items()
+                      if isinstance(v, (int, float, np.floating, str))}
+    out["profiles"] = _profiles(result)
+    if rec_dir is not None:
+        keep = job.keep_passing or not out["passed"]
+        if keep:
+            rrd = rec_dir / f"{_safe(s.name)}.rrd"
+            write_recording(result, rrd, name=_safe(s.name), recording_id=job.recording_id)
+            out["files"] = {"tlog": tlog, "rrd": str(rrd)}
+        elif tlog:
+            Path(tlog).unlink(missing_ok=True)
+    out["wall_s"] = time.perf_counter() - t0
+    return out
+
+
+def _profiles(result) -> dict[str, list[float]]:
+    """Flown bank and roll-rate profiles around the turn (for the validation report's plots)."""
+    tr = result.truth
+    if "tau_s" not in tr or tr["tau_s"].size == 0:
+        return {}
+    rec = result.reconstructed
+    tau = tr["tau_s"]
+    w = (tau >= -2.0) & (tau <= result.plan.duration + 4.0)
+    prof = {"tau_s": tau[w][::5].tolist(), "bank_deg": (tr["phi_deg"] - tr["trim_bank_deg"])[w][::5].tolist()}
+    if rec is not None:
+        t_entry = float(tr["t_s"][0] - tau[0])
+        prof["roll_rate_deg_s"] = np.interp(tau[w][::5] + t_entry, rec.t, np.degrees(rec.phi_dot)).tolist()
+    prof["plan_t_s"] = result.plan.t[::2].tolist()
+    prof["plan_bank_deg"] = np.degrees(result.plan.phi[::2]).tolist()
+    prof["plan_roll_rate_deg_s"] = np.degrees(result.plan.phi_dot[::2]).tolist()
+    return prof
+
+
+def _job_error_outcome(job: Job, err: JobError) -> dict[str, Any]:
+    return {"name": job.sample.name, "scenario": str(job.scenario.path), "seed": job.sample.seed, "passed": False,
+            "status": "error", "failures": [f"internal error: {err.message}"], "regressions": [], "metrics": {},
+            "files": {}, "wall_s": 0.0}
+
+
+def run_suite(scenarios: Sequence[Scenario], *, record_dir: str | None = None, keep_passing: bool = False,
+              workers: int | None = None, executor: str = "local", ray_address: str | None = None,
+              demos_upsilon_deg_s: Sequence[float] | None = None, progress: bool = True,
+              label: str = "scenarios", recording_id: str | None = None) -> list[dict[str, Any]]:
+    demo_u = tuple(demos_upsilon_deg_s) if demos_upsilon_deg_s else None
+    jobs = [Job(sc, smp, record_dir, keep_passing, demo_u, recording_id) for sc in scenarios for smp in sc.samples()]
+    results = run_jobs(run_job, jobs, executor=executor, workers=workers, ray_address=ray_address,
+                       progress=progress, label=label)
+    return [(_job_error_outcome(j, r) if isinstance(r, JobError) else r) for j, r in zip(jobs, results)]
+
+
+DEFAULT_DISPERSIONS = {
+    "wind_kt": Distribution("uniform", low=0.0, high=10.0),
+    "wind_from_deg": Distribution("uniform", low=0.0, high=360.0),
+    "sensor_noise_scale": Distribution("uniform", low=0.8, high=1.5),
+    "airspeed_kt": Distribution("normal", mean=0.0, sigma=2.0),
+    "turbulence_seed": Distribution("integers", low=1, high=2**31 - 1),
+}
+
+
+def with_monte_carlo(sc: Scenario, count: int) -> Scenario:
+    """``count`` dispersed samples: the scenario's own dispersions, or heliturn's defaults if it has none."""
+    if count <= 0:
+        return sc
+    disp = sc.monte_carlo.dispersions if sc.monte_carlo is not None and sc.monte_carlo.dispersions \
+        else dict(DEFAULT_DISPERSIONS)
+    return replace(sc, monte_carlo=MonteCarlo(count=count, dispersions=disp))
+
+
+def load_scenarios(paths: Sequence[str | Path], filter_pattern: str | None = None) -> list[Scenario]:
+    scen = load_suite(list(paths), filter_pattern)
+    if not scen:
+        raise ValueError(f"no scenario matched in {', '.join(map(str, paths))}"
+                         + (f" with filter {filter_pattern!r}" if filter_pattern else ""))
+    return scen
+
+
+def upsilon_stats(outcomes: Sequence[dict[str, Any]]) -> dict[str, float]:
+    u = np.array([o["metrics"].get("upsilon_flown_deg_s", math.nan) for o in outcomes], dtype=float)
+    u = u[np.isfinite(u)]
+    if u.size == 0:
+        return {}
+    return {"mean_deg_s": float(u.mean()), "std_deg_s": float(u.std(ddof=1)) if u.size > 1 else 0.0,
+            "min_deg_s": float(u.min()), "max_deg_s": float(u.max()), "n": int(u.size)}
+
+
+def validation_suite(suite: Sequence[str | Path], weights: Weights, weights_file: Path | None,
+                     monte_carlo: int) -> list[Scenario]:
+    scen = load_scenarios(suite)
+    return [with_monte_carlo(sc.with_weights(weights, weights_file), monte_carlo) for sc in scen]
