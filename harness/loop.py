@@ -17,7 +17,10 @@ A sensor packet lost on the link reaches the FC as a tick without data: the
 filter then coasts on the last IMU sample it had (as a real FC holds its last
 reading), with no aiding. After the run, the offline RTS smoother reconstructs
 the flown trajectory from the sensor frames the FC received; the flown
-``upsilon`` comes from that reconstruction, not from the truth.
+``upsilon`` comes from that reconstruction, not from the truth, smoothed as the
+demonstrations are (:func:`tuning.postprocess.smoothed_upsilon`) so that flown
+and demonstrated turns are compared like for like. The raw max-min of the
+reconstructed roll rate is reported too (``upsilon_reconstructed_deg_s``).
 
 Errors for the scenario corridors are computed on the *truth* (safety is about
 what the aircraft did) against the controller's reference at the same time.
@@ -34,6 +37,7 @@ from typing import Any, Callable
 import numpy as np
 
 from planner import FT_TO_M, KT_TO_MPS, Trajectory, TurnPlanner, TurnRequest, Weights, load_envelope
+from tuning.postprocess import smoothed_upsilon
 
 from .control import TurnController, load_gains
 from .estimator import OnlineEstimator, reconstruct
@@ -52,6 +56,7 @@ from .types import (
 
 UPSILON_WINDOW_BEFORE_S = 1.0
 UPSILON_WINDOW_AFTER_S = 3.0
+FLOWN_TURN_MARGIN_S = 4.0
 ESTIMATOR_SETTLE_S = 3.0
 SIM_BASE_RATE_HZ = 150.0
 
@@ -354,7 +359,9 @@ def compute_metrics(result: RunResult, turn_start_s: float, initial: tuple[float
     rec = result.reconstructed
     if rec is not None:
         wr = (rec.t >= t0) & (rec.t <= t1)
-        m["upsilon_flown_deg_s"] = float(np.degrees(np.ptp(rec.phi_dot[wr]))) if wr.any() else math.nan
+        m["upsilon_reconstructed_deg_s"] = float(np.degrees(np.ptp(rec.phi_dot[wr]))) if wr.any() else math.nan
+        turn = flown_turn(result, turn_start_s, trim_bank_rad=math.radians(float(tr["trim_bank_deg"][0])))
+        m["upsilon_flown_deg_s"] = math.degrees(smoothed_upsilon(turn)) if turn is not None else math.nan
         # reconstruction accuracy on the same time base
         rp = np.interp(tr["t_s"], rec.t, np.degrees(rec.phi_dot))
         m["recon_roll_rate_rms_deg_s"] = _rms((rp - tr["phi_dot_deg_s"])[w])
@@ -456,19 +463,20 @@ def run_flight(cfg: FlightConfig, plan: Trajectory | None = None, planner: TurnP
     return result
 
 
-def flown_turn(result: RunResult) -> Trajectory | None:
-    """The reconstructed flown turn cut to the upsilon window, time from turn entry (for tuning and plots)."""
+def flown_turn(result: RunResult, turn_start_s: float, trim_bank_rad: float = 0.0,
+               before_s: float = FLOWN_TURN_MARGIN_S, after_s: float = FLOWN_TURN_MARGIN_S) -> Trajectory | None:
+    """The reconstructed flown turn from ``before_s`` ahead of turn entry to ``after_s`` after the planned
+    exit; time from turn entry, bank relative to the trim bank (as a demonstration would be cut out)."""
     rec = result.reconstructed
     if rec is None:
         return None
-    t_entry = float(result.truth["t_s"][0]) + float(-result.truth["tau_s"][0]) if result.truth["t_s"].size else 0.0
-    t0 = t_entry - UPSILON_WINDOW_BEFORE_S
-    t1 = t_entry + result.plan.duration + UPSILON_WINDOW_AFTER_S
+    t0 = turn_start_s - before_s
+    t1 = turn_start_s + result.plan.duration + after_s
     w = (rec.t >= t0) & (rec.t <= t1)
-    if w.sum() < 2:
+    if w.sum() < 20:
         return None
-    return Trajectory(rec.t[w] - t_entry, rec.x[w], rec.y[w], rec.z[w], rec.psi[w], rec.phi[w], rec.phi_dot[w], rec.v[w],
-                      meta={"source": "flown", "seed": result.seed})
+    return Trajectory(rec.t[w] - turn_start_s, rec.x[w], rec.y[w], rec.z[w], rec.psi[w], rec.phi[w] - trim_bank_rad,
+                      rec.phi_dot[w], rec.v[w], meta={"source": "flown", "seed": result.seed})
 
 
 def result_to_json(result: RunResult) -> dict[str, Any]:

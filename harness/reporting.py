@@ -71,8 +71,7 @@ def summary_dict(outcomes: Sequence[dict[str, Any]]) -> dict[str, Any]:
             "failures": o.get("failures", []),
             "regressions": o.get("regressions", []),
             "seed": o.get("seed"),
-            "metrics": {k: v for k, v in sorted((o.get("metrics") or {}).items())
-                        if k not in ("real_time_factor", "wall_s")},
+            "metrics": {k: v for k, v in sorted((o.get("metrics") or {}).items()) if not _machine_dependent(k)},
         })
     return {
         "total": len(rows),
@@ -80,6 +79,11 @@ def summary_dict(outcomes: Sequence[dict[str, Any]]) -> dict[str, Any]:
         "failed": sum(not r["passed"] for r in rows),
         "results": rows,
     }
+
+
+def _machine_dependent(key: str) -> bool:
+    """Wall-clock figures differ between machines and worker counts; they stay out of the summary."""
+    return key == "real_time_factor" or key.endswith("wall_s")
 
 
 def write_json(obj: Any, path: str | Path) -> Path:
@@ -163,5 +167,8 @@ def print_table(outcomes: Sequence[dict[str, Any]], console=None) -> None:
             reasons[0] if reasons else "",
         )
     console.print(t)
+    for o in outcomes:
+        for msg in list(o.get("failures") or []) + list(o.get("regressions") or []):
+            console.print(f"FAIL {o['name']}: {msg}", soft_wrap=True, highlight=False)
     n_fail = sum(not o["passed"] for o in outcomes)
     console.print(f"{len(outcomes) - n_fail} passed, {n_fail} failed")

@@ -512,3 +512,22 @@ def postprocess(demos: Sequence[Demo], config: PostprocessConfig = PostprocessCo
 __all__ = ["PostprocessConfig", "PostprocessReport", "StepReport", "align_peak_times", "align_space",
            "bank_peak_prominence_rad", "crop_at_inflections", "demo_id", "fit_profiles", "peak_time",
            "postprocess", "reject_multi_peak", "reject_outliers", "resynthesise", "taper_ends", "trim_level"]
+
+
+def smoothed_upsilon(turn: Demo, config: PostprocessConfig = PostprocessConfig()) -> float:
+    """``upsilon`` [rad/s] of any turn after the same smoothing the demonstrations get.
+
+    Steps 1.2 (space alignment), 1.1 (trim to the banked part) and 2.1 (the
+    degree-``config.degree`` polynomial fit of bank, roll rate as its
+    derivative); the visual steps 2.3-2.5 do not change the maximum and minimum
+    roll rate, so they are skipped. Used for flown turns, so that they are
+    compared with the demonstrations like for like. ``turn.phi`` must be bank
+    relative to wings-level trim.
+    """
+    d, _ = align_space(turn)
+    if config.trim_level_s is not None:
+        trimmed, _ = trim_level(d, config.trim_level_s, config.level_bank_deg)
+        if trimmed is not None:
+            d = _with(trimmed, t=trimmed.t - trimmed.t[0])
+    d, _ = fit_profiles(d, config.degree)
+    return d.upsilon
