@@ -1,12 +1,33 @@
 """Guidance and control that fly a planned turn on the AH-1S, from the estimate only.
 
-Guidance: bank feed-forward from the plan (interpolated at ``est.t_s -
-turn_start_s``) plus a course correction ``atan(V/g * k_course * (chi_ref -
-chi))`` where ``chi_ref`` is the plan's heading bent towards the path by the
-cross-track error. Before the plan (lead-in) the reference is a straight line
-on the initial heading, after it (lead-out) a straight line on the final
-heading; closing the course loop is what makes the turn end on the requested
-heading (an open-loop bank profile ends 2-4 deg short, shared/DESIGN.md).
+The plan is flown in the AIR MASS, the way a helicopter pilot flies a turn in
+wind: bank and heading follow the plan, and the ground track drifts downwind.
+
+Wind: the controller estimates the steady wind from what it is given (an
+:class:`EstimateState`, never truth). While coordinated, the air velocity is
+the one with zero sideslip: in the body x-z plane, of magnitude
+``airspeed_mps``, with vertical speed ``v_d`` (no vertical wind); in straight
+flight that is ``sqrt(V^2 - v_d^2) * (cos psi, sin psi)``. So
+``wind_ned = v_ned(ground) - air velocity``. The first sample initialises the
+estimate; during the straight lead-in (plan time tau < 0) it is averaged with
+a first-order filter (``wind_filter_s``), afterwards it is held
+(``wind_track_s = 0``) or tracked with the slower ``wind_track_s``. Tracking
+also absorbs the slow part of turbulence, which keeps a lead-in gust from
+biasing the sideslip for the rest of the run; it hides only sideslip that
+persists longer than ``wind_track_s``, which the yaw-rate loop prevents.
+
+Guidance: bank feed-forward from the plan (interpolated at tau = ``est.t_s -
+turn_start_s``) plus a heading correction ``atan(V/g * k_course * (psi_ref +
+xt_corr - psi))``. The heading loop is on heading psi, not ground track, so the
+turn ends on the requested heading whatever the wind. The reference position
+drifts with the air mass: ``x_ref(t) = x_plan(tau) + integral of wind dt``
+since the air-mass epoch (when the air-mass frame and the NED frame
+coincide: the first command, or ``air_mass_epoch_s``), i.e. ``x_plan(tau) + wind * (t - t_epoch)`` for a held wind;
+``xt_corr`` bends the heading towards that drifting path by its cross-track
+error. Before the plan (lead-in) the air-mass reference is a straight line on
+the initial heading, after it (lead-out) one on the final heading; closing the
+heading loop is what makes the turn end on the requested heading (an
+open-loop bank profile ends 2-4 deg short, shared/DESIGN.md).
 
 Inner loops (AH-1S with AFCS pitch/yaw engaged and the roll-attitude hold
 off, see :mod:`harness.jsbsim_vehicle`):
@@ -15,18 +36,21 @@ off, see :mod:`harness.jsbsim_vehicle`):
   feed-forward from the plan + roll-rate error damping;
 * pedal (positive yaws the nose LEFT): coordination -- yaw rate to the
   coordinated-turn value ``g sin(phi) cos(theta) / V`` and PI on the sideslip
-  estimated from the velocity estimate (ground-relative; no wind estimate yet)
-  plus an optional term on the lateral specific force ``ay`` (the ball);
+  of the AIR-relative velocity ``v_ned - wind`` in body axes, plus an
+  optional term on the lateral specific force ``ay`` (the ball);
 * collective: PID on altitude with a ``1/cos(phi) - 1`` load-factor feed-forward;
 * longitudinal cyclic: PI on airspeed (positive = forward stick = nose down),
   plus a feed-forward that cancels the AFCS pitch-rate damper's reaction to
   the steady pitch rate of a banked turn.
 
 Angles are relative to the trim bank: straight flight needs ~-1.5 deg.
+:meth:`TurnController.command` is plain-float arithmetic (no numpy per
+step): 10-16 us on one core here (measured, 50 Hz input).
 """
 
 from __future__ import annotations
 
+import bisect
 import dataclasses
 import math
 from dataclasses import dataclass
@@ -75,6 +99,9 @@ class ControlGains:
     cross_track_max_deg: float
     bank_correction_max_deg: float
     integrator_limit: float
+    # wind estimate: lead-in filter time constant, then tracking time constant (0 = hold)
+    wind_filter_s: float
+    wind_track_s: float
 
 
 def load_gains(aircraft: str = "ah1s") -> ControlGains:
@@ -113,31 +140,48 @@ class TurnController:
     Parameters
     ----------
     plan : planner.Trajectory; its x, y are placed so that plan sample 0 sits
-        at ``origin_ned_m`` in the vehicle's NED frame, its z is ignored (the
-        altitude reference is ``altitude_ref_m`` above the origin).
+        at ``origin_ned_m`` in the air-mass frame (which coincides with the NED
+        frame at the first :meth:`command`), its z is ignored (the altitude
+        reference is ``altitude_ref_m`` above the origin).
     gains : ControlGains.
     trim_bank_rad : the bank of trimmed straight flight.
     turn_start_s : estimate time at which plan time 0 is flown.
-    origin_ned_m : (2,) or (3,) NED position of plan sample 0 [m].
+    origin_ned_m : (2,) or (3,) NED position of plan sample 0 [m], as if in calm air.
     altitude_ref_m : altitude to hold, ``-z`` in the NED frame [m].
     airspeed_ref_mps : airspeed to hold [m/s]; default the plan's first v.
     trim_ay_mps2 : lateral specific force in trimmed straight flight [m/s^2].
+    air_mass_epoch_s : estimate time at which the air-mass frame coincides with
+        the NED frame, i.e. when ``origin_ned_m`` was computed as for calm
+        air [s]; default: the time of the first :meth:`command`. Pass it when
+        the controller engages later than that (e.g. after a trim hold), so
+        the wind drift in between is accounted for.
+
+    After each :meth:`command`, ``last`` holds (SI units, radians): tau_s,
+    in_turn (0 <= tau <= plan duration), bank_cmd_rad, plan_phi_rad,
+    plan_psi_rad, bank_error_rad (phi - trim bank - plan phi),
+    heading_error_rad (psi - plan psi, wrapped), cross_track_m (from the
+    drifting reference, + right), altitude_error_m and airspeed_error_mps
+    (estimate - reference), beta_est_rad (air-relative), wind_n_mps,
+    wind_e_mps (the wind estimate), ref_n_m, ref_e_m (the drifting reference).
     """
 
     def __init__(self, plan: Any, gains: ControlGains, trim_bank_rad: float, turn_start_s: float,
                  origin_ned_m: np.ndarray, altitude_ref_m: float, airspeed_ref_mps: float | None = None,
-                 trim_ay_mps2: float = 0.0) -> None:
+                 trim_ay_mps2: float = 0.0, air_mass_epoch_s: float | None = None) -> None:
         self.plan = plan
         self.g = gains
         self.trim_bank_rad = float(trim_bank_rad)
         self.turn_start_s = float(turn_start_s)
         o = np.asarray(origin_ned_m, dtype=float)
-        self._t = np.asarray(plan.t, dtype=float) - float(plan.t[0])
-        self._x = np.asarray(plan.x, dtype=float) - plan.x[0] + o[0]
-        self._y = np.asarray(plan.y, dtype=float) - plan.y[0] + o[1]
-        self._psi = np.asarray(plan.psi, dtype=float)
-        self._phi = np.asarray(plan.phi, dtype=float)
-        self._phi_dot = np.asarray(plan.phi_dot, dtype=float)
+        t = np.asarray(plan.t, dtype=float) - float(plan.t[0])
+        # plain lists + bisect: np.interp on five arrays costs ~5x more per step
+        self._t = t.tolist()
+        self._cols = [(np.asarray(plan.x, dtype=float) - plan.x[0] + o[0]).tolist(),
+                      (np.asarray(plan.y, dtype=float) - plan.y[0] + o[1]).tolist(),
+                      np.asarray(plan.psi, dtype=float).tolist(), np.asarray(plan.phi, dtype=float).tolist(),
+                      np.asarray(plan.phi_dot, dtype=float).tolist()]
+        self._v_end = float(plan.v[-1])
+        self.duration_s = float(t[-1])
         self.altitude_ref_m = float(altitude_ref_m)
         self.airspeed_ref_mps = float(plan.v[0] if airspeed_ref_mps is None else airspeed_ref_mps)
         self.trim_ay_mps2 = float(trim_ay_mps2)
@@ -146,45 +190,94 @@ class TurnController:
         self._i_coll = 0.0
         self._i_long = 0.0
         self._t_prev: float | None = None
+        self.wind_ned_mps: tuple[float, float] | None = None  # None until the first command
+        self._drift_n_m = 0.0
+        self._drift_e_m = 0.0
+        self.air_mass_epoch_s = None if air_mass_epoch_s is None else float(air_mass_epoch_s)
         self.last: dict[str, float] = {}
 
     # -- reference ------------------------------------------------------------
     def reference(self, tau_s: float) -> tuple[float, float, float, float, float]:
-        """(x, y, psi, phi, phi_dot) of the reference at plan time ``tau_s`` (lead-in/out extended)."""
-        t_end = self._t[-1]
+        """(x, y, psi, phi, phi_dot) of the air-mass reference at plan time ``tau_s`` (lead-in/out extended).
+
+        x, y are in the air-mass frame; :meth:`command` adds the wind drift.
+        """
+        t, (xs, ys, psis, phis, phids) = self._t, self._cols
         if tau_s <= 0.0:
             v = self.airspeed_ref_mps
-            return (self._x[0] + v * tau_s * math.cos(self._psi[0]), self._y[0] + v * tau_s * math.sin(self._psi[0]),
-                    self._psi[0], 0.0, 0.0)
-        if tau_s >= t_end:
-            v = float(self.plan.v[-1])
-            dt = tau_s - t_end
-            return (self._x[-1] + v * dt * math.cos(self._psi[-1]), self._y[-1] + v * dt * math.sin(self._psi[-1]),
-                    self._psi[-1], 0.0, 0.0)
-        return tuple(float(np.interp(tau_s, self._t, a)) for a in (self._x, self._y, self._psi, self._phi,
-                                                                     self._phi_dot))  # type: ignore[return-value]
+            return (xs[0] + v * tau_s * math.cos(psis[0]), ys[0] + v * tau_s * math.sin(psis[0]), psis[0], 0.0, 0.0)
+        if tau_s >= t[-1]:
+            v, dt = self._v_end, tau_s - t[-1]
+            return (xs[-1] + v * dt * math.cos(psis[-1]), ys[-1] + v * dt * math.sin(psis[-1]), psis[-1], 0.0, 0.0)
+        i = bisect.bisect_right(t, tau_s) - 1
+        f = (tau_s - t[i]) / (t[i + 1] - t[i])
+        return tuple(c[i] + f * (c[i + 1] - c[i]) for c in self._cols)  # type: ignore[return-value]
+
+    # -- wind -----------------------------------------------------------------
+    def _update_wind(self, tau: float, dt: float, vn: float, ve: float, vd: float, v_air: float,
+                     y_b: tuple[float, float, float]) -> tuple[float, float]:
+        """Wind estimate [m/s NED]: ground velocity minus the coordinated air velocity.
+
+        The coordinated air velocity is the one with zero sideslip: normal to
+        the body y axis ``y_b`` (in NED), of magnitude ``v_air``, with vertical
+        speed ``vd`` (no vertical wind); wings level it is
+        ``sqrt(v_air^2 - vd^2) (cos psi, sin psi)``. Filtered with
+        ``wind_filter_s`` during the lead-in (tau < 0), then held
+        (``wind_track_s`` = 0) or tracked with that (slower) time constant.
+        """
+        a, b, c = y_b
+        n_ab = math.hypot(a, b)
+        h_perp = -vd * c / n_ab
+        h_par = math.sqrt(max(v_air * v_air - vd * vd - h_perp * h_perp, 0.0))
+        sn = vn - (h_par * b + h_perp * a) / n_ab
+        se = ve - (-h_par * a + h_perp * b) / n_ab
+        if self.wind_ned_mps is None:
+            self.wind_ned_mps = (sn, se)
+            return sn, se
+        tc = self.g.wind_filter_s if tau < 0.0 else self.g.wind_track_s
+        wn, we = self.wind_ned_mps
+        if tc > 0.0 and dt > 0.0:
+            k = dt / (tc + dt)
+            wn, we = wn + k * (sn - wn), we + k * (se - we)
+            self.wind_ned_mps = (wn, we)
+        return wn, we
 
     # -- control ---------------------------------------------------------------
     def command(self, est: EstimateState) -> ActuatorCommand:
+        """Stick commands for the estimate ``est``; also fills :attr:`last` (see the class docstring)."""
         g = self.g
-        dt = 0.0 if self._t_prev is None else max(0.0, est.t_s - self._t_prev)
-        self._t_prev = est.t_s
-        tau = est.t_s - self.turn_start_s
+        t_s = float(est.t_s)
+        dt = 0.0 if self._t_prev is None else max(0.0, t_s - self._t_prev)
+        self._t_prev = t_s
+        tau = t_s - self.turn_start_s
         x_r, y_r, psi_r, phi_ff, phi_dot_ff = self.reference(tau)
-        phi, theta, psi = (float(a) for a in est.euler_rad)
-        vn, ve, vd = (float(a) for a in est.v_ned_mps)
-        v_ground = math.hypot(vn, ve)
-        v_air = max(float(est.airspeed_mps), 10.0)
-        chi = math.atan2(ve, vn) if v_ground > 5.0 else psi
+        phi, theta, psi = _floats(est.euler_rad)
+        vn, ve, vd = _floats(est.v_ned_mps)
+        pn, pe, pd = _floats(est.p_ned_m)
+        airspeed = float(est.airspeed_mps)
+        v_air = max(airspeed, 10.0)
+        sf, cf, st, ct, sp, cp = math.sin(phi), math.cos(phi), math.sin(theta), math.cos(theta), math.sin(psi), math.cos(psi)
+        y_b = (sf * st * cp - cf * sp, sf * st * sp + cf * cp, sf * ct)  # body y axis in NED
+        first = self.wind_ned_mps is None
+        wn, we = self._update_wind(tau, dt, vn, ve, vd, airspeed, y_b)
+        if first and self.air_mass_epoch_s is not None:  # drift before the first command, at the first estimate
+            self._drift_n_m = wn * (t_s - self.air_mass_epoch_s)
+            self._drift_e_m = we * (t_s - self.air_mass_epoch_s)
+        # the reference drifts with the air mass (integral of the wind estimate since the first command)
+        self._drift_n_m += wn * dt
+        self._drift_e_m += we * dt
+        x_r += self._drift_n_m
+        y_r += self._drift_e_m
+        phi_rel = phi - self.trim_bank_rad
 
-        # guidance: cross-track (positive = right of the reference path)
-        dx, dy = est.p_ned_m[0] - x_r, est.p_ned_m[1] - y_r
+        # guidance: cross-track (positive = right of the reference path), heading loop on psi
+        dx, dy = pn - x_r, pe - y_r
         e_ct = -dx * math.sin(psi_r) + dy * math.cos(psi_r)
-        ct_corr = float(np.clip(-g.cross_track_gain_deg_per_m * e_ct, -g.cross_track_max_deg, g.cross_track_max_deg))
-        chi_err = _wrap(psi_r + math.radians(ct_corr) - chi)
-        bank_corr = math.atan(v_air / G_MPS2 * g.course_gain_per_s * chi_err)
+        ct_corr = _clip(-g.cross_track_gain_deg_per_m * e_ct, g.cross_track_max_deg)
+        e_psi = _wrap(psi - psi_r)
+        chi_err = _wrap(math.radians(ct_corr) - e_psi)
         lim = math.radians(g.bank_correction_max_deg)
-        bank_corr = float(np.clip(bank_corr, -lim, lim))
+        bank_corr = _clip(math.atan(v_air / G_MPS2 * g.course_gain_per_s * chi_err), lim)
         phi_cmd = self.trim_bank_rad + phi_ff + bank_corr
 
         # lateral cyclic: roll-rate command
@@ -194,59 +287,66 @@ class TurnController:
         lateral = (g.roll_kp_per_deg * e_phi + self._i_roll + g.roll_rate_ff_per_deg_s * math.degrees(phi_dot_ff)
                    + g.roll_rate_kd_per_deg_s * e_p)
 
-        # pedal: coordination (positive pedal yaws the nose left)
+        # pedal: coordination (positive pedal yaws the nose left); sideslip of the AIR-relative velocity
         r = float(est.omega_b_rps[2])
-        r_ref = G_MPS2 * math.sin(phi - self.trim_bank_rad) * math.cos(theta) / v_air
-        beta = self.sideslip_estimate(est)
+        r_ref = G_MPS2 * math.sin(phi_rel) * ct / v_air
+        van, vae = vn - wn, ve - we
+        va = math.sqrt(van * van + vae * vae + vd * vd)
+        beta = math.asin(max(-1.0, min(1.0, (y_b[0] * van + y_b[1] * vae + y_b[2] * vd) / va))) if va > 1.0 else 0.0
         e_ay = float(est.ay_mps2) - self.trim_ay_mps2
         self._i_pedal = self._clip_i(self._i_pedal - g.pedal_ki_per_deg_s * math.degrees(beta) * dt)
         pedal = (g.pedal_kr_per_deg_s * math.degrees(r - r_ref) - g.pedal_kbeta_per_deg * math.degrees(beta)
                  + g.pedal_kay_per_mps2 * e_ay + self._i_pedal)
 
         # collective: altitude
-        e_h = self.altitude_ref_m - (-float(est.p_ned_m[2]))
-        hdot = -vd
+        e_h = self.altitude_ref_m + pd  # reference - altitude
         self._i_coll = self._clip_i(self._i_coll + g.coll_ki_per_m_s * e_h * dt)
-        cphi = max(math.cos(phi - self.trim_bank_rad), 0.5)
-        collective = g.coll_kh_per_m * e_h - g.coll_kv_per_mps * hdot + self._i_coll + g.coll_ff_per_g * (1.0 / cphi - 1.0)
+        cphi = max(math.cos(phi_rel), 0.5)
+        collective = g.coll_kh_per_m * e_h + g.coll_kv_per_mps * vd + self._i_coll + g.coll_ff_per_g * (1.0 / cphi - 1.0)
 
         # longitudinal cyclic: airspeed
-        e_v = self.airspeed_ref_mps - float(est.airspeed_mps)
+        e_v = self.airspeed_ref_mps - airspeed
         self._i_long = self._clip_i(self._i_long + g.long_ki_per_m * e_v * dt)
         # The AFCS pitch-rate damper opposes the pitch rate of a banked turn,
         # q = psi_dot sin(phi) cos(theta), and would push the nose down: cancel that part.
-        phi_rel = phi - self.trim_bank_rad
-        q_turn = G_MPS2 * math.tan(phi_rel) / v_air * math.sin(phi_rel) * math.cos(theta)
+        q_turn = G_MPS2 * math.tan(phi_rel) / v_air * math.sin(phi_rel) * ct
         longitudinal = g.long_kv_per_mps * e_v + self._i_long - g.long_q_ff_per_rad_s * q_turn
 
-        cmd = ActuatorCommand(
-            collective=float(np.clip(collective, -1.0, 1.0)), lateral=float(np.clip(lateral, -1.0, 1.0)),
-            longitudinal=float(np.clip(longitudinal, -1.0, 1.0)), pedal=float(np.clip(pedal, -1.0, 1.0)),
-        )
-        self.last = {"tau_s": tau, "bank_cmd_rad": phi_cmd, "plan_phi_rad": phi_ff, "plan_psi_rad": psi_r,
-                     "cross_track_m": e_ct, "course_err_rad": chi_err, "beta_est_rad": beta}
+        cmd = ActuatorCommand(collective=_clip(collective, 1.0), lateral=_clip(lateral, 1.0),
+                              longitudinal=_clip(longitudinal, 1.0), pedal=_clip(pedal, 1.0))
+        self.last = {"tau_s": tau, "in_turn": 0.0 <= tau <= self.duration_s, "bank_cmd_rad": phi_cmd,
+                     "plan_phi_rad": phi_ff, "plan_psi_rad": psi_r, "bank_error_rad": phi_rel - phi_ff,
+                     "heading_error_rad": e_psi, "cross_track_m": e_ct, "altitude_error_m": -e_h,
+                     "airspeed_error_mps": -e_v, "course_err_rad": chi_err, "beta_est_rad": beta,
+                     "wind_n_mps": wn, "wind_e_mps": we, "ref_n_m": x_r, "ref_e_m": y_r}
         return cmd
 
     def _clip_i(self, v: float) -> float:
-        return float(np.clip(v, -self.g.integrator_limit, self.g.integrator_limit))
+        return _clip(v, self.g.integrator_limit)
 
     @staticmethod
-    def sideslip_estimate(est: EstimateState) -> float:
-        """Sideslip from the velocity estimate in body axes [rad] (ground-relative: wind not removed)."""
+    def sideslip_estimate(est: EstimateState, wind_ned_mps: tuple[float, float] = (0.0, 0.0)) -> float:
+        """Sideslip [rad] from the air-relative velocity ``v_ned - wind`` in body axes (no vertical wind)."""
         phi, theta, psi = (float(a) for a in est.euler_rad)
-        v_b = _r_bn(phi, theta, psi) @ np.asarray(est.v_ned_mps, dtype=float)
-        vt = float(np.linalg.norm(v_b))
-        return math.asin(max(-1.0, min(1.0, v_b[1] / vt))) if vt > 1.0 else 0.0
+        vn, ve, vd = (float(a) for a in est.v_ned_mps)
+        return _sideslip(phi, theta, psi, vn - wind_ned_mps[0], ve - wind_ned_mps[1], vd)
 
 
-def _r_bn(phi: float, theta: float, psi: float) -> np.ndarray:
-    """Rotation NED -> body (3-2-1 Euler)."""
+def _floats(a: Any) -> list[float]:
+    """A numpy array (or sequence) as a list of floats; ``tolist`` is the cheapest way out of numpy."""
+    return a.tolist() if isinstance(a, np.ndarray) else [float(x) for x in a]
+
+
+def _clip(v: float, lim: float) -> float:
+    return -lim if v < -lim else (lim if v > lim else float(v))
+
+
+def _sideslip(phi: float, theta: float, psi: float, vn: float, ve: float, vd: float) -> float:
+    """asin(v_body_y / |v|) of the NED velocity (vn, ve, vd) [rad]; 0 below 1 m/s."""
     cf, sf, ct, st, cp, sp = math.cos(phi), math.sin(phi), math.cos(theta), math.sin(theta), math.cos(psi), math.sin(psi)
-    return np.array([
-        [ct * cp, ct * sp, -st],
-        [sf * st * cp - cf * sp, sf * st * sp + cf * cp, sf * ct],
-        [cf * st * cp + sf * sp, cf * st * sp - sf * cp, cf * ct],
-    ])
+    vy = (sf * st * cp - cf * sp) * vn + (sf * st * sp + cf * cp) * ve + sf * ct * vd
+    vt = math.sqrt(vn * vn + ve * ve + vd * vd)
+    return math.asin(max(-1.0, min(1.0, vy / vt))) if vt > 1.0 else 0.0
 
 
 def perfect_estimate(truth: TruthState, prev: EstimateState | None = None) -> EstimateState:
@@ -272,7 +372,8 @@ def fly_direct(plan: Any, vehicle: Any, controller: TurnController | None = None
     y_m, z_m, phi_deg, theta_deg, psi_deg (unwrapped), phi_dot_deg_s,
     beta_deg, alt_ft, airspeed_kt, rotor_rpm, bank_cmd_deg, plan_phi_deg,
     plan_psi_deg (unwrapped), cross_track_m, tau_s, trim_bank_deg (scalar
-    repeated) and the four commands; on divergence, ``status``/``message`` keys
+    repeated), the four commands, the controller's wind estimate wind_n_mps,
+    wind_e_mps, heading_error_deg and in_turn (bool); on divergence, ``status``/``message`` keys
     are absent and :class:`SimulationDiverged` propagates.
     """
     v0_kt = float(plan.v[0] / KT_TO_MPS) if airspeed_kt is None else float(airspeed_kt)
@@ -288,7 +389,8 @@ def fly_direct(plan: Any, vehicle: Any, controller: TurnController | None = None
     n = int(round((lead_in_s + float(plan.t[-1] - plan.t[0]) + lead_out_s) * control_hz))
     keys = ("t_s", "x_m", "y_m", "z_m", "phi_deg", "theta_deg", "psi_deg", "phi_dot_deg_s", "beta_deg", "alt_ft",
             "airspeed_kt", "rotor_rpm", "bank_cmd_deg", "plan_phi_deg", "plan_psi_deg", "cross_track_m", "tau_s",
-            "collective", "lateral", "longitudinal", "pedal")
+            "collective", "lateral", "longitudinal", "pedal", "wind_n_mps", "wind_e_mps", "heading_error_deg",
+            "in_turn")
     out: dict[str, list[float]] = {k: [] for k in keys}
     est = perfect_estimate(truth)
     for _ in range(n):
@@ -304,13 +406,16 @@ def fly_direct(plan: Any, vehicle: Any, controller: TurnController | None = None
                        ("plan_phi_deg", math.degrees(info["plan_phi_rad"])),
                        ("plan_psi_deg", math.degrees(info["plan_psi_rad"])), ("cross_track_m", info["cross_track_m"]),
                        ("tau_s", info["tau_s"]), ("collective", cmd.collective), ("lateral", cmd.lateral),
-                       ("longitudinal", cmd.longitudinal), ("pedal", cmd.pedal)):
+                       ("longitudinal", cmd.longitudinal), ("pedal", cmd.pedal), ("wind_n_mps", info["wind_n_mps"]),
+                       ("wind_e_mps", info["wind_e_mps"]), ("heading_error_deg", math.degrees(info["heading_error_rad"])),
+                       ("in_turn", info["in_turn"])):
             out[k].append(float(val))
         truth = vehicle.step(cmd, dt)
         est = perfect_estimate(truth, est)
     res = {k: np.asarray(v) for k, v in out.items()}
     res["psi_deg"] = np.degrees(np.unwrap(np.radians(res["psi_deg"])))
     res["trim_bank_deg"] = np.full(n, math.degrees(vehicle.trim_bank_rad))
+    res["in_turn"] = res["in_turn"].astype(bool)
     return res
 
 

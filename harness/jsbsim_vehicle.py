@@ -74,6 +74,12 @@ class JsbsimVehicle:
     seed : ``atmosphere/randomseed`` for the turbulence generator.
     lat_deg, lon_deg : geodetic position of the air start (the NED origin).
     spinup_s : rotor spin-up time with the body frozen [s].
+    pitch_rate_gain : the AFCS pitch-rate damper gain
+        (``ap/afcs/adj/pitch-rate-ctrl-gain``; default the model's own 0.727).
+        Measured: at 0.727 the longitudinal cyclic saturates holding the steady
+        pitch rate of a 45 deg banked turn; at half of it (with the controller's
+        ``long_q_ff_per_rad_s`` halved too) such a turn is flown within
+        acceptance. Changing it changes every pilot model tuned on this vehicle.
     limits : divergence bounds.
     """
 
@@ -89,6 +95,7 @@ class JsbsimVehicle:
         lat_deg: float = 34.95,
         lon_deg: float = -117.87,
         spinup_s: float = 5.0,
+        pitch_rate_gain: float = 0.727,
         limits: DivergenceLimits = DivergenceLimits(),
     ) -> None:
         if turbulence not in TURBULENCE_LEVELS:
@@ -107,6 +114,9 @@ class JsbsimVehicle:
         self.lat0_deg = float(lat_deg)
         self.lon0_deg = float(lon_deg)
         self.spinup_s = float(spinup_s)
+        if not (pitch_rate_gain >= 0 and math.isfinite(pitch_rate_gain)):
+            raise ValueError(f"pitch_rate_gain must be a finite number >= 0, got {pitch_rate_gain!r}")
+        self.pitch_rate_gain = float(pitch_rate_gain)
         self.limits = limits
         self.trim_bank_rad = 0.0
         self.trim_pitch_rad = 0.0
@@ -118,7 +128,7 @@ class JsbsimVehicle:
 
     @classmethod
     def from_profile(cls, aircraft: str = "ah1s", **kwargs: object) -> "JsbsimVehicle":
-        """A vehicle with ``rate_hz``/``spinup_s`` from ``[airstart]`` of the aircraft profile.
+        """A vehicle with ``rate_hz``/``spinup_s`` (and ``pitch_rate_gain`` if given) from ``[airstart]``.
 
         Other keyword arguments (wind, turbulence, seed, ...) pass through.
         """
@@ -129,7 +139,9 @@ class JsbsimVehicle:
         if not isinstance(table, dict):
             raise ValueError(f"{path}: no [airstart] table")
         out: dict[str, object] = {}
-        for key in ("rate_hz", "spinup_s"):
+        for key in ("rate_hz", "spinup_s", "pitch_rate_gain"):
+            if key == "pitch_rate_gain" and key not in table:
+                continue
             v = table.get(key)
             if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v <= 0:
                 raise ValueError(f"{path}: [airstart].{key} must be a positive number, got {v!r}")
@@ -139,6 +151,7 @@ class JsbsimVehicle:
 
     # -- setup ---------------------------------------------------------------
     def _new_fdm(self) -> jsbsim.FGFDMExec:
+        jsbsim.FGJSBBase().debug_lvl = 0  # no start-up banner on stdout (it would corrupt --json output)
         fdm = jsbsim.FGFDMExec(jsbsim.get_default_root_dir())
         fdm.set_debug_level(0)
         fdm["atmosphere/randomseed"] = self.seed
@@ -223,11 +236,19 @@ class JsbsimVehicle:
         # of stick); keep only its roll-rate damping, so lateral cyclic is a
         # roll-rate command.
         fdm["ap/afcs/adj/roll-err-ctrl-gain"] = 0.0
+        fdm["ap/afcs/adj/pitch-rate-ctrl-gain"] = self.pitch_rate_gain
         fdm["ap/afcs/heading-hold-enable"] = 0.0
         fdm["ap/afcs/psi-trim-rad"] = math.radians(heading_deg)
         for ch in ("pitch", "roll", "yaw"):
             fdm[f"ap/afcs/{ch}-channel-active-norm"] = 1.0
         self._apply_atmosphere(fdm, turbulence_on=True)
+        # run_ic() does not run FGWinds: until the next frame the air data
+        # (vt, beta, ...) ignore the wind. One frame with the body frozen
+        # brings them up to date without moving the aircraft.
+        self._apply(self.trim_command(), fdm)
+        fdm["simulation/models/FGPropagate/enabled"] = 0
+        fdm.run()
+        fdm["simulation/models/FGPropagate/enabled"] = 1
         self._fdm = fdm
         self._t0_s = fdm.get_sim_time()
         self.trim_bank_rad = float(phi)
@@ -244,8 +265,8 @@ class JsbsimVehicle:
         return ActuatorCommand(collective=0.0, lateral=0.0, longitudinal=0.0, pedal=0.0)
 
     # -- stepping ------------------------------------------------------------
-    def _apply(self, cmd: ActuatorCommand) -> None:
-        fdm = self._require()
+    def _apply(self, cmd: ActuatorCommand, fdm: jsbsim.FGFDMExec | None = None) -> None:
+        fdm = self._require() if fdm is None else fdm
         fdm["fcs/collective-cmd-norm"] = cmd.collective
         fdm["fcs/aileron-cmd-norm"] = cmd.lateral
         fdm["fcs/elevator-cmd-norm"] = cmd.longitudinal

@@ -232,6 +232,8 @@ def fly(
             info = controller.last
             tau = float(info.get("tau_s", t - controller.turn_start_s))
             xr, yr, psir, phir, _ = controller.reference(tau)
+            # the reference drifts with the estimated wind (the plan is flown in the air mass)
+            xr, yr = info.get("ref_n_m", xr), info.get("ref_e_m", yr)
             phi, theta, psi = truth.euler_rad
             e_rates = euler_rates(truth.euler_rad, truth.omega_b_rps)
             alt_ft = truth.alt_msl_m / FT_TO_M
@@ -428,7 +430,7 @@ def run_flight(cfg: FlightConfig, plan: Trajectory | None = None, planner: TurnP
         origin = truth0.p_ned_m[:2] + v_mps * cfg.lead_in_s * np.array([math.cos(psi0), math.sin(psi0)])
         return TurnController(plan, gains, vehicle.trim_bank_rad, truth0.t_s + cfg.lead_in_s, origin,
                               altitude_ref_m=cfg.altitude_ft * FT_TO_M, airspeed_ref_mps=v_mps,
-                              trim_ay_mps2=getattr(vehicle, "trim_ay_mps2", 0.0))
+                              trim_ay_mps2=getattr(vehicle, "trim_ay_mps2", 0.0), air_mass_epoch_s=truth0.t_s)
 
     duration = cfg.lead_in_s + plan.duration + cfg.lead_out_s
     tlog = TlogWriter(cfg.tlog_path) if cfg.tlog_path else None

@@ -23,9 +23,10 @@ def planner() -> TurnPlanner:
     return TurnPlanner(load_envelope("ah1s"), 100)
 
 
-def _fly(planner: TurnPlanner, kt: float, dpsi: float) -> tuple[dict, dict]:
-    plan = planner.plan(TurnRequest(airspeed_kt=kt, heading_change_deg=dpsi), W_ACCEPT).trajectory
-    s = fly_direct(plan, JsbsimVehicle(), control_hz=50, lead_in_s=5, lead_out_s=8)
+def _fly(planner: TurnPlanner, kt: float, dpsi: float, weights: Weights = W_ACCEPT, gains: ControlGains | None = None,
+         **vehicle: object) -> tuple[dict, dict]:
+    plan = planner.plan(TurnRequest(airspeed_kt=kt, heading_change_deg=dpsi), weights).trajectory
+    s = fly_direct(plan, JsbsimVehicle(**vehicle), control_hz=50, lead_in_s=5, lead_out_s=8, gains=gains)
     return s, turn_metrics(s, 1000.0, kt, dpsi)
 
 
@@ -109,12 +110,136 @@ def test_acceptance_turn_70kt_both_directions(planner, dpsi):
     s, m = _fly(planner, 70.0, dpsi)
     assert 25.0 <= np.max(np.abs(s["plan_phi_deg"])) <= 30.0
     _check_acceptance(m)
-    # measured here: bank RMS 0.23/0.33 deg, sideslip RMS 0.19/0.17 deg; keep margin for noisy sensors
+    # measured here: bank RMS 0.2-0.3 deg, sideslip RMS 0.1-0.2 deg; keep margin for noisy sensors
     assert m["bank_err_rms_deg"] < 0.6 and m["beta_rms_deg"] < 0.5
+    assert not s["in_turn"][0] and s["in_turn"].any()
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("kt,dpsi", [(70.0, 45.0), (70.0, 180.0), (60.0, 90.0), (90.0, -90.0)])
-def test_same_gains_fly_other_turns(planner, kt, dpsi):
-    _, m = _fly(planner, kt, dpsi)
+@pytest.mark.parametrize("kt,dpsi,weights", [(70.0, 45.0, W_ACCEPT), (70.0, 180.0, W_ACCEPT), (60.0, 90.0, W_ACCEPT),
+                                             (90.0, -90.0, W_ACCEPT), (70.0, -90.0, Weights(970, 30))])
+def test_same_gains_fly_other_turns(planner, kt, dpsi, weights):
+    s, m = _fly(planner, kt, dpsi, weights)
     _check_acceptance(m)
+    if weights != W_ACCEPT:
+        assert 32.0 < np.max(np.abs(s["plan_phi_deg"])) < 34.0
+
+
+@pytest.mark.slow
+def test_sustained_45deg_bank_needs_the_halved_pitch_damper(planner):
+    """Weights(970, 30) plans 45 deg (the envelope limit) for a 180 deg turn at 70 kt.
+
+    With the AH-1S's own AFCS pitch-rate damper the longitudinal cyclic saturates
+    holding the turn's pitch rate and the airspeed runs ~6 kt high (measured 5.8 kt);
+    half the damper (and half the feed-forward that cancels it) flies the turn.
+    """
+    s, m = _fly(planner, 70.0, 180.0, Weights(970, 30))
+    assert np.max(np.abs(s["plan_phi_deg"])) == pytest.approx(45.0, abs=0.1)
+    assert np.min(s["longitudinal"]) == -1.0 and m["airspeed_err_max_kt"] > 5.0
+    gains = dataclasses.replace(load_gains(), long_q_ff_per_rad_s=load_gains().long_q_ff_per_rad_s / 2)
+    s, m = _fly(planner, 70.0, 180.0, Weights(970, 30), gains, pitch_rate_gain=0.727 / 2)
+    _check_acceptance(m)
+    assert np.min(s["longitudinal"]) > -0.8
+
+
+def _coordinated_estimate(t_s: float, euler: tuple[float, float, float], v_air_b: tuple[float, float, float],
+                          wind_ned: tuple[float, float], p_ned: tuple[float, float, float] = (0.0, 0.0, -304.8)
+                          ) -> EstimateState:
+    """An estimate whose air velocity is ``v_air_b`` in body axes (3-2-1 Euler), plus a horizontal wind."""
+    phi, th, psi = euler
+    cf, sf, ct, st, cp, sp = math.cos(phi), math.sin(phi), math.cos(th), math.sin(th), math.cos(psi), math.sin(psi)
+    r_bn = np.array([[ct * cp, ct * sp, -st], [sf * st * cp - cf * sp, sf * st * sp + cf * cp, sf * ct],
+                     [cf * st * cp + sf * sp, cf * st * sp - sf * cp, cf * ct]])
+    v_air_ned = r_bn.T @ np.asarray(v_air_b, dtype=float)
+    return EstimateState(t_s=t_s, p_ned_m=np.array(p_ned, dtype=float), v_ned_mps=v_air_ned + [*wind_ned, 0.0],
+                         euler_rad=np.array(euler), omega_b_rps=np.zeros(3), phi_dot_rps=0.0,
+                         airspeed_mps=float(np.linalg.norm(v_air_b)), ay_mps2=0.0)
+
+
+def _controller(plan, **gains: float) -> TurnController:
+    return TurnController(plan, dataclasses.replace(load_gains(), **gains), -0.026, turn_start_s=5.0,
+                          origin_ned_m=np.array([180.0, 0.0]), altitude_ref_m=304.8, airspeed_ref_mps=36.0)
+
+
+def test_wind_estimate_and_air_relative_sideslip(planner):
+    """Known answer: zero sideslip in a banked, pitched, climbing attitude in a 5 m/s wind gives that wind back."""
+    plan = planner.plan(TurnRequest(70, 90), W_ACCEPT).trajectory
+    ctl = _controller(plan, wind_track_s=0.0)
+    wind = (3.0, -4.0)
+    euler = (0.5, 0.1, 1.0)
+    for i in range(3):  # lead-in (tau < 0): the estimate is initialised and filtered
+        ctl.command(_coordinated_estimate(0.02 * i, euler, (36.0, 0.0, 1.0), wind))
+    assert (ctl.last["wind_n_mps"], ctl.last["wind_e_mps"]) == (pytest.approx(3.0, abs=1e-9), pytest.approx(-4.0, abs=1e-9))
+    assert ctl.last["beta_est_rad"] == pytest.approx(0.0, abs=1e-12)
+    # held after turn entry (wind_track_s = 0): a real sideslip of 3 deg is seen as 3 deg, air-relative
+    v_b = (36.0 * math.cos(math.radians(3.0)), 36.0 * math.sin(math.radians(3.0)), 0.0)
+    ctl.command(_coordinated_estimate(6.0, euler, v_b, wind))
+    assert math.degrees(ctl.last["beta_est_rad"]) == pytest.approx(3.0, abs=1e-9)
+    assert ctl.last["wind_n_mps"] == pytest.approx(3.0, abs=1e-9)
+    # the ground-relative sideslip (wind ignored) would be far off
+    beta_ground = math.degrees(TurnController.sideslip_estimate(_coordinated_estimate(0, euler, v_b, wind)))
+    assert abs(beta_ground - 3.0) > 5.0
+    assert TurnController.sideslip_estimate(_coordinated_estimate(0, euler, v_b, wind), wind) == pytest.approx(
+        math.radians(3.0), abs=1e-9)
+
+
+def test_reference_drifts_with_the_wind_and_errors_are_exposed(planner):
+    plan = planner.plan(TurnRequest(70, 90), W_ACCEPT).trajectory
+    ctl = _controller(plan, wind_track_s=0.0)
+    wind = (2.0, 5.0)
+    dt = 0.02
+    for i in range(501):  # t = 0 .. 10 s: lead-in, then 5 s into the turn
+        t = dt * i
+        x_ref, y_ref, psi_ref, phi_ref, _ = ctl.reference(t - 5.0)
+        p = (x_ref + wind[0] * t, y_ref + wind[1] * t + 1.0, -304.8 - 2.0)  # 1 m right of the drifting path, 2 m high
+        ctl.command(_coordinated_estimate(t, (-0.026 + phi_ref + 0.01, 0.0, psi_ref + 0.02), (37.0, 0.0, 0.0), wind, p))
+    last = ctl.last
+    assert last["tau_s"] == pytest.approx(5.0) and last["in_turn"] is True
+    x_ref, y_ref, psi_ref, _, _ = ctl.reference(5.0)
+    assert last["ref_n_m"] == pytest.approx(x_ref + wind[0] * 10.0, abs=1e-6)
+    assert last["ref_e_m"] == pytest.approx(y_ref + wind[1] * 10.0, abs=1e-6)
+    assert last["cross_track_m"] == pytest.approx(math.cos(psi_ref), abs=1e-6)
+    assert last["bank_error_rad"] == pytest.approx(0.01, abs=1e-9)
+    assert last["heading_error_rad"] == pytest.approx(0.02, abs=1e-9)
+    assert last["altitude_error_m"] == pytest.approx(2.0, abs=1e-9)
+    assert last["airspeed_error_mps"] == pytest.approx(1.0, abs=1e-9)
+    ctl.command(_coordinated_estimate(5.0 + plan.duration + 0.1, (-0.026, 0.0, plan.psi[-1] + 2 * math.pi - 0.01),
+                                      (36.0, 0.0, 0.0), wind))
+    assert ctl.last["in_turn"] is False
+    assert ctl.last["heading_error_rad"] == pytest.approx(-0.01, abs=1e-9)  # wrapped
+
+
+def test_air_mass_epoch_accounts_for_drift_before_the_first_command(planner):
+    plan = planner.plan(TurnRequest(70, 90), W_ACCEPT).trajectory
+    ctl = TurnController(plan, dataclasses.replace(load_gains(), wind_track_s=0.0), -0.026, turn_start_s=5.0,
+                         origin_ned_m=np.array([180.0, 0.0]), altitude_ref_m=304.8, airspeed_ref_mps=36.0,
+                         air_mass_epoch_s=0.0)
+    wind = (0.0, 7.7)
+    ctl.command(_coordinated_estimate(2.0, (-0.026, 0.0, 0.0), (36.0, 0.0, 0.0), wind, (72.0, 15.4, -304.8)))
+    x_ref, y_ref, _, _, _ = ctl.reference(-3.0)
+    assert (ctl.last["ref_n_m"], ctl.last["ref_e_m"]) == (pytest.approx(x_ref), pytest.approx(y_ref + 15.4))
+    assert ctl.last["cross_track_m"] == pytest.approx(0.0, abs=1e-9)  # engaged 2 s late, on the drifted path
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("dpsi,wind_kt,wind_from_deg,weights", [
+    (90.0, 15.0, 270.0, W_ACCEPT), (-90.0, 15.0, 270.0, W_ACCEPT), (90.0, 10.0, 180.0, Weights(970, 30))])
+def test_acceptance_turn_in_steady_wind(planner, dpsi, wind_kt, wind_from_deg, weights):
+    """Flown in the air mass: coordinated, on the planned bank, ends on the requested heading."""
+    s, m = _fly(planner, 70.0, dpsi, weights, wind_speed_kt=wind_kt, wind_from_deg=wind_from_deg)
+    _check_acceptance(m)
+    frm = math.radians(wind_from_deg)
+    wind = -wind_kt * 0.514444 * np.array([math.cos(frm), math.sin(frm)])
+    np.testing.assert_allclose([s["wind_n_mps"][-1], s["wind_e_mps"][-1]], wind, atol=0.3)  # estimated, not truth
+    # measured here (15 kt from 270): bank RMS 0.28/0.31 deg, sideslip RMS 0.13/0.14 deg; was 3.3 / 7.4 deg
+    assert m["bank_err_rms_deg"] < 0.7 and m["beta_rms_deg"] < 0.5
+    assert m["cross_track_max_m"] < 5.0  # from the drifting (air-mass) reference
+
+
+@pytest.mark.slow
+def test_turn_in_light_turbulence(planner):
+    s, m = _fly(planner, 70.0, 90.0, turbulence="light", seed=1)
+    # measured here: bank RMS 1.17 deg, sideslip RMS 1.22 deg, heading error +1.04 deg (8-run worst 1.17/1.35/1.04)
+    assert m["bank_err_rms_deg"] <= 1.5 and m["beta_rms_deg"] <= 1.5, m
+    assert abs(m["heading_err_deg"]) <= 2.0, m
+    assert m["alt_err_max_ft"] <= 15.0 and m["airspeed_err_max_kt"] <= 6.0, m

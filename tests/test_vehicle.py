@@ -82,6 +82,25 @@ def test_steady_wind_changes_ground_speed_not_airspeed():
     assert x[-1, 3] == pytest.approx(70 * KT, abs=1.0)
 
 
+@pytest.mark.parametrize("wind_from_deg", [0.0, 180.0, 270.0])
+def test_air_data_at_reset_include_the_wind(wind_from_deg):
+    """run_ic() does not run FGWinds; the air start must not hand out the ground speed as airspeed."""
+    v = JsbsimVehicle(wind_speed_kt=15.0, wind_from_deg=wind_from_deg)
+    s = v.reset(70.0, 1000.0, 0.0)
+    assert s.airspeed_mps / KT == pytest.approx(70.0, abs=0.05)
+    assert abs(math.degrees(s.beta_rad)) < 0.2
+    assert np.hypot(*s.p_ned_m[:2]) < 0.01  # the body did not move
+
+
+def test_pitch_rate_damper_gain_is_applied_and_validated():
+    v = JsbsimVehicle(pitch_rate_gain=0.3635)
+    v.reset(70, 1000, 0)
+    assert v.property("ap/afcs/adj/pitch-rate-ctrl-gain") == pytest.approx(0.3635)
+    assert JsbsimVehicle.from_profile("ah1s").pitch_rate_gain == pytest.approx(0.727)  # the model's own
+    with pytest.raises(ValueError, match="pitch_rate_gain must be a finite number >= 0"):
+        JsbsimVehicle(pitch_rate_gain=float("nan"))
+
+
 def test_turbulence_is_seeded_and_takes_effect():
     def run(turb: str, seed: int) -> np.ndarray:
         v = JsbsimVehicle(turbulence=turb, seed=seed)
