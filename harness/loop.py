@@ -36,7 +36,7 @@ from typing import Any, Callable
 
 import numpy as np
 
-from planner import FT_TO_M, KT_TO_MPS, Trajectory, TurnPlanner, TurnRequest, Weights, load_envelope
+from planner import FT_TO_M, KT_TO_MPS, Trajectory, TurnPlanner, TurnRequest, Weights, get_planner, load_envelope
 from tuning.postprocess import smoothed_upsilon
 
 from .control import TurnController, load_gains
@@ -401,8 +401,9 @@ def scaled_sensor_config(aircraft: str, overrides: dict[str, float], noise_scale
 
 
 def plan_for(cfg: FlightConfig, planner: TurnPlanner | None = None):
-    planner = planner or TurnPlanner(load_envelope(cfg.aircraft), cfg.nodes)
-    return planner.plan(cfg.turn_request(), cfg.weights)
+    planner = planner or get_planner(load_envelope(cfg.aircraft), cfg.nodes)  # built once per process
+    # always a cold solve: a warm start would make the plan depend on what this process planned before
+    return planner.plan(cfg.turn_request(), cfg.weights, warm=False)
 
 
 def run_flight(cfg: FlightConfig, plan: Trajectory | None = None, planner: TurnPlanner | None = None,
