@@ -13,25 +13,31 @@ the error is injected into the nominal state and reset to 0. Why this and not
 filterpy's EKF or UKF on the full state: the error dynamics are linear in the
 error, so the plain ``KalmanFilter`` with a per-step ``F`` *is* the EKF, with no
 Jacobian callbacks and no quaternion-in-the-state normalisation problems, and a
-UKF would need 33 sigma points per step (far over the ~0.3 ms per 50 Hz step
-budget). The covariance is propagated every IMU step (16x16, cheap); the
-measurements of one tick (GNSS position/velocity, baro, 3-axis magnetometer)
-are stacked into one update.
+UKF would need 33 sigma points per step (far over the loop's budget).
+
+Cost (the loop runs this at 50 Hz and wants >= 50x real time): the strapdown
+runs on Python floats (3-vectors are cheaper so than as numpy arrays); the
+covariance is propagated only at the fusion rate (10 Hz), with the transition
+matrix built from the error dynamics averaged over the interval; the
+measurements of one tick (GNSS position/velocity, baro and 3-axis
+magnetometer averaged since the last tick) are gated with one block-diagonal
+solve and fused with one ``KalmanFilter.update`` call on the stacked ``H``
+(cached per combination of sensors). About 25-35 us per step here.
 
 Bank comes from the gyro, not the accelerometer (in a coordinated turn the
 accelerometer reads about ``(0, 0, -g / cos phi)``). It is held to truth by the
 INS mechanisation ``v_dot = R_nb f_b + g``: a tilt error rotates gravity into
 the horizontal and makes the velocity drift, which the GNSS velocity sees; the
 filter's ``dv/dtheta = -[R_nb f_b]x`` coupling turns that into a tilt and gyro
-bias correction. This is the "compare ``f_b`` with ``R_bn (a_ned - g_ned)``"
-idea done with the covariance. GNSS latency is handled by comparing each fix
-with the nominal state buffered at the fix's time of validity.
+bias correction. GNSS latency is handled by comparing each fix with the
+nominal state buffered at the fix's time of validity.
 
-Offline (:func:`reconstruct`) re-runs the filter twice over the logged frames
-(the second pass starts from the biases the first pass ended with), then
-smooths roll, heading and each position axis with small linear Kalman filters
-and filterpy's RTS smoother. Roll rate is the one the tuner takes ``upsilon``
-(max minus min) of, so its smoother is tuned for low noise.
+Offline (:func:`reconstruct`) runs the filter causally over the logged frames
+(by default twice, the second pass starting from the biases the first ended
+with), then smooths roll, heading and each position axis with 3-state
+(value, rate, acceleration) linear Kalman filters and an RTS smoother, all five
+channels batched in numpy (:func:`smooth_channels`). Roll rate is the one the
+tuner takes ``upsilon`` (max minus min) of.
 """
 
 from __future__ import annotations
@@ -42,6 +48,7 @@ import math
 import numpy as np
 from filterpy.common import Q_discrete_white_noise
 from filterpy.kalman import KalmanFilter
+from scipy.linalg import lapack
 
 from planner.types import G_MPS2, Trajectory
 
@@ -68,20 +75,37 @@ def _skew(v: np.ndarray) -> np.ndarray:
     return np.array([[0.0, -v[2], v[1]], [v[2], 0.0, -v[0]], [-v[1], v[0], 0.0]])
 
 
-def _expm_so3(w: np.ndarray) -> np.ndarray:
-    """Rotation matrix of the rotation vector ``w`` [rad] (Rodrigues)."""
-    x, y, z = w.tolist()
+def _expm_so3_list(x: float, y: float, z: float) -> list[float]:
+    """Rotation matrix (row-major, 9 floats) of the rotation vector (x, y, z) [rad] (Rodrigues)."""
     th2 = x * x + y * y + z * z
     if th2 < 1e-16:
         a, b = 1.0, 0.5
     else:
         th = math.sqrt(th2)
         a, b = math.sin(th) / th, (1.0 - math.cos(th)) / th2
-    return np.array([
-        [1.0 - b * (y * y + z * z), -a * z + b * x * y, a * y + b * x * z],
-        [a * z + b * x * y, 1.0 - b * (x * x + z * z), -a * x + b * y * z],
-        [-a * y + b * x * z, a * x + b * y * z, 1.0 - b * (x * x + y * y)],
-    ])
+    return [1.0 - b * (y * y + z * z), -a * z + b * x * y, a * y + b * x * z,
+            a * z + b * x * y, 1.0 - b * (x * x + z * z), -a * x + b * y * z,
+            -a * y + b * x * z, a * x + b * y * z, 1.0 - b * (x * x + y * y)]
+
+
+def _spd_solve(S: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """``S^-1 b`` for a symmetric positive definite S (one LAPACK call; numpy's general solve if not SPD)."""
+    _, x, info = lapack.dposv(S, b)
+    return x if info == 0 else np.linalg.solve(S, b)
+
+
+def _spd_inv(S: np.ndarray) -> np.ndarray:
+    """Inverse of a symmetric positive definite matrix (filterpy's ``kf.inv`` hook), ~3x cheaper than numpy's."""
+    return _spd_solve(S, np.eye(len(S)))
+
+
+def _mul33(a: list[float], b: list[float]) -> list[float]:
+    """Product of two row-major 3x3 matrices given as 9-float lists."""
+    a0, a1, a2, a3, a4, a5, a6, a7, a8 = a
+    b0, b1, b2, b3, b4, b5, b6, b7, b8 = b
+    return [a0 * b0 + a1 * b3 + a2 * b6, a0 * b1 + a1 * b4 + a2 * b7, a0 * b2 + a1 * b5 + a2 * b8,
+            a3 * b0 + a4 * b3 + a5 * b6, a3 * b1 + a4 * b4 + a5 * b7, a3 * b2 + a4 * b5 + a5 * b8,
+            a6 * b0 + a7 * b3 + a8 * b6, a6 * b1 + a7 * b4 + a8 * b7, a6 * b2 + a7 * b5 + a8 * b8]
 
 
 class OnlineEstimator:
@@ -103,6 +127,8 @@ class OnlineEstimator:
         above ``gate_nis * m / 3 + 10`` for an m-dimensional group.
     max_rejections : int
         Consecutive rejected updates of one sensor that count as divergence.
+    initial_gyro_bias_rps, initial_accel_bias_mps2 : array (3,), optional
+        Known biases [rad/s, m/s^2] (body); their initial uncertainty is then small.
     """
 
     # Covariance sanity bounds (1-sigma) beyond which the filter is declared diverged.
@@ -118,28 +144,33 @@ class OnlineEstimator:
         self.gate_nis = gate_nis
         self.max_rejections = max_rejections
         self._lag_steps = int(math.floor(c.gps_latency_s / dt_s + 1e-9))
-        self._hist: collections.deque[np.ndarray] = collections.deque(maxlen=self._lag_steps + 1)
+        # Nominal p, v (NED) at each of the last lag+1 steps, as mutable [pn, pe, pd, vn, ve, vd] lists.
+        self._hist: collections.deque[list[float]] = collections.deque(maxlen=self._lag_steps + 1)
         self._mag_n = config.mag_field_ned
+        self._mag_nl = self._mag_n.tolist()
         self._mag_hdg = math.atan2(self._mag_n[1], self._mag_n[0])
-        # Nominal state.
-        self.p = np.zeros(3)
-        self.v = np.zeros(3)
-        self.R_nb = np.eye(3)
-        self.bg = np.zeros(3) if initial_gyro_bias_rps is None else np.array(initial_gyro_bias_rps, float)
-        self.ba = np.zeros(3) if initial_accel_bias_mps2 is None else np.array(initial_accel_bias_mps2, float)
+        # Nominal state, kept as Python floats (3-vectors are cheaper that way than as numpy arrays).
+        self._p = [0.0, 0.0, 0.0]
+        self._v = [0.0, 0.0, 0.0]
+        self._R = [1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0]  # R_nb, row-major
+        self._bg = [0.0] * 3 if initial_gyro_bias_rps is None else [float(x) for x in initial_gyro_bias_rps]
+        self._ba = [0.0] * 3 if initial_accel_bias_mps2 is None else [float(x) for x in initial_accel_bias_mps2]
         self.bb = 0.0
         self.baro_ref_m: float | None = None
         self._started = False
         self._heading_aligned = False
         self._gps_aligned = False
-        self._prev_gyro = np.zeros(3)
-        self._prev_accel = np.zeros(3)
+        self._prev_gyro = [0.0] * 3
+        self._prev_accel = [0.0] * 3
         self._airspeed = math.nan
+        self._airspeed_gain = min(1.0, 1.0 / (0.5 * c.airspeed_rate_hz))  # ~0.5 s time constant at the pitot rate
         self._ay = 0.0
+        self._ay_gain = min(1.0, dt_s / 0.1)  # ~0.1 s time constant
         self._rejections = {"gps": 0, "baro": 0, "mag": 0}
         self._t = 0.0
         # Error-state filter.
         kf = self.kf = KalmanFilter(dim_x=N_ERR, dim_z=1)
+        kf.inv = _spd_inv  # filterpy's documented hook; S is symmetric positive definite
         P = np.zeros(N_ERR)
         P[DP] = 100.0**2
         P[DV] = 10.0**2
@@ -148,6 +179,8 @@ class OnlineEstimator:
         P[BA] = (c.accel_bias_init_mps2 if initial_accel_bias_mps2 is None else 0.005) ** 2 + 1e-12
         P[BB] = max(c.gps_alt_sigma_m, 1.0) ** 2
         kf.P = np.diag(P)
+        self._x0 = np.zeros((N_ERR, 1))  # the error state is zero between updates (reset on injection)
+        kf.x = self._x0
         q = np.zeros(N_ERR)
         # Small floors keep the filter from becoming over-confident on a model
         # that is, for JSBSim, only approximately the truth (vibration, lever arm).
@@ -157,26 +190,32 @@ class OnlineEstimator:
         q[BA] = max(c.accel_bias_walk_mps2_rts, 1e-4) ** 2 * dt_s
         q[BB] = 0.01**2 * dt_s
         self._Q = np.diag(q)
-        self._A = np.zeros((N_ERR, N_ERR))  # continuous-time error dynamics
-        self._A[DP, DV] = _I3
-        self._R_gps = np.diag([c.gps_pos_sigma_m**2] * 2 + [c.gps_alt_sigma_m**2] + [c.gps_vel_sigma_mps**2] * 3)
+        self._Qn: dict[int, np.ndarray] = {}  # Q accumulated over n steps, by n
+        self._F = np.eye(N_ERR)  # error transition over one fusion interval (blocks rewritten each time)
+        flat = np.arange(N_ERR * N_ERR).reshape(N_ERR, N_ERR)
+        self._F_idx = np.concatenate([np.diag(flat[DP, DV])] + [flat[r, c].ravel() for r, c in (
+            (DV, DTH), (DV, BA), (DTH, BG), (DP, DTH), (DP, BA), (DV, BG))])
+        self._r_gps = [c.gps_pos_sigma_m**2] * 2 + [c.gps_alt_sigma_m**2] + [c.gps_vel_sigma_mps**2] * 3
         self._r_baro = max(c.baro_sigma_m, 0.05) ** 2
         self._r_mag = max(c.mag_sigma_gauss, 1e-4) ** 2
         self.last_nis: dict[str, float] = {}
-        self._H_gps = np.zeros((6, N_ERR))
-        self._H_gps[0:3, DP] = _I3
-        self._H_gps[3:6, DV] = _I3
-        self._H_baro = np.zeros((1, N_ERR))
-        self._H_baro[0, DP.start + 2] = -1.0
-        self._H_baro[0, BB] = 1.0
-        self._mag_skew = _skew(self._mag_n)
-        self._fn_sum = np.zeros(3)
-        self._R_sum = np.zeros((3, 3))
+        H_mag = np.zeros((3, N_ERR))
+        H_mag[:, DTH] = _skew(self._mag_n)  # nav-frame innovation R_nb m_b - m_n = [m_n]x dtheta
+        H_baro = np.zeros((1, N_ERR))
+        H_baro[0, DP.start + 2] = -1.0
+        H_baro[0, BB] = 1.0
+        H_gps = np.zeros((6, N_ERR))
+        H_gps[0:3, DP] = _I3
+        H_gps[3:6, DV] = _I3
+        self._H = {"mag": H_mag, "baro": H_baro, "gps": H_gps}
+        self._stack: dict[tuple[str, ...], tuple[np.ndarray, np.ndarray, list[tuple[str, slice]]]] = {}
+        self._fn_sum = [0.0] * 3
+        self._R_sum = [0.0] * 9
         self._n_pred = 0
         self._n_inject = 0
         self._fusion_steps = max(1, int(round(1.0 / (fusion_rate_hz * dt_s))))
         self._steps_since_fusion = 0
-        self._mag_sum = np.zeros(3)
+        self._mag_sum = [0.0] * 3
         self._mag_n_samples = 0
         self._baro_sum = 0.0
         self._baro_n_samples = 0
@@ -184,18 +223,49 @@ class OnlineEstimator:
     # -- public --------------------------------------------------------------
     def update(self, frame: SensorFrame) -> EstimateState:
         """Propagate with this frame's IMU sample, fuse whatever aiding it carries, return the estimate."""
+        gyro = frame.gyro_rps.tolist()
+        accel = frame.accel_mps2.tolist()
+        self._advance(frame, gyro, accel)
+        return self._estimate(frame, gyro, accel)
+
+    def _advance(self, frame: SensorFrame, gyro: list[float], accel: list[float]) -> None:
+        """Everything :meth:`update` does but building the estimate (what an offline pass needs)."""
         self._t = frame.t_s
-        self._check_finite(frame)
+        self._check_finite(frame, gyro, accel)
         if not self._started:
-            self._initialise(frame)
+            self._initialise(frame, gyro, accel)
         else:
-            self._propagate(frame)
-        self._hist.append(np.concatenate([self.p, self.v]))
+            self._propagate(gyro, accel)
+        self._hist.append(self._p + self._v)
         self._collect(frame)
         self._steps_since_fusion += 1
         if frame.gps_p_ned_m is not None or self._steps_since_fusion >= self._fusion_steps:
             self._fuse(frame)
-        return self._estimate(frame)
+
+    @property
+    def p(self) -> np.ndarray:
+        """Nominal position [m, NED]."""
+        return np.array(self._p)
+
+    @property
+    def v(self) -> np.ndarray:
+        """Nominal velocity [m/s, NED]."""
+        return np.array(self._v)
+
+    @property
+    def R_nb(self) -> np.ndarray:
+        """Nominal attitude, body (FRD) to NED, (3, 3)."""
+        return np.array(self._R).reshape(3, 3)
+
+    @property
+    def bg(self) -> np.ndarray:
+        """Gyro bias estimate [rad/s, body]."""
+        return np.array(self._bg)
+
+    @property
+    def ba(self) -> np.ndarray:
+        """Accelerometer bias estimate [m/s^2, body]."""
+        return np.array(self._ba)
 
     @property
     def sigmas(self) -> dict[str, np.ndarray]:
@@ -205,12 +275,15 @@ class OnlineEstimator:
                 "accel_bias_mps2": s[BA], "baro_bias_m": s[BB:BB + 1]}
 
     # -- internals -------------------------------------------------------------
-    def _check_finite(self, frame: SensorFrame) -> None:
-        total = math.fsum(frame.gyro_rps.tolist()) + math.fsum(frame.accel_mps2.tolist())
-        for name in ("mag_b_gauss", "baro_alt_m", "airspeed_mps", "gps_p_ned_m", "gps_v_ned_mps"):
-            val = getattr(frame, name)
+    def _check_finite(self, frame: SensorFrame, gyro: list[float], accel: list[float]) -> None:
+        # One sum of scalars: any NaN/inf (or overflow) makes it non-finite.
+        total = gyro[0] + gyro[1] + gyro[2] + accel[0] + accel[1] + accel[2]
+        for val in (frame.mag_b_gauss, frame.gps_p_ned_m, frame.gps_v_ned_mps):
             if val is not None:
-                total += float(np.sum(val))
+                total += val[0] + val[1] + val[2]
+        for val in (frame.baro_alt_m, frame.airspeed_mps):
+            if val is not None:
+                total += val
         if math.isfinite(total):
             return
         for name in ("gyro_rps", "accel_mps2", "mag_b_gauss", "baro_alt_m", "airspeed_mps", "gps_p_ned_m", "gps_v_ned_mps"):
@@ -219,50 +292,61 @@ class OnlineEstimator:
                 raise EstimatorDiverged(f"estimator: non-finite sensor input {name}={val!r} at t={frame.t_s:.3f} s")
         raise EstimatorDiverged(f"estimator: sensor input overflows at t={frame.t_s:.3f} s")
 
-    def _initialise(self, frame: SensorFrame) -> None:
+    def _initialise(self, frame: SensorFrame, gyro: list[float], accel: list[float]) -> None:
         """Level-flight alignment: tilt from the accelerometer, heading from the magnetometer."""
-        f = frame.accel_mps2 - self.ba
+        f = [accel[i] - self._ba[i] for i in range(3)]
         phi = math.atan2(-f[1], -f[2])
         theta = math.atan2(f[0], math.hypot(f[1], f[2]))
-        self.R_nb = euler_to_R_nb(np.array([phi, theta, 0.0]))
+        self._R = euler_to_R_nb(np.array([phi, theta, 0.0])).ravel().tolist()
         if frame.mag_b_gauss is not None:
             self._align_heading(frame.mag_b_gauss)
-        self._prev_gyro = frame.gyro_rps.copy()
-        self._prev_accel = frame.accel_mps2.copy()
-        psi = R_nb_to_euler(self.R_nb)[2]
+        self._prev_gyro = gyro
+        self._prev_accel = accel
+        psi = math.atan2(self._R[3], self._R[0])
         if frame.airspeed_mps is not None:
-            self.v = frame.airspeed_mps * np.array([math.cos(psi), math.sin(psi), 0.0])
+            self._v = [frame.airspeed_mps * math.cos(psi), frame.airspeed_mps * math.sin(psi), 0.0]
         self._started = True
 
     def _align_heading(self, mag_b: np.ndarray) -> None:
         phi, theta, _ = R_nb_to_euler(self.R_nb)
         m_h = euler_to_R_nb(np.array([phi, theta, 0.0])) @ mag_b
         psi = self._mag_hdg - math.atan2(m_h[1], m_h[0])
-        self.R_nb = euler_to_R_nb(np.array([phi, theta, psi]))
+        self._R = euler_to_R_nb(np.array([phi, theta, psi])).ravel().tolist()
         self.kf.P[DTH, DTH] = np.diag([math.radians(3.0) ** 2] * 2 + [math.radians(5.0) ** 2])
         self._heading_aligned = True
 
-    def _propagate(self, frame: SensorFrame) -> None:
-        """Strapdown step (trapezoidal IMU samples) and accumulation of the error transition matrix."""
+    def _propagate(self, gyro: list[float], accel: list[float]) -> None:
+        """Strapdown step (trapezoidal IMU samples) and accumulation of the error dynamics' means."""
         dt = self.dt_s
-        w = 0.5 * (self._prev_gyro + frame.gyro_rps) - self.bg
-        f = 0.5 * (self._prev_accel + frame.accel_mps2) - self.ba
-        self._prev_gyro = frame.gyro_rps
-        self._prev_accel = frame.accel_mps2
-        wx, wy, wz = w.tolist()
-        fx, fy, fz = f.tolist()
         h = 0.5 * dt
+        pg, pa, bg, ba = self._prev_gyro, self._prev_accel, self._bg, self._ba
+        wx = 0.5 * (pg[0] + gyro[0]) - bg[0]
+        wy = 0.5 * (pg[1] + gyro[1]) - bg[1]
+        wz = 0.5 * (pg[2] + gyro[2]) - bg[2]
+        fx = 0.5 * (pa[0] + accel[0]) - ba[0]
+        fy = 0.5 * (pa[1] + accel[1]) - ba[1]
+        fz = 0.5 * (pa[2] + accel[2]) - ba[2]
+        self._prev_gyro = gyro
+        self._prev_accel = accel
         # f seen in the mid-interval body frame: R(t + dt/2) f ~ R (f + dt/2 w x f)
-        f_mid = np.array([fx + h * (wy * fz - wz * fy), fy + h * (wz * fx - wx * fz), fz + h * (wx * fy - wy * fx)])
-        R = self.R_nb
-        f_n = R @ f_mid
-        a = f_n + G_NED_MPS2
-        self.p = self.p + (self.v + h * a) * dt
-        self.v = self.v + a * dt
-        self.R_nb = R @ _expm_so3(w * dt)
+        mx, my, mz = fx + h * (wy * fz - wz * fy), fy + h * (wz * fx - wx * fz), fz + h * (wx * fy - wy * fx)
+        R = self._R
+        fn0 = R[0] * mx + R[1] * my + R[2] * mz
+        fn1 = R[3] * mx + R[4] * my + R[5] * mz
+        fn2 = R[6] * mx + R[7] * my + R[8] * mz
+        a0, a1, a2 = fn0, fn1, fn2 + G_MPS2
+        p, v = self._p, self._v
+        self._p = [p[0] + (v[0] + h * a0) * dt, p[1] + (v[1] + h * a1) * dt, p[2] + (v[2] + h * a2) * dt]
+        self._v = [v[0] + a0 * dt, v[1] + a1 * dt, v[2] + a2 * dt]
+        self._R = _mul33(R, _expm_so3_list(wx * dt, wy * dt, wz * dt))
         # The error dynamics vary slowly: keep their mean over the fusion interval.
-        self._fn_sum += f_n
-        self._R_sum += R
+        s = self._fn_sum
+        s[0] += fn0
+        s[1] += fn1
+        s[2] += fn2
+        rs = self._R_sum
+        for i in range(9):
+            rs[i] += R[i]
         self._n_pred += 1
 
     def _collect(self, frame: SensorFrame) -> None:
@@ -271,184 +355,310 @@ class OnlineEstimator:
             if not self._heading_aligned:
                 self._align_heading(frame.mag_b_gauss)
             else:  # nav-frame innovation R_nb m_b - m_n = [m_n]x dtheta
-                self._mag_sum += self.R_nb @ frame.mag_b_gauss - self._mag_n
+                bx, by, bz = frame.mag_b_gauss.tolist()
+                R, mn, s = self._R, self._mag_nl, self._mag_sum
+                s[0] += R[0] * bx + R[1] * by + R[2] * bz - mn[0]
+                s[1] += R[3] * bx + R[4] * by + R[5] * bz - mn[1]
+                s[2] += R[6] * bx + R[7] * by + R[8] * bz - mn[2]
                 self._mag_n_samples += 1
         if frame.baro_alt_m is not None and self._gps_aligned:
             if self.baro_ref_m is None:
-                self.baro_ref_m = frame.baro_alt_m + self.p[2]
+                self.baro_ref_m = frame.baro_alt_m + self._p[2]
             else:
-                self._baro_sum += frame.baro_alt_m - self.baro_ref_m - (-self.p[2] + self.bb)
+                self._baro_sum += frame.baro_alt_m - self.baro_ref_m - (-self._p[2] + self.bb)
                 self._baro_n_samples += 1
+
+    def _predict(self) -> None:
+        """Covariance prediction over the steps since the last fusion, with the mean error dynamics.
+
+        ``F = expm(A T)`` to second order (T ~ 0.1 s), written out by blocks:
+        A has dp/dv = I, dv/dtheta = -[f_n]x, dv/dba = -R, dtheta/dbg = -R, so
+        A^2 has dp/dtheta = -[f_n]x, dp/dba = -R and dv/dbg = [f_n]x R.
+        """
+        n = self._n_pred
+        T = n * self.dt_s
+        h = 0.5 * T * T
+        inv_n = 1.0 / n
+        r0, r1, r2, r3, r4, r5, r6, r7, r8 = (x * inv_n for x in self._R_sum)  # mean R_nb
+        fx, fy, fz = (x * inv_n for x in self._fn_sum)  # mean f_n; [f_n]x = [[0, -fz, fy], [fz, 0, -fx], [-fy, fx, 0]]
+        Rm = [r0, r1, r2, r3, r4, r5, r6, r7, r8]
+        Sx = [0.0, -fz, fy, fz, 0.0, -fx, -fy, fx, 0.0]
+        SxR = [-fz * r3 + fy * r6, -fz * r4 + fy * r7, -fz * r5 + fy * r8,
+               fz * r0 - fx * r6, fz * r1 - fx * r7, fz * r2 - fx * r8,
+               -fy * r0 + fx * r3, -fy * r1 + fx * r4, -fy * r2 + fx * r5]
+        # One scatter into the preallocated F (blocks in the order of self._F_idx).
+        self._F.flat[self._F_idx] = ([T] * 3 + [-T * x for x in Sx] + [-T * x for x in Rm] * 2 + [-h * x for x in Sx]
+                                      + [-h * x for x in Rm] + [h * x for x in SxR])
+        F = self._F
+        Q = self._Qn.get(n)
+        if Q is None:
+            Q = self._Qn[n] = self._Q * n
+        self.kf.x = self._x0
+        self.kf.predict(F=F, Q=Q)
+        self._fn_sum = [0.0] * 3
+        self._R_sum = [0.0] * 9
+        self._n_pred = 0
 
     def _fuse(self, frame: SensorFrame) -> None:
         """Covariance prediction over the steps since the last fusion, then one stacked measurement update."""
-        kf = self.kf
         if self._n_pred:
-            n = self._n_pred
-            T = n * self.dt_s
-            A = self._A
-            R_mean = self._R_sum / n
-            A[DV, DTH] = -_skew(self._fn_sum / n)
-            A[DV, BA] = -R_mean
-            A[DTH, BG] = -R_mean
-            AT = A * T
-            F = np.eye(N_ERR) + AT + 0.5 * (AT @ AT)  # expm(A T) to second order (T ~ 0.1 s)
-            kf.predict(F=F, Q=self._Q * n)
-            self._fn_sum = np.zeros(3)
-            self._R_sum = np.zeros((3, 3))
-            self._n_pred = 0
+            self._predict()
         self._steps_since_fusion = 0
-        zs, Hs, Rs = [], [], []
-        P = kf.P
+        names: list[str] = []
+        ys: list[float] = []
+        rs: list[float] = []
         if self._mag_n_samples:
-            H = np.zeros((3, N_ERR))
-            H[:, DTH] = self._mag_skew
             n = self._mag_n_samples
-            self._gate("mag", self._mag_sum / n, H, np.eye(3) * (self._r_mag / n), P, zs, Hs, Rs)
-            self._mag_sum = np.zeros(3)
+            names.append("mag")
+            ys += [x / n for x in self._mag_sum]
+            rs += [self._r_mag / n] * 3
+            self._mag_sum = [0.0] * 3
             self._mag_n_samples = 0
         if self._baro_n_samples:
             n = self._baro_n_samples
-            self._gate("baro", np.array([self._baro_sum / n]), self._H_baro, np.array([[self._r_baro / n]]), P, zs, Hs, Rs)
+            names.append("baro")
+            ys.append(self._baro_sum / n)
+            rs.append(self._r_baro / n)
             self._baro_sum = 0.0
             self._baro_n_samples = 0
         if frame.gps_p_ned_m is not None and frame.gps_v_ned_mps is not None:
             if not self._gps_aligned:
                 self._align_gps(frame)
             else:
-                y = np.concatenate([frame.gps_p_ned_m, frame.gps_v_ned_mps]) - self._hist[0]
-                self._gate("gps", y, self._H_gps, self._R_gps, P, zs, Hs, Rs)
-        if zs:
-            m = sum(len(z) for z in zs)
-            R = np.zeros((m, m))
-            i = 0
-            for r in Rs:
-                R[i:i + len(r), i:i + len(r)] = r
-                i += len(r)
-            kf.x = np.zeros((N_ERR, 1))
-            kf.update(np.concatenate(zs).reshape(-1, 1), R=R, H=np.vstack(Hs))
-            self._inject(kf.x[:, 0])
+                names.append("gps")
+                ref = self._hist[0]
+                ys += [a - b for a, b in zip(frame.gps_p_ned_m.tolist() + frame.gps_v_ned_mps.tolist(), ref)]
+                rs += self._r_gps
+        if names:
+            self._update(names, ys, rs)
         self._health()
+
+    def _stacked(self, names: tuple[str, ...]) -> tuple[np.ndarray, np.ndarray, list[tuple[str, slice]]]:
+        """Stacked H, a block-diagonal mask and the rows of each group, for a combination of groups (cached)."""
+        got = self._stack.get(names)
+        if got is None:
+            H = np.vstack([self._H[g] for g in names])
+            mask = np.zeros((len(H), len(H)))
+            rows, i = [], 0
+            for g in names:
+                m = len(self._H[g])
+                mask[i:i + m, i:i + m] = 1.0
+                rows.append((g, slice(i, i + m)))
+                i += m
+            got = self._stack[names] = (H, mask, rows)
+        return got
+
+    def _update(self, names: list[str], ys: list[float], rs: list[float]) -> None:
+        """One stacked update; groups whose normalised innovation is implausible are dropped and it is redone.
+
+        The gate uses filterpy's own innovation covariance ``kf.S`` (the prior's
+        ``H P H^T + R``): each group's NIS is ``y_g S_gg^-1 y_g``, all groups in
+        one block-diagonal solve. Rejections are rare, so updating first and
+        redoing the update without the rejected groups costs less than
+        computing ``S`` twice on every tick.
+        """
+        kf = self.kf
+        P0 = kf.P  # filterpy assigns a new P on update, so this stays the prior
+        H, mask, rows = self._stacked(tuple(names))
+        R = np.diag(rs)
+        z = np.array(ys).reshape(-1, 1)
+        kf.x = self._x0
+        kf.update(z, R=R, H=H)
+        yw = (z[:, 0] * _spd_solve(kf.S * mask, z[:, 0])).tolist()
+        accepted = []
+        for g, sl in rows:
+            nis = math.fsum(yw[sl])
+            self.last_nis[g] = nis
+            m = sl.stop - sl.start
+            if not math.isfinite(nis) or nis > self.gate_nis * m / 3.0 + 10.0:
+                self._rejections[g] += 1
+                if self._rejections[g] >= self.max_rejections:
+                    raise EstimatorDiverged(
+                        f"estimator: {self._rejections[g]} consecutive {g} updates rejected "
+                        f"(normalised innovation {nis:.3g}) at t={self._t:.3f} s"
+                    )
+            else:
+                self._rejections[g] = 0
+                accepted.append(g)
+        if len(accepted) < len(names):
+            kf.P = P0
+            kf.x = self._x0
+            if not accepted:
+                return
+            idx = np.concatenate([np.arange(len(ys))[sl] for g, sl in rows if g in accepted])
+            kf.update(z[idx], R=R[np.ix_(idx, idx)], H=H[idx])
+        self._inject(kf.x[:, 0].tolist())
 
     def _align_gps(self, frame: SensorFrame) -> None:
         """First fix: set position/velocity directly (the fix is ``gps_latency_s`` old)."""
         P = self.kf.P
-        self.p = frame.gps_p_ned_m + frame.gps_v_ned_mps * self.config.gps_latency_s
-        self.v = frame.gps_v_ned_mps.copy()
+        lat = self.config.gps_latency_s
+        self._p = (frame.gps_p_ned_m + frame.gps_v_ned_mps * lat).tolist()
+        self._v = frame.gps_v_ned_mps.tolist()
         self._hist.clear()
-        self._hist.append(np.concatenate([self.p, self.v]))
+        self._hist.append(self._p + self._v)
         for blk in (DP, DV):
             P[blk, :] = 0.0
             P[:, blk] = 0.0
-        P[DP, DP] = np.diag(np.diag(self._R_gps)[:3]) + np.eye(3) * 1.0
-        P[DV, DV] = np.diag(np.diag(self._R_gps)[3:]) + np.eye(3) * 0.1
+        P[DP, DP] = np.diag(self._r_gps[:3]) + np.eye(3) * 1.0
+        P[DV, DV] = np.diag(self._r_gps[3:]) + np.eye(3) * 0.1
         self._gps_aligned = True
 
-    def _gate(self, name, y, H, R, P, zs, Hs, Rs) -> None:
-        """Append a measurement group unless its normalised innovation is implausible."""
-        S = H @ P @ H.T + R
-        nis = float(y @ np.linalg.solve(S, y))
-        self.last_nis[name] = nis
-        if not math.isfinite(nis) or nis > self.gate_nis * len(y) / 3.0 + 10.0:
-            self._rejections[name] += 1
-            if self._rejections[name] >= self.max_rejections:
-                raise EstimatorDiverged(
-                    f"estimator: {self._rejections[name]} consecutive {name} updates rejected "
-                    f"(normalised innovation {nis:.3g}) at t={self._t:.3f} s"
-                )
-            return
-        self._rejections[name] = 0
-        zs.append(y)
-        Hs.append(H)
-        Rs.append(R)
-
-    def _inject(self, dx: np.ndarray) -> None:
-        dp, dv = dx[DP], dx[DV]
-        self.p = self.p + dp
-        self.v = self.v + dv
+    def _inject(self, dx: list[float]) -> None:
+        self._p = [a + b for a, b in zip(self._p, dx[0:3])]
+        self._v = [a + b for a, b in zip(self._v, dx[3:6])]
         for h in self._hist:  # keep the delayed-fix reference consistent with the corrected state
-            h[0:3] += dp
-            h[3:6] += dv
-        self.R_nb = _expm_so3(dx[DTH]) @ self.R_nb
+            for i in range(6):
+                h[i] += dx[i]
+        self._R = _mul33(_expm_so3_list(dx[6], dx[7], dx[8]), self._R)
         self._n_inject += 1
         if self._n_inject % 50 == 0:  # re-orthonormalise against round-off now and then
             u, _, vt = np.linalg.svd(self.R_nb)
-            self.R_nb = u @ vt
-        self.bg = self.bg + dx[BG]
-        self.ba = self.ba + dx[BA]
-        self.bb += dx[BB]
-        self.kf.x = np.zeros((N_ERR, 1))
+            self._R = (u @ vt).ravel().tolist()
+        self._bg = [a + b for a, b in zip(self._bg, dx[9:12])]
+        self._ba = [a + b for a, b in zip(self._ba, dx[12:15])]
+        self.bb += dx[15]
+        self.kf.x = self._x0
 
     def _health(self) -> None:
         P = self.kf.P
-        d = np.diag(P)
-        if not math.isfinite(float(P.sum())) or float(d.min()) < 0:
+        if not math.isfinite(float(P.sum())):
+            raise EstimatorDiverged(f"estimator: covariance is not finite/positive at t={self._t:.3f} s")
+        d = P.diagonal().tolist()
+        if min(d) < 0:
             raise EstimatorDiverged(f"estimator: covariance is not finite/positive at t={self._t:.3f} s")
         for name, (sl, limit) in self._SIGMA_MAX.items():
             if self._gps_aligned or name == "attitude":
-                s = math.sqrt(float(np.max(d[sl])))
+                s = math.sqrt(max(d[sl]))
                 if s > limit:
                     raise EstimatorDiverged(f"estimator: {name} 1-sigma {s:.3g} exceeds {limit:.3g} at t={self._t:.3f} s")
-        if not (np.all(np.isfinite(self.p)) and np.all(np.isfinite(self.v)) and np.all(np.isfinite(self.R_nb))):
+        if not math.isfinite(math.fsum(self._p) + math.fsum(self._v) + math.fsum(self._R)):
             raise EstimatorDiverged(f"estimator: non-finite state at t={self._t:.3f} s")
 
-    def _estimate(self, frame: SensorFrame) -> EstimateState:
-        euler = R_nb_to_euler(self.R_nb)
-        omega = frame.gyro_rps - self.bg
-        phi, theta = euler[0], euler[1]
-        phi_dot = omega[0] + (omega[1] * math.sin(phi) + omega[2] * math.cos(phi)) * math.tan(theta)
+    def _estimate(self, frame: SensorFrame, gyro: list[float], accel: list[float]) -> EstimateState:
+        R = self._R
+        phi = math.atan2(R[7], R[8])
+        theta = -math.asin(max(-1.0, min(1.0, R[6])))
+        psi = math.atan2(R[3], R[0])
+        bg = self._bg
+        p, q, r = gyro[0] - bg[0], gyro[1] - bg[1], gyro[2] - bg[2]
+        phi_dot = p + (q * math.sin(phi) + r * math.cos(phi)) * math.tan(theta)
         if frame.airspeed_mps is not None:
             if math.isnan(self._airspeed):
                 self._airspeed = frame.airspeed_mps
-            else:  # ~0.5 s time constant at the pitot rate
-                self._airspeed += (frame.airspeed_mps - self._airspeed) * min(1.0, 1.0 / (0.5 * self.config.airspeed_rate_hz))
-        ay = frame.accel_mps2[1] - self.ba[1]
-        self._ay += (ay - self._ay) * min(1.0, self.dt_s / 0.1)  # ~0.1 s time constant
-        return EstimateState(t_s=frame.t_s, p_ned_m=self.p.copy(), v_ned_mps=self.v.copy(), euler_rad=euler,
-                             omega_b_rps=omega, phi_dot_rps=float(phi_dot),
-                             airspeed_mps=float(self._airspeed) if not math.isnan(self._airspeed) else float(np.hypot(*self.v[:2])),
-                             ay_mps2=float(self._ay))
+            else:
+                self._airspeed += (frame.airspeed_mps - self._airspeed) * self._airspeed_gain
+        self._ay += (accel[1] - self._ba[1] - self._ay) * self._ay_gain
+        aspd = self._airspeed if not math.isnan(self._airspeed) else math.hypot(self._v[0], self._v[1])
+        return EstimateState(t_s=frame.t_s, p_ned_m=np.array(self._p), v_ned_mps=np.array(self._v),
+                             euler_rad=np.array([phi, theta, psi]), omega_b_rps=np.array([p, q, r]),
+                             phi_dot_rps=phi_dot, airspeed_mps=float(aspd), ay_mps2=self._ay)
 
 
 # -- offline reconstruction ------------------------------------------------------
 
-def _rts_channel(n: int, dt_s: float, jerk_sigma: float, meas: list[list[tuple[int, float, float]]]) -> np.ndarray:
-    """RTS-smoothed (value, rate, acceleration) of one channel, shape (n, 3).
+def smooth_channels(dt_s: float, jerk_sigma: np.ndarray, z: np.ndarray, r: np.ndarray, *,
+                    loglik_from: int | None = None) -> np.ndarray | tuple[np.ndarray, np.ndarray]:
+    """RTS-smoothed (value, rate, acceleration) of ``c`` independent channels, shape (n, c, 3).
 
-    Model: piecewise-constant white jerk, ``jerk_sigma`` = 1-sigma of the
-    change of acceleration per step. ``meas[k]`` lists (state index, value,
-    variance) measured at step k.
+    Model per channel: piecewise-constant white jerk (filterpy's
+    ``Q_discrete_white_noise(dim=3, var=jerk_sigma**2)``), ``jerk_sigma`` = 1-sigma
+    change of acceleration per step. Measurements are direct readings of state
+    components: ``z[k, j, i]`` of component i of channel j at step k, variance
+    ``r[k, j, i]`` (``inf`` = not measured).
+
+    How (filterpy's ``KalmanFilter`` + ``rts_smoother`` per channel cost ~0.1 s
+    per channel per 35 s run in Python calls): the covariances do not depend on
+    the data, so they are computed first, batched over channels, with the
+    update in information form ``P+ = (P^-1 + W)^-1`` (W = diag(1/r), 0 where
+    unmeasured; equal to the stacked update with a diagonal R). All gains then
+    come from one batched inverse, and the state recursions are
+    ``x_k = G_k x_{k-1} + u_k`` forward and ``xs_k = C_k xs_{k+1} + v_k``
+    backward (RTS), one small matmul per step each.
+
+    Parameters
+    ----------
+    dt_s : float
+        Step [s].
+    jerk_sigma : array (c,)
+    z, r : arrays (n, c, 3)
+    loglik_from : int, optional
+        Also return each channel's log-likelihood of its innovations from this
+        step on, shape (c,): ``-1/2 sum (log det S + y' S^-1 y)`` with
+        ``S = H Pp H' + R``, by Woodbury and the determinant lemma from the
+        information form (no per-step loop).
     """
-    kf = KalmanFilter(dim_x=3, dim_z=1)
-    kf.F = np.array([[1.0, dt_s, 0.5 * dt_s * dt_s], [0.0, 1.0, dt_s], [0.0, 0.0, 1.0]])
-    kf.Q = Q_discrete_white_noise(dim=3, dt=dt_s, var=jerk_sigma**2)
-    first = {i: v for m in meas[:50] for i, v, _ in reversed(m)}
-    kf.x = np.array([[first.get(0, 0.0)], [first.get(1, 0.0)], [first.get(2, 0.0)]])
-    kf.P = np.diag([1e4, 1e2, 1e2])
-    Xs = np.zeros((n, 3, 1))
-    Ps = np.zeros((n, 3, 3))
-    rows = np.eye(3)
+    n, c, _ = z.shape
+    F = np.array([[1.0, dt_s, 0.5 * dt_s * dt_s], [0.0, 1.0, dt_s], [0.0, 0.0, 1.0]])
+    FT = F.T
+    Q = np.stack([Q_discrete_white_noise(dim=3, dt=dt_s, var=float(s) ** 2) for s in jerk_sigma])
+    seen = np.isfinite(r)
+    w = np.where(seen, 1.0 / np.where(seen, r, 1.0), 0.0)  # information of each reading
+    Wz = w * np.where(seen, z, 0.0)
+    W = np.zeros((n, c, 3, 3))
+    W[..., [0, 1, 2], [0, 1, 2]] = w
+    x = np.zeros((c, 3))
+    for j in range(c):  # start at the first reading of each component
+        for i in range(3):
+            k = np.flatnonzero(seen[:, j, i])
+            if k.size:
+                x[j, i] = z[k[0], j, i]
+    # -- covariances (data-independent)
+    Pp = np.empty((n, c, 3, 3))  # prior
+    Pf = np.empty((n, c, 3, 3))  # posterior
+    inv, matmul = np.linalg.inv, np.matmul
+    P = np.broadcast_to(np.diag([1e4, 1e2, 1e2]), (c, 3, 3)).copy()
     for k in range(n):
         if k:
-            kf.predict()
-        if meas[k]:
-            idx = [i for i, _, _ in meas[k]]
-            kf.update(np.array([[v] for _, v, _ in meas[k]]), R=np.diag([r for _, _, r in meas[k]]), H=rows[idx])
-        Xs[k] = kf.x
-        Ps[k] = kf.P
-    xs, _, _, _ = kf.rts_smoother(Xs, Ps)
-    return xs[:, :, 0]
+            P = matmul(matmul(F, P), FT) + Q
+        Pp[k] = P
+        P = inv(inv(P) + W[k])
+        Pf[k] = P
+    # -- states: x_k = Pf_k (Pp_k^-1 F x_{k-1} + Wz_k)
+    Ppi = inv(Pp)
+    G = Pf @ Ppi @ F
+    u = np.einsum("kcij,kcj->kci", Pf, Wz)
+    xf = np.empty((n, c, 3))
+    x_init = x
+    x = np.einsum("cij,cj->ci", Pf[0], np.einsum("cij,cj->ci", Ppi[0], x) + Wz[0])
+    xf[0] = x
+    for k in range(1, n):
+        x = matmul(G[k], x[:, :, None])[:, :, 0] + u[k]
+        xf[k] = x
+    ll = None
+    if loglik_from is not None:
+        xp = np.concatenate([x_init[None], xf[:-1] @ FT])
+        e = np.where(seen, z - xp, 0.0)[loglik_from:]
+        We = w[loglik_from:] * e
+        quad = np.sum(We * e, -1) - np.einsum("kci,kcij,kcj->kc", We, Pf[loglik_from:], We)
+        logdet = (np.sum(np.where(seen, np.log(np.where(seen, r, 1.0)), 0.0)[loglik_from:], -1)
+                  + np.linalg.slogdet(Pp[loglik_from:])[1] - np.linalg.slogdet(Pf[loglik_from:])[1])
+        ll = -0.5 * np.sum(logdet + quad, axis=0)
+    # -- RTS: xs_k = xf_k + C_k (xs_{k+1} - F xf_k), C_k = Pf_k F^T Pp_{k+1}^-1
+    C = Pf[:-1] @ FT @ Ppi[1:]
+    v = xf[:-1] - np.einsum("kcij,kcj->kci", C, xf[:-1] @ FT)
+    xs = np.empty_like(xf)
+    d = xs[-1] = xf[-1]
+    for k in range(n - 2, -1, -1):
+        d = matmul(C[k], d[:, :, None])[:, :, 0] + v[k]
+        xs[k] = d
+    return xs if ll is None else (xs, ll)
+
+
+ROLL_JERK_GRID_DPS3 = (1.0, 2.0, 4.0, 8.0, 16.0, 32.0)
+"""Candidates for the roll smoother's process noise when it is chosen from the data (``roll_jerk_dps3=None``)."""
 
 
 def reconstruct(frames: list[SensorFrame], config: SensorConfig, dt_s: float | None = None, *,
-                roll_jerk_dps3: float = 0.5, heading_jerk_dps3: float = 1.0, position_jerk_mps3: float = 0.5) -> Trajectory:
+                roll_jerk_dps3: float | None = None, heading_jerk_dps3: float = 1.0, position_jerk_mps3: float = 0.5,
+                passes: int = 2) -> Trajectory:
     """The flown trajectory reconstructed from logged sensor frames (what a flight test would have).
 
-    Two causal passes of :class:`OnlineEstimator` (the second starts from the
-    biases the first ended with), then RTS smoothing of roll (estimated bank +
-    gyro Euler roll rate), heading (estimated heading + gyro Euler yaw rate)
-    and each NED position axis (GNSS position and velocity at their time of
-    validity, INS acceleration, baro for height).
+    ``passes`` causal passes of :class:`OnlineEstimator` (each after the first
+    starts from the biases the previous one ended with), then RTS smoothing of
+    roll (estimated bank + gyro Euler roll rate), heading (estimated heading +
+    gyro Euler yaw rate) and each NED position axis (GNSS position and velocity
+    at their time of validity, INS acceleration, baro for height).
 
     Parameters
     ----------
@@ -461,55 +671,96 @@ def reconstruct(frames: list[SensorFrame], config: SensorConfig, dt_s: float | N
     roll_jerk_dps3, heading_jerk_dps3, position_jerk_mps3 : float
         Smoother process noise: 1-sigma change of roll/yaw acceleration
         [deg/s^2] and of linear acceleration [m/s^2] per step. Smaller is smoother.
+        ``roll_jerk_dps3=None`` (default) picks it from :data:`ROLL_JERK_GRID_DPS3`
+        by maximum likelihood of the roll channel's innovations after the first
+        2 s (all candidates in the same batched smoother run). On JSBSim runs
+        calm air chose 2, twice the sensor noise 4, light turbulence 16. No
+        fixed value serves all three: 0.5 (the old default) under-reads
+        ``upsilon`` by 9% in light turbulence, 8 over-reads calm turns by ~2%.
+    passes : int
+        Causal filter passes (1 or more). Each pass costs ~30-60 ms per 35 s
+        at 50 Hz; with one, the bank of the first half of the run is worse
+        (0.15-0.3 deg RMS instead of 0.05-0.2: the biases become observable
+        only in the turn).
 
     Returns
     -------
     planner.Trajectory
         t [s], x, y, z [m NED], psi [rad, unwrapped], phi [rad], phi_dot
-        [rad/s, Euler roll rate], v [m/s, horizontal speed].
+        [rad/s, Euler roll rate], v [m/s, horizontal speed]; ``meta`` records
+        the process noise used (and ``roll_jerk_loglik``, by candidate, when chosen).
     """
     n = len(frames)
     if n < 10:
         raise ValueError(f"reconstruct: need at least 10 frames, got {n}")
+    if passes < 1:
+        raise ValueError(f"reconstruct: passes must be >= 1, got {passes}")
     t = np.array([f.t_s for f in frames])
     if dt_s is None:
         dt_s = float(np.median(np.diff(t)))
-    first = OnlineEstimator(config, dt_s)
+    bg = ba = None
+    for _ in range(passes - 1):
+        first = OnlineEstimator(config, dt_s, initial_gyro_bias_rps=bg, initial_accel_bias_mps2=ba)
+        for f in frames:
+            first._advance(f, f.gyro_rps.tolist(), f.accel_mps2.tolist())
+        bg, ba = first.bg, first.ba
+    est = OnlineEstimator(config, dt_s, initial_gyro_bias_rps=bg, initial_accel_bias_mps2=ba)
+    hist = []  # per step: R_nb (9, row-major), gyro bias (3), accel bias (3), baro bias
     for f in frames:
-        first.update(f)
-    est = OnlineEstimator(config, dt_s, initial_gyro_bias_rps=first.bg, initial_accel_bias_mps2=first.ba)
-    euler = np.zeros((n, 3))
-    omega = np.zeros((n, 3))
-    a_ned = np.zeros((n, 3))
-    baro_bias = np.zeros(n)
-    for k, f in enumerate(frames):
-        e = est.update(f)
-        euler[k] = e.euler_rad
-        omega[k] = e.omega_b_rps
-        a_ned[k] = est.R_nb @ (f.accel_mps2 - est.ba) + G_NED_MPS2
-        baro_bias[k] = est.bb
+        est._advance(f, f.gyro_rps.tolist(), f.accel_mps2.tolist())
+        hist.append(est._R + est._bg + est._ba + [est.bb])
+    h = np.array(hist)
+    R_nb = h[:, 0:9].reshape(n, 3, 3)
+    euler = np.stack([np.arctan2(R_nb[:, 2, 1], R_nb[:, 2, 2]), -np.arcsin(np.clip(R_nb[:, 2, 0], -1.0, 1.0)),
+                      np.arctan2(R_nb[:, 1, 0], R_nb[:, 0, 0])], axis=1)
+    omega = np.array([f.gyro_rps for f in frames]) - h[:, 9:12]
+    baro_bias = h[:, 15]
+    accel = np.array([f.accel_mps2 for f in frames])
+    a_ned = np.einsum("kij,kj->ki", R_nb, accel - h[:, 12:15]) + G_NED_MPS2
     rates = euler_rates(euler, omega)
-    psi_est = np.unwrap(euler[:, 2])
+    roll_grid = ROLL_JERK_GRID_DPS3 if roll_jerk_dps3 is None else (roll_jerk_dps3,)
+    nr = len(roll_grid)
+    HEAD, PN = nr, nr + 1  # channels: roll candidates, heading, position north, east, down
+    z = np.zeros((n, nr + 4, 3))
+    r = np.full((n, nr + 4, 3), np.inf)
     r_gyro = math.radians(max(config.gyro_noise_dps, 0.01)) ** 2
     r_att = math.radians(0.5) ** 2  # the causal attitude is used only as a slow reference
-    roll = _rts_channel(n, dt_s, math.radians(roll_jerk_dps3),
-                        [[(0, euler[k, 0], r_att), (1, rates[k, 0], r_gyro)] for k in range(n)])
-    head = _rts_channel(n, dt_s, math.radians(heading_jerk_dps3),
-                        [[(0, psi_est[k], r_att), (1, rates[k, 2], r_gyro)] for k in range(n)])
+    z[:, :nr, 0], z[:, :nr, 1] = euler[:, 0:1], rates[:, 0:1]
+    r[:, :nr, 0], r[:, :nr, 1] = r_att, r_gyro
+    z[:, HEAD, 0], z[:, HEAD, 1], r[:, HEAD, 0], r[:, HEAD, 1] = np.unwrap(euler[:, 2]), rates[:, 2], r_att, r_gyro
+    z[:, PN:, 2] = a_ned
+    r[:, PN:, 2] = max(config.accel_noise_mps2, 0.01) ** 2 + (G_MPS2 * math.radians(0.1)) ** 2
     lag = est._lag_steps
-    r_acc = max(config.accel_noise_mps2, 0.01) ** 2 + (G_MPS2 * math.radians(0.1)) ** 2
-    pos_var = [config.gps_pos_sigma_m**2, config.gps_pos_sigma_m**2, config.gps_alt_sigma_m**2]
+    pos_var = np.maximum([config.gps_pos_sigma_m**2, config.gps_pos_sigma_m**2, config.gps_alt_sigma_m**2], 0.01)
     r_vel = max(config.gps_vel_sigma_mps, 0.01) ** 2
-    axes = []
-    for ax in range(3):
-        meas: list[list[tuple[int, float, float]]] = [[(2, a_ned[k, ax], r_acc)] for k in range(n)]
+    for k, f in enumerate(frames):
+        if f.gps_p_ned_m is not None and f.gps_v_ned_mps is not None and k - lag >= 0:
+            z[k - lag, PN:, 0] = f.gps_p_ned_m
+            r[k - lag, PN:, 0] = pos_var
+            z[k - lag, PN:, 1] = f.gps_v_ned_mps
+            r[k - lag, PN:, 1] = r_vel
+    if est.baro_ref_m is not None:  # baro height: fused with a GNSS height of the same step (information sum)
+        r_baro = max(config.baro_sigma_m, 0.05) ** 2
+        D = PN + 2
         for k, f in enumerate(frames):
-            if f.gps_p_ned_m is not None and f.gps_v_ned_mps is not None and k - lag >= 0:
-                meas[k - lag] += [(0, f.gps_p_ned_m[ax], max(pos_var[ax], 0.01)), (1, f.gps_v_ned_mps[ax], r_vel)]
-            if ax == 2 and f.baro_alt_m is not None and est.baro_ref_m is not None:
-                meas[k].append((0, -(f.baro_alt_m - est.baro_ref_m - baro_bias[k]), max(config.baro_sigma_m, 0.05) ** 2))
-        axes.append(_rts_channel(n, dt_s, position_jerk_mps3, meas))
-    return Trajectory(t, axes[0][:, 0], axes[1][:, 0], axes[2][:, 0], head[:, 0], roll[:, 0], roll[:, 1],
-                      np.hypot(axes[0][:, 1], axes[1][:, 1]),
-                      meta={"source": "rts_smoother", "roll_jerk_dps3": roll_jerk_dps3,
-                            "heading_jerk_dps3": heading_jerk_dps3, "position_jerk_mps3": position_jerk_mps3})
+            if f.baro_alt_m is not None:
+                zb = -(f.baro_alt_m - est.baro_ref_m - baro_bias[k])
+                r0 = r[k, D, 0]
+                if math.isinf(r0):
+                    z[k, D, 0], r[k, D, 0] = zb, r_baro
+                else:
+                    rr = 1.0 / (1.0 / r0 + 1.0 / r_baro)
+                    z[k, D, 0], r[k, D, 0] = rr * (z[k, D, 0] / r0 + zb / r_baro), rr
+    jerk = np.array([math.radians(j) for j in roll_grid] + [math.radians(heading_jerk_dps3)] + [position_jerk_mps3] * 3)
+    meta = {"source": "rts_smoother", "heading_jerk_dps3": heading_jerk_dps3, "position_jerk_mps3": position_jerk_mps3,
+            "passes": passes}
+    if nr > 1:
+        xs, ll = smooth_channels(dt_s, jerk, z, r, loglik_from=min(int(round(2.0 / dt_s)), n // 2))
+        best = int(np.argmax(ll[:nr]))
+        meta["roll_jerk_loglik"] = {g: float(v) for g, v in zip(roll_grid, ll[:nr])}
+    else:
+        xs, best = smooth_channels(dt_s, jerk, z, r), 0
+    meta["roll_jerk_dps3"] = roll_grid[best]
+    roll, head, pn, pe, pd = xs[:, best], xs[:, HEAD], xs[:, PN], xs[:, PN + 1], xs[:, PN + 2]
+    return Trajectory(t, pn[:, 0], pe[:, 0], pd[:, 0], head[:, 0], roll[:, 0], roll[:, 1], np.hypot(pn[:, 1], pe[:, 1]),
+                      meta=meta)

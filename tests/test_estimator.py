@@ -1,4 +1,5 @@
-"""Online INS/GNSS filter and offline RTS reconstruction on a synthetic coordinated turn (known truth)."""
+"""Online INS/GNSS filter and offline RTS reconstruction: a synthetic coordinated turn (known truth), the
+batched smoother against filterpy's own KalmanFilter + rts_smoother, and (slow) one JSBSim closed-loop run."""
 
 from __future__ import annotations
 
@@ -9,7 +10,10 @@ import time
 import numpy as np
 import pytest
 
-from harness.estimator import EstimatorDiverged, OnlineEstimator, reconstruct
+from filterpy.common import Q_discrete_white_noise
+from filterpy.kalman import KalmanFilter
+
+from harness.estimator import ROLL_JERK_GRID_DPS3, EstimatorDiverged, OnlineEstimator, reconstruct, smooth_channels
 from harness.sensors import SensorModel, load_sensor_config, synthetic_turn_truth, trajectory_from_truth
 from harness.types import ExitStatus, SimulationDiverged
 from planner import TurnPlanner, TurnRequest, Weights, load_envelope
@@ -34,8 +38,11 @@ def run():
     t0 = time.process_time()
     estimates = [est.update(f) for f in frames]
     us_per_step = (time.process_time() - t0) / len(frames) * 1e6
+    t0 = time.process_time()
+    rec = reconstruct(frames, config)
+    rec_s = time.process_time() - t0
     return {"truth": truth, "flown": trajectory_from_truth(truth), "config": config, "frames": frames,
-            "est": estimates, "us_per_step": us_per_step}
+            "est": estimates, "us_per_step": us_per_step, "rec": rec, "rec_s": rec_s}
 
 
 def test_online_accuracy(run):
@@ -58,8 +65,14 @@ def test_online_accuracy(run):
 
 
 def test_online_cost_is_within_the_loop_budget(run):
-    # budget 300 us per 50 Hz step (50x real time with the rest of the loop); measured ~120 us here
-    assert run["us_per_step"] < 300, f"{run['us_per_step']:.0f} us/step"
+    # budget ~60-80 us per 50 Hz step (50x real time with JSBSim and MAVLink); measured 30-35 us here
+    # (55-80 us on a loaded 2-core machine), the previous filter 75-130 us
+    assert run["us_per_step"] < 150, f"{run['us_per_step']:.0f} us/step"
+
+
+def test_reconstruction_cost(run):
+    # ~1600 frames; measured 0.2-0.3 s (two filter passes + 10 smoothed channels), previously 0.8-1.3 s
+    assert run["rec_s"] < 0.8, f"reconstruct took {run['rec_s']:.2f} s"
 
 
 def test_same_frames_give_identical_estimates(run):
@@ -70,7 +83,7 @@ def test_same_frames_give_identical_estimates(run):
 
 
 def test_reconstruction_is_smooth_and_recovers_upsilon(run):
-    rec = reconstruct(run["frames"], run["config"])
+    rec = run["rec"]
     flown = run["flown"]
     online_phi_dot = np.array([x.phi_dot_rps for x in run["est"]])
     offline_rms = _rms_deg(rec.phi_dot - flown.phi_dot)
@@ -80,8 +93,60 @@ def test_reconstruction_is_smooth_and_recovers_upsilon(run):
     assert _rms_deg(rec.psi - flown.psi) < 0.5
     for ax in ("x", "y", "z"):
         assert np.sqrt(np.mean((getattr(rec, ax) - getattr(flown, ax))[SETTLE:] ** 2)) < 0.7, ax
-    assert rec.upsilon == pytest.approx(flown.upsilon, rel=0.03)
+    assert rec.upsilon == pytest.approx(flown.upsilon, rel=0.02)
     assert np.allclose(rec.t, flown.t)
+    # noise-free synthetic roll: the likelihood picks the smoothest candidates, not the rough end of the grid
+    assert rec.meta["roll_jerk_dps3"] in ROLL_JERK_GRID_DPS3[:3]
+    assert set(rec.meta["roll_jerk_loglik"]) == set(ROLL_JERK_GRID_DPS3)
+
+
+def test_fixed_roll_jerk_and_one_pass(run):
+    rec = reconstruct(run["frames"], run["config"], roll_jerk_dps3=2.0, passes=1)
+    assert rec.meta["roll_jerk_dps3"] == 2.0 and "roll_jerk_loglik" not in rec.meta
+    assert _rms_deg(rec.phi_dot - run["flown"].phi_dot) <= 0.15
+    with pytest.raises(ValueError, match="reconstruct: passes must be >= 1, got 0"):
+        reconstruct(run["frames"], run["config"], passes=0)
+    with pytest.raises(ValueError, match="reconstruct: need at least 10 frames, got 5"):
+        reconstruct(run["frames"][:5], run["config"])
+
+
+def _filterpy_reference(dt, jerk, z, r, loglik_from):
+    """One channel with filterpy's KalmanFilter, rts_smoother and log_likelihood (the slow, obvious way)."""
+    kf = KalmanFilter(dim_x=3, dim_z=1)
+    kf.F = np.array([[1.0, dt, 0.5 * dt * dt], [0.0, 1.0, dt], [0.0, 0.0, 1.0]])
+    kf.Q = Q_discrete_white_noise(dim=3, dt=dt, var=jerk**2)
+    first = [z[np.isfinite(r[:, i]), i] for i in range(3)]
+    kf.x = np.array([[f[0] if f.size else 0.0] for f in first])
+    kf.P = np.diag([1e4, 1e2, 1e2])
+    xs, Ps, ll = [], [], 0.0
+    for k in range(len(z)):
+        if k:
+            kf.predict()
+        m = np.flatnonzero(np.isfinite(r[k]))
+        if m.size:
+            kf.update(z[k, m].reshape(-1, 1), R=np.diag(r[k, m]), H=np.eye(3)[m])
+            if k >= loglik_from:  # filterpy's includes the 2 pi term; smooth_channels' leaves it out
+                ll += kf.log_likelihood + 0.5 * m.size * math.log(2.0 * math.pi)
+        xs.append(kf.x.copy())
+        Ps.append(kf.P.copy())
+    return kf.rts_smoother(np.array(xs), np.array(Ps))[0][:, :, 0], ll
+
+
+def test_batched_smoother_equals_filterpy_rts():
+    rng = np.random.default_rng(7)
+    n, dt = 300, 0.02
+    jerk = np.array([0.05, 0.5, 2.0])
+    z = rng.normal(size=(n, 3, 3)) + np.cumsum(rng.normal(size=(n, 3, 1)), axis=0)
+    r = np.full((n, 3, 3), np.inf)
+    r[:, 0, :2] = [0.1, 0.01]  # every step: value and rate (the roll channel's pattern)
+    r[:, 1:, 2] = 0.05  # every step: acceleration; every 5th: value and rate (the position channels')
+    r[::5, 1:, 0], r[::5, 1:, 1] = 2.0, 0.02
+    r[100:130, 2, :] = np.inf  # a gap with no readings at all
+    xs, ll = smooth_channels(dt, jerk, z, r, loglik_from=50)
+    for j in range(3):
+        ref, ref_ll = _filterpy_reference(dt, jerk[j], z[:, j], r[:, j], 50)
+        np.testing.assert_allclose(xs[:, j], ref, rtol=1e-7, atol=1e-7 * np.abs(ref).max())
+        assert ll[j] == pytest.approx(ref_ll, rel=1e-9)
 
 
 def test_nan_sensor_raises_typed_divergence(run):
@@ -114,3 +179,29 @@ def test_single_gps_outlier_is_rejected_not_fatal(run):
     frames[k] = dataclasses.replace(frames[k], gps_p_ned_m=frames[k].gps_p_ned_m + [300.0, 0.0, 0.0])
     out = [est.update(f) for f in frames]
     assert np.linalg.norm(out[-1].p_ned_m - run["truth"][399].p_ned_m) < 2.0
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("turbulence", ["none", "light"])
+def test_jsbsim_closed_loop_accuracy(turbulence):
+    from harness.loop import UPSILON_WINDOW_AFTER_S, UPSILON_WINDOW_BEFORE_S, FlightConfig, run_flight
+
+    res = run_flight(FlightConfig(heading_change_deg=90.0, turbulence=turbulence), transport="direct")
+    assert res.ok, res.message
+    m = res.metrics
+    # measured (calm / light): roll 0.17 / 0.17 deg, roll rate 0.10 / 0.10 deg/s, heading 0.38 deg, position 0.7 m
+    assert m["est_roll_rate_rms_deg_s"] <= 0.3
+    assert m["est_roll_rms_deg"] <= 0.5
+    assert m["est_heading_rms_deg"] <= 1.0
+    assert m["est_position_rms_m"] <= 1.5
+    # measured 0.05 / 0.08 deg/s (the old fixed roll_jerk_dps3=0.5 gave 0.63 deg/s in light turbulence)
+    assert m["recon_roll_rate_rms_deg_s"] <= 0.3
+    assert m["recon_roll_rms_deg"] <= 0.3
+    tr, rec = res.truth, res.reconstructed
+    t_start = float(tr["t_s"][0] - tr["tau_s"][0])
+    t0, t1 = t_start - UPSILON_WINDOW_BEFORE_S, t_start + res.plan.duration + UPSILON_WINDOW_AFTER_S
+    true_ups = np.ptp(tr["phi_dot_deg_s"][(tr["t_s"] >= t0) & (tr["t_s"] <= t1)])
+    rec_ups = math.degrees(np.ptp(rec.phi_dot[(rec.t >= t0) & (rec.t <= t1)]))
+    # measured within 1% (the old default under-read light turbulence by 9%)
+    assert rec_ups == pytest.approx(true_ups, rel=0.02)
+    assert rec.meta["roll_jerk_dps3"] >= (8.0 if turbulence == "light" else 1.0)
