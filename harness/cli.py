@@ -139,6 +139,10 @@ def cmd_fly(args: argparse.Namespace) -> int:
     result = run_flight(cfg)
     write_recording(result, args.save, args.connect, name="fly")
     out = result_to_json(result)
+    if not result.ok:  # the run ended early: say why on stderr, in one line; its files are kept
+        kept = ", ".join(result.files.values())
+        print(f"heliturn fly: run ended {result.status.value}: {result.message}"
+              + (f" (recorded so far: {kept})" if kept else ""), file=sys.stderr)
     if args.json:
         _emit(out)
     else:
@@ -203,46 +207,98 @@ def cmd_extract(args: argparse.Namespace) -> int:
 
 
 # ---------------------------------------------------------------------------- tune
-def cmd_tune(args: argparse.Namespace) -> int:
-    from tuning.demos import DemoSet
-    from tuning.pipeline import demo_request, learn_weights, save_learned
+def _flown_source(args: argparse.Namespace, request):
+    from dataclasses import replace
 
-    demos = DemoSet.load(args.demos)
+    from harness.flown import FlownSource
+    from harness.loop import FlightConfig
+
+    base = FlightConfig()
+    if args.scenario:
+        from harness.regress import load_scenarios, sample_config
+
+        smp = load_scenarios([args.scenario])[0].nominal()
+        base = sample_config(smp, weights=smp.weights or _placeholder_weights())
+        base = replace(base, name=smp.name)
+    return FlownSource(request, base, seeds=args.seeds, workers=min(args.seeds, 2))
+
+
+def _placeholder_weights():
+    """FlownSource replaces the weights at every iteration; a scenario without [weights] is fine here."""
+    from planner import Weights
+
+    return Weights(1.0, 1.0)
+
+
+def _tune_one(args: argparse.Namespace, demos, label: str = ""):
+    from tuning.pipeline import demo_request, learn_weights
+
     request = demo_request(demos)
-    source = None
+    source = _flown_source(args, request) if args.source == "flown" else None
     extra: dict[str, Any] = {"method": args.method}
-    if args.source == "flown":
-        from harness.flown import FlownSource
-        from harness.loop import FlightConfig
-
-        base = FlightConfig()
-        if args.scenario:
-            from harness.regress import load_scenarios, sample_config
-
-            sc = load_scenarios([args.scenario])[0]
-            smp = sc.nominal()
-            if smp.weights is None:
-                from planner import Weights
-
-                smp = type(smp)(**{**smp.__dict__, "weights": Weights(500, 500)})
-            base = sample_config(smp)
-        source = FlownSource(request, base, seeds=args.seeds, workers=min(args.seeds, 2))
+    if source is not None:
         extra.update({"seeds": source.seeds, "scenario": args.scenario})
-    history: list[dict] = []
+
+    def progress(row: dict) -> None:
+        if args.json:
+            return
+        flown = row.get("upsilon_flown_deg_s")
+        print(f"  {label}iteration {row['iteration']}: log10(w_t/w_s) {row['log10_ratio']:8.4f}  upsilon planned "
+              f"{row['upsilon_planned_deg_s']:.4f}" + (f", flown {flown:.4f}" if flown is not None else "")
+              + f" deg/s (target {row['upsilon_target_deg_s']:.4f})", flush=True)
+
     try:
-        res, sections = learn_weights(demos, method=args.method, source=source, request=request,
-                                      source_name=args.source, on_iteration=history.append,
-                                      extra_provenance=extra)
+        return learn_weights(demos, method=args.method, source=source, request=request, source_name=args.source,
+                             on_iteration=progress, extra_provenance=extra)
     finally:
         if source is not None:
             source.close()
-    save_learned(args.output, res, sections)
-    if args.save or args.connect:
-        from harness.recording import Recorder
 
-        with Recorder.open(save_path=args.save, connect=args.connect) as rec:
-            rec.send_default_blueprint("tuning")
-            rec.log_tuning_history(res.history, target_upsilon_deg_s=math.degrees(res.upsilon_target))
+
+def cmd_tune(args: argparse.Namespace) -> int:
+    from tuning.demos import DemoSet
+    from tuning.pipeline import save_learned
+    from tuning.tuners import heading_class
+    from tuning.weights_file import write_weights
+
+    sets = [DemoSet.load(p) for p in args.demos]
+    demos = sets[0] if len(sets) == 1 else DemoSet(
+        demonstrations=tuple(d for s in sets for d in s.demonstrations), kind=sets[0].kind,
+        sources=tuple(src for s in sets for src in s.sources), extraction=sets[0].extraction,
+        postprocess=sets[0].postprocess)
+    if args.piecewise:
+        groups: dict[float, list] = {}
+        for d in demos.demonstrations:
+            groups.setdefault(heading_class(math.degrees(d.delta_psi)), []).append(d)
+        table, results = {}, {}
+        for cls, ds in sorted(groups.items()):
+            sub = DemoSet(demonstrations=tuple(ds), kind=demos.kind, sources=demos.sources,
+                          extraction=demos.extraction, postprocess=demos.postprocess)
+            res, sec = _tune_one(args, sub, label=f"{cls:g} deg ")
+            results[cls] = (res, sec)
+            table[cls] = {"wt": res.weights.w_t, "ws": res.weights.w_s, "log10_ratio": res.weights.log10_ratio,
+                          "demonstrations": len(ds), "converged": res.converged, "identifiable": res.identifiable,
+                          "upsilon_target_deg_s": math.degrees(res.upsilon_target),
+                          "upsilon_learned_deg_s": math.degrees(res.upsilon_learned), "saturation": res.saturation}
+        main_cls = max(groups, key=lambda c: (len(groups[c]), -abs(c - 90.0)))
+        res, sec = results[main_cls]
+        write_weights(args.output, res.weights, result=sec["result"] | {"piecewise_default_class_deg": main_cls},
+                      provenance=sec["provenance"], criterion=sec["criterion"], validation=sec["validation"],
+                      piecewise=table)
+        ok = all(r.converged for r, _ in results.values())
+        if args.json:
+            _emit({"piecewise": {f"{c:g}": v for c, v in table.items()}, "output": args.output, "converged": ok})
+        else:
+            for cls, row in table.items():
+                print(f"{cls:5g} deg: {row['demonstrations']} demos, log10(w_t/w_s) = {row['log10_ratio']:.4f}, "
+                      f"{'converged' if row['converged'] else 'NOT converged'}"
+                      + ("" if row["identifiable"] else " (not identifiable)"))
+            print(f"  written to {args.output}")
+        _record_history(args, [(f"tuning/{c:g}deg", r) for c, (r, _) in results.items()])
+        return EXIT_OK if ok else EXIT_FAIL
+    res, sections = _tune_one(args, demos)
+    save_learned(args.output, res, sections)
+    _record_history(args, [("tuning", res)])
     summary = res.summary() | {"source": args.source, "output": args.output,
                                "criterion_accepted": sections["criterion"]["accepted"]}
     if args.json:
@@ -257,6 +313,17 @@ def cmd_tune(args: argparse.Namespace) -> int:
         print(f"  {res.message}")
         print(f"  written to {args.output}")
     return EXIT_OK if res.converged else EXIT_FAIL
+
+
+def _record_history(args: argparse.Namespace, results: list) -> None:
+    if not (args.save or args.connect):
+        return
+    from harness.recording import Recorder
+
+    with Recorder.open(save_path=args.save, connect=args.connect) as rec:
+        rec.send_default_blueprint("tuning")
+        for prefix, res in results:
+            rec.log_tuning_history(res.history, prefix=prefix, target_upsilon_deg_s=math.degrees(res.upsilon_target))
 
 
 # ---------------------------------------------------------------------------- regress
@@ -388,7 +455,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=cmd_extract)
 
     p = sub.add_parser("tune", help="learn planner weights from a demonstration set")
-    p.add_argument("demos", metavar="demos.json")
+    p.add_argument("demos", nargs="+", metavar="demos.json", help="one or more demonstration sets")
+    p.add_argument("--piecewise", action="store_true",
+                   help="one weight pair per heading-change class (45/90/135/180 deg)")
     p.add_argument("--method", choices=["algorithm1", "bracket"], default="bracket")
     p.add_argument("--source", choices=["planned", "flown"], default="planned",
                    help="match planned turns (the paper) or turns flown closed-loop")

@@ -68,6 +68,9 @@ class FlownSource:
         self._pool: ProcessPoolExecutor | None = None
         self.flights = 0
         self.runs: list[dict[str, Any]] = []
+        # flown upsilon moves by ~1e-4 relative between nearby weights from discretisation alone
+        # (measured); tuners stop refining below this
+        self.rel_resolution = 2e-3
 
     def _configs(self, weights: Weights) -> list[FlightConfig]:
         r = self.request

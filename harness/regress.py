@@ -41,14 +41,17 @@ def _safe(name: str) -> str:
     return re.sub(r"[^A-Za-z0-9_.-]+", "_", name)
 
 
-def sample_config(sample: ScenarioSample, tlog_path: str | None = None) -> FlightConfig:
-    if sample.weights is None:
+def sample_config(sample: ScenarioSample, tlog_path: str | None = None, weights: Weights | None = None,
+                  ) -> FlightConfig:
+    """The flight a scenario sample describes (``weights`` overrides the sample's)."""
+    weights = weights or sample.weights
+    if weights is None:
         raise ValueError(f"scenario {sample.scenario_name}: no weights to fly (give [weights] or use heliturn validate)")
     env, link = sample.environment, sample.link
     return FlightConfig(
         airspeed_kt=sample.initial.airspeed_kt, altitude_ft=sample.initial.altitude_ft,
         heading_deg=sample.initial.heading_deg, heading_change_deg=sample.turn.heading_change_deg,
-        weights=sample.weights, aircraft=sample.aircraft, control_hz=sample.control_hz, seed=sample.seed,
+        weights=weights, aircraft=sample.aircraft, control_hz=sample.control_hz, seed=sample.seed,
         wind_kt=env.wind_kt, wind_from_deg=env.wind_from_deg, turbulence=env.turbulence,
         turbulence_seed=sample.turbulence_seed, sensor_overrides=dict(sample.sensors),
         sensor_noise_scale=sample.sensor_noise_scale, link_loss_pct=link.loss_pct,

@@ -116,3 +116,41 @@ def test_tune_bad_demos_file(tmp_path, capsys):
     p.write_text("{\"format\": \"something-else\"}")
     rc, _, se = _run(["tune", str(p), "-o", str(tmp_path / "w.toml")], capsys)
     assert rc == 2 and "demos.json" in se and len(se.strip().splitlines()) == 1
+
+
+def _self_set(path, dh, lr, seed):
+    from planner import TurnPlanner, TurnRequest, Weights, load_envelope
+    from tuning.demos import generate_self_set
+
+    ds = generate_self_set(Weights.from_log10_ratio(lr), TurnRequest(70.0, dh), TurnPlanner(load_envelope(), 100),
+                           spread=0.05, count=4, seed=seed)
+    return ds.save(path)
+
+
+def test_tune_piecewise_per_heading_class(tmp_path, capsys):
+    a = _self_set(tmp_path / "d45.json", 45.0, 0.5, 1)
+    b = _self_set(tmp_path / "d90.json", 90.0, 1.5, 2)
+    w = tmp_path / "w.toml"
+    rc, so, se = _run(["tune", str(a), str(b), "--piecewise", "-o", str(w), "--json"], capsys)
+    assert rc == 0, se
+    out = json.loads(so)
+    assert set(out["piecewise"]) == {"45", "90"}
+    assert out["piecewise"]["45"]["log10_ratio"] == pytest.approx(0.5, abs=0.1)
+    assert out["piecewise"]["90"]["log10_ratio"] == pytest.approx(1.5, abs=0.1)
+    from tuning.weights_file import load_weights
+
+    assert load_weights(w, heading_change_deg=-50).log10_ratio == pytest.approx(
+        out["piecewise"]["45"]["log10_ratio"], abs=1e-9)
+
+
+@pytest.mark.slow
+def test_tune_flown_from_cli(tmp_path, capsys):
+    from scenarios import shipped_dir
+
+    d = _self_set(tmp_path / "d.json", 90.0, 1.0, 3)
+    w = tmp_path / "w.toml"
+    rc, so, se = _run(["tune", str(d), "--source", "flown", "--seeds", "1", "--scenario",
+                       str(shipped_dir() / "validation" / "val_right90_70kt_calm.toml"), "-o", str(w)], capsys)
+    assert rc == 0, se + so
+    assert "flown" in so and "iteration 0" in so
+    assert 'source = "flown"' in w.read_text()

@@ -41,7 +41,14 @@ class SourceSample:
 
 
 class TrajectorySource(Protocol):
+    """``source(weights) -> SourceSample``. A source may set ``rel_resolution``: the relative change of
+    upsilon below which its answers are noise (a flown source's); tuners stop refining there."""
+
     def __call__(self, weights: Weights) -> SourceSample: ...
+
+
+def _resolution(source: Any) -> float:
+    return float(getattr(source, "rel_resolution", 0.0) or 0.0)
 
 
 class PlannerSource:
@@ -181,7 +188,7 @@ def algorithm1(
     if not (target_upsilon > 0 and math.isfinite(target_upsilon)):
         raise ValueError(f"target upsilon must be a positive finite number, got {target_upsilon!r}")
     scale = target_upsilon if scale is None else scale
-    delta = 1e-7 * target_upsilon if delta is None else delta
+    delta = max(1e-7, _resolution(source)) * target_upsilon if delta is None else delta
     ev = _Evaluator(source, target_upsilon, on_iteration)
     w = initial.normalized(TOTAL_WEIGHT)
     g_prev = math.inf
@@ -245,6 +252,7 @@ def bracket(
     t0 = time.perf_counter()
     if not (target_upsilon > 0 and math.isfinite(target_upsilon)):
         raise ValueError(f"target upsilon must be a positive finite number, got {target_upsilon!r}")
+    rtol = max(rtol, _resolution(source))
     ev = _Evaluator(source, target_upsilon, on_iteration)
     log_t = math.log(target_upsilon)
     cache: dict[float, SourceSample] = {}
@@ -292,7 +300,7 @@ def bracket(
         a, fa = lr_next, fn
     lo_lr, hi_lr = min(a, b), max(a, b)
     try:
-        root = brentq(f, lo_lr, hi_lr, xtol=1e-10, rtol=rtol, maxiter=max_solves)
+        root = brentq(f, lo_lr, hi_lr, xtol=1e-10 if rtol < 1e-6 else rtol, rtol=rtol, maxiter=max_solves)
     except RuntimeError as exc:
         best = min(cache, key=lambda k: abs(f(k)))
         return result(best, False, True, f"Brent did not converge: {exc}", cache[best].saturation)
