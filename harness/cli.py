@@ -338,7 +338,8 @@ def cmd_regress(args: argparse.Namespace) -> int:
     baseline = reporting.load_baseline(args.baseline) if args.baseline else {}
     record_dir = args.record_dir or "heliturn-runs"
     outcomes = run_suite(scen, record_dir=record_dir, keep_passing=bool(args.record_dir), workers=args.workers,
-                         executor=args.executor, ray_address=args.ray_address, progress=not args.quiet)
+                         executor=args.executor, ray_address=args.ray_address, progress=not args.quiet,
+                         connect=args.connect, save=args.save)
     if baseline and not args.update_baseline:
         reporting.compare_baseline(outcomes, baseline)
     if args.update_baseline:
@@ -368,7 +369,7 @@ def cmd_validate(args: argparse.Namespace) -> int:
 
     out = validate(args.weights_file, demos_path=args.demos, suite=args.suite, monte_carlo=args.monte_carlo,
                    report_dir=args.report, workers=args.workers, executor=args.executor,
-                   ray_address=args.ray_address, progress=not args.quiet)
+                   ray_address=args.ray_address, progress=not args.quiet, connect=args.connect, save=args.save)
     print(f"{'GO' if out['go'] else 'NO-GO'}: {len(out['outcomes'])} runs, "
           f"{sum(o['passed'] for o in out['outcomes'])} passed")
     for r in out["reasons"]:
@@ -492,6 +493,7 @@ def build_parser() -> argparse.ArgumentParser:
         p.add_argument("--executor", choices=["local", "ray"], default="local")
         p.add_argument("--ray-address", metavar="ADDR", help="Ray cluster address (with --executor ray)")
         p.add_argument("--quiet", action="store_true", help="no progress bar")
+        _add_rerun_args(p)
 
     p = sub.add_parser("demo", help="the main job on the bundled demonstrations: extract, tune, validate")
     p.add_argument("--out", default="heliturn-demo", metavar="DIR")

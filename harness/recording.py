@@ -163,6 +163,19 @@ def verify_rrd(path: str | Path, *, check_footers: bool = True, timeout_s: float
     return proc.returncode == 0, (proc.stdout + proc.stderr).strip()
 
 
+def merge_rrd(inputs: list[str | Path], output: str | Path, *, timeout_s: float = 300.0) -> Path:
+    """``rerun rrd merge`` several recordings into one file (analytics off). Raises OSError on failure."""
+    output = Path(output)
+    output.parent.mkdir(parents=True, exist_ok=True)
+    cmd = [str(find_rerun_executable()), "rrd", "merge", *map(str, inputs), "-o", str(output)]
+    proc = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout_s,
+                          env={**os.environ, **NO_ANALYTICS_ENV})
+    if proc.returncode != 0:
+        msg = (proc.stderr or proc.stdout).strip().splitlines()
+        raise OSError(f"{output}: rerun rrd merge failed: {msg[-1] if msg else proc.returncode}")
+    return output
+
+
 def _finite_rows(t: np.ndarray, *values: np.ndarray) -> np.ndarray:
     mask = np.isfinite(t)
     for v in values:

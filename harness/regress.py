@@ -13,6 +13,7 @@ from __future__ import annotations
 import math
 import re
 import time
+import uuid
 from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any, Sequence
@@ -35,6 +36,7 @@ class Job:
     keep_passing: bool
     demos_upsilon_deg_s: tuple[float, ...] | None = None
     recording_id: str | None = None
+    connect: Any = False  # stream each run to a live Rerun viewer too
 
 
 def _safe(name: str) -> str:
@@ -87,14 +89,14 @@ def run_job(job: Job) -> dict[str, Any]:
     out["metrics"] = {k: (float(v) if isinstance(v, (float, np.floating)) else v) for k, v in result.metrics.items()
                       if isinstance(v, (int, float, np.floating, str))}
     out["profiles"] = _profiles(result)
-    if rec_dir is not None:
-        keep = job.keep_passing or not out["passed"]
-        if keep:
-            rrd = rec_dir / f"{_safe(s.name)}.rrd"
-            write_recording(result, rrd, name=_safe(s.name), recording_id=job.recording_id)
-            out["files"] = {"tlog": tlog, "rrd": str(rrd)}
-        elif tlog:
-            Path(tlog).unlink(missing_ok=True)
+    keep = rec_dir is not None and (job.keep_passing or not out["passed"])
+    rrd = rec_dir / f"{_safe(s.name)}.rrd" if keep else None
+    if keep or job.connect:
+        write_recording(result, rrd, connect=job.connect, name=_safe(s.name), recording_id=job.recording_id)
+    if keep:
+        out["files"] = {"tlog": tlog, "rrd": str(rrd)}
+    elif tlog:
+        Path(tlog).unlink(missing_ok=True)
     out["wall_s"] = time.perf_counter() - t0
     return out
 
@@ -126,12 +128,26 @@ def _job_error_outcome(job: Job, err: JobError) -> dict[str, Any]:
 def run_suite(scenarios: Sequence[Scenario], *, record_dir: str | None = None, keep_passing: bool = False,
               workers: int | None = None, executor: str = "local", ray_address: str | None = None,
               demos_upsilon_deg_s: Sequence[float] | None = None, progress: bool = True,
-              label: str = "scenarios", recording_id: str | None = None) -> list[dict[str, Any]]:
+              label: str = "scenarios", recording_id: str | None = None, connect: Any = False,
+              save: str | Path | None = None) -> list[dict[str, Any]]:
+    """Fly every sample of every scenario. ``save``: also merge all runs' recordings into that one .rrd."""
     demo_u = tuple(demos_upsilon_deg_s) if demos_upsilon_deg_s else None
-    jobs = [Job(sc, smp, record_dir, keep_passing, demo_u, recording_id) for sc in scenarios for smp in sc.samples()]
+    if save and record_dir is None:
+        raise ValueError("--save needs a record directory for the per-run recordings")
+    keep_passing = keep_passing or bool(save)
+    recording_id = recording_id or (str(uuid.uuid4()) if (save or connect) else None)
+    jobs = [Job(sc, smp, record_dir, keep_passing, demo_u, recording_id, connect)
+            for sc in scenarios for smp in sc.samples()]
     results = run_jobs(run_job, jobs, executor=executor, workers=workers, ray_address=ray_address,
                        progress=progress, label=label)
-    return [(_job_error_outcome(j, r) if isinstance(r, JobError) else r) for j, r in zip(jobs, results)]
+    outcomes = [(_job_error_outcome(j, r) if isinstance(r, JobError) else r) for j, r in zip(jobs, results)]
+    if save:
+        from .recording import merge_rrd
+
+        rrds = [o["files"]["rrd"] for o in outcomes if (o.get("files") or {}).get("rrd")]
+        if rrds:
+            merge_rrd(rrds, save)
+    return outcomes
 
 
 DEFAULT_DISPERSIONS = {

@@ -38,7 +38,8 @@ def validate(weights_file: str | Path, *, demos_path: str | Path | None = None,
              suite: Sequence[str | Path] | None = None, monte_carlo: int = 0,
              report_dir: str | Path = "heliturn-validation", workers: int | None = None, executor: str = "local",
              ray_address: str | None = None, epsilon_sigmas: float = 2.0, progress: bool = True,
-             recording_id: str | None = None) -> dict[str, Any]:
+             recording_id: str | None = None, connect: Any = False,
+             save: str | Path | None = None) -> dict[str, Any]:
     weights_file = Path(weights_file)
     weights = load_weights(weights_file)
     demos = DemoSet.load(demos_path) if demos_path else None
@@ -50,7 +51,8 @@ def validate(weights_file: str | Path, *, demos_path: str | Path | None = None,
     report_dir = Path(report_dir)
     outcomes = run_suite(scenarios, record_dir=str(report_dir / "runs"), keep_passing=True, workers=workers,
                          executor=executor, ray_address=ray_address, demos_upsilon_deg_s=demo_ups,
-                         progress=progress, label="validation runs", recording_id=recording_id)
+                         progress=progress, label="validation runs", recording_id=recording_id,
+                         connect=connect, save=save)
     reasons: list[str] = []
     for o in outcomes:
         if not o["passed"]:
