@@ -240,7 +240,7 @@ class Trajectory:
         d["units"] = {"t": "s", "x": "m north", "y": "m east", "z": "m down", "psi": "rad", "phi": "rad",
                       "phi_dot": "rad/s", "v": "m/s"}
         d["metrics"] = self.metrics()
-        d["meta"] = _jsonable(self.meta)
+        d["meta"] = jsonable(self.meta)
         return d
 
     @classmethod
@@ -256,15 +256,19 @@ class Trajectory:
         return Trajectory(t, *(np.interp(t, self.t, getattr(self, k)) for k in _TRAJ_ARRAYS[1:]), meta=dict(self.meta))
 
 
-def _jsonable(obj: Any) -> Any:
+def jsonable(obj: Any) -> Any:
+    """``obj`` with numpy arrays/scalars turned into lists/Python numbers and non-finite floats into
+    None / "inf" / "-inf", so that ``json.dumps`` writes standard JSON."""
     if isinstance(obj, dict):
-        return {str(k): _jsonable(v) for k, v in obj.items()}
+        return {str(k): jsonable(v) for k, v in obj.items()}
     if isinstance(obj, (list, tuple)):
-        return [_jsonable(v) for v in obj]
+        return [jsonable(v) for v in obj]
     if isinstance(obj, np.ndarray):
-        return obj.tolist()
-    if isinstance(obj, (np.floating, np.integer)):
-        return obj.item()
+        return jsonable(obj.tolist())
+    if isinstance(obj, (np.floating, np.integer, np.bool_)):
+        return jsonable(obj.item())
+    if isinstance(obj, float) and not math.isfinite(obj):
+        return None if math.isnan(obj) else ("inf" if obj > 0 else "-inf")
     return obj
 
 

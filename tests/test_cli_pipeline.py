@@ -7,22 +7,13 @@ import math
 
 import pytest
 
-from harness.cli import main
+from tests.clihelp import run_cli as _run
 from tests import logfactory as lf
 
 
 @pytest.fixture(scope="module")
 def tlog(tmp_path_factory):
     return lf.write_tlog(tmp_path_factory.mktemp("logs") / "flight.tlog", lf.synthetic_flight())
-
-
-def _run(argv, capsys):
-    try:
-        rc = main(argv)
-    except SystemExit as exc:
-        rc = exc.code
-    cap = capsys.readouterr()
-    return rc, cap.out, cap.err
 
 
 def test_extract_json_and_file(tlog, tmp_path, capsys):

@@ -7,6 +7,7 @@ import json
 import pytest
 
 from harness.cli import main
+from tests.clihelp import run_cli
 
 
 def test_plan_json_keys(capsys):
@@ -48,12 +49,31 @@ def test_plan_errors_exit_2_one_line(argv, match, capsys):
     base = {"--heading-change-deg": "90", "--airspeed-kt": "60", "--wt": "10", "--ws": "990"}
     base.update(dict(zip(argv[::2], argv[1::2])))
     full = ["plan"] + [x for kv in base.items() for x in kv]
-    try:
-        rc = main(full)
-    except SystemExit as exc:  # argparse's own type errors
-        rc = exc.code
+    rc, _, err = run_cli(full, capsys)
     assert rc == 2
-    err = capsys.readouterr().err
     assert match in err
     assert len(err.strip().splitlines()) == 1
     assert "Traceback" not in err
+
+
+def test_plan_save_writes_a_verified_recording(tmp_path, capsys):
+    from harness.recording import verify_rrd
+
+    rrd = tmp_path / "plan.rrd"
+    rc, out, err = run_cli(["plan", "--heading-change-deg", "90", "--airspeed-kt", "70", "--wt", "970", "--ws", "30",
+                            "--save", str(rrd)], capsys)
+    assert rc == 0, err
+    ok, msg = verify_rrd(rrd)
+    assert ok, msg
+
+
+def test_table1_json(capsys):
+    rc, out, _ = run_cli(["table1", "--json"], capsys)
+    assert rc == 0
+    data = json.loads(out)
+    assert "definition" in data and len(data["sets"]) == 3
+    for s in data["sets"]:
+        for key in ("name", "true_wt", "true_ws", "learned_wt", "learned_ws", "percentage_error", "planner_solves",
+                    "wall_s", "identifiable"):
+            assert key in s
+        assert s["identifiable"] and s["percentage_error"] < 1.33e-4

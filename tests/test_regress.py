@@ -9,20 +9,11 @@ from pathlib import Path
 
 import pytest
 
-from harness.cli import main
+from tests.clihelp import run_cli as _run
 from scenarios import shipped_dir
 
 QUICK = sorted(str(p) for p in shipped_dir().glob("*.toml") if 'tags = ["quick"]' in p.read_text())
 FAILING = str(shipped_dir() / "failing" / "impossible_sideslip.toml")
-
-
-def _run(argv, capsys):
-    try:
-        rc = main(argv)
-    except SystemExit as exc:
-        rc = exc.code
-    cap = capsys.readouterr()
-    return rc, cap.out, cap.err
 
 
 def test_quick_subset_exists():

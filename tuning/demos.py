@@ -37,7 +37,7 @@ from typing import Any, Sequence
 
 import numpy as np
 
-from planner.types import Trajectory, TurnRequest, Weights
+from planner.types import Trajectory, TurnRequest, Weights, jsonable
 
 FORMAT = "heliturn-demoset"
 VERSION = 1
@@ -59,20 +59,6 @@ TABLE1_SETS: dict[str, tuple[Weights, ...]] = {
 TABLE1_LEARNED: dict[str, Weights] = {"set1": Weights(0.0887, 999.9113), "set2": Weights(9.8783, 990.1217),
                                       "set3": Weights(929.7884, 70.2116)}
 TABLE1_PERCENT_ERROR: dict[str, float] = {"set1": 1.33e-4, "set2": 0.0026, "set3": 1.56e-4}
-
-
-def _jsonable(obj: Any) -> Any:
-    if isinstance(obj, dict):
-        return {str(k): _jsonable(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return [_jsonable(v) for v in obj]
-    if isinstance(obj, np.ndarray):
-        return _jsonable(obj.tolist())
-    if isinstance(obj, (np.floating, np.integer, np.bool_)):
-        return obj.item()
-    if isinstance(obj, float) and not math.isfinite(obj):
-        return None if math.isnan(obj) else ("inf" if obj > 0 else "-inf")
-    return obj
 
 
 def heliturn_version() -> str:
@@ -104,7 +90,7 @@ def source_entry(path: str | os.PathLike[str]) -> dict[str, str]:
 
 
 def _demo_payload(demo: Trajectory) -> dict[str, Any]:
-    return {**{k: getattr(demo, k).tolist() for k in _ARRAYS}, "meta": _jsonable(demo.meta)}
+    return {**{k: getattr(demo, k).tolist() for k in _ARRAYS}, "meta": jsonable(demo.meta)}
 
 
 @dataclass(frozen=True, eq=False)
@@ -170,7 +156,7 @@ class DemoSet:
         return {
             "format": FORMAT, "version": VERSION, "kind": self.kind, "created_utc": self.created_utc,
             "heliturn_version": self.heliturn_version, "seed": self.seed, "sources": list(self.sources),
-            "extraction": _jsonable(self.extraction), "postprocess": _jsonable(self.postprocess),
+            "extraction": jsonable(self.extraction), "postprocess": jsonable(self.postprocess),
             "notes": list(self.notes), "content_sha256": self.content_hash(),
             "summary": {"count": len(self), "mean_upsilon_deg_s": math.degrees(self.mean_upsilon) if len(self) else None,
                         "std_upsilon_deg_s": math.degrees(self.std_upsilon)},
