@@ -98,6 +98,17 @@ class ControlGains:
     cross_track_gain_deg_per_m: float
     cross_track_max_deg: float
     bank_correction_max_deg: float
+    # smoothing of the outer-loop bank correction: a first-order lag (0 = off), then a rate limit
+    # (0 = off) and, from roll_envelope_margin_s before turn entry to as long after the exit, the
+    # roll-rate envelope: the bank command's rate stays within the plan's roll-rate range widened
+    # by roll_envelope_margin_frac of the plan's upsilon plus roll_envelope_margin_deg_s
+    bank_correction_tau_s: float
+    bank_correction_rate_max_deg_s: float
+    roll_envelope_margin_s: float
+    roll_envelope_margin_frac: float
+    roll_envelope_margin_deg_s: float
+    roll_envelope_clip_correction: float
+    roll_envelope_clip_total: float
     integrator_limit: float
     # wind estimate: lead-in filter time constant, then tracking time constant (0 = hold)
     wind_filter_s: float
@@ -181,6 +192,10 @@ class TurnController:
                       np.asarray(plan.psi, dtype=float).tolist(), np.asarray(plan.phi, dtype=float).tolist(),
                       np.asarray(plan.phi_dot, dtype=float).tolist()]
         self._v_end = float(plan.v[-1])
+        pd = np.asarray(plan.phi_dot, dtype=float)
+        pd_max, pd_min = max(float(pd.max()), 0.0), min(float(pd.min()), 0.0)
+        m = gains.roll_envelope_margin_frac * (pd_max - pd_min) + math.radians(gains.roll_envelope_margin_deg_s)
+        self._env_rps = (pd_min - m, pd_max + m)  # allowed bank-command rate [rad/s] near the turn
         self.duration_s = float(t[-1])
         self.altitude_ref_m = float(altitude_ref_m)
         self.airspeed_ref_mps = float(plan.v[0] if airspeed_ref_mps is None else airspeed_ref_mps)
@@ -190,6 +205,8 @@ class TurnController:
         self._i_coll = 0.0
         self._i_long = 0.0
         self._t_prev: float | None = None
+        self._corr_rl: float | None = None  # rate-limited bank correction [rad]; None until the first command
+        self._corr_f = 0.0  # ... then low-passed [rad]
         self.wind_ned_mps: tuple[float, float] | None = None  # None until the first command
         self._drift_n_m = 0.0
         self._drift_e_m = 0.0
@@ -277,15 +294,24 @@ class TurnController:
         e_psi = _wrap(psi - psi_r)
         chi_err = _wrap(math.radians(ct_corr) - e_psi)
         lim = math.radians(g.bank_correction_max_deg)
-        bank_corr = _clip(math.atan(v_air / G_MPS2 * g.course_gain_per_s * chi_err), lim)
+        bank_corr = self._smooth_correction(_clip(math.atan(v_air / G_MPS2 * g.course_gain_per_s * chi_err), lim),
+                                            dt, tau, phi_dot_ff)
         phi_cmd = self.trim_bank_rad + phi_ff + bank_corr
 
         # lateral cyclic: roll-rate command
         e_phi = math.degrees(phi_cmd - phi)
         e_p = math.degrees(phi_dot_ff - float(est.phi_dot_rps))
-        self._i_roll = self._clip_i(self._i_roll + g.roll_ki_per_deg_s * e_phi * dt)
-        lateral = (g.roll_kp_per_deg * e_phi + self._i_roll + g.roll_rate_ff_per_deg_s * math.degrees(phi_dot_ff)
+        i_roll = self._clip_i(self._i_roll + g.roll_ki_per_deg_s * e_phi * dt)
+        lateral = (g.roll_kp_per_deg * e_phi + i_roll + g.roll_rate_ff_per_deg_s * math.degrees(phi_dot_ff)
                    + g.roll_rate_kd_per_deg_s * e_p)
+        if g.roll_envelope_clip_total and self._near_turn(tau):
+            # the roll-rate command (stick / roll_rate_ff) stays inside the envelope; no integration while held
+            k = g.roll_rate_ff_per_deg_s * 180.0 / math.pi
+            lo, hi = k * self._env_rps[0], k * self._env_rps[1]
+            if lateral > hi or lateral < lo:
+                lateral = hi if lateral > hi else lo
+                i_roll = self._i_roll
+        self._i_roll = i_roll
 
         # pedal: coordination (positive pedal yaws the nose left); sideslip of the AIR-relative velocity
         r = float(est.omega_b_rps[2])
@@ -320,6 +346,41 @@ class TurnController:
                      "airspeed_error_mps": -e_v, "course_err_rad": chi_err, "beta_est_rad": beta,
                      "wind_n_mps": wn, "wind_e_mps": we, "ref_n_m": x_r, "ref_e_m": y_r}
         return cmd
+
+    def _smooth_correction(self, raw: float, dt: float, tau: float, phi_dot_ff: float) -> float:
+        """The bank correction ``raw`` [rad], low-passed then rate-limited (initialised to ``raw``).
+
+        The roll loop is fast (the roll rate follows the lateral cyclic within
+        ~0.06 s), so the flown roll rate is the bank command's: the plan's plus
+        the derivative of the correction. Estimate noise through the heading
+        and cross-track gains makes a jittery correction (roll-rate ripple),
+        and heading-timing errors in roll-in/out make corrections that add to
+        the plan's peak roll rates. Near the turn the correction's rate is
+        therefore held so that ``phi_dot_ff + d(correction)/dt`` stays inside
+        the plan's roll-rate range plus a margin (the roll-rate envelope).
+        """
+        g = self.g
+        if self._corr_rl is None:
+            self._corr_rl = self._corr_f = raw
+            return raw
+        if g.bank_correction_tau_s > 0.0:
+            self._corr_f += dt / (g.bank_correction_tau_s + dt) * (raw - self._corr_f)
+        else:
+            self._corr_f = raw
+        lo, hi = -math.inf, math.inf
+        if g.bank_correction_rate_max_deg_s > 0.0:
+            hi = math.radians(g.bank_correction_rate_max_deg_s)
+            lo = -hi
+        if g.roll_envelope_clip_correction and self._near_turn(tau):
+            lo = max(lo, self._env_rps[0] - phi_dot_ff)
+            hi = min(hi, self._env_rps[1] - phi_dot_ff)
+        step = self._corr_f - self._corr_rl
+        self._corr_rl += min(max(step, lo * dt), hi * dt)
+        return self._corr_rl
+
+    def _near_turn(self, tau: float) -> bool:
+        m = self.g.roll_envelope_margin_s
+        return -m <= tau <= self.duration_s + m
 
     def _clip_i(self, v: float) -> float:
         return _clip(v, self.g.integrator_limit)

@@ -23,7 +23,7 @@ from typing import Any
 
 from rich.console import Console
 
-from tuning.pipeline import demo_request, extract_demos, learn_weights, save_learned
+from tuning.pipeline import criterion_section, demo_request, extract_demos, learn_weights, save_learned
 
 from .flown import FlownSource
 from .loop import FlightConfig
@@ -93,6 +93,8 @@ def run_demo(out_dir: str | Path = "heliturn-demo", *, quick: bool = False, seed
                 "source": "flown", "seeds": k, "flights": src.flights,
                 "planned_source_log10_ratio": res_p.weights.log10_ratio}
             sec_f["provenance"] = dict(sec_p["provenance"]) | {"flown_seeds": src.seeds}
+            sec_f["criterion"] = criterion_section(res_f, ex.demo_set.upsilons()) | {"on": "flown turns"}
+            sec_f["validation"] = None  # the k-fold errors above are for planned turns
         rec.log_tuning_history(res_f.history, prefix="tuning/flown",
                                target_upsilon_deg_s=math.degrees(res_f.upsilon_target))
         weights_path = save_learned(out / "weights.toml", res_f, sec_f)

@@ -30,7 +30,7 @@ def plot_upsilon_distribution(outcomes: Sequence[dict[str, Any]], demo_upsilons_
         labels.append(f"demonstrations (n={len(demo_upsilons_deg_s)})")
     if flown:
         data.append(flown)
-        labels.append(f"flown, reconstructed (n={len(flown)})")
+        labels.append(f"flown: reconstructed, smoothed like the demos (n={len(flown)})")
     if data:
         ax.boxplot(data, tick_labels=labels, showmeans=True)
         for i, d in enumerate(data, start=1):
@@ -74,7 +74,9 @@ def plot_profiles(outcomes: Sequence[dict[str, Any]], demos: Sequence[Any] | Non
     axes[0].set_ylabel("bank (turn direction +) [deg]")
     axes[1].set_ylabel("roll rate [deg/s]")
     axes[1].set_xlabel("time from bank peak [s]")
-    axes[0].set_title("blue: demonstrations, red: flown (passed), black: flown (failed)")
+    axes[0].set_title("blue: demonstrations (post-processed), red: flown (passed), black: flown (failed)\n"
+                      "flown roll rate: Kalman-smoother reconstruction, before the demos' polynomial smoothing",
+                      fontsize=9)
     for a in axes:
         a.grid(alpha=0.3)
     fig.tight_layout()

@@ -133,8 +133,6 @@ def learn_weights(demos: DemoSet, *, method: str = "bracket", source: Trajectory
     src = source or PlannerSource(planner, request)
     ups = demos.upsilons()
     res = tune(float(np.mean(ups)), src, method, on_iteration=on_iteration)
-    ok, diff, eps = accepts(res.upsilon_learned, ups, epsilon_sigmas=epsilon_sigmas) if len(ups) > 1 else \
-        (res.converged, abs(res.upsilon_learned - float(np.mean(ups))), 0.0)
     validation = None
     if len(ups) >= 2 and cv_folds >= 2:
         cv = cross_validate(ups, lambda: PlannerSource(planner, request), k=cv_folds, method="bracket")
@@ -142,9 +140,7 @@ def learn_weights(demos: DemoSet, *, method: str = "bracket", source: Trajectory
                       "on": "planned turns"}
     sections = {
         "result": {k: v for k, v in res.summary().items() if v is not None} | {"source": source_name},
-        "criterion": {"rule": "|upsilon(generated) - mean(upsilon(demos))| <= epsilon",
-                      "epsilon_sigmas": epsilon_sigmas, "epsilon_deg_s": math.degrees(eps),
-                      "difference_deg_s": math.degrees(diff), "accepted": bool(ok)},
+        "criterion": criterion_section(res, ups, epsilon_sigmas),
         "validation": validation,
         "provenance": {"demo_set_hash": demos.content_hash(), "demo_sources": [dict(s) for s in demos.sources],
                        "demonstrations": len(demos), "request_airspeed_kt": request.airspeed_kt,
@@ -154,10 +150,21 @@ def learn_weights(demos: DemoSet, *, method: str = "bracket", source: Trajectory
     return res, sections
 
 
+def criterion_section(res: TuneResult, demo_upsilons: Sequence[float], epsilon_sigmas: float = 1.0) -> dict[str, Any]:
+    """The paper's acceptance criterion for a tuning result, as written into the weights file."""
+    ups = np.asarray(demo_upsilons, dtype=float)
+    if ups.size > 1:
+        ok, diff, eps = accepts(res.upsilon_learned, ups, epsilon_sigmas=epsilon_sigmas)
+    else:  # one demonstration has no spread: the criterion is the tuner's own convergence
+        ok, diff, eps = res.converged, abs(res.upsilon_learned - float(ups.mean())), 0.0
+    return {"rule": "|upsilon(generated) - mean(upsilon(demos))| <= epsilon", "epsilon_sigmas": epsilon_sigmas,
+            "epsilon_deg_s": math.degrees(eps), "difference_deg_s": math.degrees(diff), "accepted": bool(ok)}
+
+
 def save_learned(path: str | Path, res: TuneResult, sections: dict[str, Any]) -> Path:
     return write_weights(path, res.weights, result=sections["result"], provenance=sections["provenance"],
                          criterion=sections["criterion"], validation=sections["validation"])
 
 
 __all__ = ["Extraction", "LogFormatError", "NoUsableTurns", "demo_request", "extract_demos", "learn_weights",
-           "save_learned"]
+           "criterion_section", "save_learned"]
