@@ -94,7 +94,6 @@ def run_demo(out_dir: str | Path = "heliturn-demo", *, quick: bool = False, seed
                 "planned_source_log10_ratio": res_p.weights.log10_ratio}
             sec_f["provenance"] = dict(sec_p["provenance"]) | {"flown_seeds": src.seeds}
             sec_f["criterion"] = criterion_section(res_f, ex.demo_set.upsilons()) | {"on": "flown turns"}
-            sec_f["validation"] = None  # the k-fold errors above are for planned turns
         rec.log_tuning_history(res_f.history, prefix="tuning/flown",
                                target_upsilon_deg_s=math.degrees(res_f.upsilon_target))
         weights_path = save_learned(out / "weights.toml", res_f, sec_f)
