@@ -243,3 +243,70 @@ def test_turn_in_light_turbulence(planner):
     assert m["bank_err_rms_deg"] <= 1.5 and m["beta_rms_deg"] <= 1.5, m
     assert abs(m["heading_err_deg"]) <= 2.0, m
     assert m["alt_err_max_ft"] <= 15.0 and m["airspeed_err_max_kt"] <= 6.0, m
+
+
+def test_roll_rate_command_stays_in_the_plan_envelope(planner):
+    """Known answer: a 5 deg bank error at the plan's peak roll rate commands no more than the envelope edge.
+
+    The envelope is the plan's roll-rate range widened by roll_envelope_margin_frac of its upsilon plus
+    roll_envelope_margin_deg_s; in stick units it is that rate times roll_rate_ff_per_deg_s.
+    """
+    plan = planner.plan(TurnRequest(70, 90), W_ACCEPT).trajectory
+    g = load_gains()
+    pd = np.degrees(plan.phi_dot)
+    i_pk = int(np.argmax(pd))
+    tau_pk = float(plan.t[i_pk] - plan.t[0])
+    margin = g.roll_envelope_margin_frac * (pd.max() - min(pd.min(), 0.0)) + g.roll_envelope_margin_deg_s
+    hi = g.roll_rate_ff_per_deg_s * (pd.max() + margin)
+
+    def lateral(tau: float, clip: float) -> float:
+        ctl = _controller(plan, roll_envelope_clip_total=clip)
+        x, y, psi, phi, _ = ctl.reference(tau)  # on the reference path and heading, in calm air
+        est = EstimateState(t_s=5.0 + tau, p_ned_m=np.array([x, y, -304.8]),
+                            v_ned_mps=np.array([36.0 * math.cos(psi), 36.0 * math.sin(psi), 0.0]),
+                            euler_rad=np.array([-0.026 + phi - math.radians(2.0), 0, psi]),  # 2 deg short
+                            omega_b_rps=np.zeros(3), phi_dot_rps=0.0, airspeed_mps=36.0, ay_mps2=0.0)
+        return ctl.command(est).lateral
+
+    assert lateral(tau_pk, 1.0) == pytest.approx(hi, rel=1e-9)
+    assert lateral(tau_pk, 0.0) == pytest.approx(g.roll_rate_ff_per_deg_s * pd.max() + 2.0 * g.roll_kp_per_deg, rel=1e-6)
+    # far from the turn (beyond roll_envelope_margin_s) nothing is clipped
+    far = -(g.roll_envelope_margin_s + 1.0)
+    assert lateral(far, 1.0) == pytest.approx(2.0 * g.roll_kp_per_deg, rel=1e-6) == lateral(far, 0.0)
+
+
+def test_bank_correction_rate_is_limited(planner):
+    """A 10 deg heading step in the lead-in moves the bank command by at most bank_correction_rate_max per second."""
+    plan = planner.plan(TurnRequest(70, 90), W_ACCEPT).trajectory
+    g = load_gains()
+    ctl = _controller(plan)
+    est = EstimateState(t_s=0.0, p_ned_m=np.array([0, 0, -304.8]), v_ned_mps=np.array([36.0, 0, 0]),
+                        euler_rad=np.array([-0.026, 0, 0]), omega_b_rps=np.zeros(3), phi_dot_rps=0.0,
+                        airspeed_mps=36.0, ay_mps2=0.0)
+    ctl.command(est)
+    assert ctl.last["bank_cmd_rad"] == pytest.approx(-0.026, abs=1e-9)
+    turned = dataclasses.replace(est, euler_rad=np.array([-0.026, 0, math.radians(-10.0)]))
+    cmds = []
+    for i in range(1, 26):  # 0.5 s at 50 Hz, tau = -5 .. -4.5 s: outside the roll-rate envelope
+        ctl.command(dataclasses.replace(turned, t_s=0.02 * i))
+        cmds.append(ctl.last["bank_cmd_rad"])
+    steps = np.degrees(np.diff([-0.026] + cmds))
+    assert np.all(steps >= 0.0) and np.max(steps) <= g.bank_correction_rate_max_deg_s * 0.02 + 1e-9
+    assert math.degrees(cmds[-1] + 0.026) == pytest.approx(0.5 * g.bank_correction_rate_max_deg_s, rel=0.05)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("dpsi,log10_ratio", [(90.0, 1.0), (-90.0, 2.5)])
+def test_flown_roll_rate_spread_follows_the_plan(dpsi, log10_ratio):
+    """Filter and MAVLink in the loop: the truth roll-rate spread (raw max - min) is within 5 % of the plan's.
+
+    Measured here (seeds 1-3, 60-90 kt, 45-180 deg, both weights): within 0-5 %; was +5..+48 % before the
+    roll-rate envelope (70 kt, 90 deg, log10 ratio 1: +21 %).
+    """
+    from harness.loop import FlightConfig, run_flight
+
+    r = run_flight(FlightConfig(heading_change_deg=dpsi, weights=Weights.from_log10_ratio(log10_ratio)))
+    m = r.metrics
+    assert r.status.value == "completed"
+    assert abs(m["upsilon_true_deg_s"] / m["upsilon_planned_deg_s"] - 1.0) <= 0.05, m
+    assert m["bank_rms_err_deg"] <= 2.0 and m["sideslip_rms_deg"] <= 1.0 and abs(m["heading_change_error_deg"]) <= 2.0, m

@@ -100,3 +100,14 @@ def test_demo_reduced_mode_end_to_end(tmp_path, capsys):
     for r in runs:
         assert verify_rrd(r)[0]
     assert "rerun" in text and str(out / "weights.toml") in text
+
+
+def test_validate_monte_carlo_samples(tmp_path, demos_file, capsys):
+    wf = write_weights(tmp_path / "w.toml", TRUE)
+    rc = main(["validate", str(wf), "--demos", str(demos_file), "--suite", VAL, "--monte-carlo", "2",
+               "--report", str(tmp_path / "rep"), "--workers", "2", "--quiet"])
+    out = capsys.readouterr().out
+    assert rc in (0, 1), out
+    md = (tmp_path / "rep" / "report.md").read_text()
+    assert "val_right90_70kt_calm#0" in md and "val_right90_70kt_calm#1" in md
+    assert "2 runs" in out
