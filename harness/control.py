@@ -32,8 +32,22 @@ open-loop bank profile ends 2-4 deg short, shared/DESIGN.md).
 Inner loops (AH-1S with AFCS pitch/yaw engaged and the roll-attitude hold
 off, see :mod:`harness.jsbsim_vehicle`):
 
-* lateral cyclic: a roll-rate command; PI on bank error + roll-rate
-  feed-forward from the plan + roll-rate error damping;
+* lateral cyclic: a roll-rate command (measured: ~15.1 deg/s per unit at
+  60-70 kt, 15.5 at 90 kt, 63 % of a step in 0.08 s with 10 % overshoot, i.e.
+  no lag worth compensating at 50 Hz); roll-rate feed-forward from the plan
+  + PI on bank error + roll-rate error damping. The bank command is the plan
+  plus the outer-loop correction, low-passed (``bank_correction_tau_s``) and
+  rate-limited (``bank_correction_rate_max_deg_s``). Near the turn (from
+  ``roll_envelope_margin_s`` before entry to as long after the exit) the
+  roll-rate ENVELOPE holds both the bank command's rate and the whole
+  roll-rate command (stick / ``roll_rate_ff_per_deg_s``) within the plan's
+  roll-rate range, widened by ``roll_envelope_margin_frac`` of the plan's
+  upsilon plus ``roll_envelope_margin_deg_s``: corrections still act, but
+  never by rolling faster than the plan does at its peaks, so the flown
+  roll-rate spread (upsilon) stays the planned one (the roll integrator does
+  not integrate while the command is held). Without it the heading /
+  cross-track corrections and the bank P term on estimate noise added
+  +20..+48 % to the raw flown upsilon of 27 deg-of-bank turns;
 * pedal (positive yaws the nose LEFT): coordination -- yaw rate to the
   coordinated-turn value ``g sin(phi) cos(theta) / V`` and PI on the sideslip
   of the AIR-relative velocity ``v_ned - wind`` in body axes, plus an
@@ -107,8 +121,9 @@ class ControlGains:
     roll_envelope_margin_s: float
     roll_envelope_margin_frac: float
     roll_envelope_margin_deg_s: float
-    roll_envelope_clip_correction: float
-    roll_envelope_clip_total: float
+    roll_envelope_clip_correction: float  # 1 = hold the correction's rate to the envelope, 0 = off
+    roll_envelope_clip_total: float  # 1 = hold the roll-rate command to the envelope, 0 = off
+    roll_envelope_error_deg: float  # bank error beyond which the P term is not held by the envelope
     integrator_limit: float
     # wind estimate: lead-in filter time constant, then tracking time constant (0 = hold)
     wind_filter_s: float
@@ -173,7 +188,9 @@ class TurnController:
     heading_error_rad (psi - plan psi, wrapped), cross_track_m (from the
     drifting reference, + right), altitude_error_m and airspeed_error_mps
     (estimate - reference), beta_est_rad (air-relative), wind_n_mps,
-    wind_e_mps (the wind estimate), ref_n_m, ref_e_m (the drifting reference).
+    wind_e_mps (the wind estimate), ref_n_m, ref_e_m (the drifting reference),
+    bank_corr_rad (the smoothed outer-loop bank correction) and roll_held (1.0
+    when the roll-rate command was held at the envelope, else 0.0).
     """
 
     def __init__(self, plan: Any, gains: ControlGains, trim_bank_rad: float, turn_start_s: float,
@@ -205,8 +222,8 @@ class TurnController:
         self._i_coll = 0.0
         self._i_long = 0.0
         self._t_prev: float | None = None
-        self._corr_rl: float | None = None  # rate-limited bank correction [rad]; None until the first command
-        self._corr_f = 0.0  # ... then low-passed [rad]
+        self._corr_f = 0.0  # low-passed bank correction [rad]
+        self._corr_rl: float | None = None  # ... then rate-limited [rad]; None until the first command
         self.wind_ned_mps: tuple[float, float] | None = None  # None until the first command
         self._drift_n_m = 0.0
         self._drift_e_m = 0.0
@@ -302,15 +319,20 @@ class TurnController:
         e_phi = math.degrees(phi_cmd - phi)
         e_p = math.degrees(phi_dot_ff - float(est.phi_dot_rps))
         i_roll = self._clip_i(self._i_roll + g.roll_ki_per_deg_s * e_phi * dt)
+        held = 0.0
         lateral = (g.roll_kp_per_deg * e_phi + i_roll + g.roll_rate_ff_per_deg_s * math.degrees(phi_dot_ff)
                    + g.roll_rate_kd_per_deg_s * e_p)
         if g.roll_envelope_clip_total and self._near_turn(tau):
             # the roll-rate command (stick / roll_rate_ff) stays inside the envelope; no integration while held
             k = g.roll_rate_ff_per_deg_s * 180.0 / math.pi
             lo, hi = k * self._env_rps[0], k * self._env_rps[1]
+            # a bank error beyond roll_envelope_error_deg (a gust, not tracking noise) is fought unheld
+            x = g.roll_kp_per_deg * max(0.0, abs(e_phi) - g.roll_envelope_error_deg)
+            lo, hi = (lo - x, hi) if e_phi < 0.0 else (lo, hi + x)
             if lateral > hi or lateral < lo:
                 lateral = hi if lateral > hi else lo
                 i_roll = self._i_roll
+                held = 1.0
         self._i_roll = i_roll
 
         # pedal: coordination (positive pedal yaws the nose left); sideslip of the AIR-relative velocity
@@ -344,7 +366,8 @@ class TurnController:
                      "plan_phi_rad": phi_ff, "plan_psi_rad": psi_r, "bank_error_rad": phi_rel - phi_ff,
                      "heading_error_rad": e_psi, "cross_track_m": e_ct, "altitude_error_m": -e_h,
                      "airspeed_error_mps": -e_v, "course_err_rad": chi_err, "beta_est_rad": beta,
-                     "wind_n_mps": wn, "wind_e_mps": we, "ref_n_m": x_r, "ref_e_m": y_r}
+                     "wind_n_mps": wn, "wind_e_mps": we, "ref_n_m": x_r, "ref_e_m": y_r,
+                     "bank_corr_rad": bank_corr, "roll_held": held}
         return cmd
 
     def _smooth_correction(self, raw: float, dt: float, tau: float, phi_dot_ff: float) -> float:

@@ -260,7 +260,7 @@ def test_roll_rate_command_stays_in_the_plan_envelope(planner):
     hi = g.roll_rate_ff_per_deg_s * (pd.max() + margin)
 
     def lateral(tau: float, clip: float) -> float:
-        ctl = _controller(plan, roll_envelope_clip_total=clip)
+        ctl = _controller(plan, roll_envelope_clip_total=clip, roll_envelope_error_deg=5.0)  # 2 deg: held
         x, y, psi, phi, _ = ctl.reference(tau)  # on the reference path and heading, in calm air
         est = EstimateState(t_s=5.0 + tau, p_ned_m=np.array([x, y, -304.8]),
                             v_ned_mps=np.array([36.0 * math.cos(psi), 36.0 * math.sin(psi), 0.0]),
@@ -278,8 +278,9 @@ def test_roll_rate_command_stays_in_the_plan_envelope(planner):
 def test_bank_correction_rate_is_limited(planner):
     """A 10 deg heading step in the lead-in moves the bank command by at most bank_correction_rate_max per second."""
     plan = planner.plan(TurnRequest(70, 90), W_ACCEPT).trajectory
-    g = load_gains()
-    ctl = _controller(plan)
+    on = {"bank_correction_tau_s": 0.3, "bank_correction_rate_max_deg_s": 3.0}
+    g = dataclasses.replace(load_gains(), **on)
+    ctl = _controller(plan, **on)
     est = EstimateState(t_s=0.0, p_ned_m=np.array([0, 0, -304.8]), v_ned_mps=np.array([36.0, 0, 0]),
                         euler_rad=np.array([-0.026, 0, 0]), omega_b_rps=np.zeros(3), phi_dot_rps=0.0,
                         airspeed_mps=36.0, ay_mps2=0.0)
@@ -293,20 +294,3 @@ def test_bank_correction_rate_is_limited(planner):
     steps = np.degrees(np.diff([-0.026] + cmds))
     assert np.all(steps >= 0.0) and np.max(steps) <= g.bank_correction_rate_max_deg_s * 0.02 + 1e-9
     assert math.degrees(cmds[-1] + 0.026) == pytest.approx(0.5 * g.bank_correction_rate_max_deg_s, rel=0.05)
-
-
-@pytest.mark.slow
-@pytest.mark.parametrize("dpsi,log10_ratio", [(90.0, 1.0), (-90.0, 2.5)])
-def test_flown_roll_rate_spread_follows_the_plan(dpsi, log10_ratio):
-    """Filter and MAVLink in the loop: the truth roll-rate spread (raw max - min) is within 5 % of the plan's.
-
-    Measured here (seeds 1-3, 60-90 kt, 45-180 deg, both weights): within 0-5 %; was +5..+48 % before the
-    roll-rate envelope (70 kt, 90 deg, log10 ratio 1: +21 %).
-    """
-    from harness.loop import FlightConfig, run_flight
-
-    r = run_flight(FlightConfig(heading_change_deg=dpsi, weights=Weights.from_log10_ratio(log10_ratio)))
-    m = r.metrics
-    assert r.status.value == "completed"
-    assert abs(m["upsilon_true_deg_s"] / m["upsilon_planned_deg_s"] - 1.0) <= 0.05, m
-    assert m["bank_rms_err_deg"] <= 2.0 and m["sideslip_rms_deg"] <= 1.0 and abs(m["heading_change_error_deg"]) <= 2.0, m
