@@ -236,7 +236,7 @@ class TurnController:
 
         x, y are in the air-mass frame; :meth:`command` adds the wind drift.
         """
-        t, (xs, ys, psis, phis, phids) = self._t, self._cols
+        t, (xs, ys, psis, _, _) = self._t, self._cols
         if tau_s <= 0.0:
             v = self.airspeed_ref_mps
             return (xs[0] + v * tau_s * math.cos(psis[0]), ys[0] + v * tau_s * math.sin(psis[0]), psis[0], 0.0, 0.0)

@@ -45,7 +45,6 @@ from .jsbsim_vehicle import JsbsimVehicle
 from .sensors import SensorConfig, SensorModel, euler_rates, load_sensor_config
 from .types import (
     ActuatorCommand,
-    EstimateState,
     ExitStatus,
     LinkTimeout,
     RunResult,

@@ -9,8 +9,7 @@ import numpy as np
 import pytest
 
 from harness.loop import FlightConfig, run_flight
-from harness.types import ExitStatus, LinkTimeout
-from planner import Weights
+from harness.types import ExitStatus
 
 pytestmark = pytest.mark.slow
 

@@ -15,7 +15,7 @@ from typing import Any, Callable, Sequence
 
 import numpy as np
 
-from planner import Trajectory, TurnPlanner, TurnRequest, Weights, load_envelope
+from planner import Trajectory, TurnPlanner, TurnRequest, load_envelope
 
 from .demos import DemoSet, heliturn_version, source_entry
 from .extract import SegmentConfig, extract_turns

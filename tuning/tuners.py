@@ -22,7 +22,7 @@ from typing import Any, Callable, Protocol, Sequence
 import numpy as np
 from scipy.optimize import brentq
 
-from planner import PlannerInfeasible, TurnPlanner, TurnRequest, Weights
+from planner import TurnPlanner, TurnRequest, Weights
 
 LOG10_RATIO_MIN = -8.0
 LOG10_RATIO_MAX = 8.0
@@ -273,7 +273,7 @@ def bracket(
     lr0 = float(np.clip(initial.log10_ratio, LOG10_RATIO_MIN, LOG10_RATIO_MAX))
     f0 = f(lr0)
     a, fa = lr0, f0
-    b, fb = None, None
+    b = None
     slope = slope_guess * math.log(10.0)  # d ln(upsilon) / d log10(ratio)
     step_max = 3.0
     while True:
@@ -289,7 +289,7 @@ def bracket(
                           cache[a].saturation or ("duration" if end == "low" else "roll_rate"))
         fn = f(lr_next)
         if fn * fa <= 0:
-            b, fb = lr_next, fn
+            b = lr_next
             break
         # update the slope estimate from the two points, keep it sane
         if lr_next != a and fn != fa:
