@@ -295,13 +295,11 @@ class JsbsimVehicle:
             rpm out of range (ROTOR_RPM).
         """
         fdm = self._require()
-        arr = cmd.as_array()
-        if not np.all(np.isfinite(arr)):
-            raise SimulationDiverged(f"actuator command is not finite: {arr.tolist()}", ExitStatus.DIVERGED)
-        self._apply(ActuatorCommand(
-            collective=float(np.clip(cmd.collective, -1.0, 1.0)), lateral=float(np.clip(cmd.lateral, -1.0, 1.0)),
-            longitudinal=float(np.clip(cmd.longitudinal, -1.0, 1.0)), pedal=float(np.clip(cmd.pedal, -1.0, 1.0)),
-        ))
+        # plain floats on the hot path: numpy on four scalars costs more than JSBSim's own frames
+        c = (cmd.collective, cmd.lateral, cmd.longitudinal, cmd.pedal)
+        if not all(math.isfinite(x) for x in c):
+            raise SimulationDiverged(f"actuator command is not finite: {list(c)}", ExitStatus.DIVERGED)
+        self._apply(ActuatorCommand(*(min(1.0, max(-1.0, x)) for x in c)))
         for _ in range(self.substeps(dt_s)):
             fdm.run()
         truth = self._truth()
@@ -310,9 +308,8 @@ class JsbsimVehicle:
 
     def _check(self, s: TruthState) -> None:
         lim = self.limits
-        vals = np.concatenate([s.p_ned_m, s.v_ned_mps, s.euler_rad, s.omega_b_rps, s.f_b_mps2,
-                               [s.airspeed_mps, s.rotor_rpm]])
-        if not np.all(np.isfinite(vals)):
+        vals = (*s.p_ned_m, *s.v_ned_mps, *s.euler_rad, *s.omega_b_rps, *s.f_b_mps2, s.airspeed_mps, s.rotor_rpm)
+        if not math.isfinite(math.fsum(vals)):
             raise SimulationDiverged(f"JSBSim state is not finite at t={s.t_s:.2f} s", ExitStatus.DIVERGED)
         phi, theta = math.degrees(s.euler_rad[0]), math.degrees(s.euler_rad[1])
         if abs(phi) > lim.bank_max_deg:
@@ -321,7 +318,7 @@ class JsbsimVehicle:
         if abs(theta) > lim.pitch_max_deg:
             raise SimulationDiverged(f"pitch {theta:.1f} deg beyond +-{lim.pitch_max_deg:g} at t={s.t_s:.2f} s",
                                      ExitStatus.DIVERGED)
-        rate = float(np.max(np.abs(np.degrees(s.omega_b_rps))))
+        rate = math.degrees(max(abs(float(w)) for w in s.omega_b_rps))
         if rate > lim.rate_max_deg_s:
             raise SimulationDiverged(f"body rate {rate:.0f} deg/s beyond {lim.rate_max_deg_s:g} at t={s.t_s:.2f} s",
                                      ExitStatus.DIVERGED)

@@ -42,7 +42,7 @@ from tuning.postprocess import smoothed_upsilon
 from .control import TurnController, load_gains
 from .estimator import OnlineEstimator, reconstruct
 from .jsbsim_vehicle import JsbsimVehicle
-from .sensors import SensorConfig, SensorModel, euler_rates, load_sensor_config
+from .sensors import SensorConfig, SensorModel, load_sensor_config
 from .types import (
     ActuatorCommand,
     ExitStatus,
@@ -58,6 +58,7 @@ UPSILON_WINDOW_AFTER_S = 3.0
 FLOWN_TURN_MARGIN_S = 4.0
 ESTIMATOR_SETTLE_S = 3.0
 SIM_BASE_RATE_HZ = 150.0
+TLOG_TRUTH_RATE_HZ = 10.0  # HIL_STATE_QUATERNION (truth, for the record): the RunResult keeps every step
 
 
 @dataclass(frozen=True)
@@ -230,19 +231,21 @@ def fly(
             # -- record step k (truth at t, with the reference the controller used)
             info = controller.last
             tau = float(info.get("tau_s", t - controller.turn_start_s))
-            xr, yr, psir, phir, _ = controller.reference(tau)
-            # the reference drifts with the estimated wind (the plan is flown in the air mass)
-            xr, yr = info.get("ref_n_m", xr), info.get("ref_e_m", yr)
-            phi, theta, psi = truth.euler_rad
-            e_rates = euler_rates(truth.euler_rad, truth.omega_b_rps)
+            if "ref_n_m" in info:  # what the controller flew to: the reference drifting with the estimated wind
+                xr, yr, psir, phir = info["ref_n_m"], info["ref_e_m"], info["plan_psi_rad"], info["plan_phi_rad"]
+            else:  # not engaged yet
+                xr, yr, psir, phir, _ = controller.reference(tau)
+            phi, theta, psi = (float(a) for a in truth.euler_rad)
+            p_b, q_b, r_b = (float(a) for a in truth.omega_b_rps)
+            phi_dot_true = p_b + math.tan(theta) * (q_b * math.sin(phi) + r_b * math.cos(phi))  # Euler roll rate
             alt_ft = truth.alt_msl_m / FT_TO_M
             aspd_kt = truth.airspeed_mps / KT_TO_MPS
             dx, dy = truth.p_ned_m[0] - xr, truth.p_ned_m[1] - yr
             tr.put(
                 k, t_s=t, x_m=truth.p_ned_m[0], y_m=truth.p_ned_m[1], z_m=truth.p_ned_m[2],
                 phi_deg=math.degrees(phi), theta_deg=math.degrees(theta), psi_deg=math.degrees(psi),
-                phi_dot_deg_s=math.degrees(e_rates[0]), p_deg_s=math.degrees(truth.omega_b_rps[0]),
-                q_deg_s=math.degrees(truth.omega_b_rps[1]), r_deg_s=math.degrees(truth.omega_b_rps[2]),
+                phi_dot_deg_s=math.degrees(phi_dot_true), p_deg_s=math.degrees(p_b),
+                q_deg_s=math.degrees(q_b), r_deg_s=math.degrees(r_b),
                 beta_deg=math.degrees(truth.beta_rad), alt_ft=alt_ft, airspeed_kt=aspd_kt,
                 rotor_rpm=truth.rotor_rpm, tau_s=tau, plan_phi_deg=math.degrees(phir),
                 plan_psi_deg=math.degrees(psir), ref_x_m=xr, ref_y_m=yr,
@@ -444,6 +447,7 @@ def run_flight(cfg: FlightConfig, plan: Trajectory | None = None, planner: TurnP
                              jitter_ms=cfg.link_jitter_ms)
             key = load_signing_key(cfg.signing_key_file) if cfg.signing_key_file else None
             lc = LinkConfig(watchdog_s=cfg.watchdog_s, control_rate_hz=cfg.control_hz, signing_key=key,
+                            truth_every_n_steps=max(1, int(round(cfg.control_hz / TLOG_TRUTH_RATE_HZ))),
                             sensor_impairment=imp, actuator_impairment=imp,
                             origin=GeoOrigin(vehicle.lat_deg, vehicle.lon_deg, 0.0) if hasattr(vehicle, "lat_deg")
                             else GeoOrigin())
