@@ -131,6 +131,9 @@ class _Transcription:
             "ipopt.acceptable_tol": 1e-6,
             "ipopt.mu_strategy": "adaptive",
             "ipopt.linear_solver": "mumps",
+            # the problem is small and well scaled: MUMPS's own scaling passes cost ~10 % of a solve (measured)
+            "ipopt.mumps_scaling": 0,
+            "ipopt.mumps_permuting_scaling": 0,
         }
         self.cold = ca.nlpsol("turn_cold", "ipopt", nlp, dict(base))
         warm = dict(base)
