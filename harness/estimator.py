@@ -550,8 +550,8 @@ class OnlineEstimator:
                 self._airspeed += (frame.airspeed_mps - self._airspeed) * self._airspeed_gain
         self._ay += (accel[1] - self._ba[1] - self._ay) * self._ay_gain
         aspd = self._airspeed if not math.isnan(self._airspeed) else math.hypot(self._v[0], self._v[1])
-        return EstimateState(t_s=frame.t_s, p_ned_m=np.array(self._p), v_ned_mps=np.array(self._v),
-                             euler_rad=np.array([phi, theta, psi]), omega_b_rps=np.array([p, q, r]),
+        a = np.array(self._p + self._v + [phi, theta, psi, p, q, r])  # one array, four (3,) views (~1 us per array)
+        return EstimateState(t_s=frame.t_s, p_ned_m=a[0:3], v_ned_mps=a[3:6], euler_rad=a[6:9], omega_b_rps=a[9:12],
                              phi_dot_rps=phi_dot, airspeed_mps=float(aspd), ay_mps2=self._ay)
 
 

@@ -47,6 +47,14 @@ TURBULENCE_LEVELS: dict[str, tuple[float, int]] = {
     "severe": (75.0, 6),
 }
 _TURB_TYPE_MILSPEC = 3  # FGWinds::ttMilspec (Dryden spectrum)
+# Properties _truth reads (in its unpacking order) and _apply writes.
+_TRUTH_PROPS = ("position/lat-geod-deg", "position/long-gc-deg", "position/h-sl-ft", "attitude/psi-rad",
+                "velocities/v-north-fps", "velocities/v-east-fps", "velocities/v-down-fps", "attitude/phi-rad",
+                "attitude/theta-rad", "velocities/p-rad_sec", "velocities/q-rad_sec", "velocities/r-rad_sec",
+                "accelerations/a-pilot-x-ft_sec2", "accelerations/a-pilot-y-ft_sec2",
+                "accelerations/a-pilot-z-ft_sec2", "velocities/vt-fps", "aero/beta-rad", "position/h-agl-ft",
+                "propulsion/engine/rotor-rpm")
+_CMD_PROPS = ("fcs/collective-cmd-norm", "fcs/aileron-cmd-norm", "fcs/elevator-cmd-norm", "fcs/rudder-cmd-norm")
 
 
 @dataclass(frozen=True)
@@ -124,6 +132,8 @@ class JsbsimVehicle:
         self.trim_airspeed_kt = 0.0
         self.trim_altitude_ft = 0.0
         self._fdm: jsbsim.FGFDMExec | None = None
+        self._node_cache: tuple | None = None  # (fdm, property getters, setters), rebuilt per FDM
+        self._last_floats: tuple[float, ...] = ()  # the last truth as plain floats (hot-path checks)
         self._t0_s = 0.0
 
     @classmethod
@@ -267,10 +277,21 @@ class JsbsimVehicle:
     # -- stepping ------------------------------------------------------------
     def _apply(self, cmd: ActuatorCommand, fdm: jsbsim.FGFDMExec | None = None) -> None:
         fdm = self._require() if fdm is None else fdm
-        fdm["fcs/collective-cmd-norm"] = cmd.collective
-        fdm["fcs/aileron-cmd-norm"] = cmd.lateral
-        fdm["fcs/elevator-cmd-norm"] = cmd.longitudinal
-        fdm["fcs/rudder-cmd-norm"] = cmd.pedal
+        w = self._nodes(fdm)[1]  # cached property nodes: ~15x cheaper than fdm[name] = value
+        w[0](cmd.collective)
+        w[1](cmd.lateral)
+        w[2](cmd.longitudinal)
+        w[3](cmd.pedal)
+
+    def _nodes(self, fdm: jsbsim.FGFDMExec) -> tuple[tuple, tuple]:
+        """(getters of _TRUTH_PROPS, setters of _CMD_PROPS) of ``fdm``'s property nodes, cached per FDM."""
+        cache = self._node_cache
+        if cache is None or cache[0] is not fdm:
+            pm = fdm.get_property_manager()
+            getters = tuple(pm.get_node(name).get_double_value for name in _TRUTH_PROPS)
+            setters = tuple(pm.get_node(name).set_double_value for name in _CMD_PROPS)
+            cache = self._node_cache = (fdm, getters, setters)
+        return cache[1], cache[2]
 
     def _require(self) -> jsbsim.FGFDMExec:
         if self._fdm is None:
@@ -296,14 +317,29 @@ class JsbsimVehicle:
         """
         fdm = self._require()
         # plain floats on the hot path: numpy on four scalars costs more than JSBSim's own frames
-        c = (cmd.collective, cmd.lateral, cmd.longitudinal, cmd.pedal)
-        if not all(math.isfinite(x) for x in c):
-            raise SimulationDiverged(f"actuator command is not finite: {list(c)}", ExitStatus.DIVERGED)
-        self._apply(ActuatorCommand(*(min(1.0, max(-1.0, x)) for x in c)))
+        c0, c1, c2, c3 = cmd.collective, cmd.lateral, cmd.longitudinal, cmd.pedal
+        if not math.isfinite(c0 + c1 + c2 + c3):
+            c = [c0, c1, c2, c3]
+            if not all(math.isfinite(x) for x in c):
+                raise SimulationDiverged(f"actuator command is not finite: {c}", ExitStatus.DIVERGED)
+        w = self._nodes(fdm)[1]
+        w[0](min(1.0, max(-1.0, c0)))
+        w[1](min(1.0, max(-1.0, c1)))
+        w[2](min(1.0, max(-1.0, c2)))
+        w[3](min(1.0, max(-1.0, c3)))
+        run = fdm.run
         for _ in range(self.substeps(dt_s)):
-            fdm.run()
+            run()
         truth = self._truth()
-        self._check(truth)
+        # Fast pre-check on the floats _truth just read; _check (the one that words the error) only on a failure.
+        lim = self.limits
+        v = self._last_floats
+        if not (math.isfinite(math.fsum(v))
+                and abs(math.degrees(v[6])) <= lim.bank_max_deg and abs(math.degrees(v[7])) <= lim.pitch_max_deg
+                and math.degrees(max(abs(v[9]), abs(v[10]), abs(v[11]))) <= lim.rate_max_deg_s
+                and truth.agl_m / FT_TO_M >= lim.agl_min_ft
+                and lim.rotor_rpm_min <= truth.rotor_rpm <= lim.rotor_rpm_max):
+            self._check(truth)
         return truth
 
     def _check(self, s: TruthState) -> None:
@@ -332,27 +368,32 @@ class JsbsimVehicle:
 
     def _truth(self) -> TruthState:
         f = self._require()
-        lat, lon = f["position/lat-geod-deg"], f["position/long-gc-deg"]
+        (lat, lon, h_sl, psi_raw, vn, ve, vd, phi, theta, p, q, r, ax, ay, az, vt, beta, h_agl,
+         rpm) = [g() for g in self._nodes(f)[0]]
         north = math.radians(lat - self.lat0_deg) * _EARTH_RADIUS_M
         east = math.radians(lon - self.lon0_deg) * _EARTH_RADIUS_M * math.cos(math.radians(self.lat0_deg))
-        alt_m = f["position/h-sl-ft"] * FT_TO_M
-        psi = math.atan2(math.sin(f["attitude/psi-rad"]), math.cos(f["attitude/psi-rad"]))
+        alt_m = h_sl * FT_TO_M
+        psi = math.atan2(math.sin(psi_raw), math.cos(psi_raw))
+        vn, ve, vd = vn * FT_TO_M, ve * FT_TO_M, vd * FT_TO_M
+        ax, ay, az = ax * FT_TO_M, ay * FT_TO_M, az * FT_TO_M
+        airspeed = vt * FT_TO_M
+        # the floats of the state _check's finiteness sum covers, in its order (for step's fast check)
+        self._last_floats = v = (north, east, -alt_m, vn, ve, vd, phi, theta, psi, p, q, r, ax, ay, az, airspeed, rpm)
+        a = np.array(v)  # one array, five (3,) views: np.array costs ~1 us a call here
         return TruthState(
             t_s=f.get_sim_time() - self._t0_s,
-            p_ned_m=np.array([north, east, -alt_m]),
-            v_ned_mps=np.array([f["velocities/v-north-fps"], f["velocities/v-east-fps"],
-                                f["velocities/v-down-fps"]]) * FT_TO_M,
-            euler_rad=np.array([f["attitude/phi-rad"], f["attitude/theta-rad"], psi]),
-            omega_b_rps=np.array([f["velocities/p-rad_sec"], f["velocities/q-rad_sec"], f["velocities/r-rad_sec"]]),
-            f_b_mps2=np.array([f["accelerations/a-pilot-x-ft_sec2"], f["accelerations/a-pilot-y-ft_sec2"],
-                               f["accelerations/a-pilot-z-ft_sec2"]]) * FT_TO_M,
-            airspeed_mps=f["velocities/vt-fps"] * FT_TO_M,
-            beta_rad=f["aero/beta-rad"],
+            p_ned_m=a[0:3],
+            v_ned_mps=a[3:6],
+            euler_rad=a[6:9],
+            omega_b_rps=a[9:12],
+            f_b_mps2=a[12:15],
+            airspeed_mps=airspeed,
+            beta_rad=beta,
             alt_msl_m=alt_m,
-            agl_m=f["position/h-agl-ft"] * FT_TO_M,
+            agl_m=h_agl * FT_TO_M,
             lat_deg=lat,
             lon_deg=lon,
-            rotor_rpm=f["propulsion/engine/rotor-rpm"],
+            rotor_rpm=rpm,
         )
 
     # -- diagnostics ---------------------------------------------------------

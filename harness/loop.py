@@ -135,20 +135,27 @@ class _NoStats:
 
 # ----------------------------------------------------------------------------- recorder of series
 class _Series:
-    """Preallocated per-step arrays; ``dict(n_used)`` trims to what was filled."""
+    """Preallocated per-step rows (one column per key); ``out()`` trims to what was filled."""
 
     def __init__(self, n: int, keys: tuple[str, ...]):
-        self.a = {k: np.full(n, np.nan) for k in keys}
+        self.keys = keys
+        self.m = np.full((n, len(keys)), np.nan)
         self.n = 0
 
     def put(self, i: int, **vals: float) -> None:
-        a = self.a
+        row = self.m[i]
         for k, v in vals.items():
-            a[k][i] = v
+            row[self.keys.index(k)] = v
+        self.n = i + 1
+
+    def row(self, i: int, values: tuple[float, ...]) -> None:
+        """Step ``i``'s values, in the order of ``keys`` (the loop's fast path)."""
+        self.m[i] = values
         self.n = i + 1
 
     def out(self) -> dict[str, np.ndarray]:
-        return {k: v[: self.n].copy() for k, v in self.a.items()}
+        m = self.m[: self.n]
+        return {k: m[:, j].copy() for j, k in enumerate(self.keys)}
 
 
 _TRUTH_KEYS = ("t_s", "x_m", "y_m", "z_m", "phi_deg", "theta_deg", "psi_deg", "phi_dot_deg_s", "p_deg_s", "q_deg_s",
@@ -163,6 +170,12 @@ _SENSOR_KEYS = ("t_s", "received", "gyro_x_dps", "gyro_y_dps", "gyro_z_dps", "ac
 
 def _wrap_deg(a: float) -> float:
     return (a + 180.0) % 360.0 - 180.0
+
+
+def _truth_xyz_euler_pqr(truth: TruthState) -> list[float]:
+    """Position, Euler angles and body rates of ``truth`` as nine Python floats."""
+    f = np.asarray
+    return f(truth.p_ned_m, float).tolist() + f(truth.euler_rad, float).tolist() + f(truth.omega_b_rps, float).tolist()
 
 
 # ----------------------------------------------------------------------------- the loop
@@ -235,47 +248,34 @@ def fly(
                 xr, yr, psir, phir = info["ref_n_m"], info["ref_e_m"], info["plan_psi_rad"], info["plan_phi_rad"]
             else:  # not engaged yet
                 xr, yr, psir, phir, _ = controller.reference(tau)
-            phi, theta, psi = (float(a) for a in truth.euler_rad)
-            p_b, q_b, r_b = (float(a) for a in truth.omega_b_rps)
+            x_t, y_t, z_t, phi, theta, psi, p_b, q_b, r_b = _truth_xyz_euler_pqr(truth)
             phi_dot_true = p_b + math.tan(theta) * (q_b * math.sin(phi) + r_b * math.cos(phi))  # Euler roll rate
             alt_ft = truth.alt_msl_m / FT_TO_M
             aspd_kt = truth.airspeed_mps / KT_TO_MPS
-            dx, dy = truth.p_ned_m[0] - xr, truth.p_ned_m[1] - yr
-            tr.put(
-                k, t_s=t, x_m=truth.p_ned_m[0], y_m=truth.p_ned_m[1], z_m=truth.p_ned_m[2],
-                phi_deg=math.degrees(phi), theta_deg=math.degrees(theta), psi_deg=math.degrees(psi),
-                phi_dot_deg_s=math.degrees(phi_dot_true), p_deg_s=math.degrees(p_b),
-                q_deg_s=math.degrees(q_b), r_deg_s=math.degrees(r_b),
-                beta_deg=math.degrees(truth.beta_rad), alt_ft=alt_ft, airspeed_kt=aspd_kt,
-                rotor_rpm=truth.rotor_rpm, tau_s=tau, plan_phi_deg=math.degrees(phir),
-                plan_psi_deg=math.degrees(psir), ref_x_m=xr, ref_y_m=yr,
-                bank_cmd_deg=math.degrees(info.get("bank_cmd_rad", math.nan)),
-                bank_error_deg=math.degrees(phi - phir) - trim_bank_deg,
-                heading_error_deg=_wrap_deg(math.degrees(psi - psir)),
-                altitude_error_ft=alt_ft - alt_ref_ft, airspeed_error_kt=aspd_kt - v_ref_kt,
-                cross_track_m=-dx * math.sin(psir) + dy * math.cos(psir),
-                in_turn=float(0.0 <= tau <= plan.duration),
-                collective=applied.collective, lateral=applied.lateral, longitudinal=applied.longitudinal,
-                pedal=applied.pedal,
-            )
-            es.put(
-                k, t_s=est.t_s, x_m=est.p_ned_m[0], y_m=est.p_ned_m[1], z_m=est.p_ned_m[2],
-                phi_deg=math.degrees(est.euler_rad[0]), theta_deg=math.degrees(est.euler_rad[1]),
-                psi_deg=math.degrees(est.euler_rad[2]), phi_dot_deg_s=math.degrees(est.phi_dot_rps),
-                airspeed_kt=est.airspeed_mps / KT_TO_MPS, ay_mps2=est.ay_mps2, vn_mps=est.v_ned_mps[0],
-                ve_mps=est.v_ned_mps[1], vd_mps=est.v_ned_mps[2],
-            )
+            dx, dy = x_t - xr, y_t - yr
+            deg = math.degrees
+            tr.row(k, (  # in the order of _TRUTH_KEYS
+                t, x_t, y_t, z_t, deg(phi), deg(theta), deg(psi), deg(phi_dot_true), deg(p_b), deg(q_b), deg(r_b),
+                deg(truth.beta_rad), alt_ft, aspd_kt, truth.rotor_rpm, tau, deg(phir), deg(psir), xr, yr,
+                deg(info.get("bank_cmd_rad", math.nan)), deg(phi - phir) - trim_bank_deg,
+                _wrap_deg(deg(psi - psir)), alt_ft - alt_ref_ft, aspd_kt - v_ref_kt,
+                -dx * math.sin(psir) + dy * math.cos(psir), float(0.0 <= tau <= plan.duration),
+                applied.collective, applied.lateral, applied.longitudinal, applied.pedal,
+            ))
+            pe, ve, ee = est.p_ned_m.tolist(), est.v_ned_mps.tolist(), est.euler_rad.tolist()
+            es.row(k, (  # in the order of _EST_KEYS
+                est.t_s, pe[0], pe[1], pe[2], deg(ee[0]), deg(ee[1]), deg(ee[2]), deg(est.phi_dot_rps),
+                est.airspeed_mps / KT_TO_MPS, est.ay_mps2, ve[0], ve[1], ve[2],
+            ))
             gps = frame.gps_p_ned_m
-            se.put(
-                k, t_s=t, received=float(received),
-                gyro_x_dps=math.degrees(frame.gyro_rps[0]), gyro_y_dps=math.degrees(frame.gyro_rps[1]),
-                gyro_z_dps=math.degrees(frame.gyro_rps[2]), accel_x_mps2=frame.accel_mps2[0],
-                accel_y_mps2=frame.accel_mps2[1], accel_z_mps2=frame.accel_mps2[2],
-                gps_x_m=math.nan if gps is None else gps[0], gps_y_m=math.nan if gps is None else gps[1],
-                gps_z_m=math.nan if gps is None else gps[2],
-                baro_alt_m=math.nan if frame.baro_alt_m is None else frame.baro_alt_m,
-                airspeed_mps=math.nan if frame.airspeed_mps is None else frame.airspeed_mps,
-            )
+            g, a = frame.gyro_rps.tolist(), frame.accel_mps2.tolist()
+            se.row(k, (  # in the order of _SENSOR_KEYS
+                t, float(received), deg(g[0]), deg(g[1]), deg(g[2]), a[0], a[1], a[2],
+                math.nan if gps is None else gps[0], math.nan if gps is None else gps[1],
+                math.nan if gps is None else gps[2],
+                math.nan if frame.baro_alt_m is None else frame.baro_alt_m,
+                math.nan if frame.airspeed_mps is None else frame.airspeed_mps,
+            ))
             if progress is not None and k % int(control_hz) == 0:
                 progress(t)
             if k == n - 1:

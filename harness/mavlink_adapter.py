@@ -179,7 +179,7 @@ def hil_sensor_fields(time_usec: int, frame: SensorFrame | None) -> tuple:
     if frame is None:
         return (time_usec, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0, 0)
     bits = IMU_BITS
-    a, g = frame.accel_mps2, frame.gyro_rps
+    a, g = np.asarray(frame.accel_mps2, float).tolist(), np.asarray(frame.gyro_rps, float).tolist()
     mx = my = mz = 0.0
     if frame.mag_b_gauss is not None:
         mx, my, mz = (float(v) for v in frame.mag_b_gauss)
@@ -194,8 +194,7 @@ def hil_sensor_fields(time_usec: int, frame: SensorFrame | None) -> tuple:
         v = float(frame.airspeed_mps)
         dp = math.copysign(0.5 * RHO0_KGPM3 * v * v / 100.0, v)
         bits |= DIFF_PRESSURE_BIT
-    return (time_usec, float(a[0]), float(a[1]), float(a[2]), float(g[0]), float(g[1]), float(g[2]),
-            mx, my, mz, abs_p, dp, alt, temp, bits, 0)
+    return (time_usec, a[0], a[1], a[2], g[0], g[1], g[2], mx, my, mz, abs_p, dp, alt, temp, bits, 0)
 
 
 def hil_gps_fields(time_usec: int, p_ned_m: np.ndarray, v_ned_mps: np.ndarray, origin: GeoOrigin) -> tuple:

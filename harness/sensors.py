@@ -193,34 +193,41 @@ class SensorModel:
         self.gyro_bias_rps = rng.normal(0.0, math.radians(c.gyro_bias_init_dps), 3)
         self.accel_bias_mps2 = rng.normal(0.0, c.accel_bias_init_mps2, 3)
         self._tick = 0
+        sg, sa = math.radians(c.gyro_bias_walk_dps_rts) * math.sqrt(self.dt_s), c.accel_bias_walk_mps2_rts * math.sqrt(self.dt_s)
+        self._imu_sigma = np.array([sg] * 3 + [sa] * 3 + [math.radians(c.gyro_noise_dps)] * 3 + [c.accel_noise_mps2] * 3)
+        self._gps_sig = np.array([c.gps_pos_sigma_m, c.gps_pos_sigma_m, c.gps_alt_sigma_m])
+        self._mag_field = c.mag_field_ned
         self._buffer: collections.deque[TruthState] = collections.deque(maxlen=int(math.ceil(c.gps_latency_s / self.dt_s)) + 2)
 
     def sample(self, truth: TruthState) -> SensorFrame:
         """The frame for this control step (IMU always; other sensors when due)."""
-        c, rng, dt = self.config, self.rng, self.dt_s
+        c, rng = self.config, self.rng
         tick = self._tick
         self._tick += 1
         self._buffer.append(truth)
+        # One draw of the 12 IMU normals, in the order four normal(0, sigma, 3) calls would draw them (bias
+        # walks, then white noise): Generator.normal is 0 + sigma * standard_normal, so the values are identical.
+        z = rng.standard_normal(12)
+        z *= self._imu_sigma
         # Bias random walks advance once per IMU sample.
-        self.gyro_bias_rps = self.gyro_bias_rps + rng.normal(0.0, math.radians(c.gyro_bias_walk_dps_rts) * math.sqrt(dt), 3)
-        self.accel_bias_mps2 = self.accel_bias_mps2 + rng.normal(0.0, c.accel_bias_walk_mps2_rts * math.sqrt(dt), 3)
-        gyro = np.asarray(truth.omega_b_rps, float) + self.gyro_bias_rps + rng.normal(0.0, math.radians(c.gyro_noise_dps), 3)
-        accel = np.asarray(truth.f_b_mps2, float) + self.accel_bias_mps2 + rng.normal(0.0, c.accel_noise_mps2, 3)
-        frame: dict = {"t_s": truth.t_s, "gyro_rps": gyro, "accel_mps2": accel}
+        self.gyro_bias_rps = self.gyro_bias_rps + z[0:3]
+        self.accel_bias_mps2 = self.accel_bias_mps2 + z[3:6]
+        gyro = truth.omega_b_rps + self.gyro_bias_rps + z[6:9]
+        accel = truth.f_b_mps2 + self.accel_bias_mps2 + z[9:12]
+        gps_p = gps_v = baro = mag = aspd = None
         if self._gps.due(tick):
             old = self._delayed(truth.t_s - c.gps_latency_s)
             if old is not None:  # no fix until the receiver has had its latency's worth of data
-                sig = np.array([c.gps_pos_sigma_m, c.gps_pos_sigma_m, c.gps_alt_sigma_m])
-                frame["gps_p_ned_m"] = np.asarray(old.p_ned_m, float) + sig * rng.standard_normal(3)
-                frame["gps_v_ned_mps"] = np.asarray(old.v_ned_mps, float) + rng.normal(0.0, c.gps_vel_sigma_mps, 3)
+                gps_p = np.asarray(old.p_ned_m, float) + self._gps_sig * rng.standard_normal(3)
+                gps_v = np.asarray(old.v_ned_mps, float) + rng.normal(0.0, c.gps_vel_sigma_mps, 3)
         if self._baro.due(tick):
-            frame["baro_alt_m"] = float(truth.alt_msl_m + rng.normal(0.0, c.baro_sigma_m))
+            baro = float(truth.alt_msl_m + rng.normal(0.0, c.baro_sigma_m))
         if self._mag.due(tick):
             R_nb = euler_to_R_nb(truth.euler_rad)
-            frame["mag_b_gauss"] = R_nb.T @ c.mag_field_ned + rng.normal(0.0, c.mag_sigma_gauss, 3)
+            mag = R_nb.T @ self._mag_field + rng.normal(0.0, c.mag_sigma_gauss, 3)
         if self._pitot.due(tick):
-            frame["airspeed_mps"] = float(truth.airspeed_mps + rng.normal(0.0, c.airspeed_sigma_mps))
-        return SensorFrame(**frame)
+            aspd = float(truth.airspeed_mps + rng.normal(0.0, c.airspeed_sigma_mps))
+        return SensorFrame(truth.t_s, gyro, accel, mag, baro, aspd, gps_p, gps_v)
 
     def _delayed(self, t_s: float) -> TruthState | None:
         """Newest buffered truth at or before ``t_s``."""
