@@ -15,16 +15,14 @@ stops at a wrong optimum), checked against IPOPT's optimum.
 from __future__ import annotations
 
 import argparse
-import json
 import math
 import statistics
 import sys
 import time
-from pathlib import Path
 
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+from _common import write_result  # noqa: E402  (puts the repository on sys.path)
 
 from planner import TurnPlanner, TurnRequest, Weights, load_envelope  # noqa: E402
 
@@ -117,7 +115,7 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--repeats", type=int, default=20)
     ap.add_argument("--slsqp-repeats", type=int, default=3)
-    ap.add_argument("--out", default=str(Path(__file__).parent / "results" / "planner.json"))
+    ap.add_argument("--out")
     args = ap.parse_args(argv)
     rows = [bench_ipopt(N, args.repeats) for N in (50, 100, 200)]
     sl = bench_slsqp(50, args.slsqp_repeats)
@@ -130,10 +128,7 @@ def main(argv=None) -> int:
     print(f"SLSQP/IPOPT at N=50 (cold): {ratio:.0f}x; SLSQP success={sl['success']}, "
           f"cost rel. diff vs IPOPT {sl['cost_rel_diff']:.2e}, upsilon {sl['upsilon_deg_s']:.5f} vs "
           f"{sl['ipopt_upsilon_deg_s']:.5f} deg/s")
-    out = Path(args.out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    out.write_text(json.dumps({"ipopt": rows, "slsqp": sl, "slsqp_over_ipopt_cold_n50": ratio}, indent=2))
-    print(f"written {out}")
+    write_result("planner", {"ipopt": rows, "slsqp": sl, "slsqp_over_ipopt_cold_n50": ratio}, args.out)
     return 0
 
 

@@ -37,22 +37,14 @@ def _add_rerun_args(p: argparse.ArgumentParser) -> None:
 
 
 def _emit(obj: dict[str, Any]) -> None:
-    print(json.dumps(obj, indent=None, default=_json_default))
+    """One JSON object on stdout (numpy values converted, non-finite numbers as null/"inf")."""
+    from planner.types import jsonable
+
+    print(json.dumps(jsonable(obj), default=_json_default))
 
 
 def _json_default(o: Any) -> Any:
-    try:
-        import numpy as np
-
-        if isinstance(o, np.ndarray):
-            return o.tolist()
-        if isinstance(o, (np.floating, np.integer, np.bool_)):
-            return o.item()
-    except ImportError:  # pragma: no cover
-        pass
-    if hasattr(o, "value"):
-        return o.value
-    return str(o)
+    return o.value if hasattr(o, "value") else str(o)  # enums (ExitStatus) by value, anything else as text
 
 
 # ---------------------------------------------------------------------------- plan
@@ -70,7 +62,9 @@ def cmd_plan(args: argparse.Namespace) -> int:
         out = {"request": {"airspeed_kt": req.airspeed_kt, "heading_change_deg": req.heading_change_deg,
                            "altitude_ft": req.altitude_ft, "aircraft": args.aircraft, "nodes": args.nodes},
                "summary": summary, "trajectory": res.trajectory.to_dict()}
-        Path(args.output).write_text(json.dumps(out, default=_json_default))
+        from planner.types import jsonable
+
+        Path(args.output).write_text(json.dumps(jsonable(out), default=_json_default))
     if args.save or args.connect:
         from harness.recording import Recorder
 
