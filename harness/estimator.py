@@ -209,6 +209,7 @@ class OnlineEstimator:
         H_gps[3:6, DV] = _I3
         self._H = {"mag": H_mag, "baro": H_baro, "gps": H_gps}
         self._stack: dict[tuple[str, ...], tuple[np.ndarray, np.ndarray, list[tuple[str, slice]]]] = {}
+        self._R_cache: dict[tuple[float, ...], np.ndarray] = {}
         self._fn_sum = [0.0] * 3
         self._R_sum = [0.0] * 9
         self._n_pred = 0
@@ -460,7 +461,10 @@ class OnlineEstimator:
         kf = self.kf
         P0 = kf.P  # filterpy assigns a new P on update, so this stays the prior
         H, mask, rows = self._stacked(tuple(names))
-        R = np.diag(rs)
+        key = tuple(rs)  # a handful of combinations recur (which sensors, how many samples averaged)
+        R = self._R_cache.get(key)
+        if R is None:
+            R = self._R_cache[key] = np.diag(rs)
         z = np.array(ys).reshape(-1, 1)
         kf.x = self._x0
         kf.update(z, R=R, H=H)

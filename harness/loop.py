@@ -28,15 +28,26 @@ what the aircraft did) against the controller's reference at the same time.
 
 from __future__ import annotations
 
+import gc
 import math
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field, replace
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any
 
 import numpy as np
 
-from planner import FT_TO_M, KT_TO_MPS, Trajectory, TurnPlanner, TurnRequest, Weights, get_planner, load_envelope
+from planner import (
+    FT_TO_M,
+    KT_TO_MPS,
+    Trajectory,
+    TurnPlanner,
+    TurnRequest,
+    Weights,
+    get_planner,
+    load_envelope,
+)
 from tuning.postprocess import smoothed_upsilon
 
 from .control import TurnController, load_gains
@@ -135,37 +146,55 @@ class _NoStats:
 
 # ----------------------------------------------------------------------------- recorder of series
 class _Series:
-    """Preallocated per-step rows (one column per key); ``out()`` trims to what was filled."""
+    """Per-step rows of raw (SI, radian) values; ``out()`` gives one array per key, in the key's unit.
 
-    def __init__(self, n: int, keys: tuple[str, ...]):
-        self.keys = keys
-        self.m = np.full((n, len(keys)), np.nan)
-        self.n = 0
+    Rows are kept as Python tuples and converted once at the end, column by
+    column (radians to degrees, m/s to kt, ...): per step that costs less than
+    writing into numpy or converting each value as it comes.
+    """
 
-    def put(self, i: int, **vals: float) -> None:
-        row = self.m[i]
-        for k, v in vals.items():
-            row[self.keys.index(k)] = v
-        self.n = i + 1
+    def __init__(self, columns: tuple[tuple[str, float], ...]):
+        self.keys = tuple(k for k, _ in columns)
+        self.scale = np.array([f for _, f in columns])
+        self.rows: list[tuple[float, ...]] = []
 
-    def row(self, i: int, values: tuple[float, ...]) -> None:
-        """Step ``i``'s values, in the order of ``keys`` (the loop's fast path)."""
-        self.m[i] = values
-        self.n = i + 1
+    def row(self, values: tuple[float, ...]) -> None:
+        """The next step's raw values, in the order of the columns (the loop's fast path)."""
+        self.rows.append(values)
 
     def out(self) -> dict[str, np.ndarray]:
-        m = self.m[: self.n]
+        m = np.array(self.rows, dtype=float).reshape(len(self.rows), len(self.keys)) * self.scale
         return {k: m[:, j].copy() for j, k in enumerate(self.keys)}
 
 
-_TRUTH_KEYS = ("t_s", "x_m", "y_m", "z_m", "phi_deg", "theta_deg", "psi_deg", "phi_dot_deg_s", "p_deg_s", "q_deg_s",
-               "r_deg_s", "beta_deg", "alt_ft", "airspeed_kt", "rotor_rpm", "tau_s", "plan_phi_deg", "plan_psi_deg",
-               "ref_x_m", "ref_y_m", "bank_cmd_deg", "bank_error_deg", "heading_error_deg", "altitude_error_ft",
-               "airspeed_error_kt", "cross_track_m", "in_turn", "collective", "lateral", "longitudinal", "pedal")
-_EST_KEYS = ("t_s", "x_m", "y_m", "z_m", "phi_deg", "theta_deg", "psi_deg", "phi_dot_deg_s", "airspeed_kt", "ay_mps2",
-             "vn_mps", "ve_mps", "vd_mps")
-_SENSOR_KEYS = ("t_s", "received", "gyro_x_dps", "gyro_y_dps", "gyro_z_dps", "accel_x_mps2", "accel_y_mps2",
-                "accel_z_mps2", "gps_x_m", "gps_y_m", "gps_z_m", "baro_alt_m", "airspeed_mps")
+_DEG = 180.0 / math.pi
+# (key, factor from the raw value the loop records); angles are recorded in radians, speeds in m/s
+_TRUTH_COLUMNS = (("t_s", 1.0), ("x_m", 1.0), ("y_m", 1.0), ("z_m", 1.0), ("phi_deg", _DEG), ("theta_deg", _DEG),
+                  ("psi_deg", _DEG), ("phi_dot_deg_s", _DEG), ("p_deg_s", _DEG), ("q_deg_s", _DEG), ("r_deg_s", _DEG),
+                  ("beta_deg", _DEG), ("alt_ft", 1.0 / FT_TO_M), ("airspeed_kt", 1.0 / KT_TO_MPS), ("rotor_rpm", 1.0),
+                  ("tau_s", 1.0), ("plan_phi_deg", _DEG), ("plan_psi_deg", _DEG), ("ref_x_m", 1.0), ("ref_y_m", 1.0),
+                  ("bank_cmd_deg", _DEG), ("collective", 1.0), ("lateral", 1.0), ("longitudinal", 1.0), ("pedal", 1.0))
+_EST_COLUMNS = (("t_s", 1.0), ("x_m", 1.0), ("y_m", 1.0), ("z_m", 1.0), ("phi_deg", _DEG), ("theta_deg", _DEG),
+                ("psi_deg", _DEG), ("phi_dot_deg_s", _DEG), ("airspeed_kt", 1.0 / KT_TO_MPS), ("ay_mps2", 1.0),
+                ("vn_mps", 1.0), ("ve_mps", 1.0), ("vd_mps", 1.0))
+_SENSOR_COLUMNS = (("t_s", 1.0), ("received", 1.0), ("gyro_x_dps", _DEG), ("gyro_y_dps", _DEG), ("gyro_z_dps", _DEG),
+                   ("accel_x_mps2", 1.0), ("accel_y_mps2", 1.0), ("accel_z_mps2", 1.0), ("gps_x_m", 1.0),
+                   ("gps_y_m", 1.0), ("gps_z_m", 1.0), ("baro_alt_m", 1.0), ("airspeed_mps", 1.0))
+_NAN3 = (math.nan, math.nan, math.nan)
+
+
+def _truth_errors(tr: dict[str, np.ndarray], trim_bank_deg: float, alt_ref_ft: float, v_ref_kt: float,
+                  plan_duration_s: float) -> None:
+    """Add the tracking-error columns to the truth series (truth against the reference the controller flew)."""
+    tr["psi_deg"] = np.degrees(np.unwrap(np.radians(tr["psi_deg"]))) if tr["psi_deg"].size else tr["psi_deg"]
+    tr["bank_error_deg"] = tr["phi_deg"] - tr["plan_phi_deg"] - trim_bank_deg
+    tr["heading_error_deg"] = (tr["psi_deg"] - tr["plan_psi_deg"] + 180.0) % 360.0 - 180.0
+    tr["altitude_error_ft"] = tr["alt_ft"] - alt_ref_ft
+    tr["airspeed_error_kt"] = tr["airspeed_kt"] - v_ref_kt
+    psir = np.radians(tr["plan_psi_deg"])
+    tr["cross_track_m"] = -(tr["x_m"] - tr["ref_x_m"]) * np.sin(psir) + (tr["y_m"] - tr["ref_y_m"]) * np.cos(psir)
+    tr["in_turn"] = (tr["tau_s"] >= 0.0) & (tr["tau_s"] <= plan_duration_s)
+    tr["trim_bank_deg"] = np.full(tr["t_s"].size, trim_bank_deg)
 
 
 def _wrap_deg(a: float) -> float:
@@ -204,13 +233,14 @@ def fly(
     """
     dt = 1.0 / control_hz
     n = int(round(duration_s * control_hz)) + 1
-    tr = _Series(n, _TRUTH_KEYS)
-    es = _Series(n, _EST_KEYS)
-    se = _Series(n, _SENSOR_KEYS)
+    tr = _Series(_TRUTH_COLUMNS)
+    es = _Series(_EST_COLUMNS)
+    se = _Series(_SENSOR_COLUMNS)
     frames: list[SensorFrame] = []
     status, message = ExitStatus.COMPLETED, "turn flown to its end"
-    wall0 = time.perf_counter()
+    wall_reset = time.perf_counter()
     truth = vehicle.reset(*initial)
+    wall0 = time.perf_counter()  # the loop's clock starts after the air start (as the pure-JSBSim benchmark's does)
     controller = make_controller(truth)
     hold = vehicle.trim_command()
     t_engage = truth.t_s + engage_s
@@ -219,6 +249,8 @@ def fly(
     v_ref_kt = initial[0]
     last_imu: SensorFrame | None = None
     k = 0
+    gc_was_enabled = gc.isenabled()
+    gc.disable()  # the loop makes no reference cycles; the collector's passes over a large heap cost ~1-2 %
     try:
         for k in range(n):
             t = truth.t_s
@@ -250,29 +282,17 @@ def fly(
                 xr, yr, psir, phir, _ = controller.reference(tau)
             x_t, y_t, z_t, phi, theta, psi, p_b, q_b, r_b = _truth_xyz_euler_pqr(truth)
             phi_dot_true = p_b + math.tan(theta) * (q_b * math.sin(phi) + r_b * math.cos(phi))  # Euler roll rate
-            alt_ft = truth.alt_msl_m / FT_TO_M
-            aspd_kt = truth.airspeed_mps / KT_TO_MPS
-            dx, dy = x_t - xr, y_t - yr
-            deg = math.degrees
-            tr.row(k, (  # in the order of _TRUTH_KEYS
-                t, x_t, y_t, z_t, deg(phi), deg(theta), deg(psi), deg(phi_dot_true), deg(p_b), deg(q_b), deg(r_b),
-                deg(truth.beta_rad), alt_ft, aspd_kt, truth.rotor_rpm, tau, deg(phir), deg(psir), xr, yr,
-                deg(info.get("bank_cmd_rad", math.nan)), deg(phi - phir) - trim_bank_deg,
-                _wrap_deg(deg(psi - psir)), alt_ft - alt_ref_ft, aspd_kt - v_ref_kt,
-                -dx * math.sin(psir) + dy * math.cos(psir), float(0.0 <= tau <= plan.duration),
+            tr.row((  # raw values, in the order of _TRUTH_COLUMNS
+                t, x_t, y_t, z_t, phi, theta, psi, phi_dot_true, p_b, q_b, r_b, truth.beta_rad, truth.alt_msl_m,
+                truth.airspeed_mps, truth.rotor_rpm, tau, phir, psir, xr, yr, info.get("bank_cmd_rad", math.nan),
                 applied.collective, applied.lateral, applied.longitudinal, applied.pedal,
             ))
             pe, ve, ee = est.p_ned_m.tolist(), est.v_ned_mps.tolist(), est.euler_rad.tolist()
-            es.row(k, (  # in the order of _EST_KEYS
-                est.t_s, pe[0], pe[1], pe[2], deg(ee[0]), deg(ee[1]), deg(ee[2]), deg(est.phi_dot_rps),
-                est.airspeed_mps / KT_TO_MPS, est.ay_mps2, ve[0], ve[1], ve[2],
-            ))
+            es.row((est.t_s, *pe, *ee, est.phi_dot_rps, est.airspeed_mps, est.ay_mps2, *ve))  # _EST_COLUMNS
             gps = frame.gps_p_ned_m
-            g, a = frame.gyro_rps.tolist(), frame.accel_mps2.tolist()
-            se.row(k, (  # in the order of _SENSOR_KEYS
-                t, float(received), deg(g[0]), deg(g[1]), deg(g[2]), a[0], a[1], a[2],
-                math.nan if gps is None else gps[0], math.nan if gps is None else gps[1],
-                math.nan if gps is None else gps[2],
+            se.row((  # _SENSOR_COLUMNS
+                t, float(received), *frame.gyro_rps.tolist(), *frame.accel_mps2.tolist(),
+                *(_NAN3 if gps is None else gps.tolist()),
                 math.nan if frame.baro_alt_m is None else frame.baro_alt_m,
                 math.nan if frame.airspeed_mps is None else frame.airspeed_mps,
             ))
@@ -285,11 +305,12 @@ def fly(
         status, message = exc.status, str(exc)
     except LinkTimeout as exc:
         status, message = ExitStatus.LINK_LOST, str(exc)
+    finally:
+        if gc_was_enabled:
+            gc.enable()
     wall = time.perf_counter() - wall0
     truth_s = tr.out()
-    truth_s["psi_deg"] = np.degrees(np.unwrap(np.radians(truth_s["psi_deg"]))) if truth_s["psi_deg"].size else truth_s["psi_deg"]
-    truth_s["in_turn"] = truth_s["in_turn"] > 0.5
-    truth_s["trim_bank_deg"] = np.full(truth_s["t_s"].size, trim_bank_deg)
+    _truth_errors(truth_s, trim_bank_deg, alt_ref_ft, v_ref_kt, plan.duration)
     est_s = es.out()
     if est_s["psi_deg"].size:
         est_s["psi_deg"] = np.degrees(np.unwrap(np.radians(est_s["psi_deg"])))
@@ -297,6 +318,7 @@ def fly(
                        truth=truth_s, estimate=est_s, sensors=se.out(),
                        link_stats=_link_stats(sim_link, fc_link, gcs))
     result.metrics["sim_time_s"] = float(truth_s["t_s"][-1]) if truth_s["t_s"].size else 0.0
+    result.metrics["airstart_wall_s"] = wall0 - wall_reset
     result.metrics["loop_wall_s"] = wall
     result.metrics["real_time_factor"] = result.metrics["sim_time_s"] / wall if wall > 0 else math.nan
     t_rec = time.perf_counter()
@@ -412,7 +434,13 @@ def run_flight(cfg: FlightConfig, plan: Trajectory | None = None, planner: TurnP
                transport: str = "mavlink", progress: Callable[[float], None] | None = None) -> RunResult:
     """Plan (unless ``plan`` is given) and fly one turn; writes the tlog if ``cfg.tlog_path``."""
     from .mavlink_adapter import GeoOrigin, load_signing_key
-    from .mavlink_link import GcsTelemetry, Impairment, LinkConfig, TlogWriter, make_link_pair
+    from .mavlink_link import (
+        GcsTelemetry,
+        Impairment,
+        LinkConfig,
+        TlogWriter,
+        make_link_pair,
+    )
 
     if plan is None:
         plan = plan_for(cfg, planner).trajectory

@@ -182,7 +182,7 @@ def hil_sensor_fields(time_usec: int, frame: SensorFrame | None) -> tuple:
     a, g = np.asarray(frame.accel_mps2, float).tolist(), np.asarray(frame.gyro_rps, float).tolist()
     mx = my = mz = 0.0
     if frame.mag_b_gauss is not None:
-        mx, my, mz = (float(v) for v in frame.mag_b_gauss)
+        mx, my, mz = np.asarray(frame.mag_b_gauss, float).tolist()
         bits |= MAG_BITS
     abs_p = alt = temp = 0.0
     if frame.baro_alt_m is not None:
@@ -278,13 +278,28 @@ class CodecError(ValueError):
 _MCRF4XX = getattr(mavlink2, "mcrf4xx", None)
 
 
-def _crc16(buf: bytes) -> int:
-    if _MCRF4XX is not None:
-        return _MCRF4XX(buf, 0xFFFF)
-    return mavlink2.x25crc(buf).crc
-
-
 _HEADER = struct.Struct("<BBBBBBBHB")
+_CRC = struct.Struct("<H")
+_LAYOUTS: dict[int, tuple[struct.Struct, bytes]] = {}
+
+
+def _crc16_more(buf: bytes | memoryview, crc: int) -> int:
+    """The MAVLink CRC (MCRF4XX) continued over ``buf`` from ``crc``."""
+    if _MCRF4XX is not None:
+        return _MCRF4XX(buf, crc)
+    x = mavlink2.x25crc()
+    x.crc = crc
+    x.accumulate(bytes(buf))
+    return x.crc
+
+
+def _layout(msgid: int) -> tuple[struct.Struct, bytes]:
+    """(wire struct, CRC_EXTRA byte) of a message id, from pymavlink's message class (cached)."""
+    got = _LAYOUTS.get(msgid)
+    if got is None:
+        cls = mavlink2.mavlink_map[msgid]
+        got = _LAYOUTS[msgid] = (cls.unpacker, bytes((cls.crc_extra,)))
+    return got
 _SIGN_TS = struct.Struct("<BQ")
 
 
@@ -307,13 +322,13 @@ class FastCodec:
         self._streams: dict[tuple[int, int, int], int] = {}
 
     def pack(self, msgid: int, fields: tuple) -> bytes:
-        cls = mavlink2.mavlink_map[msgid]
-        payload = cls.unpacker.pack(*fields).rstrip(b"\0") or b"\0"
+        layout, extra = _layout(msgid)
+        payload = layout.pack(*fields).rstrip(b"\0") or b"\0"
         header = _HEADER.pack(0xFD, len(payload), 1 if self.key is not None else 0, 0, self.seq,
                               self.system_id, self.component_id, msgid & 0xFFFF, msgid >> 16)
         self.seq = (self.seq + 1) & 0xFF
-        body = header + payload
-        pkt = body + struct.pack("<H", _crc16(body[1:] + bytes((cls.crc_extra,))))
+        crc = _crc16_more(extra, _crc16_more(payload, _crc16_more(memoryview(header)[1:], 0xFFFF)))
+        pkt = header + payload + _CRC.pack(crc)
         if self.key is not None:
             pkt += _SIGN_TS.pack(self.link_id, self.timestamp)[:7]
             pkt += hashlib.sha256(self.key + pkt).digest()[:6]
@@ -333,7 +348,8 @@ class FastCodec:
         cls = mavlink2.mavlink_map.get(msgid)
         if cls is None:
             raise CodecError("unknown", f"mavlink_adapter: unknown message id {msgid}")
-        if _crc16(pkt[1:end] + bytes((cls.crc_extra,))) != (pkt[end] | (pkt[end + 1] << 8)):
+        layout, extra = _layout(msgid)
+        if _crc16_more(extra, _crc16_more(memoryview(pkt)[1:end], 0xFFFF)) != (pkt[end] | (pkt[end + 1] << 8)):
             raise CodecError("crc", f"mavlink_adapter: bad CRC in {cls.msgname}")
         if self.key is not None:
             if not signed:
@@ -348,10 +364,10 @@ class FastCodec:
             self._streams[stream] = ts
             self.timestamp = max(self.timestamp, ts)
         payload = pkt[10:end]
-        size = cls.unpacker.size
+        size = layout.size
         if len(payload) < size:
             payload = payload + bytes(size - len(payload))
-        return msgid, cls.unpacker.unpack(payload[:size])
+        return msgid, layout.unpack(payload[:size])
 
 
 def split_packets(data: bytes) -> list[tuple[int, bytes]]:

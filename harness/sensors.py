@@ -134,6 +134,18 @@ def euler_to_R_nb(euler_rad: np.ndarray) -> np.ndarray:
     ])
 
 
+def _ned_to_body(euler_rad: list[float], v_ned: list[float]) -> np.ndarray:
+    """``euler_to_R_nb(euler).T @ v_ned`` on Python floats (the sensor model's per-step magnetometer)."""
+    phi, theta, psi = euler_rad
+    x, y, z = v_ned
+    cf, sf, ct, st, cp, sp = math.cos(phi), math.sin(phi), math.cos(theta), math.sin(theta), math.cos(psi), math.sin(psi)
+    return np.array([
+        ct * cp * x + ct * sp * y - st * z,
+        (sf * st * cp - cf * sp) * x + (sf * st * sp + cf * cp) * y + sf * ct * z,
+        (cf * st * cp + sf * sp) * x + (cf * st * sp - sf * cp) * y + cf * ct * z,
+    ])
+
+
 def R_nb_to_euler(R_nb: np.ndarray) -> np.ndarray:
     """(phi, theta, psi) [rad] of a body-to-NED rotation; psi in (-pi, pi]."""
     return np.array([
@@ -190,13 +202,15 @@ class SensorModel:
         self._baro = _Schedule(c.baro_rate_hz, imu_rate_hz, "baro_rate_hz")
         self._mag = _Schedule(c.mag_rate_hz, imu_rate_hz, "mag_rate_hz")
         self._pitot = _Schedule(c.airspeed_rate_hz, imu_rate_hz, "airspeed_rate_hz")
-        self.gyro_bias_rps = rng.normal(0.0, math.radians(c.gyro_bias_init_dps), 3)
-        self.accel_bias_mps2 = rng.normal(0.0, c.accel_bias_init_mps2, 3)
+        # biases as Python floats: the per-sample arithmetic on 3-vectors is cheaper so than in numpy
+        self._bg = rng.normal(0.0, math.radians(c.gyro_bias_init_dps), 3).tolist()
+        self._ba = rng.normal(0.0, c.accel_bias_init_mps2, 3).tolist()
         self._tick = 0
         sg, sa = math.radians(c.gyro_bias_walk_dps_rts) * math.sqrt(self.dt_s), c.accel_bias_walk_mps2_rts * math.sqrt(self.dt_s)
         self._imu_sigma = np.array([sg] * 3 + [sa] * 3 + [math.radians(c.gyro_noise_dps)] * 3 + [c.accel_noise_mps2] * 3)
         self._gps_sig = np.array([c.gps_pos_sigma_m, c.gps_pos_sigma_m, c.gps_alt_sigma_m])
         self._mag_field = c.mag_field_ned
+        self._mag_field_l = c.mag_field_ned.tolist()
         self._buffer: collections.deque[TruthState] = collections.deque(maxlen=int(math.ceil(c.gps_latency_s / self.dt_s)) + 2)
 
     def sample(self, truth: TruthState) -> SensorFrame:
@@ -209,11 +223,15 @@ class SensorModel:
         # walks, then white noise): Generator.normal is 0 + sigma * standard_normal, so the values are identical.
         z = rng.standard_normal(12)
         z *= self._imu_sigma
+        z0, z1, z2, z3, z4, z5, z6, z7, z8, z9, z10, z11 = z.tolist()
         # Bias random walks advance once per IMU sample.
-        self.gyro_bias_rps = self.gyro_bias_rps + z[0:3]
-        self.accel_bias_mps2 = self.accel_bias_mps2 + z[3:6]
-        gyro = truth.omega_b_rps + self.gyro_bias_rps + z[6:9]
-        accel = truth.f_b_mps2 + self.accel_bias_mps2 + z[9:12]
+        bg, ba = self._bg, self._ba
+        bg = self._bg = [bg[0] + z0, bg[1] + z1, bg[2] + z2]
+        ba = self._ba = [ba[0] + z3, ba[1] + z4, ba[2] + z5]
+        w0, w1, w2 = truth.omega_b_rps.tolist()
+        f0, f1, f2 = truth.f_b_mps2.tolist()
+        gyro = np.array([w0 + bg[0] + z6, w1 + bg[1] + z7, w2 + bg[2] + z8])
+        accel = np.array([f0 + ba[0] + z9, f1 + ba[1] + z10, f2 + ba[2] + z11])
         gps_p = gps_v = baro = mag = aspd = None
         if self._gps.due(tick):
             old = self._delayed(truth.t_s - c.gps_latency_s)
@@ -223,11 +241,20 @@ class SensorModel:
         if self._baro.due(tick):
             baro = float(truth.alt_msl_m + rng.normal(0.0, c.baro_sigma_m))
         if self._mag.due(tick):
-            R_nb = euler_to_R_nb(truth.euler_rad)
-            mag = R_nb.T @ self._mag_field + rng.normal(0.0, c.mag_sigma_gauss, 3)
+            mag = _ned_to_body(truth.euler_rad.tolist(), self._mag_field_l) + rng.normal(0.0, c.mag_sigma_gauss, 3)
         if self._pitot.due(tick):
             aspd = float(truth.airspeed_mps + rng.normal(0.0, c.airspeed_sigma_mps))
         return SensorFrame(truth.t_s, gyro, accel, mag, baro, aspd, gps_p, gps_v)
+
+    @property
+    def gyro_bias_rps(self) -> np.ndarray:
+        """The gyro bias now [rad/s, body] (initial draw plus its random walk)."""
+        return np.array(self._bg)
+
+    @property
+    def accel_bias_mps2(self) -> np.ndarray:
+        """The accelerometer bias now [m/s^2, body]."""
+        return np.array(self._ba)
 
     def _delayed(self, t_s: float) -> TruthState | None:
         """Newest buffered truth at or before ``t_s``."""

@@ -55,9 +55,12 @@ def test_same_loop_flies_other_turns(dh, kt):
 
 def test_same_seed_identical_metrics(right_turn):
     again = run_flight(FlightConfig(heading_change_deg=90.0, airspeed_kt=70.0, seed=3))
-    skip = {"loop_wall_s", "reconstruct_wall_s", "real_time_factor"}
-    a = {k: v for k, v in right_turn.metrics.items() if k not in skip}
-    b = {k: v for k, v in again.metrics.items() if k not in skip}
+    def wall_clock(k: str) -> bool:  # what depends on the machine's speed, not on the run
+        return k.endswith("_wall_s") or k == "real_time_factor"
+
+    a = {k: v for k, v in right_turn.metrics.items() if not wall_clock(k)}
+    b = {k: v for k, v in again.metrics.items() if not wall_clock(k)}
+    assert len(a) > 20
     assert a == b
     other = run_flight(FlightConfig(heading_change_deg=90.0, airspeed_kt=70.0, seed=4))
     assert other.metrics["est_roll_rms_deg"] != a["est_roll_rms_deg"]

@@ -145,6 +145,35 @@ def test_fast_codec_is_byte_identical_to_pymavlink(key):
     assert getattr(msg, "_signed", False) == (key is not None)
 
 
+def test_fast_codec_decodes_pymavlink_packets_and_rejects_corrupt_ones():
+    class Sink:
+        def write(self, b):
+            self.last = b
+
+    sink = Sink()
+    mav = mavlink2.MAVLink(sink, 1, 200)
+    fields = ad.hil_sensor_fields(40000, frame_at(0.04))
+    mav.send(mav.hil_sensor_encode(*fields))
+    codec = ad.FastCodec(9, 9)
+    msgid, got = codec.unpack(sink.last)
+    assert msgid == ad.MSG_ID_HIL_SENSOR and got[0] == 40000 and got[-2] == fields[-2]
+    np.testing.assert_allclose(got[1:7], fields[1:7], rtol=1e-6)
+    for i in (10, len(sink.last) - 1):  # a payload byte, a CRC byte
+        bad = bytearray(sink.last)
+        bad[i] ^= 0x40
+        with pytest.raises(ad.CodecError) as exc:
+            codec.unpack(bytes(bad))
+        assert exc.value.kind == "crc"
+    unknown = bytearray(sink.last)
+    unknown[7:10] = (0xFF, 0xFF, 0x0F)
+    with pytest.raises(ad.CodecError) as exc:
+        codec.unpack(bytes(unknown))
+    assert exc.value.kind == "unknown"
+    with pytest.raises(ad.CodecError) as exc:
+        codec.unpack(sink.last[:-3])
+    assert exc.value.kind == "malformed"
+
+
 def test_geo_origin_from_truth_and_inverse():
     tr = dataclasses.replace(truth_at(10.0), lat_deg=37.61, lon_deg=-122.39, alt_msl_m=160.0)
     origin = GeoOrigin.from_truth(tr)
