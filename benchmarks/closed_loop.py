@@ -1,9 +1,17 @@
 """Real-time factor of pure JSBSim, of the loop with direct calls, and of the loop over MAVLink/UDP with
 the Kalman filter, at 50 and 100 Hz control (one 90 deg turn at 70 kt, ~37 s of sim time).
 
-    python benchmarks/closed_loop.py [--repeats 3] [--out FILE]
+    python benchmarks/closed_loop.py [--repeats 5] [--out FILE]
 
-Real-time factor = sim time / wall time of the loop (the offline reconstruction is timed apart).
+Real-time factor = sim time / wall time of the loop, from the end of the air
+start to the last step (the offline reconstruction is timed apart).
+
+The host's speed drifts (a shared VM: CPU steal), so every loop run is paired
+with a pure-JSBSim run measured just before it, and the table also gives the
+loop's cost in units of JSBSim alone (``x JSBSim``: pure-JSBSim RTF / loop
+RTF, medians of the pairs). That figure does not depend on how fast the host
+is at the moment: on a host where pure JSBSim runs at R x, expect the loop at
+about R / (x JSBSim).
 """
 
 from __future__ import annotations
@@ -18,8 +26,11 @@ from _common import table, write_result
 from harness.jsbsim_vehicle import JsbsimVehicle
 from harness.loop import FlightConfig, run_flight, sim_rate_for
 
+SIM_S = 37.0
 
-def pure_jsbsim(control_hz: float, sim_s: float = 37.0) -> float:
+
+def pure_jsbsim(control_hz: float, sim_s: float = SIM_S) -> float:
+    """RTF of JSBSim's own frames for ``sim_s`` of straight flight after the air start (no Python around it)."""
     v = JsbsimVehicle.from_profile("ah1s", rate_hz=sim_rate_for(control_hz))
     v.reset(70.0, 1000.0, 0.0)
     fdm = v._require()
@@ -30,32 +41,46 @@ def pure_jsbsim(control_hz: float, sim_s: float = 37.0) -> float:
     return sim_s / (time.perf_counter() - t0)
 
 
-def loop_rtf(control_hz: float, transport: str) -> tuple[float, float, float]:
+def loop_run(control_hz: float, transport: str) -> dict[str, float]:
     r = run_flight(FlightConfig(heading_change_deg=90.0, control_hz=control_hz), transport=transport)
     assert r.ok, r.message
-    return r.metrics["real_time_factor"], r.metrics["loop_wall_s"], r.metrics["reconstruct_wall_s"]
+    return {k: r.metrics[k] for k in ("real_time_factor", "loop_wall_s", "reconstruct_wall_s", "airstart_wall_s")}
 
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--repeats", type=int, default=5, help="runs per case (default 5); medians are reported")
     ap.add_argument("--out")
     args = ap.parse_args(argv)
     rows, res = [], []
+    med = statistics.median
     for hz in (50.0, 100.0):
-        pj = statistics.median(pure_jsbsim(hz) for _ in range(args.repeats))
-        rows.append([f"{hz:g}", f"pure JSBSim at {sim_rate_for(hz):g} Hz", pj, "", ""])
-        res.append({"control_hz": hz, "case": "pure_jsbsim", "sim_rate_hz": sim_rate_for(hz), "rtf": pj})
+        pure_all: list[float] = []
+        cases = []
         for transport, label in (("direct", "loop, direct calls, filter"), ("mavlink", "loop over MAVLink/UDP, filter")):
-            runs = [loop_rtf(hz, transport) for _ in range(args.repeats)]
-            rtf = statistics.median(r[0] for r in runs)
-            rows.append([f"{hz:g}", label, rtf, statistics.median(r[1] for r in runs),
-                         statistics.median(r[2] for r in runs)])
-            res.append({"control_hz": hz, "case": transport, "rtf": rtf,
-                        "loop_wall_s": statistics.median(r[1] for r in runs),
-                        "reconstruct_wall_s": statistics.median(r[2] for r in runs)})
-    print(table(["control Hz", "case", "real-time factor", "loop wall s", "reconstruct s"], rows))
-    write_result("closed_loop", {"repeats": args.repeats, "results": res}, args.out)
+            pairs = []
+            for _ in range(args.repeats):
+                pj = pure_jsbsim(hz)
+                pairs.append((pj, loop_run(hz, transport)))
+            pure_all += [p for p, _ in pairs]
+            cases.append((transport, label, pairs))
+        pj = med(pure_all)
+        rows.append([f"{hz:g}", f"pure JSBSim at {sim_rate_for(hz):g} Hz", pj, f"{min(pure_all):.0f}..{max(pure_all):.0f}",
+                     1.0, "", ""])
+        res.append({"control_hz": hz, "case": "pure_jsbsim", "sim_rate_hz": sim_rate_for(hz), "rtf": pj,
+                    "rtf_min": min(pure_all), "rtf_max": max(pure_all)})
+        for transport, label, pairs in cases:
+            rtfs = [m["real_time_factor"] for _, m in pairs]
+            cost = med(p / m["real_time_factor"] for p, m in pairs)
+            rows.append([f"{hz:g}", label, med(rtfs), f"{min(rtfs):.0f}..{max(rtfs):.0f}", cost,
+                         med(m["loop_wall_s"] for _, m in pairs), med(m["reconstruct_wall_s"] for _, m in pairs)])
+            res.append({"control_hz": hz, "case": transport, "rtf": med(rtfs), "rtf_min": min(rtfs), "rtf_max": max(rtfs),
+                        "cost_x_jsbsim": cost, "paired_pure_jsbsim_rtf": [p for p, _ in pairs], "rtf_runs": rtfs,
+                        "loop_wall_s": med(m["loop_wall_s"] for _, m in pairs),
+                        "reconstruct_wall_s": med(m["reconstruct_wall_s"] for _, m in pairs),
+                        "airstart_wall_s": med(m["airstart_wall_s"] for _, m in pairs)})
+    print(table(["control Hz", "case", "real-time factor", "range", "x JSBSim", "loop wall s", "reconstruct s"], rows))
+    write_result("closed_loop", {"repeats": args.repeats, "sim_time_s": SIM_S, "results": res}, args.out)
     return 0
 
 
