@@ -1,20 +1,27 @@
-"""Microbenchmark of the lockstep exchange (sim send + fc recv + fc send + sim recv) per control step.
+"""Microbenchmark of one lockstep exchange over loopback UDP (sim send + FC receive + FC answer + sim receive).
 
-Usage: python benchmarks/mavlink_link.py [--steps N] [--out FILE.json]
-Writes {"case": {"us_per_step": ...}} for signing off/on, truth every step, GPS every 10th step.
+    python benchmarks/mavlink_link.py [--steps 5000] [--out FILE]
+
+Cases: signing off/on, with HIL_STATE_QUATERNION (truth) on every step, every
+5th step (what the closed loop sends at 50 Hz: 10 Hz) or never; a GPS fix
+every 5th step (10 Hz at 50 Hz). Best of 3 passes, microseconds per step.
 """
 
 from __future__ import annotations
 
 import argparse
-import json
-import platform
+import sys
 import time
 
 import numpy as np
+from _common import table, write_result
 
 from harness.mavlink_link import LinkConfig, make_link_pair
 from harness.types import ActuatorCommand, SensorFrame, TruthState
+
+CASES = (("unsigned, truth every step", False, 1), ("signed, truth every step", True, 1),
+         ("unsigned, truth every 5th step (the loop's 10 Hz)", False, 5),
+         ("signed, truth every 5th step", True, 5), ("unsigned, no truth", False, 0), ("signed, no truth", True, 0))
 
 
 def bench(steps: int, signing: bool, truth_every_n_steps: int, repeats: int = 3) -> float:
@@ -32,7 +39,7 @@ def bench(steps: int, signing: bool, truth_every_n_steps: int, repeats: int = 3)
         with sim, fc:
             t0 = time.perf_counter()
             for k in range(steps):
-                sim.send_step(k, k * 0.02, gps if k % 10 == 0 else imu, truth)
+                sim.send_step(k, k * 0.02, gps if k % 5 == 0 else imu, truth)
                 i, t, _ = fc.recv_step()
                 fc.send_actuators(i, t, cmd)
                 sim.wait_actuators(k)
@@ -40,26 +47,17 @@ def bench(steps: int, signing: bool, truth_every_n_steps: int, repeats: int = 3)
     return best
 
 
-def main(argv: list[str] | None = None) -> dict:
+def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--steps", type=int, default=5000)
     ap.add_argument("--out", default=None)
     args = ap.parse_args(argv)
-    result = {
-        "python": platform.python_version(),
-        "steps": args.steps,
-        "unsigned_truth_every_step": {"us_per_step": bench(args.steps, False, 1)},
-        "signed_truth_every_step": {"us_per_step": bench(args.steps, True, 1)},
-        "unsigned_no_truth": {"us_per_step": bench(args.steps, False, 0)},
-        "signed_no_truth": {"us_per_step": bench(args.steps, True, 0)},
-    }
-    text = json.dumps(result, indent=2)
-    if args.out:
-        with open(args.out, "w") as fh:
-            fh.write(text + "\n")
-    print(text)
-    return result
+    res = [{"case": label, "signing": signing, "truth_every_n_steps": n, "us_per_step": bench(args.steps, signing, n)}
+           for label, signing, n in CASES]
+    print(table(["case", "us per step"], [[r["case"], r["us_per_step"]] for r in res]))
+    write_result("mavlink_link", {"steps": args.steps, "results": res}, args.out)
+    return 0
 
 
 if __name__ == "__main__":
-    main()
+    sys.exit(main())

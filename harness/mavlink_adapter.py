@@ -159,6 +159,11 @@ def quaternion_to_euler(q: list[float]) -> np.ndarray:
     return np.array([phi, theta, psi])
 
 
+def _floats3(a: Any) -> list[float]:
+    """A 3-vector (numpy array or sequence) as three Python floats."""
+    return a.tolist() if isinstance(a, np.ndarray) else [float(a[0]), float(a[1]), float(a[2])]
+
+
 def t_to_usec(t_s: float) -> int:
     return int(round(t_s * 1e6))
 
@@ -231,10 +236,11 @@ def sensor_frame_from_fields(sensor: tuple, gps: tuple | None, origin: GeoOrigin
 def hil_state_quaternion_fields(time_usec: int, truth: TruthState, origin: GeoOrigin) -> tuple:
     """HIL_STATE_QUATERNION from the truth (indicated airspeed = ISA equivalent airspeed)."""
     lat, lon, alt = origin.ned_to_geodetic(truth.p_ned_m)
-    w, v, f = truth.omega_b_rps, truth.v_ned_mps, truth.f_b_mps2
+    # Python floats: numpy scalars make every round() and product below several times dearer
+    w, v, f = _floats3(truth.omega_b_rps), _floats3(truth.v_ned_mps), _floats3(truth.f_b_mps2)
     sigma = max(0.0, 1.0 - LAPSE_KPM * truth.alt_msl_m / T0_K) ** (ISA_EXP - 1.0)
     mg = 1000.0 / G0_MPS2
-    return (time_usec, *euler_to_quaternion(truth.euler_rad), float(w[0]), float(w[1]), float(w[2]),
+    return (time_usec, *euler_to_quaternion(truth.euler_rad), w[0], w[1], w[2],
             int(round(lat * 1e7)), int(round(lon * 1e7)), int(round(alt * 1000.0)),
             _i16(v[0] * 100.0), _i16(v[1] * 100.0), _i16(v[2] * 100.0),
             _u16(truth.airspeed_mps * math.sqrt(sigma) * 100.0), _u16(truth.airspeed_mps * 100.0),
