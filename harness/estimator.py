@@ -96,7 +96,13 @@ def _spd_solve(S: np.ndarray, b: np.ndarray) -> np.ndarray:
 
 def _spd_inv(S: np.ndarray) -> np.ndarray:
     """Inverse of a symmetric positive definite matrix (filterpy's ``kf.inv`` hook), ~3x cheaper than numpy's."""
-    return _spd_solve(S, np.eye(len(S)))
+    eye = _EYES.get(len(S))
+    if eye is None:
+        eye = _EYES[len(S)] = np.eye(len(S))  # dposv copies its right-hand side (overwrite_b=0): safe to share
+    return _spd_solve(S, eye)
+
+
+_EYES: dict[int, np.ndarray] = {}
 
 
 def _mul33(a: list[float], b: list[float]) -> list[float]:
