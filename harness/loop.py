@@ -38,16 +38,7 @@ from typing import Any
 
 import numpy as np
 
-from planner import (
-    FT_TO_M,
-    KT_TO_MPS,
-    Trajectory,
-    TurnPlanner,
-    TurnRequest,
-    Weights,
-    get_planner,
-    load_envelope,
-)
+from planner import FT_TO_M, KT_TO_MPS, Trajectory, TurnPlanner, TurnRequest, Weights, get_planner, load_envelope
 from tuning.postprocess import smoothed_upsilon
 
 from .control import TurnController, load_gains
@@ -434,13 +425,7 @@ def run_flight(cfg: FlightConfig, plan: Trajectory | None = None, planner: TurnP
                transport: str = "mavlink", progress: Callable[[float], None] | None = None) -> RunResult:
     """Plan (unless ``plan`` is given) and fly one turn; writes the tlog if ``cfg.tlog_path``."""
     from .mavlink_adapter import GeoOrigin, load_signing_key
-    from .mavlink_link import (
-        GcsTelemetry,
-        Impairment,
-        LinkConfig,
-        TlogWriter,
-        make_link_pair,
-    )
+    from .mavlink_link import GcsTelemetry, Impairment, LinkConfig, TlogWriter, make_link_pair
 
     if plan is None:
         plan = plan_for(cfg, planner).trajectory

@@ -286,6 +286,7 @@ _MCRF4XX = getattr(mavlink2, "mcrf4xx", None)
 
 _HEADER = struct.Struct("<BBBBBBBHB")
 _CRC = struct.Struct("<H")
+_SIGN_TS = struct.Struct("<BQ")
 _LAYOUTS: dict[int, tuple[struct.Struct, bytes]] = {}
 
 
@@ -306,7 +307,6 @@ def _layout(msgid: int) -> tuple[struct.Struct, bytes]:
         cls = mavlink2.mavlink_map[msgid]
         got = _LAYOUTS[msgid] = (cls.unpacker, bytes((cls.crc_extra,)))
     return got
-_SIGN_TS = struct.Struct("<BQ")
 
 
 class FastCodec:

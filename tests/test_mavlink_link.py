@@ -174,6 +174,14 @@ def test_fast_codec_decodes_pymavlink_packets_and_rejects_corrupt_ones():
     assert exc.value.kind == "malformed"
 
 
+def test_crc_is_the_same_with_and_without_fastcrc(monkeypatch):
+    buf = bytes(range(7, 90))
+    want = ad._crc16_more(buf[40:], ad._crc16_more(buf[:40], 0xFFFF))
+    assert want == mavlink2.x25crc(buf).crc
+    monkeypatch.setattr(ad, "_MCRF4XX", None)  # pymavlink's pure-Python CRC
+    assert ad._crc16_more(buf[40:], ad._crc16_more(memoryview(buf)[:40], 0xFFFF)) == want
+
+
 def test_geo_origin_from_truth_and_inverse():
     tr = dataclasses.replace(truth_at(10.0), lat_deg=37.61, lon_deg=-122.39, alt_msl_m=160.0)
     origin = GeoOrigin.from_truth(tr)
