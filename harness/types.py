@@ -6,6 +6,12 @@ air-start point projected on the ground, x north, y east, z down); body rates
 z down); Euler angles phi (bank, right wing down +), theta (pitch, nose up +),
 psi (heading from north, clockwise +), all radians. Geodetic lat/lon appear
 only in the MAVLink adapter.
+
+The four per-step values (``TruthState``, ``SensorFrame``, ``EstimateState``,
+``ActuatorCommand``) are values: nothing modifies one after it is made (make a
+new one, e.g. with ``dataclasses.replace``). They are slotted but not frozen
+dataclasses because a frozen one costs 3-4x as much to construct, and six are
+made every control step (measured: ~4 % of the 50 Hz loop).
 """
 
 from __future__ import annotations
@@ -41,7 +47,7 @@ class SimulationDiverged(RuntimeError):
         self.status = status
 
 
-@dataclass(frozen=True)
+@dataclass(slots=True)
 class TruthState:
     """The flight model's state at ``t_s`` (what no flight computer sees)."""
 
@@ -60,7 +66,7 @@ class TruthState:
     rotor_rpm: float
 
 
-@dataclass(frozen=True)
+@dataclass(slots=True)
 class ActuatorCommand:
     """Pilot-station controls. collective in [0, 1]; the others in [-1, 1] (JSBSim's *-cmd-norm)."""
 
@@ -73,7 +79,7 @@ class ActuatorCommand:
         return np.array([self.collective, self.lateral, self.longitudinal, self.pedal])
 
 
-@dataclass(frozen=True)
+@dataclass(slots=True)
 class SensorFrame:
     """What the flight computer receives at one sensor tick.
 
@@ -91,7 +97,7 @@ class SensorFrame:
     gps_v_ned_mps: np.ndarray | None = None  # (3,)
 
 
-@dataclass(frozen=True)
+@dataclass(slots=True)
 class EstimateState:
     """The estimator's state at ``t_s``."""
 
