@@ -73,7 +73,7 @@ from typing import Any
 
 import numpy as np
 
-from harness.types import ActuatorCommand, EstimateState, SimulationDiverged, TruthState
+from harness.types import ActuatorCommand, EstimateState, SimulationDiverged, TruthState, as_floats
 
 G_MPS2 = 9.80665
 KT_TO_MPS = 0.514444
@@ -206,8 +206,7 @@ class TurnController:
         self._t = t.tolist()
         self._cols = [(np.asarray(plan.x, dtype=float) - plan.x[0] + o[0]).tolist(),
                       (np.asarray(plan.y, dtype=float) - plan.y[0] + o[1]).tolist(),
-                      np.asarray(plan.psi, dtype=float).tolist(), np.asarray(plan.phi, dtype=float).tolist(),
-                      np.asarray(plan.phi_dot, dtype=float).tolist()]
+                      as_floats(plan.psi), as_floats(plan.phi), as_floats(plan.phi_dot)]
         self._v_end = float(plan.v[-1])
         pd = np.asarray(plan.phi_dot, dtype=float)
         pd_max, pd_min = max(float(pd.max()), 0.0), min(float(pd.min()), 0.0)
@@ -285,9 +284,9 @@ class TurnController:
         self._t_prev = t_s
         tau = t_s - self.turn_start_s
         x_r, y_r, psi_r, phi_ff, phi_dot_ff = self.reference(tau)
-        phi, theta, psi = _floats(est.euler_rad)
-        vn, ve, vd = _floats(est.v_ned_mps)
-        pn, pe, pd = _floats(est.p_ned_m)
+        phi, theta, psi = as_floats(est.euler_rad)
+        vn, ve, vd = as_floats(est.v_ned_mps)
+        pn, pe, pd = as_floats(est.p_ned_m)
         airspeed = float(est.airspeed_mps)
         v_air = max(airspeed, 10.0)
         sf, cf, st, ct, sp, cp = math.sin(phi), math.cos(phi), math.sin(theta), math.cos(theta), math.sin(psi), math.cos(psi)
@@ -414,11 +413,6 @@ class TurnController:
         phi, theta, psi = (float(a) for a in est.euler_rad)
         vn, ve, vd = (float(a) for a in est.v_ned_mps)
         return _sideslip(phi, theta, psi, vn - wind_ned_mps[0], ve - wind_ned_mps[1], vd)
-
-
-def _floats(a: Any) -> list[float]:
-    """A numpy array (or sequence) as a list of floats; ``tolist`` is the cheapest way out of numpy."""
-    return a.tolist() if isinstance(a, np.ndarray) else [float(x) for x in a]
 
 
 def _clip(v: float, lim: float) -> float:

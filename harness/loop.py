@@ -53,6 +53,7 @@ from .types import (
     SensorFrame,
     SimulationDiverged,
     TruthState,
+    as_floats,
 )
 
 UPSILON_WINDOW_BEFORE_S = 1.0
@@ -194,8 +195,7 @@ def _wrap_deg(a: float) -> float:
 
 def _truth_xyz_euler_pqr(truth: TruthState) -> list[float]:
     """Position, Euler angles and body rates of ``truth`` as nine Python floats."""
-    f = np.asarray
-    return f(truth.p_ned_m, float).tolist() + f(truth.euler_rad, float).tolist() + f(truth.omega_b_rps, float).tolist()
+    return as_floats(truth.p_ned_m) + as_floats(truth.euler_rad) + as_floats(truth.omega_b_rps)
 
 
 # ----------------------------------------------------------------------------- the loop

@@ -35,7 +35,7 @@ from typing import Any
 import numpy as np
 from pymavlink.dialects.v20 import common as mavlink2
 
-from harness.types import ActuatorCommand, SensorFrame, TruthState
+from harness.types import ActuatorCommand, SensorFrame, TruthState, as_floats
 
 MAV = mavlink2
 G0_MPS2 = 9.80665
@@ -159,11 +159,6 @@ def quaternion_to_euler(q: list[float]) -> np.ndarray:
     return np.array([phi, theta, psi])
 
 
-def _floats3(a: Any) -> list[float]:
-    """A 3-vector (numpy array or sequence) as three Python floats."""
-    return a.tolist() if isinstance(a, np.ndarray) else [float(a[0]), float(a[1]), float(a[2])]
-
-
 def t_to_usec(t_s: float) -> int:
     return int(round(t_s * 1e6))
 
@@ -184,10 +179,10 @@ def hil_sensor_fields(time_usec: int, frame: SensorFrame | None) -> tuple:
     if frame is None:
         return (time_usec, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0, 0)
     bits = IMU_BITS
-    a, g = np.asarray(frame.accel_mps2, float).tolist(), np.asarray(frame.gyro_rps, float).tolist()
+    a, g = as_floats(frame.accel_mps2), as_floats(frame.gyro_rps)
     mx = my = mz = 0.0
     if frame.mag_b_gauss is not None:
-        mx, my, mz = np.asarray(frame.mag_b_gauss, float).tolist()
+        mx, my, mz = as_floats(frame.mag_b_gauss)
         bits |= MAG_BITS
     abs_p = alt = temp = 0.0
     if frame.baro_alt_m is not None:
@@ -236,8 +231,7 @@ def sensor_frame_from_fields(sensor: tuple, gps: tuple | None, origin: GeoOrigin
 def hil_state_quaternion_fields(time_usec: int, truth: TruthState, origin: GeoOrigin) -> tuple:
     """HIL_STATE_QUATERNION from the truth (indicated airspeed = ISA equivalent airspeed)."""
     lat, lon, alt = origin.ned_to_geodetic(truth.p_ned_m)
-    # Python floats: numpy scalars make every round() and product below several times dearer
-    w, v, f = _floats3(truth.omega_b_rps), _floats3(truth.v_ned_mps), _floats3(truth.f_b_mps2)
+    w, v, f = as_floats(truth.omega_b_rps), as_floats(truth.v_ned_mps), as_floats(truth.f_b_mps2)
     sigma = max(0.0, 1.0 - LAPSE_KPM * truth.alt_msl_m / T0_K) ** (ISA_EXP - 1.0)
     mg = 1000.0 / G0_MPS2
     return (time_usec, *euler_to_quaternion(truth.euler_rad), w[0], w[1], w[2],

@@ -28,7 +28,7 @@ import numpy as np
 from aircraft import load_profile
 from planner.types import G_MPS2, Trajectory
 
-from .types import SensorFrame, TruthState
+from .types import SensorFrame, TruthState, as_floats
 
 G_NED_MPS2 = np.array([0.0, 0.0, G_MPS2])
 
@@ -228,8 +228,8 @@ class SensorModel:
         bg, ba = self._bg, self._ba
         bg = self._bg = [bg[0] + z0, bg[1] + z1, bg[2] + z2]
         ba = self._ba = [ba[0] + z3, ba[1] + z4, ba[2] + z5]
-        w0, w1, w2 = truth.omega_b_rps.tolist()
-        f0, f1, f2 = truth.f_b_mps2.tolist()
+        w0, w1, w2 = as_floats(truth.omega_b_rps)
+        f0, f1, f2 = as_floats(truth.f_b_mps2)
         gyro = np.array([w0 + bg[0] + z6, w1 + bg[1] + z7, w2 + bg[2] + z8])
         accel = np.array([f0 + ba[0] + z9, f1 + ba[1] + z10, f2 + ba[2] + z11])
         gps_p = gps_v = baro = mag = aspd = None
@@ -241,7 +241,7 @@ class SensorModel:
         if self._baro.due(tick):
             baro = float(truth.alt_msl_m + rng.normal(0.0, c.baro_sigma_m))
         if self._mag.due(tick):
-            mag = _ned_to_body(truth.euler_rad.tolist(), self._mag_field_l) + rng.normal(0.0, c.mag_sigma_gauss, 3)
+            mag = _ned_to_body(as_floats(truth.euler_rad), self._mag_field_l) + rng.normal(0.0, c.mag_sigma_gauss, 3)
         if self._pitot.due(tick):
             aspd = float(truth.airspeed_mps + rng.normal(0.0, c.airspeed_sigma_mps))
         return SensorFrame(truth.t_s, gyro, accel, mag, baro, aspd, gps_p, gps_v)

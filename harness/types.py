@@ -23,6 +23,16 @@ from typing import Any, Protocol
 import numpy as np
 
 
+def as_floats(a: Any) -> list[float]:
+    """A vector (numpy array or sequence) as a list of Python floats.
+
+    The per-step code does its scalar arithmetic on Python floats: numpy
+    scalars make every product and ``round()`` several times dearer, and
+    ``tolist`` is the cheapest way out of numpy.
+    """
+    return np.asarray(a, dtype=float).tolist()
+
+
 class ExitStatus(str, enum.Enum):
     """How a closed-loop run ended."""
 
