@@ -37,6 +37,12 @@ Demonstration = Trajectory
 LABELS = ("straight_level", "turning", "hover", "climb", "descent", "takeoff_landing")
 
 
+def require_nonnegative(label: str, value: Any) -> None:
+    """ValueError naming ``label`` unless ``value`` is a finite number >= 0 (the configs' field check)."""
+    if not (isinstance(value, (int, float)) and math.isfinite(value) and value >= 0):
+        raise ValueError(f"{label} must be a finite number >= 0, got {value!r}")
+
+
 @dataclass(frozen=True)
 class SegmentConfig:
     """Thresholds of the kinematic states and of turn acceptance.
@@ -91,8 +97,7 @@ class SegmentConfig:
 
     def __post_init__(self) -> None:
         for name, value in asdict(self).items():
-            if not (isinstance(value, (int, float)) and math.isfinite(value) and value >= 0):
-                raise ValueError(f"SegmentConfig.{name} must be a finite number >= 0, got {value!r}")
+            require_nonnegative(f"SegmentConfig.{name}", value)
 
 
 @dataclass(frozen=True)

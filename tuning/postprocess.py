@@ -35,7 +35,7 @@ from scipy.integrate import cumulative_trapezoid
 
 from planner.types import G_MPS2, Trajectory
 
-from .extract import count_peaks
+from .extract import count_peaks, require_nonnegative
 
 Demo = Trajectory
 
@@ -81,9 +81,7 @@ class PostprocessConfig:
             raise ValueError(f"PostprocessConfig.degree must be an integer in [1, 30], got {self.degree!r}")
         for name in ("peak_prominence_min_deg", "peak_prominence_fraction", "outlier_mad_k",
                      "outlier_min_relative", "residual_max_fraction"):
-            v = getattr(self, name)
-            if not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0):
-                raise ValueError(f"PostprocessConfig.{name} must be a finite number >= 0, got {v!r}")
+            require_nonnegative(f"PostprocessConfig.{name}", getattr(self, name))
 
 
 @dataclass(frozen=True)
