@@ -134,6 +134,10 @@ class LinkStats:
         return {k: (dict(v) if isinstance(v, dict) else v) for k, v in self.__dict__.items()}
 
 
+class PeerStopped(LinkTimeout):
+    """The other node signalled (on one of ``abort_fds``) that it stopped: no point waiting for the watchdog."""
+
+
 _NAMES: dict[int, str] = {mid: cls.msgname for mid, cls in ad.MAV.mavlink_map.items()}
 
 
@@ -160,6 +164,8 @@ class _Endpoint:
         self.sock.bind((config.host, port))
         self.sock.setblocking(False)
         self.peer: tuple[str, int] | None = None
+        self.spin_s = 0.0  # see _recv_datagram
+        self.abort_fds: tuple[Any, ...] = ()
 
     @property
     def address(self) -> tuple[str, int]:
@@ -193,11 +199,25 @@ class _Endpoint:
         self.stats.datagrams_sent += 1
 
     def _recv_datagram(self, deadline: float, waiting_for: str) -> bytes:
-        """Next datagram, or LinkTimeout at ``deadline`` (time.monotonic())."""
+        """Next datagram, or LinkTimeout at ``deadline`` (time.monotonic()).
+
+        Polls for up to ``spin_s`` of wall time before it sleeps in ``select``
+        (a peer in another process answers within tens of microseconds, and
+        waking from ``select`` costs more than that on a VM). While asleep it
+        also watches ``abort_fds``: one becoming readable raises
+        :class:`PeerStopped`.
+        """
+        spin_until = None
         while True:
             try:
                 data, addr = self.sock.recvfrom(_MAX_DATAGRAM)
             except (BlockingIOError, ConnectionRefusedError):
+                if self.spin_s > 0.0:
+                    now = time.perf_counter()
+                    if spin_until is None:
+                        spin_until = now + self.spin_s
+                    if now < spin_until:
+                        continue
                 remaining = deadline - time.monotonic()
                 if remaining <= 0.0:
                     st = self.stats
@@ -206,7 +226,10 @@ class _Endpoint:
                         f"(rejected unsigned={st.rejected_unsigned}, bad signature={st.rejected_bad_signature}, "
                         f"parse errors={st.parse_errors})"
                     ) from None
-                select.select([self.sock], [], [], remaining)
+                ready = select.select([self.sock, *self.abort_fds], [], [], remaining)[0]
+                if self.abort_fds and self.sock not in ready and ready:
+                    raise PeerStopped(f"mavlink_link: the peer node stopped while this end waited for "
+                                      f"{waiting_for}") from None
                 continue
             if self.peer is None:
                 self.peer = addr
@@ -262,8 +285,8 @@ class SimLink(_Endpoint):
         self.hold_cmd = hold_cmd
         self._step_ms = 1000.0 / config.control_rate_hz
         self._epoch_us = int(round(config.epoch_unix_s * 1e6))
-        self._pending_step: int | None = None
-        self._pending_us = 0
+        self._pending: dict[int, int] = {}  # step -> tick time [us] of the ticks sent and not yet answered
+        self.max_outstanding = 1  # ticks that may await their answer at once (2 when the FC runs in parallel)
         self._sensor_queue: list[tuple[int, int, SensorFrame]] = []  # (due step, sample step, frame)
         self._last_sensor_step = -1
         self._act_queue: list[tuple[int, int, ActuatorCommand]] = []
@@ -271,8 +294,9 @@ class SimLink(_Endpoint):
 
     def send_step(self, step_index: int, t_s: float, frame: SensorFrame | None, truth: TruthState | None) -> None:
         """Send the tick of ``step_index`` at sim time ``t_s`` [s] with this step's sensor sample and truth."""
-        if self._pending_step is not None:
-            raise RuntimeError(f"SimLink.send_step({step_index}): step {self._pending_step} still awaits its actuators")
+        if len(self._pending) >= self.max_outstanding:
+            raise RuntimeError(f"SimLink.send_step({step_index}): step(s) {sorted(self._pending)} still await "
+                               f"their actuators")
         t_us = ad.t_to_usec(t_s)
         frame = self._impair_sensor(step_index, frame)
         origin = self.config.origin
@@ -286,17 +310,18 @@ class SimLink(_Endpoint):
         if self.tlog is not None:
             for pkt in packets:
                 self.tlog.write(self._epoch_us + t_us, pkt)
-        self._pending_step, self._pending_us = step_index, t_us
+        self._pending[step_index] = t_us
 
     def wait_actuators(self, step_index: int) -> ActuatorCommand:
         """Block until the FC answers ``step_index``; return the command to apply this step.
 
         Raises LinkTimeout if no valid answer arrives within ``watchdog_s``.
         """
-        if self._pending_step != step_index:
-            raise RuntimeError(f"SimLink.wait_actuators({step_index}): the last tick sent was step {self._pending_step}")
+        want_us = self._pending.get(step_index)
+        if want_us is None:
+            raise RuntimeError(f"SimLink.wait_actuators({step_index}): no tick awaits its answer there "
+                               f"(pending: {sorted(self._pending)})")
         deadline = time.monotonic() + self.config.watchdog_s
-        want_us = self._pending_us
         while True:
             data = self._recv_datagram(deadline, f"HIL_ACTUATOR_CONTROLS for step {step_index} (t={want_us} us)")
             for msgid, pkt in ad.split_packets(data):
@@ -310,7 +335,7 @@ class SimLink(_Endpoint):
                 if fields[0] != want_us:
                     self.stats.late["actuator"] += 1  # answer to an earlier tick (or garbage time)
                     continue
-                self._pending_step = None
+                del self._pending[step_index]
                 return self._impair_actuator(step_index, ad.command_from_fields(fields))
 
     def _impair_sensor(self, step: int, frame: SensorFrame | None) -> SensorFrame | None:

@@ -217,16 +217,53 @@ def test_lockstep_applies_each_steps_own_answer():
 def test_lockstep_ordering_is_enforced_and_stale_answers_ignored():
     sim, fc = make_link_pair(LinkConfig(watchdog_s=0.2))
     with sim, fc:
-        with pytest.raises(RuntimeError, match=r"wait_actuators\(0\): the last tick sent was step None"):
+        with pytest.raises(RuntimeError, match=r"wait_actuators\(0\): no tick awaits its answer there \(pending: \[\]\)"):
             sim.wait_actuators(0)
         sim.send_step(0, 0.0, frame_at(0.0), None)
-        with pytest.raises(RuntimeError, match=r"send_step\(1\): step 0 still awaits its actuators"):
+        with pytest.raises(RuntimeError, match=r"send_step\(1\): step\(s\) \[0\] still await their actuators"):
             sim.send_step(1, 0.02, frame_at(0.02), None)
         i, t, _ = fc.recv_step()
         fc.send_actuators(i, t + 0.5, cmd_at(9))  # answers a tick that was never sent
         fc.send_actuators(i, t, cmd_at(1))
         assert sim.wait_actuators(0).collective == pytest.approx(cmd_at(1).collective, abs=1e-7)
         assert sim.stats.late["actuator"] == 1
+
+
+def test_two_outstanding_ticks_are_answered_in_order():
+    # the pipelined loop (FC in its own process) sends tick k before it reads the answer to tick k - 1
+    sim, fc = make_link_pair(LinkConfig(watchdog_s=0.2))
+    sim.max_outstanding = 2
+    with sim, fc:
+        sim.send_step(0, 0.0, frame_at(0.0), None)
+        sim.send_step(1, 0.02, frame_at(0.02), None)
+        with pytest.raises(RuntimeError, match=r"send_step\(2\): step\(s\) \[0, 1\] still await"):
+            sim.send_step(2, 0.04, frame_at(0.04), None)
+        for _ in range(2):
+            i, t, _ = fc.recv_step()
+            fc.send_actuators(i, t, cmd_at(i))
+        assert sim.wait_actuators(0).collective == pytest.approx(cmd_at(0).collective, abs=1e-7)
+        sim.send_step(2, 0.04, frame_at(0.04), None)
+        assert sim.wait_actuators(1).collective == pytest.approx(cmd_at(1).collective, abs=1e-7)
+        with pytest.raises(LinkTimeout):
+            sim.wait_actuators(2)  # tick 2 was never answered
+
+
+def test_a_readable_abort_fd_ends_the_wait_at_once():
+    import socket
+
+    from harness.mavlink_link import PeerStopped
+
+    sim, fc = make_link_pair(LinkConfig(watchdog_s=5.0))
+    a, b = socket.socketpair()
+    sim.abort_fds = (a,)
+    sim.spin_s = 0.001
+    with sim, fc, a, b:
+        sim.send_step(0, 0.0, frame_at(0.0), None)
+        b.send(b"x")  # the other node says it stopped
+        t0 = time.monotonic()
+        with pytest.raises(PeerStopped, match="peer node stopped"):
+            sim.wait_actuators(0)
+        assert time.monotonic() - t0 < 1.0
 
 
 def test_watchdog_raises_link_timeout_when_fc_thread_stops_answering():
