@@ -129,6 +129,7 @@ def cmd_fly(args: argparse.Namespace) -> int:
         control_hz=args.control_hz, seed=args.seed, wind_kt=args.wind_kt, wind_from_deg=args.wind_from_deg,
         turbulence=args.turbulence, link_loss_pct=args.link_loss_pct, link_latency_ms=args.link_latency_ms,
         signing_key_file=args.signing_key, gcs_url=args.gcs, tlog_path=args.tlog, watchdog_s=args.watchdog_s,
+        fc_process=args.fc_process,
     )
     result = run_flight(cfg)
     write_recording(result, args.save, args.connect, name="fly")
@@ -433,6 +434,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--link-latency-ms", type=float, default=0.0)
     p.add_argument("--signing-key", metavar="FILE", help="MAVLink 2 signing key (32 bytes raw or 64 hex digits)")
     p.add_argument("--watchdog-s", type=float, default=2.0, help="link watchdog")
+    p.add_argument("--fc-process", action="store_true",
+                   help="run the flight-control node in its own process, in parallel with the sim (~1.5x faster on "
+                        "2+ cores; each command then takes effect one control step after the sample it answers)")
     p.add_argument("--gcs", metavar="URL", help="ground-station telemetry, e.g. udpout:127.0.0.1:14550")
     p.add_argument("--tlog", metavar="run.tlog", help="write every MAVLink message to this telemetry log")
     p.add_argument("--json", action="store_true")

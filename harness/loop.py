@@ -13,6 +13,11 @@ One control step ``k`` (lockstep, one thread, deterministic):
 4. the FC sends ``HIL_ACTUATOR_CONTROLS``; the sim waits for it (watchdog),
    then advances JSBSim by one control period.
 
+With ``fc_process=True`` (``heliturn fly --fc-process``) the FC node runs in
+its own process and steps 3-4 for tick ``k`` overlap JSBSim's step ``k``,
+which flies the answer to tick ``k - 1``: a one-step actuator delay, about
+1.5x faster on two cores (:mod:`harness.fc_node`).
+
 A sensor packet lost on the link reaches the FC as a tick without data: the
 filter then coasts on the last IMU sample it had (as a real FC holds its last
 reading), with no aiding. After the run, the offline RTS smoother reconstructs
@@ -39,6 +44,7 @@ from typing import Any
 import numpy as np
 
 from planner import FT_TO_M, KT_TO_MPS, Trajectory, TurnPlanner, TurnRequest, Weights, get_planner, load_envelope
+from planner.types import G_MPS2
 from tuning.postprocess import smoothed_upsilon
 
 from .control import TurnController, load_gains
@@ -93,6 +99,7 @@ class FlightConfig:
     watchdog_s: float = 2.0
     gcs_url: str | None = None
     tlog_path: str | None = None
+    fc_process: bool = False  # FC node in its own process, in parallel (commands apply one step later)
     name: str = "run"
 
     def turn_request(self) -> TurnRequest:
@@ -154,22 +161,27 @@ class _Series:
         """The next step's raw values, in the order of the columns (the loop's fast path)."""
         self.rows.append(values)
 
-    def out(self) -> dict[str, np.ndarray]:
-        m = np.array(self.rows, dtype=float).reshape(len(self.rows), len(self.keys)) * self.scale
+    def out(self, n_rows: int | None = None) -> dict[str, np.ndarray]:
+        """One array per key from the first ``n_rows`` rows (all if None)."""
+        rows = self.rows[:n_rows]
+        m = np.array(rows, dtype=float).reshape(len(rows), len(self.keys)) * self.scale
         return {k: m[:, j].copy() for j, k in enumerate(self.keys)}
 
 
 _DEG = 180.0 / math.pi
-# (key, factor from the raw value the loop records); angles are recorded in radians, speeds in m/s
+# (key, factor from the raw value the loop records); angles are recorded in radians, speeds in m/s.
+# The sim node records the truth and the sensor samples; the FC node what it flew to (_REF_COLUMNS), its
+# estimate and whether each tick reached it. out() joins them row for row.
 _TRUTH_COLUMNS = (("t_s", 1.0), ("x_m", 1.0), ("y_m", 1.0), ("z_m", 1.0), ("phi_deg", _DEG), ("theta_deg", _DEG),
                   ("psi_deg", _DEG), ("phi_dot_deg_s", _DEG), ("p_deg_s", _DEG), ("q_deg_s", _DEG), ("r_deg_s", _DEG),
                   ("beta_deg", _DEG), ("alt_ft", 1.0 / FT_TO_M), ("airspeed_kt", 1.0 / KT_TO_MPS), ("rotor_rpm", 1.0),
-                  ("tau_s", 1.0), ("plan_phi_deg", _DEG), ("plan_psi_deg", _DEG), ("ref_x_m", 1.0), ("ref_y_m", 1.0),
-                  ("bank_cmd_deg", _DEG), ("collective", 1.0), ("lateral", 1.0), ("longitudinal", 1.0), ("pedal", 1.0))
+                  ("collective", 1.0), ("lateral", 1.0), ("longitudinal", 1.0), ("pedal", 1.0))
+_REF_COLUMNS = (("tau_s", 1.0), ("plan_phi_deg", _DEG), ("plan_psi_deg", _DEG), ("ref_x_m", 1.0), ("ref_y_m", 1.0),
+                ("bank_cmd_deg", _DEG))
 _EST_COLUMNS = (("t_s", 1.0), ("x_m", 1.0), ("y_m", 1.0), ("z_m", 1.0), ("phi_deg", _DEG), ("theta_deg", _DEG),
                 ("psi_deg", _DEG), ("phi_dot_deg_s", _DEG), ("airspeed_kt", 1.0 / KT_TO_MPS), ("ay_mps2", 1.0),
                 ("vn_mps", 1.0), ("ve_mps", 1.0), ("vd_mps", 1.0))
-_SENSOR_COLUMNS = (("t_s", 1.0), ("received", 1.0), ("gyro_x_dps", _DEG), ("gyro_y_dps", _DEG), ("gyro_z_dps", _DEG),
+_SENSOR_COLUMNS = (("t_s", 1.0), ("gyro_x_dps", _DEG), ("gyro_y_dps", _DEG), ("gyro_z_dps", _DEG),
                    ("accel_x_mps2", 1.0), ("accel_y_mps2", 1.0), ("accel_z_mps2", 1.0), ("gps_x_m", 1.0),
                    ("gps_y_m", 1.0), ("gps_z_m", 1.0), ("baro_alt_m", 1.0), ("airspeed_mps", 1.0))
 _NAN3 = (math.nan, math.nan, math.nan)
@@ -198,6 +210,86 @@ def _truth_xyz_euler_pqr(truth: TruthState) -> list[float]:
     return as_floats(truth.p_ned_m) + as_floats(truth.euler_rad) + as_floats(truth.omega_b_rps)
 
 
+# ----------------------------------------------------------------------------- the flight-control node
+class FcNode:
+    """The flight-control node's side of one control step, and what it saw.
+
+    :meth:`step` receives tick ``k``, runs the filter, computes the command
+    from the *estimate* (the hold command until ``t_engage``), answers, and
+    records the estimate, the reference the controller flew to and whether
+    the tick carried a sample. The same object runs inline (one process) or
+    forked (:mod:`harness.fc_node`), whose records come back via
+    :meth:`payload` / :meth:`absorb`.
+    """
+
+    def __init__(self, link: Any, estimator: OnlineEstimator, controller: TurnController,
+                 hold: ActuatorCommand, t_engage_s: float) -> None:
+        self.link, self.estimator, self.controller = link, estimator, controller
+        self.hold, self.t_engage_s = hold, t_engage_s
+        self.frames: list[SensorFrame] = []  # what the filter got, for the offline reconstruction
+        self.est = _Series(_EST_COLUMNS)
+        self.ref = _Series(_REF_COLUMNS)
+        self.received: list[bool] = []
+        self.last_imu: SensorFrame | None = None
+        self.link_stats: dict[str, Any] | None = None  # set by absorb (the child's counters)
+
+    def step(self, k: int, fallback: SensorFrame | None = None) -> None:
+        """One tick. A tick without a sample coasts on the last IMU sample (``fallback``, else level at rest,
+        before the first one)."""
+        _, t_fc, rx = self.link.recv_step()
+        received = rx is not None
+        if rx is None:  # lost on the link: coast on the last IMU sample, no aiding
+            base = self.last_imu or fallback or _AT_REST
+            rx = SensorFrame(t_s=t_fc, gyro_rps=base.gyro_rps, accel_mps2=base.accel_mps2)
+        elif abs(rx.t_s - t_fc) > 1e-9:  # delayed sample: processed at the time it arrives
+            rx = replace(rx, t_s=t_fc)
+        self.last_imu = rx
+        self.frames.append(rx)
+        est = self.estimator.update(rx)
+        controller = self.controller
+        if t_fc >= self.t_engage_s:
+            cmd = controller.command(est)
+        else:
+            cmd = self.hold
+            controller.last = {"tau_s": t_fc - controller.turn_start_s}
+        self.link.send_actuators(k, t_fc, cmd)
+        # -- record tick k (after the answer: in the forked node this is off the critical path)
+        info = controller.last
+        tau = float(info.get("tau_s", t_fc - controller.turn_start_s))
+        if "ref_n_m" in info:  # what the controller flew to: the reference drifting with the estimated wind
+            xr, yr, psir, phir = info["ref_n_m"], info["ref_e_m"], info["plan_psi_rad"], info["plan_phi_rad"]
+        else:  # not engaged yet
+            xr, yr, psir, phir, _ = controller.reference(tau)
+        self.ref.row((tau, phir, psir, xr, yr, info.get("bank_cmd_rad", math.nan)))
+        pe, ve, ee = est.p_ned_m.tolist(), est.v_ned_mps.tolist(), est.euler_rad.tolist()
+        self.est.row((est.t_s, *pe, *ee, est.phi_dot_rps, est.airspeed_mps, est.ay_mps2, *ve))  # _EST_COLUMNS
+        self.received.append(received)
+
+    def payload(self, status: str | None, message: str | None, error: str | None) -> dict[str, Any]:
+        """What the forked node sends back when it ends."""
+        return {"status": status, "message": message, "error": error, "frames": self.frames,
+                "est": self.est.rows, "ref": self.ref.rows, "received": self.received,
+                "stats": self.link.stats.as_dict()}
+
+    def absorb(self, payload: dict[str, Any]) -> None:
+        """Take over the records of the forked node (replacing this copy's, which never ran)."""
+        self.frames, self.received = payload["frames"], payload["received"]
+        self.est.rows, self.ref.rows = payload["est"], payload["ref"]
+        self.link_stats = payload["stats"]
+
+    def pad(self, n_rows: int) -> None:
+        """NaN rows up to ``n_rows`` (the forked node died without sending its records)."""
+        for series in (self.est, self.ref):
+            series.rows.extend([(math.nan,) * len(series.keys)] * (n_rows - len(series.rows)))
+        self.received.extend([False] * (n_rows - len(self.received)))
+
+    def stats_dict(self) -> dict[str, Any]:
+        return self.link_stats if self.link_stats is not None else self.link.stats.as_dict()
+
+
+_AT_REST = SensorFrame(t_s=0.0, gyro_rps=np.zeros(3), accel_mps2=np.array([0.0, 0.0, -G_MPS2]))
+
+
 # ----------------------------------------------------------------------------- the loop
 def fly(
     plan: Trajectory,
@@ -215,75 +307,70 @@ def fly(
     gcs: Any = None,
     progress: Callable[[float], None] | None = None,
     engage_s: float = 0.0,
+    fc_process: bool = False,
+    watchdog_s: float = 2.0,
 ) -> RunResult:
     """Fly ``plan`` closed-loop. ``initial`` = (airspeed_kt, altitude_ft, heading_deg) of the air start.
+
+    ``fc_process``: run the flight-control node in its own process, in
+    parallel with the sim (each command then takes effect one control step
+    after the tick it answers; see :mod:`harness.fc_node`). Needs a MAVLink
+    link pair; ``watchdog_s`` bounds the wait for the child's records.
 
     Never raises for a run that ends badly: divergence, ground contact, rotor
     rpm, a lost link or a diverged estimator end the run with their
     :class:`ExitStatus` and the series recorded so far.
     """
+    if fc_process and isinstance(sim_link, DirectLink):
+        raise ValueError("fc_process: the flight-control process needs the MAVLink transport, not 'direct'")
     dt = 1.0 / control_hz
     n = int(round(duration_s * control_hz)) + 1
     tr = _Series(_TRUTH_COLUMNS)
-    es = _Series(_EST_COLUMNS)
     se = _Series(_SENSOR_COLUMNS)
-    frames: list[SensorFrame] = []
     status, message = ExitStatus.COMPLETED, "turn flown to its end"
     wall_reset = time.perf_counter()
     truth = vehicle.reset(*initial)
     wall0 = time.perf_counter()  # the loop's clock starts after the air start (as the pure-JSBSim benchmark's does)
     controller = make_controller(truth)
     hold = vehicle.trim_command()
-    t_engage = truth.t_s + engage_s
+    node = FcNode(fc_link, estimator, controller, hold, truth.t_s + engage_s)
     trim_bank_deg = math.degrees(vehicle.trim_bank_rad)
     alt_ref_ft = initial[1]
     v_ref_kt = initial[0]
-    last_imu: SensorFrame | None = None
-    k = 0
+    child = None
+    if fc_process:
+        from .fc_node import FcProcess
+
+        child = FcProcess(node, n, watchdog_s)
+    applied = hold  # pipelined: the answer to the previous tick
     gc_was_enabled = gc.isenabled()
     gc.disable()  # the loop makes no reference cycles; the collector's passes over a large heap cost ~1-2 %
     try:
+        if child is not None:
+            child.start(sim_link)
+            sim_link.max_outstanding = 2  # tick k goes out before the answer to tick k - 1 is read
         for k in range(n):
             t = truth.t_s
             frame = sensors.sample(truth)
             sim_link.send_step(k, t, frame, truth)
-            _, t_fc, rx = fc_link.recv_step()
-            received = rx is not None
-            if rx is None:  # lost on the link: coast on the last IMU sample, no aiding
-                base = last_imu if last_imu is not None else frame
-                rx = SensorFrame(t_s=t_fc, gyro_rps=base.gyro_rps, accel_mps2=base.accel_mps2)
-            elif abs(rx.t_s - t_fc) > 1e-9:  # delayed sample: processed at the time it arrives
-                rx = replace(rx, t_s=t_fc)
-            last_imu = rx
-            frames.append(rx)
-            est = estimator.update(rx)
-            cmd = controller.command(est) if t_fc >= t_engage else hold
-            if t_fc < t_engage:
-                controller.last = {"tau_s": t_fc - controller.turn_start_s}
-            fc_link.send_actuators(k, t_fc, cmd)
-            applied = sim_link.wait_actuators(k)
+            if child is None:  # the FC node's turn, then its answer applies over this step
+                node.step(k, frame)
+                applied = sim_link.wait_actuators(k)
+            elif k > 0:  # the child answered tick k - 1 while JSBSim ran and tick k was made: that answer flies step k
+                applied = sim_link.wait_actuators(k - 1)
             if gcs is not None:
                 gcs.update(t, truth)
-            # -- record step k (truth at t, with the reference the controller used)
-            info = controller.last
-            tau = float(info.get("tau_s", t - controller.turn_start_s))
-            if "ref_n_m" in info:  # what the controller flew to: the reference drifting with the estimated wind
-                xr, yr, psir, phir = info["ref_n_m"], info["ref_e_m"], info["plan_psi_rad"], info["plan_phi_rad"]
-            else:  # not engaged yet
-                xr, yr, psir, phir, _ = controller.reference(tau)
+            # -- record step k (truth at t, the command applied over [t, t + dt], the sample sent at t)
             x_t, y_t, z_t, phi, theta, psi, p_b, q_b, r_b = _truth_xyz_euler_pqr(truth)
             phi_dot_true = p_b + math.tan(theta) * (q_b * math.sin(phi) + r_b * math.cos(phi))  # Euler roll rate
             tr.row((  # raw values, in the order of _TRUTH_COLUMNS
                 t, x_t, y_t, z_t, phi, theta, psi, phi_dot_true, p_b, q_b, r_b, truth.beta_rad, truth.alt_msl_m,
-                truth.airspeed_mps, truth.rotor_rpm, tau, phir, psir, xr, yr, info.get("bank_cmd_rad", math.nan),
-                applied.collective, applied.lateral, applied.longitudinal, applied.pedal,
+                truth.airspeed_mps, truth.rotor_rpm, applied.collective, applied.lateral, applied.longitudinal,
+                applied.pedal,
             ))
-            pe, ve, ee = est.p_ned_m.tolist(), est.v_ned_mps.tolist(), est.euler_rad.tolist()
-            es.row((est.t_s, *pe, *ee, est.phi_dot_rps, est.airspeed_mps, est.ay_mps2, *ve))  # _EST_COLUMNS
             gps = frame.gps_p_ned_m
             se.row((  # _SENSOR_COLUMNS
-                t, float(received), *frame.gyro_rps.tolist(), *frame.accel_mps2.tolist(),
-                *(_NAN3 if gps is None else gps.tolist()),
+                t, *frame.gyro_rps.tolist(), *frame.accel_mps2.tolist(), *(_NAN3 if gps is None else gps.tolist()),
                 math.nan if frame.baro_alt_m is None else frame.baro_alt_m,
                 math.nan if frame.airspeed_mps is None else frame.airspeed_mps,
             ))
@@ -294,25 +381,34 @@ def fly(
             truth = vehicle.step(applied, dt)
     except SimulationDiverged as exc:  # includes EstimatorDiverged
         status, message = exc.status, str(exc)
-    except LinkTimeout as exc:
+    except LinkTimeout as exc:  # includes PeerStopped (the FC process ended early: it says why below)
         status, message = ExitStatus.LINK_LOST, str(exc)
     finally:
         if gc_was_enabled:
             gc.enable()
     wall = time.perf_counter() - wall0
-    truth_s = tr.out()
+    if child is not None:
+        fc_status, fc_message = child.finish()
+        if fc_status is not None and status in (ExitStatus.COMPLETED, ExitStatus.LINK_LOST):
+            status, message = ExitStatus(fc_status), fc_message or ""
+    # rows the sim and the FC both recorded (a run that ended mid-step leaves one side a row ahead)
+    n_rows = min(len(tr.rows), len(node.ref.rows))
+    truth_s = {**tr.out(n_rows), **node.ref.out(n_rows)}
     _truth_errors(truth_s, trim_bank_deg, alt_ref_ft, v_ref_kt, plan.duration)
-    est_s = es.out()
+    est_s = node.est.out(n_rows)
     if est_s["psi_deg"].size:
         est_s["psi_deg"] = np.degrees(np.unwrap(np.radians(est_s["psi_deg"])))
+    sensors_s = se.out(n_rows)
+    sensors_s["received"] = np.array(node.received[:n_rows], dtype=float)
     result = RunResult(status=status, message=message.splitlines()[0] if message else "", plan=plan,
-                       truth=truth_s, estimate=est_s, sensors=se.out(),
-                       link_stats=_link_stats(sim_link, fc_link, gcs))
+                       truth=truth_s, estimate=est_s, sensors=sensors_s,
+                       link_stats=_link_stats(sim_link, node, gcs))
     result.metrics["sim_time_s"] = float(truth_s["t_s"][-1]) if truth_s["t_s"].size else 0.0
     result.metrics["airstart_wall_s"] = wall0 - wall_reset
     result.metrics["loop_wall_s"] = wall
     result.metrics["real_time_factor"] = result.metrics["sim_time_s"] / wall if wall > 0 else math.nan
     t_rec = time.perf_counter()
+    frames = node.frames
     if len(frames) > 10:
         try:
             result.reconstructed = reconstruct(frames, sensor_config, dt)
@@ -325,8 +421,8 @@ def fly(
     return result
 
 
-def _link_stats(sim_link: Any, fc_link: Any, gcs: Any) -> dict[str, Any]:
-    out: dict[str, Any] = {"sim": sim_link.stats.as_dict(), "fc": fc_link.stats.as_dict()}
+def _link_stats(sim_link: Any, node: FcNode, gcs: Any) -> dict[str, Any]:
+    out: dict[str, Any] = {"sim": sim_link.stats.as_dict(), "fc": node.stats_dict()}
     if gcs is not None and hasattr(gcs, "stats"):
         s = gcs.stats
         out["gcs"] = s.as_dict() if hasattr(s, "as_dict") else dict(s)
@@ -472,7 +568,7 @@ def run_flight(cfg: FlightConfig, plan: Trajectory | None = None, planner: TurnP
         result = fly(plan, vehicle=vehicle, sensors=sensors, sim_link=sim_link, fc_link=fc_link, estimator=estimator,
                      make_controller=make_controller, control_hz=cfg.control_hz, duration_s=duration,
                      sensor_config=sensor_cfg, initial=(cfg.airspeed_kt, cfg.altitude_ft, cfg.heading_deg), gcs=gcs,
-                     progress=progress, engage_s=cfg.engage_s)
+                     progress=progress, engage_s=cfg.engage_s, fc_process=cfg.fc_process, watchdog_s=cfg.watchdog_s)
     finally:
         for obj in {id(o): o for o in (sim_link, fc_link, gcs, tlog) if o is not None}.values():
             obj.close()

@@ -1,0 +1,111 @@
+"""The flight-control node in its own process, in parallel with the simulator (pipelined lockstep).
+
+In the default loop (``harness.loop.fly``) both MAVLink nodes take turns in
+one process: the answer to tick ``k`` is applied over step ``k`` itself, so
+the whole chain sensors -> filter -> controller -> JSBSim is serial. With
+``fc_process=True`` the flight-control node runs in a child process and the
+two nodes work at the same time: while the FC filters tick ``k`` and computes
+its answer, the sim advances JSBSim over step ``k`` with the answer to tick
+``k - 1``. Each command therefore takes effect one control period after the
+sensor sample it answers (20 ms at 50 Hz) -- the one-sample computational
+delay of a digital controller that outputs at the next sample instant. The
+run is exactly the one-process loop with an actuator latency of one step
+(tested bit for bit), still lockstep and deterministic: the sim never
+advances past step ``k + 1`` before the answer to tick ``k`` has arrived.
+
+The child is forked after the air start, so it holds copies of the FC's
+parts (filter, controller, its MAVLink end) built in the parent; it needs
+``os.fork`` (Linux; tested there only). Both ends poll their socket for
+:data:`SPIN_S` before they sleep (see ``mavlink_link._Endpoint``), and each
+watches the other through a pipe: the child's records come back over it when
+it ends, for whatever reason, and a child that stops early (its filter
+diverged) makes the sim end at once instead of after the watchdog.
+"""
+
+from __future__ import annotations
+
+import gc
+import multiprocessing
+from typing import Any
+
+from .mavlink_link import PeerStopped
+from .types import ExitStatus, LinkTimeout, SimulationDiverged
+
+SPIN_S = 0.002  # longer than one side ever waits for the other in a healthy run (~0.1-0.3 ms)
+
+
+def _child_main(conn: Any, node: Any, n_steps: int) -> None:
+    """Run ``node.step(k)`` for every tick, then send ``node.payload(...)`` to the parent."""
+    status = message = error = None
+    node.link.spin_s = SPIN_S
+    node.link.abort_fds = (conn,)
+    gc.disable()  # as in the parent's loop
+    try:
+        for k in range(n_steps):
+            node.step(k)
+    except PeerStopped:
+        pass  # the sim ended the run; it knows why
+    except SimulationDiverged as exc:  # EstimatorDiverged
+        status, message = exc.status.value, str(exc)
+    except LinkTimeout as exc:
+        status, message = ExitStatus.LINK_LOST.value, str(exc)
+    except BaseException as exc:  # a bug: the parent re-raises it with this text
+        error = f"{type(exc).__name__}: {exc}"
+    try:
+        conn.send(node.payload(status, message, error))
+    finally:
+        conn.close()
+
+
+class FcProcess:
+    """Handle on the forked flight-control node. ``start`` -> the sim's loop -> ``finish``."""
+
+    def __init__(self, node: Any, n_steps: int, watchdog_s: float) -> None:
+        if "fork" not in multiprocessing.get_all_start_methods():
+            raise ValueError("fc_process: the flight-control process needs os.fork (not available on this platform)")
+        self.node, self.n_steps, self.watchdog_s = node, n_steps, watchdog_s
+        ctx = multiprocessing.get_context("fork")
+        self._conn, child_conn = ctx.Pipe(duplex=True)
+        self._proc = ctx.Process(target=_child_main, args=(child_conn, node, n_steps), name="heliturn-fc",
+                                 daemon=True)
+        self._child_conn = child_conn
+
+    def start(self, sim_link: Any) -> None:
+        """Fork the child; make ``sim_link`` spin and watch the child while it waits for answers."""
+        self._proc.start()
+        self._child_conn.close()  # the parent keeps only its own end
+        sim_link.spin_s = SPIN_S
+        sim_link.abort_fds = (self._conn,)
+
+    def finish(self) -> tuple[str | None, str | None]:
+        """Stop the child if it still runs, take over its records; (status, message) it ended with.
+
+        Raises RuntimeError if the child failed on a bug. A child that died
+        without reporting, or does not report within the watchdog, gives
+        ``link_lost`` (and is killed); its records are lost, the sim's are
+        kept (``node.pad`` fills the FC's columns with NaN).
+        """
+        try:
+            self._conn.send("stop")
+        except OSError:
+            pass  # it has already exited
+        payload = None
+        try:
+            if self._conn.poll(self.watchdog_s + 1.0):
+                payload = self._conn.recv()
+        except (EOFError, OSError):
+            payload = None
+        finally:
+            self._conn.close()
+            self._proc.join(timeout=self.watchdog_s)
+            if self._proc.is_alive():
+                self._proc.kill()
+                self._proc.join()
+        if payload is None:
+            self.node.pad(self.n_steps)
+            return ExitStatus.LINK_LOST.value, (f"flight-control process ended without reporting "
+                                                f"(exit code {self._proc.exitcode})")
+        if payload.get("error"):
+            raise RuntimeError(f"flight-control process failed: {payload['error']}")
+        self.node.absorb(payload)
+        return payload.get("status"), payload.get("message")

@@ -1,0 +1,128 @@
+"""The flight-control node in its own process (pipelined lockstep): same run as one process with a
+one-step actuator delay, acceptance, and every way the run can end early."""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+import time
+
+import numpy as np
+import pytest
+
+import harness.loop as loop
+import harness.mavlink_link as ml
+from harness.estimator import EstimatorDiverged, OnlineEstimator
+from harness.jsbsim_vehicle import JsbsimVehicle
+from harness.loop import FlightConfig, run_flight
+from harness.types import ExitStatus, SimulationDiverged
+
+from .test_loop import _check_acceptance
+
+pytestmark = pytest.mark.slow
+
+CFG = FlightConfig(heading_change_deg=90.0, airspeed_kt=70.0, seed=3)
+
+
+def _wall_clock(k: str) -> bool:
+    return k.endswith("_wall_s") or k == "real_time_factor"
+
+
+@pytest.fixture(scope="module")
+def forked():
+    return run_flight(dataclasses.replace(CFG, fc_process=True))
+
+
+def test_fc_process_is_the_one_process_loop_with_a_one_step_actuator_delay(forked, monkeypatch):
+    real = ml.make_link_pair
+
+    def delayed(config, **kw):  # every command takes effect exactly one control step later
+        return real(dataclasses.replace(config, actuator_impairment=ml.Impairment(latency_ms=1000.0 / config.control_rate_hz)),
+                    **kw)
+
+    monkeypatch.setattr(ml, "make_link_pair", delayed)
+    inline = run_flight(CFG)
+    assert forked.status == inline.status == ExitStatus.COMPLETED
+    for part in ("truth", "estimate", "sensors"):
+        a, b = getattr(forked, part), getattr(inline, part)
+        assert a.keys() == b.keys()
+        for k in a:
+            assert np.array_equal(a[k], b[k], equal_nan=True), (part, k)
+    ma = {k: v for k, v in forked.metrics.items() if not _wall_clock(k)}
+    mb = {k: v for k, v in inline.metrics.items() if not _wall_clock(k)}
+    assert len(ma) > 20 and ma == mb
+    # the child's link counters came back: it answered every tick
+    n = forked.truth["t_s"].size
+    assert forked.link_stats["fc"]["recv_msgs_by_type"]["HIL_SENSOR"] == n
+    assert forked.link_stats["fc"]["sent_msgs_by_type"]["HIL_ACTUATOR_CONTROLS"] == n
+
+
+def test_fc_process_meets_the_acceptance(forked):
+    _check_acceptance(forked.metrics)
+
+
+def test_fc_process_differs_from_zero_delay_loop(forked):
+    # the delay is real: the applied command lags the undelayed run's
+    inline = run_flight(CFG)
+    assert not np.array_equal(forked.truth["lateral"], inline.truth["lateral"])
+
+
+def test_estimator_divergence_in_the_child_ends_the_run_at_once(monkeypatch):
+    real = OnlineEstimator.update
+    calls = {"n": 0}
+
+    def update(self, frame):  # forked with the child: it diverges there, after 300 ticks
+        calls["n"] += 1
+        if calls["n"] > 300:
+            raise EstimatorDiverged("test: covariance blew up")
+        return real(self, frame)
+
+    monkeypatch.setattr(OnlineEstimator, "update", update)
+    t0 = time.perf_counter()
+    res = run_flight(dataclasses.replace(CFG, fc_process=True, watchdog_s=5.0))
+    assert res.status is ExitStatus.ESTIMATOR_DIVERGED, res.message
+    assert "covariance" in res.message
+    assert res.truth["t_s"].size == 300 == res.estimate["t_s"].size
+    assert res.metrics["loop_wall_s"] < 4.0  # not the 5 s watchdog
+    assert time.perf_counter() - t0 < 20.0
+
+
+def test_sim_divergence_stops_the_child_and_keeps_its_records(monkeypatch):
+    real = JsbsimVehicle.step
+    calls = {"n": 0}
+
+    def step(self, cmd, dt_s):
+        calls["n"] += 1
+        if calls["n"] > 200:
+            raise SimulationDiverged("test: JSBSim state is not finite", ExitStatus.DIVERGED)
+        return real(self, cmd, dt_s)
+
+    monkeypatch.setattr(JsbsimVehicle, "step", step)
+    res = run_flight(dataclasses.replace(CFG, fc_process=True, watchdog_s=5.0))
+    assert res.status is ExitStatus.DIVERGED
+    assert res.truth["t_s"].size == 201 == res.estimate["t_s"].size  # the child's estimates came back
+    assert np.isfinite(res.estimate["phi_deg"]).all()
+    assert res.metrics["loop_wall_s"] < 4.0
+
+
+def test_a_child_that_dies_gives_link_lost_and_the_sim_keeps_its_truth(tmp_path, monkeypatch):
+    real = loop.FcNode.step
+
+    def step(self, k, fallback=None):
+        if k == 150:
+            os._exit(3)  # killed: no records sent back
+        return real(self, k, fallback)
+
+    monkeypatch.setattr(loop.FcNode, "step", step)
+    tlog = tmp_path / "died.tlog"
+    res = run_flight(dataclasses.replace(CFG, fc_process=True, watchdog_s=5.0, tlog_path=str(tlog)))
+    assert res.status is ExitStatus.LINK_LOST
+    assert res.truth["t_s"].size == 151  # the sim's truth is kept; the FC's columns are NaN
+    assert np.isnan(res.estimate["phi_deg"]).all()
+    assert res.metrics["loop_wall_s"] < 4.0
+    assert tlog.stat().st_size > 0
+
+
+def test_fc_process_needs_the_mavlink_transport():
+    with pytest.raises(ValueError, match="MAVLink"):
+        run_flight(dataclasses.replace(CFG, fc_process=True), transport="direct")
