@@ -144,12 +144,15 @@ def cmd_fly(args: argparse.Namespace) -> int:
         m = result.metrics
         print(f"flew {cfg.heading_change_deg:+g} deg at {cfg.airspeed_kt:g} kt, {cfg.altitude_ft:g} ft "
               f"(seed {cfg.seed}): {result.status.value}" + ("" if result.ok else f" - {result.message}"))
+        if cfg.fc_process:
+            print(f"  flight-control node in its own process: commands apply one step "
+                  f"({1000.0 / cfg.control_hz:g} ms) after their sample")
         rows = [("bank error RMS / max", "bank_rms_err_deg", "bank_max_err_deg", "deg"),
                 ("sideslip RMS / max", "sideslip_rms_deg", "sideslip_max_deg", "deg"),
                 ("altitude dev RMS / max", "altitude_rms_dev_ft", "altitude_max_dev_ft", "ft")]
         for label, a, b, unit in rows:
             if a in m:
-                print(f"  {label:<26} {m[a]:7.2f} / {m[b]:7.2f} {unit}")
+                print(f"  {label:<30} {m[a]:7.2f} / {m[b]:7.2f} {unit}")
         for label, k, unit in (("airspeed dev max", "airspeed_max_dev_kt", "kt"),
                                ("heading change error", "heading_change_error_deg", "deg"),
                                ("cross-track max", "cross_track_max_m", "m"),
@@ -159,7 +162,7 @@ def cmd_fly(args: argparse.Namespace) -> int:
                                ("roll-rate reconstruction RMS", "recon_roll_rate_rms_deg_s", "deg/s"),
                                ("real-time factor", "real_time_factor", "x")):
             if k in m and m[k] is not None:
-                print(f"  {label:<26} {m[k]:7.2f} {unit}")
+                print(f"  {label:<30} {m[k]:7.2f} {unit}")
         for k, v in result.files.items():
             print(f"  {k} written to {v}")
     return EXIT_OK if result.ok else EXIT_FAIL

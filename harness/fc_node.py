@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import gc
 import multiprocessing
+import signal
 from typing import Any
 
 from .mavlink_link import PeerStopped
@@ -37,6 +38,7 @@ SPIN_S = 0.002  # longer than one side ever waits for the other in a healthy run
 def _child_main(conn: Any, node: Any, n_steps: int) -> None:
     """Run ``node.step(k)`` for every tick, then send ``node.payload(...)`` to the parent."""
     status = message = error = None
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the parent's to handle; it stops the child
     node.link.spin_s = SPIN_S
     node.link.abort_fds = (conn,)
     gc.disable()  # as in the parent's loop
@@ -76,6 +78,13 @@ class FcProcess:
         self._child_conn.close()  # the parent keeps only its own end
         sim_link.spin_s = SPIN_S
         sim_link.abort_fds = (self._conn,)
+
+    def kill(self) -> None:
+        """End the child now, without its records (the parent's loop is being torn down)."""
+        if self._proc.is_alive():
+            self._proc.kill()
+            self._proc.join()
+        self._conn.close()
 
     def finish(self) -> tuple[str | None, str | None]:
         """Stop the child if it still runs, take over its records; (status, message) it ended with.

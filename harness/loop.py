@@ -383,6 +383,10 @@ def fly(
         status, message = exc.status, str(exc)
     except LinkTimeout as exc:  # includes PeerStopped (the FC process ended early: it says why below)
         status, message = ExitStatus.LINK_LOST, str(exc)
+    except BaseException:  # Ctrl-C or a bug: do not leave the FC process behind
+        if child is not None:
+            child.kill()
+        raise
     finally:
         if gc_was_enabled:
             gc.enable()
@@ -418,6 +422,7 @@ def fly(
     result.metrics["plan_t0_s"] = controller.turn_start_s
     result.metrics.update(compute_metrics(result, controller.turn_start_s, initial))
     result.metrics["exit_status"] = status.value
+    result.metrics["fc_process"] = fc_process  # True: each command applied one control step after its tick
     return result
 
 

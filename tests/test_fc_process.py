@@ -48,8 +48,9 @@ def test_fc_process_is_the_one_process_loop_with_a_one_step_actuator_delay(forke
         assert a.keys() == b.keys()
         for k in a:
             assert np.array_equal(a[k], b[k], equal_nan=True), (part, k)
-    ma = {k: v for k, v in forked.metrics.items() if not _wall_clock(k)}
-    mb = {k: v for k, v in inline.metrics.items() if not _wall_clock(k)}
+    assert forked.metrics["fc_process"] is True and inline.metrics["fc_process"] is False
+    ma = {k: v for k, v in forked.metrics.items() if not _wall_clock(k) and k != "fc_process"}
+    mb = {k: v for k, v in inline.metrics.items() if not _wall_clock(k) and k != "fc_process"}
     assert len(ma) > 20 and ma == mb
     # the child's link counters came back: it answered every tick
     n = forked.truth["t_s"].size
