@@ -1,5 +1,6 @@
 """Real-time factor of pure JSBSim, of the loop with direct calls, and of the loop over MAVLink/UDP with
-the Kalman filter, at 50 and 100 Hz control (one 90 deg turn at 70 kt, ~37 s of sim time).
+the Kalman filter (both nodes in one process, and the flight-control node in its own process), at 50 and
+100 Hz control (one 90 deg turn at 70 kt, ~37 s of sim time).
 
     python benchmarks/closed_loop.py [--repeats 5] [--out FILE]
 
@@ -7,16 +8,20 @@ Real-time factor = sim time / wall time of the loop, from the end of the air
 start to the last step (the offline reconstruction is timed apart).
 
 The host's speed drifts (a shared VM: CPU steal), so every loop run is paired
-with a pure-JSBSim run measured just before it, and the table also gives the
+with pure-JSBSim runs measured just before and just after it (their geometric
+mean), and the table also gives the
 loop's cost in units of JSBSim alone (``x JSBSim``: pure-JSBSim RTF / loop
 RTF, medians of the pairs). That figure does not depend on how fast the host
 is at the moment: on a host where pure JSBSim runs at R x, expect the loop at
-about R / (x JSBSim).
+about R / (x JSBSim). With the FC node in its own process the two nodes run in
+parallel on two cores (``fc_process``: each command takes effect one control
+step late), so its figure needs a second free core.
 """
 
 from __future__ import annotations
 
 import argparse
+import math
 import statistics
 import sys
 import time
@@ -27,6 +32,8 @@ from harness.jsbsim_vehicle import JsbsimVehicle
 from harness.loop import FlightConfig, run_flight, sim_rate_for
 
 SIM_S = 37.0
+CASES = (("direct", "loop, direct calls, filter"), ("mavlink", "loop over MAVLink/UDP, filter"),
+         ("mavlink_fc_process", "same, FC in its own process (1-step delay)"))
 
 
 def pure_jsbsim(control_hz: float, sim_s: float = SIM_S) -> float:
@@ -41,8 +48,10 @@ def pure_jsbsim(control_hz: float, sim_s: float = SIM_S) -> float:
     return sim_s / (time.perf_counter() - t0)
 
 
-def loop_run(control_hz: float, transport: str) -> dict[str, float]:
-    r = run_flight(FlightConfig(heading_change_deg=90.0, control_hz=control_hz), transport=transport)
+def loop_run(control_hz: float, case: str) -> dict[str, float]:
+    transport = "direct" if case == "direct" else "mavlink"
+    cfg = FlightConfig(heading_change_deg=90.0, control_hz=control_hz, fc_process=case == "mavlink_fc_process")
+    r = run_flight(cfg, transport=transport)
     assert r.ok, r.message
     return {k: r.metrics[k] for k in ("real_time_factor", "loop_wall_s", "reconstruct_wall_s", "airstart_wall_s")}
 
@@ -55,15 +64,14 @@ def main(argv=None) -> int:
     rows, res = [], []
     med = statistics.median
     for hz in (50.0, 100.0):
-        pure_all: list[float] = []
-        cases = []
-        for transport, label in (("direct", "loop, direct calls, filter"), ("mavlink", "loop over MAVLink/UDP, filter")):
-            pairs = []
-            for _ in range(args.repeats):
-                pj = pure_jsbsim(hz)
-                pairs.append((pj, loop_run(hz, transport)))
-            pure_all += [p for p, _ in pairs]
-            cases.append((transport, label, pairs))
+        runs: dict[str, list] = {case: [] for case, _ in CASES}
+        for _ in range(args.repeats):  # the cases take turns, so a slow spell of the host hits them alike
+            for case, _ in CASES:
+                before = pure_jsbsim(hz)
+                m = loop_run(hz, case)
+                runs[case].append((math.sqrt(before * pure_jsbsim(hz)), m))  # the host's speed around the run
+        cases = [(case, label, runs[case]) for case, label in CASES]
+        pure_all = [p for _, _, pairs in cases for p, _ in pairs]
         pj = med(pure_all)
         rows.append([f"{hz:g}", f"pure JSBSim at {sim_rate_for(hz):g} Hz", pj, f"{min(pure_all):.0f}..{max(pure_all):.0f}",
                      1.0, "", ""])

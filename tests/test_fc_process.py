@@ -17,7 +17,7 @@ from harness.jsbsim_vehicle import JsbsimVehicle
 from harness.loop import FlightConfig, run_flight
 from harness.types import ExitStatus, SimulationDiverged
 
-from .test_loop import _check_acceptance
+from .test_loop import ACCEPT, _check_acceptance
 
 pytestmark = pytest.mark.slow
 
@@ -58,8 +58,20 @@ def test_fc_process_is_the_one_process_loop_with_a_one_step_actuator_delay(forke
     assert forked.link_stats["fc"]["sent_msgs_by_type"]["HIL_ACTUATOR_CONTROLS"] == n
 
 
-def test_fc_process_meets_the_acceptance(forked):
-    _check_acceptance(forked.metrics)
+@pytest.mark.parametrize("direction", [1, -1])
+def test_fc_process_meets_the_acceptance(direction, forked):
+    res = forked if direction == 1 else run_flight(dataclasses.replace(CFG, heading_change_deg=-90.0, fc_process=True))
+    assert res.status is ExitStatus.COMPLETED, res.message
+    _check_acceptance(res.metrics)
+
+
+@pytest.mark.parametrize("dh, kt", [(45.0, 60.0), (180.0, 90.0)])
+def test_fc_process_flies_other_turns_without_retuning(dh, kt):
+    res = run_flight(FlightConfig(heading_change_deg=dh, airspeed_kt=kt, seed=5, fc_process=True))
+    assert res.status is ExitStatus.COMPLETED, res.message
+    m = res.metrics
+    assert m["bank_rms_err_deg"] <= ACCEPT["bank_rms"] and m["sideslip_max_deg"] <= ACCEPT["beta_max"], m
+    assert abs(m["heading_change_error_deg"]) <= ACCEPT["heading_deg"], m
 
 
 def test_fc_process_differs_from_zero_delay_loop(forked):
