@@ -16,7 +16,8 @@ advances past step ``k + 1`` before the answer to tick ``k`` has arrived.
 The child is forked after the air start, so it holds copies of the FC's
 parts (filter, controller, its MAVLink end) built in the parent; it needs
 ``os.fork`` (Linux; tested there only). Both ends poll their socket for
-:data:`SPIN_S` before they sleep (see ``mavlink_link._Endpoint``), and each
+:data:`SPIN_S` before they sleep (see ``mavlink_link._Endpoint``; not on a
+single CPU, where the mode gains nothing anyway), and each
 watches the other through a pipe: the child's records come back over it when
 it ends, for whatever reason, and a child that stops early (its filter
 diverged) makes the sim end at once instead of after the watchdog.
@@ -26,6 +27,7 @@ from __future__ import annotations
 
 import gc
 import multiprocessing
+import os
 import signal
 from typing import Any
 
@@ -35,11 +37,21 @@ from .types import ExitStatus, LinkTimeout, SimulationDiverged
 SPIN_S = 0.002  # longer than one side ever waits for the other in a healthy run (~0.1-0.3 ms)
 
 
-def _child_main(conn: Any, node: Any, n_steps: int) -> None:
+def spin_s() -> float:
+    """How long each end polls before it sleeps: :data:`SPIN_S`, or 0 with a single usable CPU (where a
+    spinning end would only keep its peer off the core)."""
+    try:
+        cpus = len(os.sched_getaffinity(0))
+    except AttributeError:  # not on Linux
+        cpus = os.cpu_count() or 1
+    return SPIN_S if cpus >= 2 else 0.0
+
+
+def _child_main(conn: Any, node: Any, n_steps: int, spin: float) -> None:
     """Run ``node.step(k)`` for every tick, then send ``node.payload(...)`` to the parent."""
     status = message = error = None
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the parent's to handle; it stops the child
-    node.link.spin_s = SPIN_S
+    node.link.spin_s = spin
     node.link.abort_fds = (conn,)
     gc.disable()  # as in the parent's loop
     try:
@@ -65,18 +77,22 @@ class FcProcess:
     def __init__(self, node: Any, n_steps: int, watchdog_s: float) -> None:
         if "fork" not in multiprocessing.get_all_start_methods():
             raise ValueError("fc_process: the flight-control process needs os.fork (not available on this platform)")
+        if multiprocessing.current_process().daemon:
+            raise ValueError("fc_process: cannot start the flight-control process from a daemonic worker process "
+                             "(e.g. a multiprocessing.Pool worker)")
+        self.spin_s = spin_s()
         self.node, self.n_steps, self.watchdog_s = node, n_steps, watchdog_s
         ctx = multiprocessing.get_context("fork")
         self._conn, child_conn = ctx.Pipe(duplex=True)
-        self._proc = ctx.Process(target=_child_main, args=(child_conn, node, n_steps), name="heliturn-fc",
-                                 daemon=True)
+        self._proc = ctx.Process(target=_child_main, args=(child_conn, node, n_steps, self.spin_s),
+                                 name="heliturn-fc", daemon=True)
         self._child_conn = child_conn
 
     def start(self, sim_link: Any) -> None:
         """Fork the child; make ``sim_link`` spin and watch the child while it waits for answers."""
         self._proc.start()
         self._child_conn.close()  # the parent keeps only its own end
-        sim_link.spin_s = SPIN_S
+        sim_link.spin_s = self.spin_s
         sim_link.abort_fds = (self._conn,)
 
     def kill(self) -> None:

@@ -58,6 +58,17 @@ def test_fc_process_is_the_one_process_loop_with_a_one_step_actuator_delay(forke
     assert forked.link_stats["fc"]["sent_msgs_by_type"]["HIL_ACTUATOR_CONTROLS"] == n
 
 
+def test_fc_process_without_polling_flies_the_same_run(forked, monkeypatch):
+    import harness.fc_node as fc_node
+
+    monkeypatch.setattr(fc_node.os, "sched_getaffinity", lambda pid: {0})  # one CPU: both ends sleep in select
+    assert fc_node.spin_s() == 0.0
+    again = run_flight(dataclasses.replace(CFG, fc_process=True))
+    for k in forked.truth:  # lockstep: the timing of the two processes does not change the run
+        assert np.array_equal(again.truth[k], forked.truth[k], equal_nan=True), k
+    assert again.metrics["upsilon_flown_deg_s"] == forked.metrics["upsilon_flown_deg_s"]
+
+
 @pytest.mark.parametrize("direction", [1, -1])
 def test_fc_process_meets_the_acceptance(direction, forked):
     res = forked if direction == 1 else run_flight(dataclasses.replace(CFG, heading_change_deg=-90.0, fc_process=True))
