@@ -438,7 +438,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--signing-key", metavar="FILE", help="MAVLink 2 signing key (32 bytes raw or 64 hex digits)")
     p.add_argument("--watchdog-s", type=float, default=2.0, help="link watchdog")
     p.add_argument("--fc-process", action="store_true",
-                   help="run the flight-control node in its own process, in parallel with the sim (~1.5x faster on "
+                   help="run the flight-control node in its own process, in parallel with the sim (1.4-1.7x faster on "
                         "2+ cores; each command then takes effect one control step after the sample it answers)")
     p.add_argument("--gcs", metavar="URL", help="ground-station telemetry, e.g. udpout:127.0.0.1:14550")
     p.add_argument("--tlog", metavar="run.tlog", help="write every MAVLink message to this telemetry log")

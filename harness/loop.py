@@ -16,7 +16,7 @@ One control step ``k`` (lockstep, one thread, deterministic):
 With ``fc_process=True`` (``heliturn fly --fc-process``) the FC node runs in
 its own process and steps 3-4 for tick ``k`` overlap JSBSim's step ``k``,
 which flies the answer to tick ``k - 1``: a one-step actuator delay, about
-1.5x faster on two cores (:mod:`harness.fc_node`).
+1.4-1.7x faster on two cores (:mod:`harness.fc_node`).
 
 A sensor packet lost on the link reaches the FC as a tick without data: the
 filter then coasts on the last IMU sample it had (as a real FC holds its last
