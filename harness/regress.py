@@ -138,8 +138,11 @@ def run_suite(scenarios: Sequence[Scenario], *, record_dir: str | None = None, k
     recording_id = recording_id or (str(uuid.uuid4()) if (save or connect) else None)
     jobs = [Job(sc, smp, record_dir, keep_passing, demo_u, recording_id, connect)
             for sc in scenarios for smp in sc.samples()]
+    made_dir = record_dir is not None and not Path(record_dir).exists()
     results = run_jobs(run_job, jobs, executor=executor, workers=workers, ray_address=ray_address,
                        progress=progress, label=label)
+    if made_dir and Path(record_dir).is_dir() and not any(Path(record_dir).iterdir()):
+        Path(record_dir).rmdir()  # every run passed and kept nothing: leave no empty folder behind
     outcomes = [(_job_error_outcome(j, r) if isinstance(r, JobError) else r) for j, r in zip(jobs, results)]
     if save:
         from .recording import merge_rrd

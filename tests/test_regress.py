@@ -37,7 +37,8 @@ def test_failing_scenario_exits_1_with_message(tmp_path, capsys):
 
 
 @pytest.mark.slow
-def test_summary_identical_for_1_and_2_workers_and_junit(tmp_path, capsys):
+def test_summary_identical_for_1_and_2_workers_and_junit(tmp_path, capsys, monkeypatch):
+    monkeypatch.chdir(tmp_path)  # the default record folder, ./heliturn-runs, goes here
     outs = []
     for w in ("1", "2"):
         js = tmp_path / f"s{w}.json"
@@ -50,6 +51,8 @@ def test_summary_identical_for_1_and_2_workers_and_junit(tmp_path, capsys):
         assert len(cases) == 2
     assert outs[0] == outs[1]
     assert outs[0]["total"] == 2
+    if outs[0]["failed"] == 0:  # nothing to keep: no empty folder left behind
+        assert not (tmp_path / "heliturn-runs").exists()
 
 
 @pytest.mark.slow
