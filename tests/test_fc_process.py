@@ -37,8 +37,8 @@ def test_fc_process_is_the_one_process_loop_with_a_one_step_actuator_delay(forke
     real = ml.make_link_pair
 
     def delayed(config, **kw):  # every command takes effect exactly one control step later
-        return real(dataclasses.replace(config, actuator_impairment=ml.Impairment(latency_ms=1000.0 / config.control_rate_hz)),
-                    **kw)
+        one_step = ml.Impairment(latency_ms=1000.0 / config.control_rate_hz)
+        return real(dataclasses.replace(config, actuator_impairment=one_step), **kw)
 
     monkeypatch.setattr(ml, "make_link_pair", delayed)
     inline = run_flight(CFG)
