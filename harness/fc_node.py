@@ -89,9 +89,11 @@ class FcProcess:
         self._child_conn = child_conn
 
     def start(self, sim_link: Any) -> None:
-        """Fork the child; make ``sim_link`` spin and watch the child while it waits for answers."""
+        """Fork the child; set ``sim_link`` up for the pipelined loop: two ticks outstanding (tick k goes out
+        before the answer to tick k - 1 is read), polling, and watching the child while it waits."""
         self._proc.start()
         self._child_conn.close()  # the parent keeps only its own end
+        sim_link.max_outstanding = 2
         sim_link.spin_s = self.spin_s
         sim_link.abort_fds = (self._conn,)
 

@@ -348,7 +348,6 @@ def fly(
     try:
         if child is not None:
             child.start(sim_link)
-            sim_link.max_outstanding = 2  # tick k goes out before the answer to tick k - 1 is read
         for k in range(n):
             t = truth.t_s
             frame = sensors.sample(truth)

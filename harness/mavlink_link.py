@@ -227,7 +227,7 @@ class _Endpoint:
                         f"parse errors={st.parse_errors})"
                     ) from None
                 ready = select.select([self.sock, *self.abort_fds], [], [], remaining)[0]
-                if self.abort_fds and self.sock not in ready and ready:
+                if ready and self.sock not in ready:  # only an abort fd woke us
                     raise PeerStopped(f"mavlink_link: the peer node stopped while this end waited for "
                                       f"{waiting_for}") from None
                 continue
