@@ -342,17 +342,8 @@ class SimLink(_Endpoint):
         imp = self.config.sensor_impairment
         if not imp.active:
             return frame
-        u_loss, u_jit = self.rng.random(), self.rng.standard_normal()
-        if frame is not None:
-            if u_loss < imp.loss_prob:
-                self.stats.dropped_by_impairment["sensor"] += 1
-            else:
-                d = imp.delay_steps(u_jit, self._step_ms)
-                if d > 0:
-                    self.stats.delayed_by_impairment["sensor"] += 1
-                self._sensor_queue.append((step + d, step, frame))
-        got = self._pop_due(self._sensor_queue, step, "sensor", "_last_sensor_step")
-        return got
+        self._schedule(imp, "sensor", self._sensor_queue, step, frame)
+        return self._pop_due(self._sensor_queue, step, "sensor", "_last_sensor_step")
 
     def _impair_actuator(self, step: int, cmd: ActuatorCommand) -> ActuatorCommand:
         if self.hold_cmd is None:
@@ -361,18 +352,25 @@ class SimLink(_Endpoint):
         if not imp.active:
             self.hold_cmd = cmd
             return cmd
-        u_loss, u_jit = self.rng.random(), self.rng.standard_normal()
-        if u_loss < imp.loss_prob:
-            self.stats.dropped_by_impairment["actuator"] += 1
-        else:
-            d = imp.delay_steps(u_jit, self._step_ms)
-            if d > 0:
-                self.stats.delayed_by_impairment["actuator"] += 1
-            self._act_queue.append((step + d, step, cmd))
+        self._schedule(imp, "actuator", self._act_queue, step, cmd)
         got = self._pop_due(self._act_queue, step, "actuator", "_last_act_step")
         if got is not None:
             self.hold_cmd = got
         return self.hold_cmd
+
+    def _schedule(self, imp: Impairment, kind: str, queue: list, step: int, item: Any) -> None:
+        """Draw this step's loss and jitter (always both, in this order), then drop ``item`` or queue it for
+        the step it is due (``None``: nothing to send, the draws still happen)."""
+        u_loss, u_jit = self.rng.random(), self.rng.standard_normal()
+        if item is None:
+            return
+        if u_loss < imp.loss_prob:
+            self.stats.dropped_by_impairment[kind] += 1
+            return
+        d = imp.delay_steps(u_jit, self._step_ms)
+        if d > 0:
+            self.stats.delayed_by_impairment[kind] += 1
+        queue.append((step + d, step, item))
 
     def _pop_due(self, queue: list, step: int, kind: str, last_attr: str) -> Any | None:
         """Remove items due at ``step``; return the newest one not older than what was delivered."""
