@@ -170,38 +170,64 @@ def cmd_fly(args: argparse.Namespace) -> int:
 
 # ---------------------------------------------------------------------------- extract
 def cmd_extract(args: argparse.Namespace) -> int:
-    from tuning.pipeline import extract_demos
+    from planner import load_envelope
+    from tuning.pipeline import NoUsableTurns, extract_demos
 
-    ex = extract_demos(args.logs, heading_change_deg=args.heading_change_deg, tolerance_deg=args.tolerance_deg,
-                       direction=args.direction)
-    ex.demo_set.save(args.output)
+    if args.aircraft is not None:
+        load_envelope(args.aircraft)  # a bad profile is an input error before any log is read
+    try:
+        ex = extract_demos(args.logs, heading_change_deg=args.heading_change_deg, tolerance_deg=args.tolerance_deg,
+                           direction=args.direction, aircraft=args.aircraft)
+    except NoUsableTurns as exc:
+        if exc.extraction is None:
+            raise
+        ex = exc.extraction
+    if ex.demo_set is not None:
+        ex.demo_set.save(args.output)
     if args.save or args.connect:
         from harness.recording import Recorder
 
         with Recorder.open(save_path=args.save, connect=args.connect) as rec:
             rec.send_default_blueprint("demo")
             rec.log_demonstrations(ex.raw, ex.processed)
+    written = args.output if ex.demo_set is not None else None
     if args.json:
-        _emit(ex.to_json() | {"output": args.output})
-        return EXIT_OK
+        _emit(ex.to_json() | {"output": written})
+    else:
+        _print_extraction(ex, args)
+    if written is None:
+        # A readable log without a usable turn is a result (exit 1, as grep), not an input error (2).
+        print(f"heliturn extract: {ex.summary_line()}; nothing written to {args.output}", file=sys.stderr)
+        return EXIT_FAIL
+    return EXIT_OK
+
+
+def _print_extraction(ex: Any, args: argparse.Namespace) -> None:
     from rich.console import Console
+    from rich.markup import escape
     from rich.table import Table
 
-    t = Table(title=f"turns near {args.heading_change_deg:g} deg (tolerance {args.tolerance_deg:g} deg)")
-    for col in ("log", "t [s]", "heading chg deg", "peak bank deg", "speed kt", "upsilon deg/s", "kept", "reason"):
+    t = Table(title=f"candidate turns near {args.heading_change_deg:g} deg (tolerance {args.tolerance_deg:g} deg)")
+    for col in ("flight", "t [s]", "heading chg deg", "peak bank deg", "speed kt", "climb deg", "coord ratio",
+                "upsilon deg/s", "kept", "reason"):
         t.add_column(col)
     for r in ex.rows:
-        t.add_row(Path(r["source"]).name, f"{r['t_start_s']:.1f}-{r['t_end_s']:.1f}", f"{r['heading_change_deg']:+.1f}",
-                  f"{r['peak_bank_deg']:.1f}", f"{r['mean_speed_kt']:.1f}",
+        ratio = r["coordination_ratio"]
+        t.add_row(escape(Path(r["flight"]).name), f"{r['t_start_s']:.1f}-{r['t_end_s']:.1f}",
+                  f"{r['heading_change_deg']:+.1f}", f"{r['peak_bank_deg']:.1f}", f"{r['mean_speed_kt']:.1f}",
+                  f"{r['flight_path_angle_deg']:+.1f}", "-" if ratio is None else f"{ratio:.2f}",
                   "-" if r["upsilon_deg_s"] is None else f"{r['upsilon_deg_s']:.2f}",
-                  "[green]yes[/green]" if r["kept"] else "[red]no[/red]", r["reason"])
-    con = Console()
+                  "[green]yes[/green]" if r["kept"] else "[red]no[/red]", escape(r["reason"]))
+    # In a pipe or a CI log, print whole rows rather than cutting them to 80 columns.
+    con = Console(width=None if sys.stdout.isatty() else 240)
     con.print(t)
     ds = ex.demo_set
+    if ds is None:
+        return
     con.print(f"{ex.turns_kept} of {ex.turns_found} turns kept; mean upsilon "
               f"{math.degrees(ds.mean_upsilon):.3f} deg/s"
-              + (f" (std {math.degrees(ds.std_upsilon):.3f})" if len(ds) > 1 else "") + f"; written to {args.output}")
-    return EXIT_OK
+              + (f" (std {math.degrees(ds.std_upsilon):.3f})" if len(ds) > 1 else "")
+              + f"; written to {escape(args.output)}")
 
 
 # ---------------------------------------------------------------------------- tune
@@ -229,7 +255,7 @@ def _placeholder_weights():
 
 
 def _tune_one(args: argparse.Namespace, demos, label: str = ""):
-    from tuning.pipeline import demo_request, learn_weights
+    from tuning.pipeline import demo_aircraft, demo_request, learn_weights
 
     request = demo_request(demos)
     source = _flown_source(args, request) if args.source == "flown" else None
@@ -247,7 +273,8 @@ def _tune_one(args: argparse.Namespace, demos, label: str = ""):
 
     try:
         return learn_weights(demos, method=args.method, source=source, request=request, source_name=args.source,
-                             on_iteration=progress, extra_provenance=extra)
+                             on_iteration=progress, extra_provenance=extra,
+                             aircraft=args.aircraft or demo_aircraft(demos))
     finally:
         if source is not None:
             source.close()
@@ -394,6 +421,17 @@ def cmd_make_demos(args: argparse.Namespace) -> int:
 
 
 # ---------------------------------------------------------------------------- entry
+def _finite_float(text: str) -> float:
+    """argparse type: a finite number (NaN and infinity are refused with the value named)."""
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
+    if not math.isfinite(value):
+        raise argparse.ArgumentTypeError(f"expected a finite number, got {text!r}")
+    return value
+
+
 def build_parser() -> argparse.ArgumentParser:
     ap = _Parser(prog="heliturn", description="Learn, plan and fly coordinated helicopter turns.")
     sub = ap.add_subparsers(dest="command", parser_class=_Parser, metavar="COMMAND")
@@ -446,13 +484,27 @@ def build_parser() -> argparse.ArgumentParser:
     _add_rerun_args(p)
     p.set_defaults(func=cmd_fly)
 
-    p = sub.add_parser("extract", help="find and post-process demonstration turns in flight logs")
-    p.add_argument("logs", nargs="+", metavar="LOG", help=".tlog, .bin, .log, .ulg, heliturn .csv, or a mavlogdump CSV folder")
-    p.add_argument("--heading-change-deg", type=float, default=90.0)
-    p.add_argument("--tolerance-deg", type=float, default=15.0)
+    p = sub.add_parser(
+        "extract", help="find and post-process demonstration turns in flight logs",
+        description="Find every candidate turn in the logs, say why each one is kept or rejected, post-process "
+                    "the kept ones (paper section 3.3) and write them as a demonstration set. Exit 0 when at "
+                    "least one turn is kept, 1 when the logs were read but no turn was kept (the report says "
+                    "why, nothing is written), 2 when a log cannot be read.")
+    p.add_argument("logs", nargs="+", metavar="LOG",
+                   help="log files (.tlog, .bin, .log, .ulg, heliturn .csv) or folders of them; mavlogdump CSV "
+                        "files of one flight (NAME_att.csv, NAME_gps.csv, ...), given one by one or as their "
+                        "folder, are read together as one flight")
+    p.add_argument("--heading-change-deg", type=_finite_float, default=90.0,
+                   help="requested heading change [deg] (default 90; its magnitude is matched)")
+    p.add_argument("--tolerance-deg", type=_finite_float, default=15.0,
+                   help="accepted |measured - requested| heading change [deg] (default 15)")
     p.add_argument("--direction", choices=["any", "right", "left"], default="any")
+    p.add_argument("--aircraft", metavar="PROFILE",
+                   help="the demonstrating aircraft (bundled profile name or a TOML file with an [envelope] "
+                        "table), recorded in the set so that tune plans in its envelope (default: none recorded; "
+                        "tune then uses ah1s)")
     p.add_argument("-o", "--output", required=True, metavar="demos.json")
-    p.add_argument("--json", action="store_true")
+    p.add_argument("--json", action="store_true", help="print the whole report as one JSON object")
     _add_rerun_args(p)
     p.set_defaults(func=cmd_extract)
 
@@ -465,6 +517,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="match planned turns (the paper) or turns flown closed-loop")
     p.add_argument("--seeds", type=int, default=2, help="flown runs averaged per iteration (--source flown)")
     p.add_argument("--scenario", metavar="FILE", help="conditions to fly in (--source flown)")
+    p.add_argument("--aircraft", metavar="PROFILE",
+                   help="planning envelope: bundled profile name or TOML file (default: the aircraft the "
+                        "demonstration set was extracted for, else ah1s)")
     p.add_argument("-o", "--output", required=True, metavar="weights.toml")
     p.add_argument("--json", action="store_true")
     _add_rerun_args(p)

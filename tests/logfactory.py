@@ -432,3 +432,113 @@ def write_heliturn(path: str | os.PathLike, flight: Flight) -> Path:
     from tuning.logs import write_heliturn_csv
 
     return write_heliturn_csv(flight_record(flight), path)
+
+
+# --------------------------------------------------------------------------- real-flying structures
+
+class ManoeuvreBuilder:
+    """A flight built manoeuvre by manoeuvre, with the structures of real flying (see issue 11):
+    turns a fraction of a second apart, loops and rolls next to turns, climbing turns, ground runs.
+
+    Attitude is composed as rotations (heading, then pitch, then bank), so loops and rolls come out
+    in ZYX Euler angles with the flips a real log has (bank and heading jump by 180 deg at pitch 90).
+    The velocity is along the body x axis (no sideslip, no wind); turns are coordinated
+    (``psi_dot = g tan(phi) / v_h``) unless ``coordinated=False``.
+    """
+
+    def __init__(self, rate_hz: float = 25.0, speed_mps: float = 25.0, heading_deg: float = 0.0):
+        self.dt = 1.0 / rate_hz
+        self.v = speed_mps
+        self.psi = math.radians(heading_deg)
+        self.rows: list[tuple[float, float, float, float, float]] = []  # psi, theta, phi, speed, gamma
+
+    def _add(self, psi, theta, phi, speed, gamma) -> "ManoeuvreBuilder":
+        for row in zip(np.atleast_1d(psi), np.atleast_1d(theta), np.atleast_1d(phi),
+                       np.broadcast_to(speed, np.shape(np.atleast_1d(psi))),
+                       np.broadcast_to(gamma, np.shape(np.atleast_1d(psi)))):
+            self.rows.append(tuple(float(x) for x in row))
+        return self
+
+    def _n(self, duration_s: float) -> int:
+        return max(1, int(round(duration_s / self.dt)))
+
+    def level(self, duration_s: float, bank_deg: float = 0.0, speed_mps: float | None = None,
+              yaw_rate_deg_s: float = 0.0) -> "ManoeuvreBuilder":
+        n = self._n(duration_s)
+        psi = self.psi + math.radians(yaw_rate_deg_s) * self.dt * np.arange(1, n + 1)
+        self._add(psi, np.zeros(n), np.full(n, math.radians(bank_deg)), self.v if speed_mps is None else speed_mps,
+                  0.0)
+        self.psi = float(psi[-1])
+        return self
+
+    def turn(self, heading_change_deg: float, bank_deg: float = 30.0, ramp_s: float = 1.5,
+             climb_deg: float = 0.0, coordinated: bool = True, bump_deg: float = 0.0) -> "ManoeuvreBuilder":
+        """A turn of exactly ``heading_change_deg``: bank ramps (raised cosine), a hold solved for, ramps down.
+        ``bump_deg`` adds a second bank lobe of that height after the main one (a double-peaked turn)."""
+        s = math.copysign(1.0, heading_change_deg)
+        phi_max = math.radians(abs(bank_deg))
+        vh = self.v * math.cos(math.radians(climb_deg))
+        ramp = phi_max * 0.5 * (1 - np.cos(np.pi * np.arange(1, self._n(ramp_s) + 1) / self._n(ramp_s)))
+        rate_of = (lambda ph: G * np.tan(ph) / vh) if coordinated else (lambda ph: 0.0 * ph)
+        dpsi_ramps = 2 * float(np.sum(rate_of(ramp))) * self.dt
+        hold_rate = float(rate_of(np.array(phi_max)))
+        bump = np.zeros(0)
+        if bump_deg:
+            k = self._n(2.0)
+            dip = phi_max - (phi_max - math.radians(bump_deg)) * np.sin(np.pi * np.arange(1, k + 1) / k)
+            bump = dip
+        n_hold = max(1, int(round((math.radians(abs(heading_change_deg)) - dpsi_ramps
+                                   - float(np.sum(rate_of(bump))) * self.dt) / max(hold_rate, 1e-9) / self.dt)))
+        if not coordinated:
+            n_hold = self._n(4.0)
+        half = n_hold // 2
+        phi = np.concatenate([ramp, np.full(half, phi_max), bump, np.full(n_hold - half, phi_max), ramp[::-1]])
+        psi = self.psi + s * np.cumsum(rate_of(phi)) * self.dt
+        self._add(psi, np.full(phi.size, math.radians(climb_deg)), s * phi, self.v, math.radians(climb_deg))
+        self.psi = float(psi[-1])
+        return self
+
+    def _rotations(self, duration_s: float, axis: str) -> "ManoeuvreBuilder":
+        from scipy.spatial.transform import Rotation
+
+        n = self._n(duration_s)
+        ang = 2 * np.pi * np.arange(1, n + 1) / n
+        rot = Rotation.from_euler("z", self.psi) * Rotation.from_euler(axis, ang[:, None])
+        psi, theta, phi = rot.as_euler("ZYX").T
+        fwd = rot.apply([1.0, 0.0, 0.0])
+        gamma = np.arcsin(np.clip(-fwd[:, 2], -1, 1))
+        self._add(psi, theta, phi, self.v, gamma)
+        self.psi = float(psi[-1])
+        return self
+
+    def loop(self, duration_s: float = 6.0) -> "ManoeuvreBuilder":
+        """An inside loop (nose up through 360 deg), heading kept."""
+        return self._rotations(duration_s, "y")
+
+    def roll(self, duration_s: float = 3.0) -> "ManoeuvreBuilder":
+        """An aileron roll through 360 deg, heading and altitude kept."""
+        return self._rotations(duration_s, "x")
+
+    def flight(self) -> Flight:
+        a = np.array(self.rows)
+        psi, theta, phi, speed, gamma = a.T
+        psi = np.unwrap(psi)
+        n = psi.size
+        t = np.arange(n) * self.dt
+        # velocity along the body x axis: past the vertical of a loop the Euler heading has flipped
+        # with the horizontal direction of flight, so the track is the Euler heading throughout
+        vh = speed * np.cos(gamma)
+        vn, ve, vd = vh * np.cos(psi), vh * np.sin(psi), -speed * np.sin(gamma)
+        x = np.concatenate([[0.0], np.cumsum(vn[:-1] * self.dt)])
+        y = np.concatenate([[0.0], np.cumsum(ve[:-1] * self.dt)])
+        z = -300.0 + np.concatenate([[0.0], np.cumsum(vd[:-1] * self.dt)])
+        uphi = np.unwrap(phi)
+        phid, thd, psid = (np.gradient(a_, t) for a_ in (uphi, theta, psi))
+        p = phid - psid * np.sin(theta)
+        q = thd * np.cos(phi) + psid * np.sin(phi) * np.cos(theta)
+        r = -thd * np.sin(phi) + psid * np.cos(phi) * np.cos(theta)
+        lat = ORIGIN[0] + np.degrees(x / R_EARTH)
+        lon = ORIGIN[1] + np.degrees(y / (R_EARTH * math.cos(math.radians(ORIGIN[0]))))
+        wrapped_phi = (phi + math.pi) % (2 * math.pi) - math.pi
+        return Flight(t=t, x=x, y=y, z=z, vn=vn, ve=ve, vd=vd, phi=wrapped_phi, theta=theta, psi=psi, p=p, q=q,
+                      r=r, airspeed=speed.copy(), lat_deg=lat, lon_deg=lon, alt_m=ORIGIN[2] - z)

@@ -88,8 +88,10 @@ def test_log_without_usable_turns(tmp_path, capsys):
     p = lf.write_tlog(tmp_path / "f.tlog", flight)
     rc, _, se = _run(["extract", str(p), "--heading-change-deg", "180", "--tolerance-deg", "5",
                       "-o", str(tmp_path / "d.json")], capsys)
-    assert rc == 2
-    assert "no usable 180 deg turns" in se and len(se.strip().splitlines()) == 1
+    # a readable log without a usable turn is a result, exit 1 (issue 11), with the reasons counted
+    assert rc == 1
+    assert "0 of 1 candidate turns kept near 180 +- 5 deg" in se and len(se.strip().splitlines()) == 1
+    assert "1 heading change outside the tolerance" in se and not (tmp_path / "d.json").exists()
 
 
 def test_nan_fields_named(tmp_path, capsys):

@@ -237,3 +237,103 @@ def test_record_from_trajectory_roundtrip(planned_turn):
     assert np.allclose(rec.ground_speed, planned_turn.v)
     assert np.allclose(rec.p, planned_turn.phi_dot)
     assert rec.t[0] == 0.0
+
+
+# ------------------------------------------------------------------ the structures of real flying
+from hypothesis import HealthCheck, given, settings  # noqa: E402
+from hypothesis import strategies as st  # noqa: E402
+
+from tests.logfactory import ManoeuvreBuilder, flight_record  # noqa: E402
+
+
+def _extract(builder, heading=90.0, tol=15.0, **cfg):
+    return extract_turns(flight_record(builder.flight()), heading, tol, SegmentConfig(**cfg) if cfg else
+                         SegmentConfig())
+
+
+def test_turns_a_fifth_of_a_second_apart_are_separate_candidates():
+    b = ManoeuvreBuilder().level(5).turn(90, 30).level(0.2).turn(-90, 35).level(0.2).turn(90, 25).level(5)
+    rep = _extract(b)
+    assert [c.category for c in rep.candidates] == ["kept", "kept", "kept"]
+    assert [round(c.heading_change_deg) for c in rep.candidates] == [90, -90, 90]
+    # no window reaches into the neighbouring turn
+    assert all(a.t_end_s <= b_.t_start_s + 0.05 for a, b_ in zip(rep.candidates, rep.candidates[1:]))
+
+
+def test_loop_and_roll_next_to_turns_are_rejected_alone():
+    b = (ManoeuvreBuilder().level(5).turn(90, 30).level(0.2).loop(6).level(0.3).turn(-90, 30).level(0.3)
+         .roll(3).level(0.2).turn(90, 35).level(5))
+    rep = _extract(b)
+    cats = [c.category for c in rep.candidates]
+    assert cats == ["kept", "aerobatic", "kept", "aerobatic", "kept"], [c.reason for c in rep.candidates]
+    loop, roll = rep.candidates[1], rep.candidates[3]
+    assert "roll or loop (loop)" in loop.reason and "roll or loop (roll)" in roll.reason
+
+
+def test_climbing_turn_kept_up_to_the_climb_limit_with_its_flight_path_angle():
+    b = ManoeuvreBuilder().level(5).turn(180, 40, climb_deg=12).level(5)
+    kept = _extract(b, 180, 25).candidates[0]
+    assert kept.kept and kept.flight_path_angle_deg == pytest.approx(12, abs=0.5)
+    assert kept.coordination_ratio == pytest.approx(1.0, abs=0.1)
+    steep = _extract(b, 180, 25, climb_angle_max_deg=10).candidates[0]
+    assert steep.category == "climb" and "climbing turn: flight-path angle +12" in steep.reason
+
+
+def test_small_bump_in_a_launch_run_is_not_a_bank_peak_of_the_turn():
+    b = ManoeuvreBuilder(speed_mps=0.0).level(5)
+    for v in np.linspace(2, 25, 10):  # the launch run: accelerating on the ground with a 4.7 deg bump
+        b.v = float(v)
+        b.level(0.5, bank_deg=4.7 if 3 <= v <= 12 else 0.0)
+    b.level(3).turn(180, 35).level(5)
+    rep = _extract(b, 180, 25)
+    turns = [c for c in rep.candidates if abs(c.heading_change_deg) > 90]
+    assert len(turns) == 1 and turns[0].kept, [c.reason for c in rep.candidates]
+
+
+def test_turn_starting_on_the_ground_is_not_called_cut_by_the_log():
+    b = ManoeuvreBuilder(speed_mps=0.0).level(20, bank_deg=4.0)  # parked on a slope, then lifts off turning
+    b.v = 25.0
+    b.turn(90, 30).level(5)
+    rep = _extract(b)
+    assert rep.candidates, "the turn after lift-off must be a candidate"
+    assert not any(c.category == "cut_by_log" for c in rep.candidates)
+    assert rep.candidates[-1].kept, rep.candidates[-1].reason
+
+
+def test_vehicle_turned_over_by_hand_is_ground_not_a_roll():
+    b = ManoeuvreBuilder(speed_mps=0.9).level(5).roll(4).level(5, yaw_rate_deg_s=20).level(5)
+    rep = _extract(b)
+    assert rep.candidates and all(c.category == "ground_or_hover" for c in rep.candidates)
+    assert all("on the ground or hovering" in c.reason or "pirouette" in c.reason for c in rep.candidates)
+
+
+def test_slipping_and_knife_edge_flight_are_not_coordinated():
+    flat = ManoeuvreBuilder().level(5).level(10, yaw_rate_deg_s=9).level(5)  # pedal turn, no bank
+    c = _extract(flat).candidates[0]
+    assert c.category == "not_coordinated" and "slipping" in c.reason and c.coordination_ratio < 0.5
+    knife = ManoeuvreBuilder().level(5).turn(90, 70, coordinated=False).level(5)  # bank, no turn
+    c = _extract(knife).candidates[0]
+    assert c.category == "not_coordinated" and "knife-edge" in c.reason
+
+
+@settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(turns=st.lists(st.tuples(st.sampled_from([-1, 1]), st.floats(60, 120), st.floats(15, 45),
+                                st.floats(-8, 8), st.booleans(), st.floats(0.1, 2.0)),
+                      min_size=1, max_size=4),
+       speed=st.floats(15, 45))
+def test_every_kept_turn_satisfies_the_coordinated_turn_relation(turns, speed):
+    """Property: whatever mix of coordinated and slipping turns is flown, a kept turn's bank fits
+    ``tan(phi) = v psi_dot / g`` within the configured coordination range, measured here independently."""
+    cfg = SegmentConfig()
+    b = ManoeuvreBuilder(speed_mps=speed).level(3)
+    for sign, dpsi, bank, climb, coordinated, gap in turns:
+        b.turn(sign * dpsi, bank, climb_deg=climb, coordinated=coordinated).level(gap)
+    b.level(3)
+    rep = extract_turns(flight_record(b.flight()), 90, 30, cfg)
+    for c in rep.kept:
+        d = c.demonstration
+        rate = np.gradient(d.psi, d.t)
+        banked = np.abs(d.phi) >= 0.5 * np.max(np.abs(d.phi))
+        coord = np.degrees(np.arctan(np.abs(d.v * rate) / G_MPS2))[banked]
+        ratio = float(np.mean(np.degrees(np.abs(d.phi[banked])))) / float(np.mean(coord))
+        assert cfg.coordination_ratio_min - 0.05 <= ratio <= cfg.coordination_ratio_max + 0.05, c.reason

@@ -463,9 +463,20 @@ def candidate_cores(record: FlightRecord, config: SegmentConfig = SegmentConfig(
 
 
 def _window(k: _Kinematics, t: np.ndarray, core: tuple[int, int], lo: int, hi: int,
-            margin_s: float) -> tuple[int, int]:
-    """The core widened to wings-level flight plus the margin, inside ``[lo, hi)``."""
+            c: SegmentConfig) -> tuple[int, int]:
+    """The core widened to wings-level flight plus the margin, inside ``[lo, hi)`` and inside the
+    bank-quiet stretch around it (where the bank stays in the band: a wiggle next to the turn is not
+    straight flight, and a polynomial fit over it would see extra peaks)."""
     a, b = core
+    band = math.radians(c.bank_band_deg)
+    q = a
+    while q > lo and abs(k.bank_rel[q - 1]) <= band:
+        q -= 1
+    lo = q
+    q = b
+    while q < hi and abs(k.bank_rel[q]) <= band:
+        q += 1
+    hi = q
     # the banked stretch runs from the first to the last sample that is not wings-level
     while a < b - 1 and k.level[a]:
         a += 1
@@ -475,8 +486,8 @@ def _window(k: _Kinematics, t: np.ndarray, core: tuple[int, int], lo: int, hi: i
         a -= 1
     while b < hi and not k.level[b]:
         b += 1
-    i0 = int(np.searchsorted(t, t[a] - margin_s, side="left"))
-    i1 = int(np.searchsorted(t, t[min(b, len(t) - 1)] + margin_s, side="right"))
+    i0 = int(np.searchsorted(t, t[a] - c.margin_s, side="left"))
+    i1 = int(np.searchsorted(t, t[min(b, len(t) - 1)] + c.margin_s, side="right"))
     return max(i0, lo), min(i1, hi)
 
 
@@ -651,7 +662,7 @@ def extract_turns(record: FlightRecord, heading_change_deg: float = 90.0, tolera
         hi = len(record) if j == len(cores) - 1 else min(b + (cores[j + 1][0] - b + 1) // 2, cores[j + 1][0])
         lo, hi = min(lo, a), max(hi, b)
         # only a turn gets margins of straight flight; the other kinds are reported as they are
-        i0, i1 = _window(k, t, (a, b), lo, hi, config.margin_s) if kind == "bank" else (a, b)
+        i0, i1 = _window(k, t, (a, b), lo, hi, config) if kind == "bank" else (a, b)
         m = _measure(record, k, (a, b), (i0, i1), config)
         category, reason = _verdict(record, k, (a, b), kind, m, config, heading_change_deg, tolerance_deg,
                                     direction)

@@ -13,6 +13,7 @@ and the cause.
 from __future__ import annotations
 
 import os
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Iterable
 
@@ -20,8 +21,8 @@ from tuning.logs import csvdump, dataflash, heliturn_csv, tlog, ulog
 from tuning.logs.heliturn_csv import write_heliturn_csv
 from tuning.record import FlightRecord, LogFormatError
 
-__all__ = ["read_log", "read_logs", "write_heliturn_csv", "sniff_format", "SUPPORTED_FORMATS",
-           "FlightRecord", "LogFormatError"]
+__all__ = ["read_log", "read_logs", "flights_from_paths", "Flight", "write_heliturn_csv", "sniff_format",
+           "SUPPORTED_FORMATS", "FlightRecord", "LogFormatError"]
 
 SUPPORTED_FORMATS: dict[str, str] = {
     "tlog": "MAVLink telemetry log (.tlog, .mavlink)",
@@ -144,5 +145,105 @@ def read_log(path_or_paths: str | os.PathLike | Iterable[str | os.PathLike],
 
 
 def read_logs(paths: Iterable[str | os.PathLike], rate_hz: float | None = None) -> list[FlightRecord]:
-    """One FlightRecord per path (a directory counts as one mavlogdump CSV set)."""
-    return [read_log(p, rate_hz=rate_hz) for p in paths]
+    """One FlightRecord per flight of :func:`flights_from_paths` (folders and CSV sets grouped)."""
+    return [read_log(f.paths, rate_hz=rate_hz) for f in flights_from_paths(paths)]
+
+
+# Message types a mavlogdump export is named after (``NAME_att.csv``, ``NAME-GLOBAL_POSITION_INT.csv``,
+# ``ATT.csv``): DataFlash names and the MAVLink messages heliturn reads. A CSV file whose name ends in
+# none of them is a flight of its own.
+_CSV_MESSAGE_TYPES = tuple(sorted({
+    *csvdump.REQUIRED, "BARO", "CTUN", "NTUN", "RCIN", "RCOU", "MODE", "MSG", "VIBE", "BAT", "CURR", "PARM",
+    "GPA", "MAG", "RATE", "PSC", "CMD", "EV", "ERR", "XKF2", "XKF3", "XKF4", "NKF2", "NKF3", "NKF4", "EKF2",
+    "EKF3", "EKF4", "AOA", "TECS", "ATTITUDE", "ATTITUDE_QUATERNION", "GLOBAL_POSITION_INT",
+    "LOCAL_POSITION_NED", "VFR_HUD", "GPS_RAW_INT", "RAW_IMU", "SCALED_IMU", "SCALED_IMU2", "HEARTBEAT",
+    "SYS_STATUS", "HIL_STATE_QUATERNION", "HIL_GPS", "HIL_SENSOR", "SERVO_OUTPUT_RAW", "RC_CHANNELS"},
+    key=len, reverse=True))
+
+
+@dataclass(frozen=True)
+class Flight:
+    """One flight to read: a single log file, or the mavlogdump CSV files of one flight."""
+
+    label: str
+    paths: tuple[Path, ...]
+
+
+def _csv_stem(path: Path) -> str | None:
+    """The flight name of a mavlogdump CSV file (``NAME`` of ``NAME_att.csv``; ``""`` for ``ATT.csv``),
+    or None when its name ends in no message type."""
+    stem = path.stem
+    upper = stem.upper()
+    for mtype in _CSV_MESSAGE_TYPES:
+        if upper == mtype:
+            return ""
+        for sep in ("_", "-", "."):
+            if upper.endswith(sep + mtype):
+                return stem[: -len(mtype) - 1]
+    return None
+
+
+def _is_heliturn_csv(path: Path) -> bool:
+    try:
+        with open(path, "rb") as fh:
+            return heliturn_csv.looks_like_heliturn_csv(fh.read(8192))
+    except OSError:
+        return False
+
+
+def _group(files: list[Path], folder: Path | None) -> list[Flight]:
+    """Files -> flights: CSV exports sharing a folder and a flight name are one flight, the rest one each."""
+    groups: dict[tuple, list[Path]] = {}
+    for i, f in enumerate(files):
+        stem = _csv_stem(f) if f.suffix.lower() == ".csv" and not _is_heliturn_csv(f) else None
+        groups.setdefault(("file", i) if stem is None else (f.parent, stem), []).append(f)
+    out = []
+    for key, members in groups.items():
+        if len(members) == 1:
+            out.append(Flight(str(members[0]), (members[0],)))
+            continue
+        parent, stem = key
+        label = str(parent / f"{stem}_*.csv") if stem or folder is None else str(folder)
+        out.append(Flight(f"{label} ({len(members)} files)", tuple(members)))
+    return out
+
+
+def flights_from_paths(paths: Iterable[str | os.PathLike]) -> list[Flight]:
+    """The flights in log paths given on a command line, in the order given.
+
+    * a log file is a flight;
+    * CSV files exported by mavlogdump that share a folder and a flight name
+      (``NAME_att.csv``, ``NAME_gps.csv``, ``NAME_nkf1.csv``; or ``ATT.csv``,
+      ``GPS.csv``, ...) are one flight;
+    * a folder holds flights: its CSV sets grouped as above, every other log file
+      in it (``.tlog``, ``.bin``, ``.log``, ``.ulg``, heliturn ``.csv``) a flight of
+      its own (not recursive).
+
+    Raises
+    ------
+    LogFormatError
+        A path that does not exist, or a folder with no log file in it.
+    """
+    out: list[Flight] = []
+    loose: list[Path] = []
+
+    def flush() -> None:
+        out.extend(_group(loose, None))
+        loose.clear()
+
+    for p in map(Path, paths):
+        if p.is_dir():
+            flush()
+            files = sorted(f for f in p.iterdir() if f.is_file()
+                           and f.suffix.lower() in (*_BY_EXTENSION, ".csv") and not f.name.startswith("."))
+            if not files:
+                raise LogFormatError(f"{p}: folder has no flight logs ({', '.join(sorted(_BY_EXTENSION))} files)")
+            out.extend(_group(files, p))
+        elif not p.exists():
+            raise LogFormatError(f"{p}: no such file or folder")
+        else:
+            loose.append(p)
+    flush()
+    if not out:
+        raise LogFormatError("no flight logs given")
+    return out
