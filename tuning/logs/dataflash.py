@@ -13,13 +13,21 @@ order of preference (the ones used are written into ``notes``):
   (they are gyro biases), else derived from the attitude
 * airspeed: ARSP.Airspeed
 
-Times: ``TimeUS`` [us] or, on ArduCopter/ArduPlane 3.x, ``TimeMS`` [ms]; if a
-used message has neither, DFReader's own clock (``_timestamp``) is used for all.
+Times: each message type keeps its own time base (:class:`MessageClock`):
+``TimeUS`` [us]; on ArduCopter/ArduPlane 3.x ``TimeMS`` [ms] boot time, except
+that GPS ``TimeMS`` (3.1) and ``Time`` (3.0.x) are GPS time of week, so GPS
+takes its boot-time field ``T`` [ms] where it has one, and a GPS time that
+disagrees with the other messages' boot clock is not used. A type with no time
+field of its own (ATT and IMU on ArduCopter 3.0/3.1) gets times interpolated
+between the clocked messages around it, by position in the file; the notes
+say so. Only for mavlogdump CSV sets (no file positions) does a missing time
+field fall back to DFReader's clock (``_timestamp``) for all.
 Multi-instance messages (GPS ``I``, XKF1 ``C``, IMU ``I``) keep the lowest instance.
 """
 
 from __future__ import annotations
 
+import functools
 import math
 import os
 import tempfile
@@ -33,8 +41,13 @@ from tuning.record import FlightRecord, LogFormatError
 EKF_TYPES = ("XKF1", "NKF1", "EKF1")
 ATT_TYPES = EKF_TYPES + ("ATT", "AHR2")
 WANTED = ATT_TYPES + ("POS", "GPS", "IMU", "ARSP")
+GPS_TYPES = ("GPS", "GPS2")
 DF_HEAD = b"\xa3\x95"
 MAX_MESSAGES = 20_000_000
+GPS_WEEK_S = 604800.0
+# A GPS time this far [s] from the boot time of the messages around it is on another clock.
+# Interpolating by file position errs by about one message interval (< 1 s).
+CLOCK_MISMATCH_S = 2.0
 
 Tables = dict[str, dict[str, np.ndarray]]
 
@@ -76,10 +89,47 @@ def _clean_text_copy(path: str, notes: list[str]) -> str | None:
     return tmp
 
 
-def read_tables(path: str, text: bool, notes: list[str] | None = None) -> Tables:
-    """Read the wanted message types of a DataFlash log into column arrays."""
+@functools.cache
+def _reader_class(text: bool) -> type:
+    """pymavlink's DFReader_text / DFReader_binary without DFReader's clock.
+
+    The one place heliturn works around DFReader's time handling. pymavlink
+    2.4.50's ``DFReader.init_clock`` guesses a clock from the GPS message; on
+    ArduCopter 3.0.x logs GPS has ``Time`` but no ``Week``/``TimeMS``, and
+    ``DFReaderClock_gps_interpolated.gps_message_arrived`` then calls
+    ``_gpsTimeToTime(None, None)``: TypeError while the reader is being built.
+    Where it does not fail, the clock only advances at clocked messages, so
+    an ATT without a time field gets duplicate times. heliturn takes every
+    time from the messages' own fields (:class:`MessageClock`), so the reader
+    is built with no clock at all (``clock = None`` is DFReader's own state
+    before ``init_clock``; every use of it checks for None).
+    """
     from pymavlink import DFReader
 
+    base = DFReader.DFReader_text if text else DFReader.DFReader_binary
+
+    class _Reader(base):
+        def init_clock(self):
+            self.clock = None
+
+    _Reader.__name__ = _Reader.__qualname__ = f"Unclocked{base.__name__}"
+    return _Reader
+
+
+def _record_starts(reader) -> np.ndarray:
+    """Sorted file offsets of every record (text: line) DFReader indexed, all types."""
+    offsets = reader.offsets.values() if isinstance(reader.offsets, dict) else reader.offsets
+    parts = [np.asarray(o, dtype=np.int64) for o in offsets if len(o)]
+    return np.sort(np.concatenate(parts)) if parts else np.zeros(0, dtype=np.int64)
+
+
+def read_tables(path: str, text: bool, notes: list[str] | None = None) -> Tables:
+    """Read the wanted message types of a DataFlash log into column arrays.
+
+    Each table also has ``_pos``: the message's ordinal among all records of the
+    file (every type, in file order), which :class:`MessageClock` interpolates
+    times against for messages that have no time field.
+    """
     if os.path.getsize(path) == 0:
         raise LogFormatError(f"{path}: empty file")
     notes = [] if notes is None else notes
@@ -87,13 +137,15 @@ def read_tables(path: str, text: bool, notes: list[str] | None = None) -> Tables
     tmp = _clean_text_copy(path, notes) if text else None
     try:
         with quiet():
-            reader = (DFReader.DFReader_text if text else DFReader.DFReader_binary)(tmp or path)
+            reader = _reader_class(text)(tmp or path)
+            starts = _record_starts(reader)
             for _ in range(MAX_MESSAGES):
                 m = reader.recv_match(type=list(WANTED))
                 if m is None:
                     break
                 d = m.to_dict()
-                d["_timestamp"] = float(getattr(m, "_timestamp", math.nan))
+                # reader.offset is just past this message: the last record start before it is its own.
+                d["_pos"] = float(np.searchsorted(starts, reader.offset, side="left") - 1)
                 rows[m.get_type()].append(d)
     except LogFormatError:
         raise
@@ -119,6 +171,129 @@ def _columns(rows: list[dict]) -> dict[str, np.ndarray]:
     return out
 
 
+def own_clock(mtype: str, table: dict[str, np.ndarray]) -> tuple[str, np.ndarray] | None:
+    """``(field, t [s])`` from a message type's own time field, or None if it has none.
+
+    GPS prefers ``T`` (ArduCopter 3.1: boot time [ms]) over ``TimeMS`` (there:
+    GPS time of week [ms]); ``Time`` is ArduCopter 3.0.x's GPS time of week [ms].
+    """
+    if "TimeUS" in table:
+        return "TimeUS", table["TimeUS"] * 1e-6
+    if mtype in GPS_TYPES and "T" in table:
+        return "T", table["T"] * 1e-3
+    if "TimeMS" in table:
+        return "TimeMS", table["TimeMS"] * 1e-3
+    if mtype in GPS_TYPES and "Time" in table:
+        return "Time", table["Time"] * 1e-3
+    return None
+
+
+def _unwrap_week(t: np.ndarray) -> np.ndarray:
+    """GPS time of week [s] made continuous across a week rollover (a drop of > half a week)."""
+    if t.size < 2:
+        return t
+    jumps = np.concatenate([[0.0], np.where(np.diff(t) < -GPS_WEEK_S / 2, GPS_WEEK_S, 0.0)])
+    return t + np.cumsum(jumps)
+
+
+def _increasing(pos: np.ndarray, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Anchors in file order, each kept only if its time is finite and later than all kept."""
+    order = np.argsort(pos, kind="stable")
+    pos, t = pos[order], t[order]
+    keep = np.zeros(t.shape, dtype=bool)
+    last = -math.inf
+    for i in np.flatnonzero(np.isfinite(t)):
+        if t[i] > last:
+            keep[i] = True
+            last = t[i]
+    return pos[keep], t[keep]
+
+
+class MessageClock:
+    """Times [s] per message type of one DataFlash log, each type on its own time base.
+
+    Built from all message tables (before instance or GPS-fix filtering, so that
+    every clocked message is an anchor), each with a ``_pos`` column (see
+    :func:`read_tables`); it adds a ``_t`` column [s] to each table, which the
+    filters then carry along. The reference clock is the boot clock (``TimeUS``,
+    ``TimeMS``, GPS ``T``) where any message has it, else (ArduCopter 3.0.x) the
+    GPS time of week. A GPS ``TimeMS``/``Time`` is judged from the data: if it
+    differs by more than ``CLOCK_MISMATCH_S`` from the boot time interpolated at
+    its file position, it is GPS time of week, and GPS is timed like a message
+    without a time field: ``t`` interpolated linearly in file position between
+    the reference-clock messages before and after it. Messages before the first
+    or after the last of those get NaN (dropped later, and counted in the note).
+    """
+
+    def __init__(self, path: str, tables: Tables, notes: list[str]):
+        self.path = path
+        self.notes = notes
+        self.interpolated: dict[str, str] = {}  # type -> why it has no usable time field
+        self._noted: set[str] = set()
+        clocks = {k: own_clock(k, v) for k, v in tables.items()}
+        boot = {k: c for k, c in clocks.items()
+                if c is not None and not (k in GPS_TYPES and c[0] in ("TimeMS", "Time"))}
+        gps_tow = {k: (c[0], _unwrap_week(c[1])) for k, c in clocks.items()
+                   if c is not None and k not in boot}
+        if boot:
+            pos, t = self._anchors(tables, boot)
+            for k, (field, t_k) in gps_tow.items():
+                p_k = tables[k]["_pos"]
+                inside = (p_k > pos[0]) & (p_k < pos[-1]) if pos.size > 1 else p_k < -1
+                off = (float(np.median(t_k[inside] - np.interp(p_k[inside], pos, t)))
+                       if inside.any() else math.nan)
+                if abs(off) <= CLOCK_MISMATCH_S:
+                    boot[k] = (field, t_k)
+                elif math.isnan(off):
+                    self.interpolated[k] = f"{k}.{field} cannot be compared with the boot clock"
+                else:
+                    self.interpolated[k] = (f"{k}.{field} is {off:.0f} s off the boot clock "
+                                            "(GPS time of week)")
+            own = boot
+        else:
+            own = gps_tow
+            pos, t = self._anchors(tables, own)
+            for k, (field, _t) in own.items():
+                tow = " (GPS time of week)" if field == "Time" or "Week" in tables[k] else ""
+                self.notes.append(f"times from {k}.{field}{tow}; no message has a boot time")
+        gps = tables.get("GPS", {})
+        if own.get("GPS", ("",))[0] == "T" and "TimeMS" in gps:
+            self.notes.append("GPS.TimeMS is GPS time of week; GPS times from GPS.T (boot time)")
+        self.anchor_pos, self.anchor_t = pos, t
+        for k, table in tables.items():
+            if k in own:
+                table["_t"] = own[k][1]
+                continue
+            self.interpolated.setdefault(k, f"{k} has no time field")
+            if pos.size >= 2:
+                inside = (table["_pos"] >= pos[0]) & (table["_pos"] <= pos[-1])
+                table["_t"] = np.where(inside, np.interp(table["_pos"], pos, t), np.nan)
+
+    @staticmethod
+    def _anchors(tables: Tables, clocks: dict) -> tuple[np.ndarray, np.ndarray]:
+        pos = np.concatenate([tables[k]["_pos"] for k in clocks] or [np.zeros(0)])
+        t = np.concatenate([c[1] for c in clocks.values()] or [np.zeros(0)])
+        return _increasing(pos, t)
+
+    def times(self, mtype: str, table: dict[str, np.ndarray]) -> np.ndarray:
+        """``t`` [s] of the rows of ``table`` (type ``mtype``, maybe filtered); notes interpolation."""
+        if "_t" not in table:
+            raise LogFormatError(f"{self.path}: {self.interpolated[mtype]} (TimeUS/TimeMS), and too "
+                                 f"few clocked messages ({self.anchor_pos.size}) to interpolate "
+                                 "between")
+        t = table["_t"]
+        if mtype in self.interpolated and mtype not in self._noted:
+            self._noted.add(mtype)
+            timed = np.isfinite(t)
+            note = (f"{self.interpolated[mtype]}: times interpolated between clocked messages "
+                    f"({int(timed.sum())} samples)")
+            if not timed.all():
+                note += (f"; {int((~timed).sum())} before the first or after the last clocked "
+                         "message have no time (dropped)")
+            self.notes.append(note)
+        return t
+
+
 def _lowest_instance(table: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
     for key in ("C", "I", "Core"):
         if key in table and np.isfinite(table[key]).any():
@@ -136,8 +311,11 @@ def _need(path: str, mtype: str, table: dict, keys: tuple[str, ...]) -> None:
 def record_from_tables(path: str, fmt: str, tables: Tables, rate_hz: float | None = None,
                        notes: list[str] | None = None) -> FlightRecord:
     """Build a FlightRecord from DataFlash message tables (see module docstring)."""
-    tables = {k: _lowest_instance(v) for k, v in tables.items() if v and len(next(iter(v.values())))}
+    tables = {k: dict(v) for k, v in tables.items() if v and len(next(iter(v.values())))}
     notes = list(notes or [])
+    # DataFlash files give each message's file position; mavlogdump CSV sets do not.
+    clock = MessageClock(path, tables, notes) if all("_pos" in v for v in tables.values()) else None
+    tables = {k: _lowest_instance(v) for k, v in tables.items()}
     att_type = next((k for k in ATT_TYPES if k in tables), None)
     gps = tables.get("GPS")
     if gps is not None and "Status" in gps:
@@ -175,13 +353,12 @@ def record_from_tables(path: str, fmt: str, tables: Tables, rate_hz: float | Non
     def table(mtype):
         return gps if mtype == "GPS" else tables[mtype]
 
-    own_time = all(("TimeUS" in table(k) or "TimeMS" in table(k)) for k in used)
+    own_time = clock is not None or all(own_clock(k, table(k)) is not None for k in used)
 
     def times(mtype):
-        tab = table(mtype)
-        if own_time:
-            return tab["TimeUS"] / 1e6 if "TimeUS" in tab else tab["TimeMS"] / 1e3
-        return tab["_timestamp"]
+        if clock is not None:
+            return clock.times(mtype, table(mtype))
+        return own_clock(mtype, table(mtype))[1] if own_time else table(mtype)["_timestamp"]
     if not own_time:
         notes.append("some messages have no TimeUS/TimeMS; used DFReader's clock")
 
