@@ -15,8 +15,10 @@ import numpy as np
 import pytest
 
 from tests import logfactory as lf
+from tests import logfactory_oldfw as oldfw
 from tuning.logs import SUPPORTED_FORMATS, read_log, read_logs, sniff_format, write_heliturn_csv
-from tuning.logs.common import euler_rates_to_body, geodetic_to_ned, quaternion_to_euler
+from tuning.logs.common import euler_rates_to_body, geodetic_to_ned, quaternion_to_euler, wrap_pi
+from tuning.logs.dataflash import MessageClock, read_tables
 from tuning.record import FlightRecord, LogFormatError
 
 FLIGHT = lf.synthetic_flight()
@@ -336,3 +338,82 @@ def test_duplicate_and_backward_timestamps_dropped():
     out = clean_stream("f.bin", s, ("phi",))
     np.testing.assert_array_equal(out.t, [0.0, 0.1, 0.2])
     np.testing.assert_array_equal(out.cols["phi"], [0.0, 1.0, 2.0])
+
+
+# ---------------------------------------------------------------------------- old firmware
+# ArduCopter 3.0.x / 3.1 text logs (tests/logfactory_oldfw.py): GPS time of week where a
+# boot clock is expected, ATT without a time field.
+
+OLDFW_ATT_DT_S = 0.1  # the writer's ATT interval: the largest error interpolation may make
+
+
+@pytest.mark.parametrize("variant, imu, clock_note", [
+    ("3.0", True, "times from GPS.Time (GPS time of week); no message has a boot time"),
+    ("3.1", False, "GPS.TimeMS is GPS time of week; GPS times from GPS.T (boot time)"),
+    ("3.1-noT", True, f"GPS.TimeMS is {oldfw.TOW0_S - oldfw.BOOT0_S:.0f} s off the boot clock "
+                      "(GPS time of week): times interpolated between clocked messages"),
+])
+def test_old_firmware_text_log_timed_from_its_own_clocks(tmp_path, variant, imu, clock_note):
+    path = oldfw.write_oldfw_log(tmp_path / f"copter{variant}.log", FLIGHT, variant, imu=imu)
+    n_att = oldfw.count_rows(path, "ATT")
+    rec = read_log(path)
+    assert rec.format == "dataflash-text"
+    # Every ATT row is kept (none dropped as a duplicate time), on a time base that
+    # spans the flight: first to last ATT row, 0.0 .. (n_att - 1) * 0.1 s in truth.
+    assert len(rec) == n_att
+    assert np.all(np.diff(rec.t) > 0)
+    assert rec.t[-1] == pytest.approx((n_att - 1) * OLDFW_ATT_DT_S, abs=OLDFW_ATT_DT_S)
+    assert any(n.startswith(clock_note) for n in rec.notes), rec.notes
+    assert (f"ATT has no time field: times interpolated between clocked messages ({n_att} samples)"
+            in rec.notes)
+    assert heading_change_deg(rec) == pytest.approx(90.0, abs=0.5)
+    assert math.degrees(rec.phi.max()) == pytest.approx(25.0, abs=0.3)
+    assert np.median(rec.ground_speed) == pytest.approx(35.0, abs=0.1)
+    # Position and attitude on one clock: the turn starts where the track starts to bend.
+    psi_track = np.arctan2(rec.ve, rec.vn)
+    assert np.max(np.abs(wrap_pi(psi_track - rec.psi))) < math.radians(3.0)
+    if imu:
+        assert "body rates from IMU gyros" in rec.notes
+        r_turn = 9.80665 * math.tan(math.radians(25)) / 35.0 * math.cos(math.radians(25))
+        assert rec.r.max() == pytest.approx(r_turn, rel=0.02)
+
+
+def test_old_firmware_week_rollover_keeps_gps_time_increasing(tmp_path):
+    """The 3.0.x log starts 10 s before the end of a GPS week: Time drops from ~604800 s to 0."""
+    path = oldfw.write_oldfw_log(tmp_path / "rollover.log", FLIGHT, "3.0")
+    tow = [int(line.split(",")[2]) for line in path.read_text().splitlines()
+           if line.startswith("GPS,")]
+    assert min(np.diff(tow)) < 0, "the synthetic log must cross the rollover"
+    rec = read_log(path)
+    assert len(rec) == oldfw.count_rows(path, "ATT")
+    assert rec.t[-1] > 30.0
+
+
+@pytest.mark.parametrize("variant", ["3.0", "3.1", "3.1-noT"])
+def test_unclocked_times_interpolated_in_file_order(tmp_path, variant):
+    path = oldfw.write_oldfw_log(tmp_path / f"clock{variant}.log", FLIGHT, variant)
+    tables = read_tables(str(path), text=True)
+    notes: list[str] = []
+    clock = MessageClock(str(path), tables, notes)
+    att = tables["ATT"]
+    t = clock.times("ATT", att)
+    assert t.size == oldfw.count_rows(path, "ATT")
+    assert np.all(np.isfinite(t)) and np.all(np.diff(t) > 0)
+    # Truth: ATT row k is at k * 0.1 s; interpolation errs by less than one ATT interval.
+    truth = np.arange(t.size) * OLDFW_ATT_DT_S
+    err = (t - t[0]) - truth
+    assert np.max(np.abs(err - np.median(err))) < OLDFW_ATT_DT_S
+    assert notes[-1] == ("ATT has no time field: times interpolated between clocked messages "
+                         f"({t.size} samples)")
+
+
+def test_unclocked_message_with_no_clock_in_log_is_named(tmp_path):
+    """A 3.0.x log without GPS rows has no clocked message: ATT cannot be timed."""
+    path = oldfw.write_oldfw_log(tmp_path / "noclock.log", FLIGHT, "3.0", imu=False)
+    text = "\n".join(line for line in path.read_text().splitlines() if not line.startswith("GPS,"))
+    path.write_text(text + "\n")
+    tables = read_tables(str(path), text=True)
+    clock = MessageClock(str(path), tables, [])
+    with pytest.raises(LogFormatError, match=re.escape(str(path)) + r": ATT has no time field"):
+        clock.times("ATT", tables["ATT"])
+
