@@ -10,6 +10,7 @@ import dataclasses
 import math
 import re
 import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -417,3 +418,64 @@ def test_unclocked_message_with_no_clock_in_log_is_named(tmp_path):
     with pytest.raises(LogFormatError, match=re.escape(str(path)) + r": ATT has no time field"):
         clock.times("ATT", tables["ATT"])
 
+
+# Real logs: third-party, read from ../shared/realdata when it is there (see its README).
+REALDATA = Path(__file__).resolve().parents[2] / "shared" / "realdata"
+
+
+def _real(rel: str) -> Path:
+    path = REALDATA / rel
+    if not path.exists():
+        pytest.skip(f"{path} not present (real development logs are not part of the project)")
+    return path
+
+
+def _lines(path: Path) -> list[str]:
+    return path.read_text(encoding="utf-8", errors="replace").splitlines()
+
+
+def test_real_copter31_log_keeps_every_att_sample():
+    path = _real("loganalyzer/mechanical_fail.log")
+    lines = _lines(path)
+    gps_t_ms = [float(line.split(",")[-1]) for line in lines if line.startswith("GPS,")]
+    gps_rows = [k for k, line in enumerate(lines) if line.startswith("GPS,")]
+    att_inside = sum(1 for k, line in enumerate(lines)
+                     if line.startswith("ATT,") and gps_rows[0] < k < gps_rows[-1])
+    rec = read_log(path)
+    assert len(rec) == att_inside
+    assert rec.t[-1] == pytest.approx((max(gps_t_ms) - min(gps_t_ms)) / 1e3, abs=0.5)
+    assert "GPS.TimeMS is GPS time of week; GPS times from GPS.T (boot time)" in rec.notes
+    assert any(n.startswith("ATT has no time field: times interpolated") for n in rec.notes)
+
+
+def test_real_copter30_log_without_gps_week_is_read():
+    path = _real("loganalyzer/robert_lefebvre_octo_PM.log")
+    lines = _lines(path)
+    gps = [(k, float(line.split(",")[2])) for k, line in enumerate(lines) if line.startswith("GPS,")]
+    att_inside = sum(1 for k, line in enumerate(lines)
+                     if line.startswith("ATT,") and gps[0][0] < k < gps[-1][0])
+    rec = read_log(path)
+    assert "times from GPS.Time (GPS time of week); no message has a boot time" in rec.notes
+    assert len(rec) == att_inside
+    assert rec.t[-1] == pytest.approx((gps[-1][1] - gps[0][1]) / 1e3, abs=0.5)
+
+
+def test_real_copter30_log_without_gps_names_missing_position():
+    path = _real("loganalyzer/underpowered.log")
+    with pytest.raises(LogFormatError, match=re.escape(str(path)) + r": no position \(POS/.*GPS"):
+        read_log(path)
+
+
+def test_real_plane_bin_still_read_from_timeus():
+    from pymavlink import DFReader
+
+    path = _real("pymavlink/test.BIN")
+    reader = DFReader.DFReader_binary(str(path))
+    nkf1, pos = [], []
+    while (m := reader.recv_match(type=["NKF1", "POS"])) is not None:
+        (nkf1 if m.get_type() == "NKF1" else pos).append(m.TimeUS * 1e-6)
+    rec = read_log(path)
+    assert "attitude from NKF1 (EKF); also present, not used: ATT, AHR2" in rec.notes
+    inside = [t for t in nkf1 if min(pos) <= t <= max(pos)]
+    assert len(rec) == len(inside)
+    assert rec.t[-1] == pytest.approx(max(inside) - min(inside), abs=1e-6)
