@@ -258,7 +258,9 @@ class MessageClock:
                 self.notes.append(f"times from {k}.{field}{tow}; no message has a boot time")
         gps = tables.get("GPS", {})
         if own.get("GPS", ("",))[0] == "T" and "TimeMS" in gps:
-            self.notes.append("GPS.TimeMS is GPS time of week; GPS times from GPS.T (boot time)")
+            off = float(np.nanmedian(gps["TimeMS"] - gps["T"])) * 1e-3
+            self.notes.append("GPS times from GPS.T (boot time)" if abs(off) <= CLOCK_MISMATCH_S else
+                              "GPS.TimeMS is GPS time of week; GPS times from GPS.T (boot time)")
         self.anchor_pos, self.anchor_t = pos, t
         for k, table in tables.items():
             if k in own:
