@@ -80,8 +80,10 @@ def test_cli_reads_the_csv_set_as_one_flight_from_its_folder_or_its_files(tmp_pa
         report = json.loads(out)
         assert len(report["flights"]) == 1 and "(3 files)" in report["flights"][0]["flight"]
         assert report["turns_found"] > 30 and report["rejected_by_reason"]["aerobatic"] >= 15
-        assert rc in (0, 1)
-        assert (rc == 0) == (report["turns_kept"] > 0)
+        # the level, climbing 180 deg turn survives post-processing as well (exit 0)
+        assert rc == 0 and report["turns_kept"] == 1, err
+        (kept,) = [r for r in report["turns"] if r["kept"]]
+        assert kept["t_start_s"] < 374.6 < 382.3 < kept["t_end_s"] and kept["upsilon_deg_s"] > 0
 
 
 @pytest.mark.parametrize("log", QUADS, ids=lambda p: p.name)

@@ -103,6 +103,24 @@ def test_multi_peak_rejected_single_peak_kept(turn):
     assert report.discarded["demo0"].step == "reject_multi_peak"
 
 
+def test_level_lead_in_banked_slightly_the_other_way_is_not_a_peak(turn):
+    """A real log's window may start in level flight with the bank 3-5 deg the other way (pseq1 at
+    368 s): the smoothed bank's first sample is then a local maximum, but a wings-level one, not a
+    peak of the turn."""
+    t = np.linspace(0, 25, 251)
+    z = np.zeros_like(t)
+    bank = np.radians(35) * np.exp(-((t - 14) / 4) ** 2) + np.radians(-4.5) * np.exp(-((t - 3) / 1.0) ** 2)
+    demo = Trajectory(t, z, z, z, np.linspace(0, 2.8, t.size), bank, np.gradient(bank, t), np.full_like(t, 23.0))
+    fitted, _ = fit_profiles(demo)
+    out, rep = reject_multi_peak(fitted, demo_id="lead-in")
+    assert rep.kept and rep.details["peaks"] == 1, rep.reason
+    # a real second lobe toward the turn is still a second peak
+    bank2 = bank + np.radians(20) * np.exp(-((t - 3) / 1.5) ** 2)
+    fitted2, _ = fit_profiles(Trajectory(t, z, z, z, np.linspace(0, 2.8, t.size), bank2, z, np.full_like(t, 23.0)))
+    out, rep = reject_multi_peak(fitted2, demo_id="two lobes")
+    assert out is None and rep.details["peaks"] >= 2
+
+
 def test_visual_steps_keep_max_and_min_roll_rate(turn):
     d, _ = align_space(padded(turn, margin_s=4.0))
     d, _ = trim_level(d)

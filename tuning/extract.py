@@ -336,11 +336,11 @@ CATEGORIES = {
 """Verdict categories of a candidate (``TurnCandidate.category``), with what each means."""
 
 
-def count_peaks(profile: np.ndarray, min_prominence: float) -> int:
-    """Number of maxima of ``profile`` with prominence >= ``min_prominence``
-    (plateaus and a maximum at either end count as peaks)."""
+def count_peaks(profile: np.ndarray, min_prominence: float, min_height: float | None = None) -> int:
+    """Number of maxima of ``profile`` with prominence >= ``min_prominence`` and, when
+    ``min_height`` is given, a value above it (plateaus and a maximum at either end count as peaks)."""
     padded = np.concatenate([[-np.inf], profile, [-np.inf]])
-    peaks, _ = find_peaks(padded, prominence=min_prominence)
+    peaks, _ = find_peaks(padded, prominence=min_prominence, height=min_height)
     return int(peaks.size)
 
 

@@ -233,14 +233,17 @@ def reject_multi_peak(demo: Demo, config: PostprocessConfig = PostprocessConfig(
 
     The bank is signed toward the turn (``sign(delta_psi) * phi``); a peak is a
     maximum with prominence >= :func:`bank_peak_prominence_rad` (default
-    ``max(1 deg, 10 % of the peak bank)``), evaluated on a fine grid of the
-    bank polynomial.
+    ``max(1 deg, 10 % of the peak bank)``) whose bank exceeds ``level_bank_deg``,
+    evaluated on a fine grid of the bank polynomial. Without the height
+    condition, a window that starts in level flight with the bank a few degrees
+    the other way has a "peak" at its first sample (seen on a real log).
     """
     pb = _poly(demo.meta, "bank")
     tt = np.linspace(demo.t[0], demo.t[-1], max(2000, demo.t.size))
     signed = _turn_sign(demo) * pb(tt)
     prom = bank_peak_prominence_rad(float(np.max(signed)), config)
-    n = count_peaks(signed, prom)
+    # A maximum that is itself wings-level (a window edge in level flight) is not a peak of the turn.
+    n = count_peaks(signed, prom, min_height=math.radians(config.level_bank_deg))
     details = {"peaks": n, "prominence_deg": math.degrees(prom)}
     if n != 1:
         return None, StepReport("reject_multi_peak", demo_id, False,
