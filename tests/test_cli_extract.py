@@ -102,3 +102,9 @@ def test_demonstrations_of_a_slow_aircraft_tune_in_its_own_envelope(tmp_path, ca
     res = json.loads(out)
     assert math.isfinite(res["log10_ratio"]) and np.isfinite(res["upsilon_learned_deg_s"])
     assert "trainer" in (tmp_path / "w.toml").read_text()
+    rc, out, err = run_cli(["plan", "--heading-change-deg", "90", "--airspeed-kt", "38", "--wt", "10", "--ws", "990",
+                            "--aircraft", str(profile), "--json"], capsys)
+    assert rc == 0, err
+    rc, out, err = run_cli(["plan", "--heading-change-deg", "90", "--airspeed-kt", "38", "--wt", "10", "--ws", "990",
+                            "--json"], capsys)
+    assert rc == 2 and "outside the ah1s envelope" in err
