@@ -171,13 +171,16 @@ def cmd_fly(args: argparse.Namespace) -> int:
 # ---------------------------------------------------------------------------- extract
 def cmd_extract(args: argparse.Namespace) -> int:
     from planner import load_envelope
+    from tuning.extract import SegmentConfig
     from tuning.pipeline import NoUsableTurns, extract_demos
 
     if args.aircraft is not None:
         load_envelope(args.aircraft)  # a bad profile is an input error before any log is read
     try:
         ex = extract_demos(args.logs, heading_change_deg=args.heading_change_deg, tolerance_deg=args.tolerance_deg,
-                           direction=args.direction, aircraft=args.aircraft)
+                           direction=args.direction, aircraft=args.aircraft,
+                           segment_config=SegmentConfig() if args.max_climb_deg is None
+                           else SegmentConfig(climb_angle_max_deg=args.max_climb_deg))
     except NoUsableTurns as exc:
         if exc.extraction is None:
             raise
@@ -499,6 +502,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--tolerance-deg", type=_finite_float, default=15.0,
                    help="accepted |measured - requested| heading change [deg] (default 15)")
     p.add_argument("--direction", choices=["any", "right", "left"], default="any")
+    # the default is SegmentConfig's (a test holds the two equal; importing it here would load CasADi)
+    p.add_argument("--max-climb-deg", type=_finite_float, default=None, metavar="DEG",
+                   help="climbing and descending turns are kept up to this |flight-path angle| [deg] (default 30)")
     p.add_argument("--aircraft", metavar="PROFILE",
                    help="the demonstrating aircraft (bundled profile name or a TOML file with an [envelope] "
                         "table), recorded in the set so that tune plans in its envelope (default: none recorded; "

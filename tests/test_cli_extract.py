@@ -108,3 +108,19 @@ def test_demonstrations_of_a_slow_aircraft_tune_in_its_own_envelope(tmp_path, ca
     rc, out, err = run_cli(["plan", "--heading-change-deg", "90", "--airspeed-kt", "38", "--wt", "10", "--ws", "990",
                             "--json"], capsys)
     assert rc == 2 and "outside the ah1s envelope" in err
+
+
+def test_max_climb_flag_default_is_the_library_default_and_it_applies(tmp_path, capsys):
+    from harness.cli import build_parser
+    from tuning.extract import SegmentConfig
+
+    sub = build_parser()._subparsers._group_actions[0].choices["extract"]
+    (action,) = [a for a in sub._actions if a.dest == "max_climb_deg"]
+    assert f"(default {SegmentConfig().climb_angle_max_deg:g})" in action.help
+    log = lf.write_heliturn(tmp_path / "climb.csv",
+                            lf.ManoeuvreBuilder().level(8).turn(90, 30, climb_deg=12).level(8).flight())
+    rc, out, _ = run_cli(["extract", str(log), "-o", str(tmp_path / "d.json"), "--json"], capsys)
+    assert rc == 0 and json.loads(out)["turns"][0]["flight_path_angle_deg"] == pytest.approx(12, abs=0.5)
+    rc, out, err = run_cli(["extract", str(log), "-o", str(tmp_path / "d.json"), "--json", "--max-climb-deg", "10"],
+                           capsys)
+    assert rc == 1 and json.loads(out)["rejected_by_reason"] == {"climb": 1}
