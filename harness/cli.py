@@ -64,7 +64,9 @@ def cmd_plan(args: argparse.Namespace) -> int:
                "summary": summary, "trajectory": res.trajectory.to_dict()}
         from planner.types import jsonable
 
-        Path(args.output).write_text(json.dumps(jsonable(out), default=_json_default))
+        from planner.atomic import write_text
+
+        write_text(args.output, json.dumps(jsonable(out), default=_json_default))
     if args.save or args.connect:
         from harness.recording import Recorder
 
@@ -590,10 +592,25 @@ def _user_errors() -> tuple[type[BaseException], ...]:
     return tuple(errs)
 
 
+# Options that name an output file, in every command that has them (``--json`` only where it takes a path).
+OUTPUT_FILE_OPTIONS = ("output", "save", "tlog", "junit", "json")
+
+
+def check_output_files(args: argparse.Namespace) -> None:
+    """Name a bad output path (a folder, an unwritable folder) before any work starts."""
+    from planner.atomic import check_output_path
+
+    for name in OUTPUT_FILE_OPTIONS:
+        value = getattr(args, name, None)
+        if isinstance(value, str):
+            check_output_path(value, what="--" + name.replace("_", "-"))
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
     try:
+        check_output_files(args)
         return int(args.func(args))
     except KeyboardInterrupt:
         print("heliturn: interrupted; files written so far are kept", file=sys.stderr)

@@ -38,6 +38,7 @@ from typing import Any, Sequence
 import numpy as np
 
 from planner.types import Trajectory, TurnRequest, Weights, jsonable
+from planner.atomic import write_text
 
 FORMAT = "heliturn-demoset"
 VERSION = 1
@@ -164,9 +165,7 @@ class DemoSet:
         }
 
     def save(self, path: str | os.PathLike[str]) -> Path:
-        path = Path(path)
-        path.write_text(json.dumps(self.to_dict(), indent=1, allow_nan=False))
-        return path
+        return write_text(path, json.dumps(self.to_dict(), indent=1, allow_nan=False))
 
     @classmethod
     def load(cls, path: str | os.PathLike[str]) -> "DemoSet":

@@ -25,6 +25,7 @@ from typing import Any
 import tomli_w
 
 from planner import Weights
+from planner.atomic import write_text
 
 from .demos import heliturn_version
 
@@ -68,9 +69,7 @@ def write_weights(path: str | Path, weights: Weights, result: dict[str, Any] | N
     doc["provenance"] = prov
     if piecewise:
         doc["piecewise"] = {f"{cls:g}": v for cls, v in sorted(piecewise.items())}
-    path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_text(tomli_w.dumps(_clean(doc)))
-    return path
+    return write_text(path, tomli_w.dumps(_clean(doc)))
 
 
 def read_weights_file(path: str | Path) -> dict[str, Any]:

@@ -34,6 +34,7 @@ from pathlib import Path
 
 import numpy as np
 
+from planner.atomic import atomic_write
 from tuning.logs.common import Stream, assemble_record
 from tuning.record import FlightRecord, LogFormatError
 
@@ -61,7 +62,7 @@ def write_heliturn_csv(record: FlightRecord, path: str | os.PathLike) -> Path:
     if record.airspeed is not None:
         cols.append(record.airspeed)
         header.append("airspeed_mps")
-    with open(path, "w", newline="", encoding="utf-8") as fh:
+    with atomic_write(path, newline="") as fh:
         fh.write(MAGIC + "\n")
         if record.source:
             fh.write(f"# source: {record.source} ({record.format})\n")
