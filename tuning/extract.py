@@ -195,6 +195,7 @@ class ExtractionReport:
     config: SegmentConfig
     segments: tuple[Segment, ...]
     candidates: tuple[TurnCandidate, ...]
+    trim_bank_deg: float = math.nan  # the bank of straight flight the turns were bounded around
 
     @property
     def kept(self) -> list[TurnCandidate]:
@@ -425,13 +426,14 @@ def candidate_cores(record: FlightRecord, config: SegmentConfig = SegmentConfig(
     bank excursion: flat turns, pirouettes, yawing on the ground).
     """
     _check_record(record)
-    c = config
-    k = _kinematics(record, c)
+    return _cores(record, _kinematics(record, config), config)
+
+
+def _cores(record: FlightRecord, k: _Kinematics, c: SegmentConfig) -> list[tuple[int, int, str]]:
     t = record.t
     enter = math.radians(c.bank_enter_deg)
     moving = k.speed >= c.hover_speed_max_mps
-    aero_runs = [(a, b) for a, b in _runs(k.aerobatic & moving)]
-    bank_runs, aero = [], list(aero_runs)
+    bank_runs, aero = [], _runs(k.aerobatic & moving)
     for a, b in _bank_excursions(k, c):
         if np.any(k.aerobatic[a:b]):
             aero.append((a, b))
@@ -652,8 +654,8 @@ def extract_turns(record: FlightRecord, heading_change_deg: float = 90.0, tolera
     if not math.isfinite(heading_change_deg):
         raise ValueError(f"heading_change_deg must be a finite number, got {heading_change_deg!r}")
     segments = tuple(segment(record, config))
-    cores = candidate_cores(record, config)
     k = _kinematics(record, config)
+    cores = _cores(record, k, config)
     t = record.t
     candidates = []
     for j, (a, b, kind) in enumerate(cores):
@@ -681,7 +683,7 @@ def extract_turns(record: FlightRecord, heading_change_deg: float = 90.0, tolera
                                         demo is not None, reason, demo, m.flight_path_angle_deg,
                                         m.coordination_ratio, category))
     return ExtractionReport(record.source, heading_change_deg, tolerance_deg, direction, config, segments,
-                            tuple(candidates))
+                            tuple(candidates), math.degrees(k.trim_bank_rad))
 
 
 def record_from_trajectory(traj: Trajectory, *, source: str = "synthetic", fmt: str = "trajectory") -> FlightRecord:

@@ -50,6 +50,7 @@ class Extraction:
     processed: list[Trajectory] = field(default_factory=list)
     records: list[FlightRecord] = field(default_factory=list)  # one per flight read, in order
     flights: list[str] = field(default_factory=list)  # the label of each flight (file, or CSV set)
+    trim_bank_deg: list[float] = field(default_factory=list)  # per flight: the bank of its straight flight
     heading_change_deg: float = 90.0
     tolerance_deg: float = 15.0
 
@@ -83,7 +84,8 @@ class Extraction:
         return {"turns_found": self.turns_found, "turns_kept": self.turns_kept,
                 "heading_change_deg": self.heading_change_deg, "tolerance_deg": self.tolerance_deg,
                 "flights": [{"flight": f, "source": r.source, "format": r.format, "duration_s": float(r.t[-1]),
-                             "samples": len(r), "notes": list(r.notes)} for f, r in zip(self.flights, self.records)],
+                             "samples": len(r), "trim_bank_deg": trim, "notes": list(r.notes)}
+                            for f, r, trim in zip(self.flights, self.records, self.trim_bank_deg)],
                 "rejected_by_reason": {k: v for k, v in self.reason_counts().items() if k != "kept"},
                 "turns": self.rows,
                 "upsilon_mean_deg_s": math.degrees(ds.mean_upsilon) if ds is not None and len(ds) else None,
@@ -117,6 +119,7 @@ def extract_demos(paths: Sequence[str | Path], heading_change_deg: float = 90.0,
     row_of: dict[int, dict[str, Any]] = {}
     sources = []
     records: list[FlightRecord] = []
+    trims: list[float] = []
     flights = flights_from_paths(paths)
     for flight in flights:
         rec = read_log(list(flight.paths) if len(flight.paths) > 1 else flight.paths[0])
@@ -124,6 +127,7 @@ def extract_demos(paths: Sequence[str | Path], heading_change_deg: float = 90.0,
         sources.extend(source_entry(p) for p in flight.paths)
         report = extract_turns(rec, heading_change_deg=heading_change_deg, tolerance_deg=tolerance_deg,
                                config=segment_config, direction=direction)
+        trims.append(report.trim_bank_deg)
         for c in report.candidates:
             row = {"flight": flight.label, "source": rec.source, "t_start_s": c.t_start_s, "t_end_s": c.t_end_s,
                    "heading_change_deg": c.heading_change_deg, "peak_bank_deg": c.peak_bank_deg,
@@ -154,7 +158,8 @@ def extract_demos(paths: Sequence[str | Path], heading_change_deg: float = 90.0,
             row["upsilon_deg_s"] = math.degrees(by_id[did].upsilon)
             row["reason"] = row["reason"] or "kept"
     extraction = Extraction(None, rows, raw=candidates, processed=list(processed), records=records,
-                            flights=[f.label for f in flights], heading_change_deg=heading_change_deg,
+                            flights=[f.label for f in flights], trim_bank_deg=trims,
+                            heading_change_deg=heading_change_deg,
                             tolerance_deg=tolerance_deg)
     if not processed:
         raise NoUsableTurns(f"no usable turns: {extraction.summary_line()}", extraction)
