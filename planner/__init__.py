@@ -1,7 +1,7 @@
 """Coordinated-turn planning (paper section 3.2): types, metrics and the CasADi NLP."""
 
 from .envelope import load_envelope
-from .nlp import TurnPlanner, get_planner, plan_turn
+from .nlp import DEFAULT_SMOOTHNESS, SMOOTHNESS_TERMS, TurnPlanner, get_planner, plan_turn
 from .types import (
     FT_TO_M,
     G_MPS2,
@@ -16,6 +16,6 @@ from .types import (
 )
 
 __all__ = [
-    "FT_TO_M", "G_MPS2", "KT_TO_MPS", "Envelope", "EnvelopeError", "PlannerInfeasible", "PlanResult",
+    "DEFAULT_SMOOTHNESS", "SMOOTHNESS_TERMS", "FT_TO_M", "G_MPS2", "KT_TO_MPS", "Envelope", "EnvelopeError", "PlannerInfeasible", "PlanResult",
     "Trajectory", "TurnPlanner", "TurnRequest", "Weights", "get_planner", "load_envelope", "plan_turn",
 ]

@@ -25,12 +25,21 @@ Cost
 ``(w_t * L / L_ref + w_s * S / S_ref) / (w_t + w_s)`` with ``L = integral v dt``
 (length, m) and ``S = integral phi_ddot^2 dt`` (rad^2/s^3) as the smooth
 surrogate of the paper's "sum of roll rates". Why roll *acceleration*: the
-paper's sum of |phi_dot| is non-smooth and, for a fixed heading change, almost
-fixed by the turn (integral of |phi_dot| is twice the peak bank), so it barely
-trades against length; ``integral phi_dot^2`` saturates early and depends on
-N. Penalising ``phi_ddot^2`` keeps ``upsilon`` monotone in ``w_t / w_s`` over
-the paper's range and converges with the mesh (see tests and
-``benchmarks/planner.py``). ``L_ref``/``S_ref`` are fixed constants (not
+paper's sum of |phi_dot| is non-smooth and, for a single-peak bank profile,
+equal to twice the peak bank *whatever the roll rate*: it trades peak bank
+against length, but rolling at the roll-rate limit costs nothing extra, so
+``upsilon`` sits at twice the roll-rate limit wherever roll rates are well
+above the smoothing ``eps`` (measured); ``integral phi_dot^2`` identifies a
+narrower band. Penalising ``phi_ddot^2`` keeps ``upsilon`` monotone in
+``w_t / w_s`` over the paper's range and converges with the mesh (see tests,
+``benchmarks/planner.py`` and ``benchmarks/smoothness.py``).
+
+The smoothness term is selectable (``TurnPlanner(..., smoothness=...)``, see
+:data:`SMOOTHNESS_TERMS`): ``"phi_ddot_sq"`` (the default above),
+``"abs_phi_dot"`` (the paper's literal sum of |roll rate|, smoothed as
+``sqrt(phi_dot^2 + eps^2) - eps``) and ``"phi_dot_sq"``. Each has its own
+fixed ``S_ref``; weights learned under one term mean nothing under another.
+``L_ref``/``S_ref`` are fixed constants (not
 request-dependent) that centre the identifiable band of ``log10(w_t/w_s)``
 on the paper's Table 1 range; dividing by ``w_t + w_s`` only conditions the
 problem, it does not move the optimum.
@@ -52,7 +61,28 @@ import numpy as np
 from .types import FT_TO_M, G_MPS2, KT_TO_MPS, Envelope, EnvelopeError, PlannerInfeasible, PlanResult, Trajectory, TurnRequest, Weights
 
 L_REF_M = 1.0
-S_REF = 3.0e-6
+S_REF = 3.0e-6  # reference of the default term, phi_ddot_sq (kept: Table 1 and the tests depend on it)
+
+DEFAULT_SMOOTHNESS = "phi_ddot_sq"
+SMOOTHNESS_TERMS: dict[str, str] = {
+    "phi_ddot_sq": "integral of phi_ddot^2 dt [rad^2/s^3] (default; the smooth surrogate)",
+    "abs_phi_dot": "sum over the nodes of |phi_dot| h, |.| as sqrt(phi_dot^2 + eps^2) - eps [rad] (the paper's)",
+    "phi_dot_sq": "integral of phi_dot^2 dt [rad^2/s]",
+}
+"""The selectable smoothness terms ``S`` of the cost, by name."""
+# smoothing of |phi_dot| [rad/s] (0.57 deg/s). Smaller does not solve: at 60 kt, 90 deg, N = 100, cold
+# starts at log10(w_t/w_s) in -8 .. 0 hit IPOPT's iteration cap in 12 of 13 cases with 1e-4 and 8 of 17
+# with 1e-3, and in none with 1e-2 (measured). Below |phi_dot| ~ eps the term acts like phi_dot^2 / (2 eps).
+ABS_EPS_RAD_S = 1e-2
+# S_ref per term: fixed constants that put each term's range of log10(w_t/w_s) where the turn is neither
+# on the duration bound nor on the bank limit near the paper's Table 1 range (-4 .. 3.3); measured at
+# 60 kt, 90 deg with S_ref = 1: phi_dot_sq spans -8 .. -2.5, abs_phi_dot -7 .. -2 (benchmarks/smoothness.py).
+_S_REFS = {"phi_ddot_sq": S_REF, "abs_phi_dot": 3.0e-5, "phi_dot_sq": 1.0e-5}
+
+
+def smoothness_ref(name: str) -> float:
+    """The fixed reference ``S_ref`` of a smoothness term (see the module docstring)."""
+    return _S_REFS[check_smoothness(name)]
 WARM_START_MAX_DLOG10 = 0.3
 _SATURATION_FRACTION = 0.995
 
@@ -66,11 +96,38 @@ class _Solution:
     request_key: tuple[float, float, float]
 
 
+def smoothness_expr(name: str, phi_ddot: ca.SX, phi_dot: ca.SX, h: ca.SX) -> ca.SX:
+    """The smoothness term ``S`` of the cost: ``phi_ddot`` (1, N) per interval, ``phi_dot`` (1, N+1) per node,
+    ``h = T / N`` [s].
+
+    The node sums are multiplied by ``h``: a bare sum over the nodes grows with
+    N and with 1/T, so the same weights would mean a different trade at
+    N = 50 and N = 200 and the sum would reward long turns for their sample
+    count. With ``phi_dot = 0`` at both ends, ``h * sum`` is the trapezoidal
+    integral.
+    """
+    if name == "phi_ddot_sq":
+        return ca.sum2(h * phi_ddot**2)
+    if name == "abs_phi_dot":  # the paper's "summation of roll rates", made differentiable at 0
+        return ca.sum2(h * (ca.sqrt(phi_dot**2 + ABS_EPS_RAD_S**2) - ABS_EPS_RAD_S))
+    if name == "phi_dot_sq":
+        return ca.sum2(h * phi_dot**2)
+    raise EnvelopeError(f"unknown smoothness term {name!r} (expected one of {', '.join(SMOOTHNESS_TERMS)})")
+
+
+def check_smoothness(name: object) -> str:
+    """``name`` if it is a known smoothness term, else EnvelopeError naming the choices."""
+    if not isinstance(name, str) or name not in SMOOTHNESS_TERMS:
+        raise EnvelopeError(f"unknown smoothness term {name!r} (expected one of {', '.join(SMOOTHNESS_TERMS)})")
+    return name
+
+
 class _Transcription:
     """One compiled NLP: constant airspeed (state psi, phi, phi_dot; v a parameter)
     or variable airspeed (state psi, v, phi, phi_dot; control a)."""
 
-    def __init__(self, envelope: Envelope, N: int, variable_speed: bool, max_iter: int):
+    def __init__(self, envelope: Envelope, N: int, variable_speed: bool, max_iter: int,
+                 smoothness: str = DEFAULT_SMOOTHNESS, s_ref: float = S_REF):
         self.N = N
         self.variable_speed = variable_speed
         nx = 4 if variable_speed else 3
@@ -115,8 +172,8 @@ class _Transcription:
         g_list.append((G_MPS2 * phid / ca.cos(phi) ** 2).T)
         lbg += [-envelope.horizontal_jerk_max_mps3] * (N + 1)
         ubg += [envelope.horizontal_jerk_max_mps3] * (N + 1)
-        smooth = ca.sum2(h * U[0, :] ** 2)
-        cost = (w_t * length / L_REF_M + w_s * smooth / S_REF) / (w_t + w_s)
+        smooth = smoothness_expr(smoothness, U[0, :], phid, h)
+        cost = (w_t * length / L_REF_M + w_s * smooth / s_ref) / (w_t + w_s)
 
         z = ca.vertcat(ca.vec(X), ca.vec(U), T)
         nlp = {"x": z, "p": P, "f": cost, "g": ca.vertcat(*g_list)}
@@ -191,7 +248,9 @@ class TurnPlanner:
         ``|d log10(w_t/w_s)| <= 0.3`` (larger steps solve cold: measured faster).
     """
 
-    def __init__(self, envelope: Envelope, nodes: int = 100, warm_start: bool = True, max_iter: int = 500):
+    def __init__(self, envelope: Envelope, nodes: int = 100, warm_start: bool = True, max_iter: int = 500,
+                 smoothness: str = DEFAULT_SMOOTHNESS):
+        self.smoothness = check_smoothness(smoothness)
         if not isinstance(nodes, int) or isinstance(nodes, bool) or nodes < 10 or nodes > 2000:
             raise EnvelopeError(f"nodes must be an integer in [10, 2000], got {nodes!r}")
         self.envelope = envelope
@@ -205,7 +264,8 @@ class TurnPlanner:
 
     def _transcription(self, variable_speed: bool) -> _Transcription:
         if variable_speed not in self._tx:
-            self._tx[variable_speed] = _Transcription(self.envelope, self.nodes, variable_speed, self.max_iter)
+            self._tx[variable_speed] = _Transcription(self.envelope, self.nodes, variable_speed, self.max_iter,
+                                                      self.smoothness, smoothness_ref(self.smoothness))
         return self._tx[variable_speed]
 
     # ------------------------------------------------------------------ helpers
@@ -323,7 +383,8 @@ class TurnPlanner:
         y = np.concatenate([[0.0], np.cumsum(h * (dy[:-1] + dy[1:]) / 2)])
         z_down = np.full(N + 1, -req.altitude_ft * FT_TO_M)
         return Trajectory(t, x, y, z_down, hd, phi, phid, v,
-                          meta={"source": "planner", "phi_ddot": U[:, 0].tolist(), "nodes": N})
+                          meta={"source": "planner", "phi_ddot": U[:, 0].tolist(), "nodes": N,
+                                "smoothness": self.smoothness})
 
     def _saturation(self, traj: Trajectory) -> str | None:
         env = self.envelope
@@ -334,16 +395,17 @@ class TurnPlanner:
         return None
 
 
-_PLANNERS: dict[tuple[str, int], TurnPlanner] = {}
+_PLANNERS: dict[tuple[str, int, str], TurnPlanner] = {}
 
 
-def get_planner(envelope: Envelope, nodes: int = 100) -> TurnPlanner:
-    """A process-wide cached planner per (envelope, nodes): building costs more than solving."""
-    key = (repr(envelope), nodes)
+def get_planner(envelope: Envelope, nodes: int = 100, smoothness: str = DEFAULT_SMOOTHNESS) -> TurnPlanner:
+    """A process-wide cached planner per (envelope, nodes, smoothness): building costs more than solving."""
+    key = (repr(envelope), nodes, check_smoothness(smoothness))
     if key not in _PLANNERS:
-        _PLANNERS[key] = TurnPlanner(envelope, nodes)
+        _PLANNERS[key] = TurnPlanner(envelope, nodes, smoothness=smoothness)
     return _PLANNERS[key]
 
 
-def plan_turn(request: TurnRequest, weights: Weights, envelope: Envelope, nodes: int = 100) -> PlanResult:
-    return get_planner(envelope, nodes).plan(request, weights)
+def plan_turn(request: TurnRequest, weights: Weights, envelope: Envelope, nodes: int = 100,
+              smoothness: str = DEFAULT_SMOOTHNESS) -> PlanResult:
+    return get_planner(envelope, nodes, smoothness).plan(request, weights)

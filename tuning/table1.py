@@ -6,7 +6,7 @@ import math
 import time
 from typing import Any
 
-from planner import TurnPlanner, TurnRequest, load_envelope
+from planner import DEFAULT_SMOOTHNESS, TurnPlanner, TurnRequest, load_envelope
 
 from .tuners import PlannerSource, tune
 
@@ -19,12 +19,15 @@ DEFINITION = (
 
 
 def run_table1(method: str = "bracket", airspeed_kt: float = 60.0, heading_change_deg: float = 90.0,
-               nodes: int = 100, envelope_name: str = "ah1s") -> dict[str, Any]:
-    """Three sets of ten self-generated turns (Table 1's per-trajectory weights) -> learned weights."""
+               nodes: int = 100, envelope_name: str = "ah1s",
+               smoothness: str = DEFAULT_SMOOTHNESS) -> dict[str, Any]:
+    """Three sets of ten self-generated turns (Table 1's per-trajectory weights) -> learned weights.
+
+    The sets are generated and learned with the same smoothness term (``smoothness``)."""
     from .demos import TABLE1_LEARNED, TABLE1_PERCENT_ERROR, TABLE1_SETS, generate_self_set
 
     env = load_envelope(envelope_name)
-    planner = TurnPlanner(env, nodes)
+    planner = TurnPlanner(env, nodes, smoothness=smoothness)
     req = TurnRequest(airspeed_kt=airspeed_kt, heading_change_deg=heading_change_deg)
     sets = []
     for name, weights in TABLE1_SETS.items():
@@ -56,7 +59,7 @@ def run_table1(method: str = "bracket", airspeed_kt: float = 60.0, heading_chang
             "upsilon_learned_deg_s": math.degrees(res.upsilon_learned),
             "trajectories": trajs,
         })
-    return {"definition": DEFINITION, "method": method, "airspeed_kt": airspeed_kt,
+    return {"definition": DEFINITION, "method": method, "smoothness": smoothness, "airspeed_kt": airspeed_kt,
             "heading_change_deg": heading_change_deg, "sets": sets}
 
 
@@ -65,7 +68,9 @@ def format_table1(out: dict[str, Any]) -> str:
     sets = out["sets"]
     head = "            " + "".join(f"{s['name']:^26}" for s in sets)
     sub = "            " + "".join(f"{'wt':>12} {'ws':>12} " for _ in sets)
-    lines = [f"Table 1 ({out['method']}, {out['heading_change_deg']:g} deg at {out['airspeed_kt']:g} kt)", head, sub]
+    term = out.get("smoothness", DEFAULT_SMOOTHNESS)
+    lines = [f"Table 1 ({out['method']}, smoothness {term}, {out['heading_change_deg']:g} deg at "
+             f"{out['airspeed_kt']:g} kt)", head, sub]
     n = max(len(s["trajectories"]) for s in sets)
     for i in range(n):
         row = f"Traj {i + 1:<6} "
