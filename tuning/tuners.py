@@ -81,6 +81,8 @@ class TuneResult:
     wall_s: float
     saturation: str | None = None  # which end saturates when not identifiable
     history: list[dict[str, Any]] = field(default_factory=list)
+    match: str = "upsilon"  # what was matched: "upsilon" (the paper) or "profile" (tuning.profile)
+    profile_rms: float | None = None  # normalised profile RMS of the learned turn vs the demos' mean profile
 
     @property
     def error_pct(self) -> float:
@@ -94,6 +96,7 @@ class TuneResult:
             "learned_ws": self.weights.w_s,
             "log10_ratio": self.weights.log10_ratio,
             "method": self.method,
+            "match": self.match,
             "converged": self.converged,
             "identifiable": self.identifiable,
             "saturation": self.saturation,
@@ -102,6 +105,7 @@ class TuneResult:
             "upsilon_target_deg_s": math.degrees(self.upsilon_target),
             "upsilon_learned_deg_s": math.degrees(self.upsilon_learned),
             "percentage_error": self.error_pct,
+            "profile_rms": self.profile_rms,
             "wall_s": self.wall_s,
         }
 
