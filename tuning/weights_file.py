@@ -2,9 +2,13 @@
 
 Layout::
 
-    [weights]            wt, ws, log10_ratio
-    [result]             method, source, converged, identifiable, saturation, message,
-                         upsilon_target_deg_s, upsilon_learned_deg_s, percentage_error, planner_solves
+    [weights]            wt, ws, log10_ratio, smoothness (the cost's smoothness term the weights were
+                         learned with; a file without it predates the choice: phi_ddot_sq)
+    [result]             method, match, source, converged, identifiable, saturation, message,
+                         upsilon_target_deg_s, upsilon_learned_deg_s, percentage_error, profile_rms,
+                         planner_solves
+    [bootstrap]          n, seed, confidence, log10_ratio_lo/hi, upsilon_lo/hi_deg_s, identifiable,
+                         saturated_end, demos_upsilon_std_deg_s               (with tune --bootstrap)
     [criterion]          epsilon_deg_s (or epsilon_sigmas), accepted
     [validation]         k, train_error_pct, test_error_pct           (when cross-validated)
     [provenance]         demo_set_hash, demo_files, heliturn_version, created_utc, seeds, ...
@@ -12,6 +16,9 @@ Layout::
 
 A scenario or ``heliturn fly --weights`` reads ``[weights]`` only; piecewise
 tables are picked by :func:`load_weights` with ``heading_change_deg``.
+Weights are only comparable under the same smoothness term:
+:func:`check_smoothness` refuses a file learned under another term than the
+planner that is about to use it.
 """
 
 from __future__ import annotations
@@ -24,7 +31,7 @@ from typing import Any
 
 import tomli_w
 
-from planner import Weights
+from planner import DEFAULT_SMOOTHNESS, SMOOTHNESS_TERMS, Weights
 
 from .demos import heliturn_version
 
@@ -51,13 +58,15 @@ def _clean(d: dict[str, Any]) -> dict[str, Any]:
 def write_weights(path: str | Path, weights: Weights, result: dict[str, Any] | None = None,
                   provenance: dict[str, Any] | None = None, criterion: dict[str, Any] | None = None,
                   validation: dict[str, Any] | None = None,
-                  piecewise: dict[float, dict[str, Any]] | None = None) -> Path:
+                  piecewise: dict[float, dict[str, Any]] | None = None,
+                  smoothness: str = DEFAULT_SMOOTHNESS, bootstrap: dict[str, Any] | None = None) -> Path:
     path = Path(path)
     prov = {"heliturn_version": heliturn_version(),
             "created_utc": _dt.datetime.now(_dt.timezone.utc).strftime("%Y-%m-%dT%H:%M:%SZ")}
     prov.update(provenance or {})
     doc: dict[str, Any] = {
-        "weights": {"wt": float(weights.w_t), "ws": float(weights.w_s), "log10_ratio": float(weights.log10_ratio)},
+        "weights": {"wt": float(weights.w_t), "ws": float(weights.w_s), "log10_ratio": float(weights.log10_ratio),
+                    "smoothness": smoothness},
     }
     if result:
         doc["result"] = result
@@ -65,6 +74,8 @@ def write_weights(path: str | Path, weights: Weights, result: dict[str, Any] | N
         doc["criterion"] = criterion
     if validation:
         doc["validation"] = validation
+    if bootstrap:
+        doc["bootstrap"] = bootstrap
     doc["provenance"] = prov
     if piecewise:
         doc["piecewise"] = {f"{cls:g}": v for cls, v in sorted(piecewise.items())}
@@ -103,3 +114,35 @@ def load_weights(path: str | Path, heading_change_deg: float | None = None) -> W
         return Weights(float(table["wt"]), float(table["ws"]))
     except ValueError as exc:
         raise ValueError(f"{path}: {exc}") from None
+
+
+class SmoothnessMismatch(ValueError):
+    """A weights file learned under another smoothness term than the planner that would use it."""
+
+
+def weights_smoothness(doc: dict[str, Any], path: str | Path = "weights file") -> str:
+    """The smoothness term a read weights file was learned with (``weights.smoothness``; default if absent)."""
+    table = doc.get("weights")
+    term = table.get("smoothness", DEFAULT_SMOOTHNESS) if isinstance(table, dict) else DEFAULT_SMOOTHNESS
+    if term not in SMOOTHNESS_TERMS:
+        raise ValueError(f"{path}: weights.smoothness: expected one of {', '.join(SMOOTHNESS_TERMS)}, got {term!r}")
+    return str(term)
+
+
+def check_smoothness(path: str | Path, planner_smoothness: str = DEFAULT_SMOOTHNESS) -> str:
+    """Raise :class:`SmoothnessMismatch` unless the file at ``path`` was learned with ``planner_smoothness``.
+
+    Returns the file's term. One line, naming the file, the key and both terms.
+    """
+    term = weights_smoothness(read_weights_file(path), path)
+    if term != planner_smoothness:
+        raise SmoothnessMismatch(
+            f"{path}: weights.smoothness is {term!r} but this planner uses {planner_smoothness!r}: "
+            "weights are only comparable under the same smoothness term (re-tune with the planner's term)")
+    return term
+
+
+def bootstrap_section(path: str | Path) -> dict[str, Any] | None:
+    """The ``[bootstrap]`` table of a weights file (the learned ratio's confidence interval), or None."""
+    table = read_weights_file(path).get("bootstrap")
+    return dict(table) if isinstance(table, dict) else None
