@@ -36,6 +36,13 @@ def _add_rerun_args(p: argparse.ArgumentParser) -> None:
                    help="stream to a running Rerun viewer (default address if no URL)")
 
 
+def _add_smoothness_arg(p: argparse.ArgumentParser) -> None:
+    from planner import DEFAULT_SMOOTHNESS, SMOOTHNESS_TERMS
+
+    p.add_argument("--smoothness", choices=list(SMOOTHNESS_TERMS), default=DEFAULT_SMOOTHNESS,
+                   help="smoothness term of the cost: " + "; ".join(f"{k}: {v}" for k, v in SMOOTHNESS_TERMS.items()))
+
+
 def _emit(obj: dict[str, Any]) -> None:
     """One JSON object on stdout (numpy values converted, non-finite numbers as null/"inf")."""
     from planner.types import jsonable
@@ -56,11 +63,12 @@ def cmd_plan(args: argparse.Namespace) -> int:
                       altitude_ft=args.altitude_ft)
     req.validate(env)
     w = Weights(args.wt, args.ws)
-    res = TurnPlanner(env, args.nodes).plan(req, w)
+    res = TurnPlanner(env, args.nodes, smoothness=args.smoothness).plan(req, w)
     summary = res.summary()
     if args.output:
         out = {"request": {"airspeed_kt": req.airspeed_kt, "heading_change_deg": req.heading_change_deg,
-                           "altitude_ft": req.altitude_ft, "aircraft": args.aircraft, "nodes": args.nodes},
+                           "altitude_ft": req.altitude_ft, "aircraft": args.aircraft, "nodes": args.nodes,
+                           "smoothness": args.smoothness},
                "summary": summary, "trajectory": res.trajectory.to_dict()}
         from planner.types import jsonable
 
@@ -72,11 +80,11 @@ def cmd_plan(args: argparse.Namespace) -> int:
             rec.send_default_blueprint("plan")
             rec.log_plan(res.trajectory)
     if args.json:
-        _emit(summary)
+        _emit(summary | {"smoothness": args.smoothness})
     else:
         sat = f" (saturated: {res.saturation} bound)" if res.saturation else ""
         print(f"planned {req.heading_change_deg:+g} deg turn at {req.airspeed_kt:g} kt, "
-              f"w_t={w.w_t:g} w_s={w.w_s:g} (log10 ratio {w.log10_ratio:.3f}){sat}")
+              f"w_t={w.w_t:g} w_s={w.w_s:g} (log10 ratio {w.log10_ratio:.3f}, smoothness {args.smoothness}){sat}")
         print(f"  upsilon      {summary['upsilon_deg_s']:8.3f} deg/s")
         print(f"  max bank     {summary['max_bank_deg']:8.2f} deg")
         print(f"  max roll rate{summary['max_roll_rate_deg_s']:8.2f} deg/s")
@@ -94,7 +102,8 @@ def cmd_plan(args: argparse.Namespace) -> int:
 def cmd_table1(args: argparse.Namespace) -> int:
     from tuning.table1 import DEFINITION, format_table1, run_table1
 
-    out = run_table1(method=args.method, airspeed_kt=args.airspeed_kt, heading_change_deg=args.heading_change_deg)
+    out = run_table1(method=args.method, airspeed_kt=args.airspeed_kt, heading_change_deg=args.heading_change_deg,
+                     smoothness=args.smoothness)
     if args.json:
         _emit(out)
     else:
@@ -110,8 +119,9 @@ def _weights_from_args(args: argparse.Namespace):
     if args.weights and (args.wt is not None or args.ws is not None):
         raise UsageError("give either --weights FILE or --wt/--ws, not both")
     if args.weights:
-        from tuning.weights_file import load_weights
+        from tuning.weights_file import check_smoothness, load_weights
 
+        check_smoothness(args.weights)  # fly plans with the default smoothness term
         return load_weights(args.weights, heading_change_deg=getattr(args, "heading_change_deg", None))
     if (args.wt is None) != (args.ws is None):
         raise UsageError("--wt and --ws go together")
@@ -229,8 +239,13 @@ def _placeholder_weights():
 
 
 def _tune_one(args: argparse.Namespace, demos, label: str = ""):
-    from tuning.pipeline import demo_request, learn_weights
+    from tuning.method import learn
+    from tuning.pipeline import demo_request
 
+    if args.source == "flown" and (args.smoothness != _default_smoothness() or args.match != "upsilon"
+                                   or args.bootstrap):
+        raise UsageError("--source flown flies the default smoothness term matched by upsilon: "
+                         "it does not combine with --smoothness, --match profile or --bootstrap")
     request = demo_request(demos)
     source = _flown_source(args, request) if args.source == "flown" else None
     extra: dict[str, Any] = {"method": args.method}
@@ -241,21 +256,30 @@ def _tune_one(args: argparse.Namespace, demos, label: str = ""):
         if args.json:
             return
         flown = row.get("upsilon_flown_deg_s")
+        rms = row.get("profile_rms")
         print(f"  {label}iteration {row['iteration']}: log10(w_t/w_s) {row['log10_ratio']:8.4f}  upsilon planned "
               f"{row['upsilon_planned_deg_s']:.4f}" + (f", flown {flown:.4f}" if flown is not None else "")
-              + f" deg/s (target {row['upsilon_target_deg_s']:.4f})", flush=True)
+              + f" deg/s (target {row['upsilon_target_deg_s']:.4f})"
+              + (f"  profile RMS {rms:.5f}" if rms is not None else ""), flush=True)
 
     try:
-        return learn_weights(demos, method=args.method, source=source, request=request, source_name=args.source,
-                             on_iteration=progress, extra_provenance=extra)
+        return learn(demos, method=args.method, match=args.match, smoothness=args.smoothness,
+                     bootstrap_n=args.bootstrap, seed=args.bootstrap_seed, source=source, request=request,
+                     source_name=args.source, on_iteration=progress, extra_provenance=extra)
     finally:
         if source is not None:
             source.close()
 
 
+def _default_smoothness() -> str:
+    from planner import DEFAULT_SMOOTHNESS
+
+    return DEFAULT_SMOOTHNESS
+
+
 def cmd_tune(args: argparse.Namespace) -> int:
     from tuning.demos import DemoSet
-    from tuning.pipeline import save_learned
+    from tuning.method import save
     from tuning.tuners import heading_class
     from tuning.weights_file import write_weights
 
@@ -264,6 +288,8 @@ def cmd_tune(args: argparse.Namespace) -> int:
         demonstrations=tuple(d for s in sets for d in s.demonstrations), kind=sets[0].kind,
         sources=tuple(src for s in sets for src in s.sources), extraction=sets[0].extraction,
         postprocess=sets[0].postprocess)
+    if args.piecewise and args.bootstrap:
+        raise UsageError("--bootstrap does not combine with --piecewise")
     if args.piecewise:
         groups: dict[float, list] = {}
         for d in demos.demonstrations:
@@ -277,12 +303,13 @@ def cmd_tune(args: argparse.Namespace) -> int:
             table[cls] = {"wt": res.weights.w_t, "ws": res.weights.w_s, "log10_ratio": res.weights.log10_ratio,
                           "demonstrations": len(ds), "converged": res.converged, "identifiable": res.identifiable,
                           "upsilon_target_deg_s": math.degrees(res.upsilon_target),
-                          "upsilon_learned_deg_s": math.degrees(res.upsilon_learned), "saturation": res.saturation}
+                          "upsilon_learned_deg_s": math.degrees(res.upsilon_learned), "saturation": res.saturation,
+                          "percentage_error": res.error_pct, "profile_rms": res.profile_rms}
         main_cls = max(groups, key=lambda c: (len(groups[c]), -abs(c - 90.0)))
         res, sec = results[main_cls]
         write_weights(args.output, res.weights, result=sec["result"] | {"piecewise_default_class_deg": main_cls},
                       provenance=sec["provenance"], criterion=sec["criterion"], validation=sec["validation"],
-                      piecewise=table)
+                      piecewise=table, smoothness=args.smoothness)
         ok = all(r.converged for r, _ in results.values())
         if args.json:
             _emit({"piecewise": {f"{c:g}": v for c, v in table.items()}, "output": args.output, "converged": ok})
@@ -295,19 +322,28 @@ def cmd_tune(args: argparse.Namespace) -> int:
         _record_history(args, [(f"tuning/{c:g}deg", r) for c, (r, _) in results.items()])
         return EXIT_OK if ok else EXIT_FAIL
     res, sections = _tune_one(args, demos)
-    save_learned(args.output, res, sections)
+    save(args.output, res, sections)
     _record_history(args, [("tuning", res)])
-    summary = res.summary() | {"source": args.source, "output": args.output,
-                               "criterion_accepted": sections["criterion"]["accepted"]}
+    boot = sections.get("bootstrap")
+    summary = res.summary() | {"source": args.source, "output": args.output, "smoothness": args.smoothness,
+                               "criterion_accepted": sections["criterion"]["accepted"], "bootstrap": boot}
     if args.json:
         _emit(summary)
     else:
         status = "converged" if res.converged else ("NOT identifiable" if not res.identifiable else "not converged")
-        print(f"{args.method} on {len(demos)} demonstrations ({args.source} turns): {status}")
+        how = args.method if args.match == "upsilon" else "profile match"
+        print(f"{how} on {len(demos)} demonstrations ({args.source} turns, smoothness {args.smoothness}): {status}")
         print(f"  learned w_t = {res.weights.w_t:.6g}, w_s = {res.weights.w_s:.6g} "
               f"(log10 ratio {res.weights.log10_ratio:.4f})")
         print(f"  upsilon target {math.degrees(res.upsilon_target):.4f} deg/s, learned "
               f"{math.degrees(res.upsilon_learned):.4f} deg/s, {res.solves} planner solves")
+        print(f"  upsilon error {res.error_pct:.4g} % (the paper's percentage error), profile RMS "
+              f"{res.profile_rms:.4g} (fraction of the demos' mean-profile range)")
+        if boot:
+            print(f"  bootstrap ({boot['n']} resamples, seed {boot['seed']}): {100 * boot['confidence']:g} % interval "
+                  f"log10(w_t/w_s) [{boot['log10_ratio_lo']:.4f}, {boot['log10_ratio_hi']:.4f}], upsilon "
+                  f"[{boot['upsilon_lo_deg_s']:.4f}, {boot['upsilon_hi_deg_s']:.4f}] deg/s"
+                  + ("" if boot["identifiable"] else f" - reaches the {boot['saturated_end']} bound"))
         print(f"  {res.message}")
         print(f"  written to {args.output}")
     return EXIT_OK if res.converged else EXIT_FAIL
@@ -372,6 +408,8 @@ def cmd_validate(args: argparse.Namespace) -> int:
           f"{sum(o['passed'] for o in out['outcomes'])} passed")
     for r in out["reasons"]:
         print(f"  - {r}")
+    if out.get("interval"):
+        print(f"  {out['interval']['line']}")
     print(f"report: {out['report']}")
     return EXIT_OK if out["go"] else EXIT_FAIL
 
@@ -407,6 +445,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--ws", type=float, required=True, help="smoothness weight w_s")
     p.add_argument("--aircraft", default="ah1s", help="bundled profile name or TOML path")
     p.add_argument("--nodes", type=int, default=100, help="shooting intervals N")
+    _add_smoothness_arg(p)
     p.add_argument("-o", "--output", metavar="plan.json", help="write trajectory arrays and metrics as JSON")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     _add_rerun_args(p)
@@ -416,6 +455,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--method", choices=["algorithm1", "bracket"], default="bracket")
     p.add_argument("--airspeed-kt", type=float, default=60.0)
     p.add_argument("--heading-change-deg", type=float, default=90.0)
+    _add_smoothness_arg(p)
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=cmd_table1)
 
@@ -460,7 +500,15 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("demos", nargs="+", metavar="demos.json", help="one or more demonstration sets")
     p.add_argument("--piecewise", action="store_true",
                    help="one weight pair per heading-change class (45/90/135/180 deg)")
-    p.add_argument("--method", choices=["algorithm1", "bracket"], default="bracket")
+    p.add_argument("--method", choices=["algorithm1", "bracket"], default="bracket",
+                   help="search on upsilon (with --match profile: the bracket seeds the profile search)")
+    p.add_argument("--match", choices=["upsilon", "profile"], default="upsilon",
+                   help="match the demos' mean upsilon (the paper) or their mean time-aligned bank and roll-rate "
+                        "profile")
+    _add_smoothness_arg(p)
+    p.add_argument("--bootstrap", type=int, default=0, metavar="N",
+                   help="resample the demonstrations N times: confidence interval of log10(w_t/w_s) and upsilon")
+    p.add_argument("--bootstrap-seed", type=int, default=0, metavar="SEED", help="seed of the bootstrap resampling")
     p.add_argument("--source", choices=["planned", "flown"], default="planned",
                    help="match planned turns (the paper) or turns flown closed-loop")
     p.add_argument("--seeds", type=int, default=2, help="flown runs averaged per iteration (--source flown)")

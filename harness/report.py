@@ -88,7 +88,7 @@ def plot_profiles(outcomes: Sequence[dict[str, Any]], demos: Sequence[Any] | Non
 def write_validation_report(report_dir: Path, *, go: bool, reasons: list[str], weights: Any, weights_file: Path,
                             outcomes: Sequence[dict[str, Any]], demo_upsilons_deg_s: Sequence[float] | None,
                             demos: Sequence[Any] | None, epsilon_deg_s: float | None, agreement: dict[str, Any],
-                            demos_path: Path | None) -> Path:
+                            demos_path: Path | None, interval: dict[str, Any] | None = None) -> Path:
     report_dir.mkdir(parents=True, exist_ok=True)
     p1 = plot_upsilon_distribution(outcomes, demo_upsilons_deg_s, report_dir / "upsilon_distribution.png",
                                    epsilon_deg_s)
@@ -105,6 +105,8 @@ def write_validation_report(report_dir: Path, *, go: bool, reasons: list[str], w
     ]
     if reasons:
         lines += ["## Why not go", ""] + [f"- {r}" for r in reasons] + [""]
+    if interval:  # the weights file's bootstrap interval (tuning.method.interval_report)
+        lines += ["## Uncertainty of the weights", "", f"- {interval['line']}", ""]
     if agreement:
         lines += ["## Agreement with the demonstrations (paper's criterion on the flown turns)", "",
                   f"- mean flown upsilon {agreement['flown_mean_deg_s']:.3f} deg/s, demonstrations "

@@ -20,7 +20,8 @@ from typing import Any, Sequence
 import numpy as np
 
 from tuning.demos import DemoSet
-from tuning.weights_file import load_weights
+from tuning.method import interval_report
+from tuning.weights_file import bootstrap_section, check_smoothness, load_weights
 
 from .regress import run_suite, validation_suite
 
@@ -42,6 +43,7 @@ def validate(weights_file: str | Path, *, demos_path: str | Path | None = None,
              save: str | Path | None = None) -> dict[str, Any]:
     weights_file = Path(weights_file)
     weights = load_weights(weights_file)
+    check_smoothness(weights_file)  # the validation flights plan with the default smoothness term
     demos = DemoSet.load(demos_path) if demos_path else None
     demo_ups = [math.degrees(u) for u in demos.upsilons()] if demos is not None else None
     if demos is not None and len(demos) == 0:
@@ -80,14 +82,16 @@ def validate(weights_file: str | Path, *, demos_path: str | Path | None = None,
     else:
         reasons.append("no demonstrations given (--demos): the flown turns cannot be compared with the pilot's")
     go = not reasons
+    interval = interval_report(bootstrap_section(weights_file), demo_ups)
     from .report import write_validation_report
 
     md = write_validation_report(report_dir, go=go, reasons=reasons, weights=weights, weights_file=weights_file,
                                  outcomes=outcomes, demo_upsilons_deg_s=demo_ups,
                                  demos=list(demos.demonstrations) if demos is not None else None,
                                  epsilon_deg_s=eps, agreement=agreement,
-                                 demos_path=Path(demos_path) if demos_path else None)
-    return {"go": go, "reasons": reasons, "outcomes": outcomes, "agreement": agreement, "report": str(md)}
+                                 demos_path=Path(demos_path) if demos_path else None, interval=interval)
+    return {"go": go, "reasons": reasons, "outcomes": outcomes, "agreement": agreement, "report": str(md),
+            "interval": interval}
 
 
 def _heading_change(outcome: dict[str, Any], scenarios) -> float:
