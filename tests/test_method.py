@@ -191,9 +191,9 @@ def test_weights_file_records_and_checks_the_term(tmp_path):
 def test_interval_report_flags_an_interval_wider_than_the_demos():
     boot = {"n": 50, "confidence": 0.95, "log10_ratio_lo": 0.8, "log10_ratio_hi": 1.2, "upsilon_lo_deg_s": 6.0,
             "upsilon_hi_deg_s": 8.0, "identifiable": True, "saturated_end": None}
-    wide = interval_report(boot, [6.5, 7.0, 7.5])  # std 0.5 < width 2.0
+    wide = interval_report(boot, [6.5, 7.0, 7.5])  # spread 1.0 < width 2.0
     assert wide["wider_than_demos"] and "wider than the demonstrations' spread" in wide["line"]
-    narrow = interval_report(boot, [4.0, 7.0, 10.0])  # std 3 > width 2
+    narrow = interval_report(boot, [4.0, 7.0, 10.0])  # spread 6 > width 2
     assert not narrow["wider_than_demos"] and "wider" not in narrow["line"]
     sat = interval_report(boot | {"identifiable": False, "saturated_end": "duration"}, [4.0, 7.0, 10.0])
     assert "reaches the duration bound" in sat["line"]

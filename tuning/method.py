@@ -172,9 +172,10 @@ def interval_report(boot: dict[str, Any] | None, demo_upsilons_deg_s: Sequence[f
     """What ``validate`` says about a weights file's bootstrap interval (``[bootstrap]``), or None without one.
 
     ``wider_than_demos`` compares the interval's width in upsilon with the
-    demonstrations' spread (their sample standard deviation): weights so
-    uncertain that their plausible upsilons span more than the pilot's own
-    turn-to-turn variation are not pinned down by the data, whatever the flights show.
+    demonstrations' spread, ``max - min`` of their upsilons (spread as in
+    upsilon itself): weights whose plausible upsilons span more than the
+    pilot's own turn-to-turn variation are not pinned down by the data,
+    whatever the flights show.
     """
     if not boot:
         return None
@@ -182,16 +183,16 @@ def interval_report(boot: dict[str, Any] | None, demo_upsilons_deg_s: Sequence[f
     out: dict[str, Any] = {k: boot.get(k) for k in ("n", "confidence", "log10_ratio_lo", "log10_ratio_hi",
                                                     "upsilon_lo_deg_s", "upsilon_hi_deg_s", "identifiable",
                                                     "saturated_end")}
-    sd = None
+    spread = None
     ups = np.asarray(demo_upsilons_deg_s if demo_upsilons_deg_s is not None else [], dtype=float)
     if ups.size > 1:
-        sd = float(np.std(ups, ddof=1))
-    elif boot.get("demos_upsilon_std_deg_s") is not None:
-        sd = float(boot["demos_upsilon_std_deg_s"])
+        spread = float(np.ptp(ups))
+    elif boot.get("demos_upsilon_range_deg_s") is not None:
+        spread = float(boot["demos_upsilon_range_deg_s"])
     width = float(hi - lo) if lo is not None and hi is not None else None
     out["upsilon_width_deg_s"] = width
-    out["demos_upsilon_std_deg_s"] = sd
-    out["wider_than_demos"] = bool(width is not None and sd is not None and width > sd)
+    out["demos_upsilon_spread_deg_s"] = spread
+    out["wider_than_demos"] = bool(width is not None and spread is not None and width > spread)
     conf = 100 * float(boot.get("confidence", CONFIDENCE))
     line = (f"{conf:g} % bootstrap interval ({boot.get('n')} resamples): log10(w_t/w_s) "
             f"[{boot.get('log10_ratio_lo', math.nan):.4f}, {boot.get('log10_ratio_hi', math.nan):.4f}], upsilon "
@@ -200,7 +201,7 @@ def interval_report(boot: dict[str, Any] | None, demo_upsilons_deg_s: Sequence[f
         line += f"; it reaches the {boot.get('saturated_end')} bound: the weights are not identifiable"
     if out["wider_than_demos"]:
         line += (f"; the interval ({width:.3f} deg/s) is wider than the demonstrations' spread "
-                 f"(std {sd:.3f} deg/s): the demonstrations do not pin these weights down")
+                 f"(max - min {spread:.3f} deg/s): the demonstrations do not pin these weights down")
     out["line"] = line
     return out
 
