@@ -246,6 +246,9 @@ def _tune_one(args: argparse.Namespace, demos, label: str = ""):
                                    or args.bootstrap):
         raise UsageError("--source flown flies the default smoothness term matched by upsilon: "
                          "it does not combine with --smoothness, --match profile or --bootstrap")
+    if args.match == "profile" and args.method != "bracket":
+        raise UsageError("--match profile seeds its search with --method bracket; "
+                         f"--method {args.method} does not apply to it")
     request = demo_request(demos)
     source = _flown_source(args, request) if args.source == "flown" else None
     extra: dict[str, Any] = {"method": args.method}
@@ -501,7 +504,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--piecewise", action="store_true",
                    help="one weight pair per heading-change class (45/90/135/180 deg)")
     p.add_argument("--method", choices=["algorithm1", "bracket"], default="bracket",
-                   help="search on upsilon (with --match profile: the bracket seeds the profile search)")
+                   help="search on upsilon (--match profile uses the bracket to seed its own search)")
     p.add_argument("--match", choices=["upsilon", "profile"], default="upsilon",
                    help="match the demos' mean upsilon (the paper) or their mean time-aligned bank and roll-rate "
                         "profile")

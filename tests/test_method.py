@@ -200,6 +200,21 @@ def test_interval_report_flags_an_interval_wider_than_the_demos():
     assert interval_report(None, [1.0]) is None
 
 
+def test_validation_report_shows_the_interval(tmp_path):
+    from harness.report import write_validation_report
+
+    boot = {"n": 50, "confidence": 0.95, "log10_ratio_lo": 0.8, "log10_ratio_hi": 1.2, "upsilon_lo_deg_s": 6.0,
+            "upsilon_hi_deg_s": 8.0, "identifiable": True, "saturated_end": None}
+    interval = interval_report(boot, [6.5, 7.0, 7.5])
+    md = write_validation_report(tmp_path, go=True, reasons=[], weights=Weights(900, 100),
+                                 weights_file=tmp_path / "w.toml", outcomes=[], demo_upsilons_deg_s=None, demos=None,
+                                 epsilon_deg_s=None, agreement={}, demos_path=None, interval=interval)
+    text = md.read_text()
+    assert "# Weights validation: GO" in text
+    assert "## Uncertainty of the weights" in text and "log10(w_t/w_s) [0.8000, 1.2000]" in text
+    assert "wider than the demonstrations' spread" in text
+
+
 def test_validate_refuses_a_mismatched_term_before_flying(tmp_path):
     from harness.validate import validate
 
@@ -263,6 +278,15 @@ def test_cli_flown_source_refuses_other_terms(tmp_path, planners, capsys):
     rc, _, err = run_cli(["tune", demos, "-o", str(tmp_path / "w.toml"), "--source", "flown", "--match", "profile"],
                          capsys)
     assert rc == 2 and "--source flown flies the default smoothness term" in err
+
+
+def test_cli_profile_match_needs_the_bracket(tmp_path, planners, capsys):
+    from tests.clihelp import run_cli
+
+    demos, _ = _demo_file(tmp_path, planners)
+    rc, _, err = run_cli(["tune", demos, "-o", str(tmp_path / "w.toml"), "--match", "profile",
+                          "--method", "algorithm1"], capsys)
+    assert rc == 2 and "--match profile seeds its search with --method bracket" in err
 
 
 def test_cli_plan_and_table1_take_the_term(capsys):
