@@ -18,7 +18,10 @@ the mean log10(w_t/w_s) of the set's ten generating weight pairs. Both figures
 
 Prints a table and writes JSON (default benchmarks/results/matchers.json).
 
-    python benchmarks/matchers.py [--replicas 20] [--sigmas 0.2 1.0] [--seed 0] [--out FILE]
+    python benchmarks/matchers.py [--replicas 20] [--sigmas 0.2 1.0] [--seed 0] [--smoothness TERM] [--out FILE]
+
+With ``--smoothness`` the sets are generated and learned under that term
+(default output then benchmarks/results/matchers_<term>.json).
 """
 
 from __future__ import annotations
@@ -32,7 +35,7 @@ import numpy as np
 
 from _common import table, write_result  # noqa: E402  (puts the repository on sys.path)
 
-from planner import Trajectory, TurnPlanner, TurnRequest, load_envelope  # noqa: E402
+from planner import DEFAULT_SMOOTHNESS, SMOOTHNESS_TERMS, Trajectory, TurnPlanner, TurnRequest, load_envelope  # noqa: E402,E501
 from tuning.demos import TABLE1_SETS, generate_self_set  # noqa: E402
 from tuning.method import fit_once  # noqa: E402
 from tuning.postprocess import fit_profiles  # noqa: E402
@@ -63,11 +66,13 @@ def main(argv=None) -> int:
     ap.add_argument("--replicas", type=int, default=20)
     ap.add_argument("--sigmas", type=float, nargs="+", default=[0.2, 1.0], help="bank noise [deg]")
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--smoothness", choices=list(SMOOTHNESS_TERMS), default=DEFAULT_SMOOTHNESS)
     ap.add_argument("--out")
     args = ap.parse_args(argv)
-    planner = TurnPlanner(load_envelope(), 100)
+    planner = TurnPlanner(load_envelope(), 100, smoothness=args.smoothness)
     payload: dict = {"request": {"airspeed_kt": REQ.airspeed_kt, "heading_change_deg": REQ.heading_change_deg},
                      "replicas": args.replicas, "seed": args.seed, "sigmas_deg": args.sigmas,
+                     "smoothness": args.smoothness,
                      "noise_model": "white Gaussian bank noise at each of the 101 samples, then a degree-11 "
                                     "polynomial fit (tuning.postprocess.fit_profiles)", "sets": {}}
     rows = []
@@ -78,7 +83,7 @@ def main(argv=None) -> int:
                        "noisy": {}}
         for m in MATCHES:
             c = entry["clean"][m]
-            rows.append([name, f"{true_lr:.3f}", "0 (clean)", m, c["error_decades"], c["error_decades"], "", 1,
+            rows.append([name, f"{true_lr:.3f}", "0 (clean)", m, c["error_decades"], c["error_decades"], "", float(c["identifiable"]),
                          c["upsilon_error_pct"], c["profile_rms"], c["solves"]])
         for k, sigma in enumerate(args.sigmas):
             rng = np.random.default_rng([args.seed, k, list(TABLE1_SETS).index(name)])
@@ -98,7 +103,8 @@ def main(argv=None) -> int:
         payload["sets"][name] = entry
     print(table(["set", "true lr", "sigma deg", "match", "median err [dec]", "max err [dec]", "mean err [dec]",
                  "identifiable", "median upsilon err %", "median profile RMS", "median solves"], rows))
-    write_result("matchers", payload, args.out)
+    name = "matchers" if args.smoothness == DEFAULT_SMOOTHNESS else f"matchers_{args.smoothness}"
+    write_result(name, payload, args.out)
     return 0
 
 
