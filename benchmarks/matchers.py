@@ -35,7 +35,8 @@ import numpy as np
 
 from _common import table, write_result  # noqa: E402  (puts the repository on sys.path)
 
-from planner import DEFAULT_SMOOTHNESS, SMOOTHNESS_TERMS, Trajectory, TurnPlanner, TurnRequest, load_envelope  # noqa: E402,E501
+from planner import (  # noqa: E402
+    DEFAULT_SMOOTHNESS, SMOOTHNESS_TERMS, Trajectory, TurnPlanner, TurnRequest, load_envelope)
 from tuning.demos import TABLE1_SETS, generate_self_set  # noqa: E402
 from tuning.method import fit_once  # noqa: E402
 from tuning.postprocess import fit_profiles  # noqa: E402
@@ -83,7 +84,8 @@ def main(argv=None) -> int:
                        "noisy": {}}
         for m in MATCHES:
             c = entry["clean"][m]
-            rows.append([name, f"{true_lr:.3f}", "0 (clean)", m, c["error_decades"], c["error_decades"], "", float(c["identifiable"]),
+            rows.append([name, f"{true_lr:.3f}", "0 (clean)", m, c["error_decades"], c["error_decades"], "",
+                         float(c["identifiable"]),
                          c["upsilon_error_pct"], c["profile_rms"], c["solves"]])
         for k, sigma in enumerate(args.sigmas):
             rng = np.random.default_rng([args.seed, k, list(TABLE1_SETS).index(name)])
