@@ -342,25 +342,27 @@ def cmd_tune(args: argparse.Namespace) -> int:
                           "percentage_error": res.error_pct, "profile_rms": res.profile_rms}
         main_cls = max(groups, key=lambda c: (len(groups[c]), -abs(c - 90.0)))
         res, sec = results[main_cls]
-        write_weights(args.output, res.weights, result=sec["result"] | {"piecewise_default_class_deg": main_cls},
+        ok = all(r.converged for r, _ in results.values())
+        target = _weights_target(args.output, ok)
+        write_weights(target, res.weights, result=sec["result"] | {"piecewise_default_class_deg": main_cls},
                       provenance=sec["provenance"], criterion=sec["criterion"], validation=sec["validation"],
                       piecewise=table, smoothness=args.smoothness)
-        ok = all(r.converged for r, _ in results.values())
         if args.json:
-            _emit({"piecewise": {f"{c:g}": v for c, v in table.items()}, "output": args.output, "converged": ok})
+            _emit({"piecewise": {f"{c:g}": v for c, v in table.items()}, "output": str(target), "converged": ok})
         else:
             for cls, row in table.items():
                 print(f"{cls:5g} deg: {row['demonstrations']} demos, log10(w_t/w_s) = {row['log10_ratio']:.4f}, "
                       f"{'converged' if row['converged'] else 'NOT converged'}"
                       + ("" if row["identifiable"] else " (not identifiable)"))
-            print(f"  written to {args.output}")
+            print(f"  written to {target}")
         _record_history(args, [(f"tuning/{c:g}deg", r) for c, (r, _) in results.items()])
         return EXIT_OK if ok else EXIT_FAIL
     res, sections = _tune_one(args, demos)
-    save(args.output, res, sections)
+    target = _weights_target(args.output, res.converged)
+    save(target, res, sections)
     _record_history(args, [("tuning", res)])
     boot = sections.get("bootstrap")
-    summary = res.summary() | {"source": args.source, "output": args.output, "smoothness": args.smoothness,
+    summary = res.summary() | {"source": args.source, "output": str(target), "smoothness": args.smoothness,
                                "criterion_accepted": sections["criterion"]["accepted"], "bootstrap": boot}
     if args.json:
         _emit(summary)
@@ -380,8 +382,20 @@ def cmd_tune(args: argparse.Namespace) -> int:
                   f"[{boot['upsilon_lo_deg_s']:.4f}, {boot['upsilon_hi_deg_s']:.4f}] deg/s"
                   + ("" if boot["identifiable"] else f" - reaches the {boot['saturated_end']} bound"))
         print(f"  {res.message}")
-        print(f"  written to {args.output}")
+        print(f"  written to {target}")
     return EXIT_OK if res.converged else EXIT_FAIL
+
+
+def _weights_target(output: str, converged: bool) -> Path:
+    """Where a tuning result is written: ``output`` when it converged; beside it, as
+    ``NAME.not-converged.toml``, when not, so that a failed run never replaces good weights."""
+    out = Path(output)
+    if converged:
+        return out
+    beside = out.with_name(f"{out.stem}.not-converged{out.suffix or '.toml'}")
+    print(f"heliturn tune: did not converge; {out} is left as it was, the result is written to {beside}",
+          file=sys.stderr)
+    return beside
 
 
 def _record_history(args: argparse.Namespace, results: list) -> None:

@@ -60,3 +60,22 @@ def test_bad_output_paths_are_named_before_any_work(tmp_path, capsys):
     (tmp_path / "log.tlog").write_bytes(b"")
     rc, out, err = run_cli(["extract", str(tmp_path / "log.tlog"), "-o", "d.json", "--save", str(tmp_path)], capsys)
     assert rc == 2 and "--save path is a folder" in err
+
+
+def test_a_tune_that_does_not_converge_leaves_the_weights_file_alone(tmp_path, capsys):
+    from planner import TurnPlanner, TurnRequest, Weights, load_envelope
+    from tuning.demos import generate_self_set
+
+    req = TurnRequest(airspeed_kt=60, heading_change_deg=90)
+    planner = TurnPlanner(load_envelope("ah1s"), 60)
+    # every turn on the roll-rate bound: no ratio is identifiable, the tuner cannot converge
+    ds = generate_self_set([Weights.from_log10_ratio(6.0)] * 3, req, planner, name="saturated")
+    demos = ds.save(tmp_path / "demos.json")
+    good = tmp_path / "weights.toml"
+    good.write_bytes(b"# the good learned weights\n")
+    rc, out, err = run_cli(["tune", str(demos), "-o", str(good)], capsys)
+    assert rc == 1
+    assert good.read_bytes() == b"# the good learned weights\n"
+    beside = tmp_path / "weights.not-converged.toml"
+    assert beside.exists() and "converged = false" in beside.read_text()
+    assert "did not converge" in err and str(beside) in err

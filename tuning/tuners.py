@@ -233,6 +233,10 @@ def algorithm1(
                       len(ev.history), time.perf_counter() - t0, s_best.saturation, ev.history)
 
 
+class _SolveBudgetSpent(RuntimeError):
+    """The bracketing search used up its planner solves."""
+
+
 def bracket(
     target_upsilon: float,
     source: TrajectorySource,
@@ -264,7 +268,7 @@ def bracket(
     def f(lr: float) -> float:
         if lr not in cache:
             if len(ev.history) >= max_solves:
-                raise RuntimeError(f"more than {max_solves} solves")
+                raise _SolveBudgetSpent(f"more than {max_solves} solves")
             cache[lr] = ev(Weights.from_log10_ratio(lr, TOTAL_WEIGHT))
         return math.log(max(cache[lr].upsilon, 1e-12)) - log_t
 
@@ -291,7 +295,16 @@ def bracket(
             hi = cache[a] if end == "high" else None
             return result(a, False, False, _not_identifiable_message(target_upsilon, lo, hi, end),
                           cache[a].saturation or ("duration" if end == "low" else "roll_rate"))
-        fn = f(lr_next)
+        try:
+            fn = f(lr_next)
+        except _SolveBudgetSpent:
+            # No sign change within the budget: a flat (saturated) region around the target.
+            best = min(cache, key=lambda k: abs(f(k)))
+            sat = cache[best].saturation
+            return result(best, False, sat is None,
+                          f"no bracket of the target within {max_solves} solves"
+                          + (f": upsilon sits on the {sat} bound, weights are not identifiable" if sat else ""),
+                          sat)
         if fn * fa <= 0:
             b = lr_next
             break
