@@ -248,7 +248,10 @@ class Trajectory:
         missing = [k for k in _TRAJ_ARRAYS if k not in d]
         if missing:
             raise ValueError(f"trajectory is missing field(s) {', '.join(missing)}")
-        return cls(*(np.asarray(d[k], dtype=float) for k in _TRAJ_ARRAYS), meta=dict(d.get("meta", {})))
+        meta = d.get("meta", {})
+        if not isinstance(meta, dict):
+            raise ValueError(f"field meta must be an object, got {type(meta).__name__}")
+        return cls(*(np.asarray(d[k], dtype=float) for k in _TRAJ_ARRAYS), meta=dict(meta))
 
     def resampled(self, n: int) -> "Trajectory":
         """Linear resampling onto ``n`` equally spaced times."""

@@ -177,6 +177,8 @@ class DemoSet:
             raise ValueError(f"{path}: cannot read demonstration set: {exc}") from None
         except json.JSONDecodeError as exc:
             raise ValueError(f"{path}: not JSON ({exc.msg} at line {exc.lineno})") from None
+        except RecursionError:
+            raise ValueError(f"{path}: not a demonstration set (JSON nested too deeply to read)") from None
         return cls.from_dict(data, str(path))
 
     @classmethod

@@ -92,6 +92,18 @@ def read_weights_file(path: str | Path) -> dict[str, Any]:
         raise ValueError(f"{path}: weights file not found") from None
     except tomllib.TOMLDecodeError as exc:
         raise ValueError(f"{path}: not valid TOML: {exc}") from None
+    except UnicodeDecodeError:
+        raise ValueError(f"{path}: not a weights file (not UTF-8 text)") from None
+    except RecursionError:
+        raise ValueError(f"{path}: not a weights file (nested too deeply to read)") from None
+
+
+def _is_number(text: str) -> bool:
+    try:
+        float(text)
+    except ValueError:
+        return False
+    return True
 
 
 def load_weights(path: str | Path, heading_change_deg: float | None = None) -> Weights:
@@ -99,7 +111,11 @@ def load_weights(path: str | Path, heading_change_deg: float | None = None) -> W
     doc = read_weights_file(path)
     table = doc.get("weights")
     if heading_change_deg is not None and isinstance(doc.get("piecewise"), dict) and doc["piecewise"]:
-        classes = {float(k): v for k, v in doc["piecewise"].items()}
+        try:
+            classes = {float(k): v for k, v in doc["piecewise"].items()}
+        except ValueError:
+            bad = next(k for k in doc["piecewise"] if not _is_number(k))
+            raise ValueError(f"{path}: piecewise.{bad}: expected a heading class in deg (a number)") from None
         best = min(classes, key=lambda c: abs(abs(heading_change_deg) - c))
         table = classes[best]
     if not isinstance(table, dict):
