@@ -69,7 +69,6 @@ def cmd_plan(args: argparse.Namespace) -> int:
         from harness.recording import Recorder
 
         with Recorder.open(save_path=args.save, connect=args.connect) as rec:
-            rec.send_default_blueprint("plan")
             rec.log_plan(res.trajectory)
     if args.json:
         _emit(summary)
@@ -179,7 +178,7 @@ def cmd_extract(args: argparse.Namespace) -> int:
         from harness.recording import Recorder
 
         with Recorder.open(save_path=args.save, connect=args.connect) as rec:
-            rec.send_default_blueprint("demo")
+            rec.log_extraction(ex.records, ex.rows)
             rec.log_demonstrations(ex.raw, ex.processed)
     if args.json:
         _emit(ex.to_json() | {"output": args.output})
@@ -319,7 +318,6 @@ def _record_history(args: argparse.Namespace, results: list) -> None:
     from harness.recording import Recorder
 
     with Recorder.open(save_path=args.save, connect=args.connect) as rec:
-        rec.send_default_blueprint("tuning")
         for prefix, res in results:
             rec.log_tuning_history(res.history, prefix=prefix, target_upsilon_deg_s=math.degrees(res.upsilon_target))
 

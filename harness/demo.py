@@ -50,8 +50,6 @@ def run_demo(out_dir: str | Path = "heliturn-demo", *, quick: bool = False, seed
     rrd = out / "heliturn.rrd"
     summary: dict[str, Any] = {"out": str(out)}
     with Recorder.open(recording_id=rec_id, save_path=rrd, connect=connect) as rec:
-        rec.send_default_blueprint("all")
-
         con.rule("[bold]1/4 demonstrations")
         logs = bundled_demo_logs()
         ex = extract_demos(logs, heading_change_deg=90.0, tolerance_deg=15.0)
@@ -107,10 +105,11 @@ def run_demo(out_dir: str | Path = "heliturn-demo", *, quick: bool = False, seed
             from scenarios import shipped_dir
 
             suite = [shipped_dir() / "validation" / "val_right90_70kt_calm.toml"]
-        # the runs fly in worker processes; their .rrd files share this recording's id, so
-        # `rerun heliturn.rrd report/runs/*.rrd` shows one recording
+        # the runs fly in worker processes and write their own .rrd files (same recording id); copied in
+        # here, they get a tab each in heliturn.rrd's layout
         val = validate(weights_path, demos_path=demos_path, suite=suite, report_dir=out / "report",
                        workers=workers, progress=True, recording_id=rec_id)
+        rec.include_rrd(o["files"]["rrd"] for o in val["outcomes"] if (o.get("files") or {}).get("rrd"))
     elapsed = time.perf_counter() - t_start
     ok = res_p.converged and res_f.identifiable
     con.rule("[bold]done")
@@ -122,8 +121,8 @@ def run_demo(out_dir: str | Path = "heliturn-demo", *, quick: bool = False, seed
     con.print(f"demonstrations       {demos_path}")
     con.print(f"validation report    {val['report']}")
     con.print(f"Rerun recording      {rrd}")
-    con.print(f"flown runs           {out / 'report' / 'runs'}/*.rrd (same recording id)")
-    con.print(f"open them together:  rerun {rrd} {out / 'report' / 'runs'}/*.rrd")
+    con.print(f"flown runs           {out / 'report' / 'runs'}/*.rrd (also in {rrd.name}, one tab each)")
+    con.print(f"open it:             rerun {rrd}")
     summary.update(ok=ok, go=val["go"], weights=str(weights_path), report=val["report"], rrd=str(rrd),
                    demos=str(demos_path), elapsed_s=elapsed, planned=res_p.summary(), flown=res_f.summary())
     return summary

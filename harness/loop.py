@@ -618,7 +618,6 @@ def write_recording(result: RunResult, path: str | Path | None, connect: Any = F
     from .recording import Recorder
 
     with Recorder.open(save_path=path, connect=connect, recording_id=recording_id) as rec:
-        rec.send_default_blueprint("run")
         rec.log_run(result, prefix=f"runs/{name}")
     if path:
         result.files["rrd"] = str(path)

@@ -1,4 +1,4 @@
-"""Rerun adapter: the only heliturn module that imports ``rerun`` (pinned to rerun-sdk 0.41).
+"""Rerun adapter: the only heliturn module that imports ``rerun`` (pinned to rerun-sdk 0.46).
 
 Everything is logged in the run's NED frame (x north, y east, z down, metres);
 the world root ``/`` carries ``rr.ViewCoordinates.FRD`` (X forward = north,
@@ -13,6 +13,7 @@ Timelines
 ``sim_time``   (duration, s)  closed-loop runs, the run's ``t_s``.
 ``demo_time``  (duration, s)  demonstrations (raw / processed / aligned).
 ``iteration``  (sequence)     tuner history.
+``flight_time`` (duration, s) flight logs read for extraction, the record's own ``t``.
 
 Entity layout
 -------------
@@ -22,7 +23,17 @@ Entity layout
 ``<run>/sensors/<sensor>_<unit>/<axis>``, ``<run>/gps_fixes``, ``<run>/link/<key>``,
 ``<run>/link_stats``, ``<run>/metrics``, ``<run>/status``, ``<run>/other/<key>/<source>``.
 ``<demos>/{raw,processed,aligned}/<i>/{path,bank_deg}``.
-``<tuning>/{w_t,w_s,log10_ratio,g}``, ``<tuning>/upsilon_deg_s/{planned,flown,target}``.
+``<tuning>/{w_t,w_s,log10_ratio,g_deg_s}``, ``<tuning>/upsilon_deg_s/{planned,flown,target}``, ``<tuning>/other/<key>``.
+``<extract>/<flight>/{bank_deg,heading_deg,speed_kt}/{log,c<j>}``, ``<extract>/<flight>/path/{log,c<j>}``,
+``<extract>/<flight>/{verdict,verdicts,candidates}``.
+
+Layout (blueprint)
+------------------
+Built from the entity paths a recording holds (:func:`blueprint_for`) and sent when the Recorder closes:
+one tab per plan, extracted flight, demonstration set, tuning history and run. ``merge_rrd`` and
+``Recorder.include_rrd`` copy other files' data and lay out the union, so a merged recording has one
+tab per run. :func:`blueprint_mismatches` reads a file back with rerun's ``RrdReader`` and lists every
+view rule that matches no entity the view can draw.
 
 Several recorders (threads or processes) that use the same ``app_id`` and
 ``recording_id`` produce ONE recording: streamed to the same viewer they merge
@@ -34,7 +45,7 @@ crash is already in the ``.rrd`` (the OS page cache). A file whose writer died
 has no RRD footer: ``verify_rrd(path, check_footers=False)`` accepts it and the
 viewer loads it; ``rerun rrd optimize`` or ``migrate`` can add the footer.
 
-Analytics: rerun 0.41 has no ``RERUN_ANALYTICS`` switch. Its analytics
+Analytics: rerun (0.41 and 0.46 alike) has no ``RERUN_ANALYTICS`` switch. Its analytics
 pipeline is off when ``analytics_enabled`` is false in the user's
 ``~/.config/rerun/analytics.json`` (``rerun analytics disable``) or when the
 environment variable ``CI`` is set (any value). This module sets ``CI=1`` in
@@ -59,12 +70,14 @@ from typing import Any, Iterable, Sequence
 import numpy as np
 import rerun as rr
 import rerun.blueprint as rrb
+from rerun.chunk import RrdReader
 
 from planner.types import KT_TO_MPS
 
 PLAN_TIME = "plan_time"
 SIM_TIME = "sim_time"
 DEMO_TIME = "demo_time"
+FLIGHT_TIME = "flight_time"
 ITERATION = "iteration"
 DEFAULT_GRPC_URL = "rerun+http://127.0.0.1:9876/proxy"
 NO_ANALYTICS_ENV = {"CI": "1"}
@@ -163,16 +176,32 @@ def verify_rrd(path: str | Path, *, check_footers: bool = True, timeout_s: float
     return proc.returncode == 0, (proc.stdout + proc.stderr).strip()
 
 
-def merge_rrd(inputs: list[str | Path], output: str | Path, *, timeout_s: float = 300.0) -> Path:
-    """``rerun rrd merge`` several recordings into one file (analytics off). Raises OSError on failure."""
+def merge_rrd(inputs: list[str | Path], output: str | Path) -> Path:
+    """Several recordings (e.g. the runs of one suite) as ONE recording in ``output``, with one layout that
+    has a tab per run. The data of every recording store of every input is copied (their own layouts are
+    not: each knows only its run); app and recording id are the first input's. Written beside ``output``
+    and renamed into place. Raises OSError naming the file that cannot be read."""
+    inputs = [Path(p) for p in inputs]
     output = Path(output)
+    if not inputs:
+        raise ValueError("merge_rrd: no input recordings")
+    try:
+        first = RrdReader(str(inputs[0])).recordings()
+    except Exception as err:  # rerun raises plain ValueError/OSError/RuntimeError for unreadable files
+        raise OSError(f"{inputs[0]}: not a readable Rerun recording: {err}") from err
+    app_id, rid = (first[0].application_id, first[0].recording_id) if first else ("heliturn", None)
     output.parent.mkdir(parents=True, exist_ok=True)
-    cmd = [str(find_rerun_executable()), "rrd", "merge", *map(str, inputs), "-o", str(output)]
-    proc = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout_s,
-                          env={**os.environ, **NO_ANALYTICS_ENV})
-    if proc.returncode != 0:
-        msg = (proc.stderr or proc.stdout).strip().splitlines()
-        raise OSError(f"{output}: rerun rrd merge failed: {msg[-1] if msg else proc.returncode}")
+    tmp = output.with_name(f".{output.name}.{os.getpid()}.tmp")
+    try:
+        with Recorder.open(app_id=app_id, recording_id=rid, save_path=tmp) as rec:
+            for path in inputs:
+                try:
+                    rec.include_rrd([path])
+                except Exception as err:
+                    raise OSError(f"{path}: not a readable Rerun recording: {err}") from err
+        os.replace(tmp, output)
+    finally:
+        tmp.unlink(missing_ok=True)
     return output
 
 
@@ -201,16 +230,6 @@ def _unwrap_deg(deg: np.ndarray) -> np.ndarray:
     return out
 
 
-@dataclass
-class _Logged:
-    """What a Recorder has logged, so the default blueprint shows exactly that."""
-
-    plans: list[str] = field(default_factory=list)
-    runs: dict[str, list[str]] = field(default_factory=dict)  # prefix -> quantity groups present
-    demos: list[str] = field(default_factory=list)
-    tuning: list[str] = field(default_factory=list)
-
-
 class Recorder:
     """A heliturn Rerun recording: an ``.rrd`` file and/or a live viewer, or nothing (no-op).
 
@@ -224,7 +243,8 @@ class Recorder:
         self.app_id = app_id
         self.save_path = save_path
         self.grpc_url = grpc_url
-        self._logged = _Logged()
+        self._entities: dict[str, None] = {}  # every entity path logged, in order, for the blueprint sent on close
+        self._blueprint_stale = False
 
     # -- lifecycle -------------------------------------------------------------
     @classmethod
@@ -245,7 +265,7 @@ class Recorder:
             raises :class:`ViewerUnavailable` (after ~6 s) when the viewer cannot start.
 
         A connect URL with no viewer behind it is not an error: rerun buffers and retries, the file
-        sink is written regardless; but ``open()`` then blocks ~5 s (rerun 0.41's first connection
+        sink is written regardless; but ``open()`` may then block ~5 s (rerun's first connection
         attempt) and ``close()`` ~5 s more (its last attempt). Logging calls do not block.
 
         With no sink requested the Recorder is a no-op: every method returns at once.
@@ -285,12 +305,15 @@ class Recorder:
             pass
 
     def close(self) -> None:
-        """Flush and close all sinks (writes the RRD footer). Idempotent.
+        """Send the layout of what was logged (:meth:`send_blueprint`), flush and close all sinks (writes the
+        RRD footer). Idempotent.
 
         With an unreachable viewer this waits up to ~5 s for a last connection attempt (rerun's own limit).
         """
         if self._rec is None:
             return
+        if self._blueprint_stale:
+            self.send_blueprint()
         rec, self._rec = self._rec, None
         try:
             rec.flush(timeout_sec=2.0 if self.grpc_url else 60.0)
@@ -305,8 +328,19 @@ class Recorder:
         self.close()
 
     # -- low-level helpers -----------------------------------------------------
+    def _log(self, path: str, *args: Any, **kwargs: Any) -> None:
+        self._rec.log(path, *args, **kwargs)
+        self._entities.setdefault("/" + path.strip("/"), None)
+        self._blueprint_stale = True
+
+    def _send(self, path: str, **kwargs: Any) -> None:
+        self._rec.send_columns(path, **kwargs)
+        self._entities.setdefault("/" + path.strip("/"), None)
+        self._blueprint_stale = True
+
     def _series(self, path: str, timeline: str, t: np.ndarray, y: np.ndarray, *, name: str,
-                color: tuple[int, int, int], points: bool = False, sequence: bool = False) -> bool:
+                color: tuple[int, int, int], points: bool = False, sequence: bool = False,
+                width: float = 1.5) -> bool:
         t = np.asarray(t, dtype=float)
         y = np.asarray(y, dtype=float)
         ok = _finite_rows(t, y)
@@ -314,16 +348,16 @@ class Recorder:
             return False
         tc = rr.TimeColumn(timeline, sequence=t[ok].astype(np.int64)) if sequence else rr.TimeColumn(
             timeline, duration=t[ok])
-        self._rec.send_columns(path, indexes=[tc], columns=rr.Scalars.columns(scalars=y[ok]))
+        self._send(path, indexes=[tc], columns=rr.Scalars.columns(scalars=y[ok]))
         style = (rr.SeriesPoints(names=name, colors=[color], marker_sizes=[1.5]) if points
-                 else rr.SeriesLines(names=name, colors=[color], widths=[1.5]))
-        self._rec.log(path, style, static=True)
+                 else rr.SeriesLines(names=name, colors=[color], widths=[width]))
+        self._log(path, style, static=True)
         return True
 
     def _path(self, path: str, xyz: np.ndarray, color: tuple[int, int, int], label: str) -> None:
         ok = np.all(np.isfinite(xyz), axis=1)
         if ok.sum() >= 2:
-            self._rec.log(path, rr.LineStrips3D([xyz[ok]], colors=[color], radii=[0.6], labels=[label]), static=True)
+            self._log(path, rr.LineStrips3D([xyz[ok]], colors=[color], radii=[0.6], labels=[label]), static=True)
 
     def _pose(self, path: str, t: np.ndarray, xyz: np.ndarray, euler_deg: np.ndarray,
               color: tuple[int, int, int]) -> None:
@@ -331,11 +365,11 @@ class Recorder:
         ok = _finite_rows(t, xyz, quat)
         if not ok.any():
             return
-        self._rec.send_columns(path, indexes=[rr.TimeColumn(SIM_TIME, duration=t[ok])],
+        self._send(path, indexes=[rr.TimeColumn(SIM_TIME, duration=t[ok])],
                                columns=rr.Transform3D.columns(translation=xyz[ok], quaternion=quat[ok]))
-        self._rec.log(f"{path}/fuselage", rr.Boxes3D(half_sizes=[BODY_HALF_SIZES_M], colors=[color], radii=[0.1]),
+        self._log(f"{path}/fuselage", rr.Boxes3D(half_sizes=[BODY_HALF_SIZES_M], colors=[color], radii=[0.1]),
                       static=True)
-        self._rec.log(f"{path}/axes", rr.Arrows3D(vectors=[[10, 0, 0], [0, 5, 0], [0, 0, 5]],
+        self._log(f"{path}/axes", rr.Arrows3D(vectors=[[10, 0, 0], [0, 5, 0], [0, 0, 5]],
                                                   colors=[(255, 0, 0), (0, 255, 0), (0, 0, 255)], radii=[0.15]),
                       static=True)
 
@@ -353,13 +387,11 @@ class Recorder:
                      color=COLORS["plan"])
         self._series(f"{prefix}/heading_deg", PLAN_TIME, t, np.degrees(traj.psi), name="heading [deg]",
                      color=COLORS["plan"])
-        self._rec.send_columns(f"{prefix}/position", indexes=[rr.TimeColumn(PLAN_TIME, duration=t)],
+        self._send(f"{prefix}/position", indexes=[rr.TimeColumn(PLAN_TIME, duration=t)],
                                columns=rr.Points3D.columns(positions=xyz))
         summary = {**traj.metrics(), **{f"meta.{k}": v for k, v in getattr(traj, "meta", {}).items()}}
-        self._rec.log(f"{prefix}/summary", rr.TextDocument(_markdown_table(f"plan {prefix}", summary),
+        self._log(f"{prefix}/summary", rr.TextDocument(_markdown_table(f"plan {prefix}", summary),
                                                            media_type=rr.MediaType.MARKDOWN), static=True)
-        if prefix not in self._logged.plans:
-            self._logged.plans.append(prefix)
         self.flush()
 
     # -- closed-loop run ---------------------------------------------------------
@@ -372,7 +404,6 @@ class Recorder:
         """
         if self._rec is None:
             return
-        groups: set[str] = set()
         truth = {k: np.asarray(v, dtype=float) for k, v in (result.truth or {}).items()}
         est = {k: np.asarray(v, dtype=float) for k, v in (result.estimate or {}).items()}
         sens = {k: np.asarray(v, dtype=float) for k, v in (result.sensors or {}).items()}
@@ -387,8 +418,7 @@ class Recorder:
             self._path(f"{prefix}/path/plan", np.stack([plan.x, plan.y, plan.z], axis=1), COLORS["plan"], "plan")
             for group, y in (("bank_deg", np.degrees(plan.phi)), ("roll_rate_deg_s", np.degrees(plan.phi_dot)),
                              ("heading_deg", np.degrees(plan.psi)), ("airspeed_kt", plan.v / KT_TO_MPS)):
-                if self._series(f"{prefix}/series/{group}/plan", SIM_TIME, tp, y, name="plan", color=COLORS["plan"]):
-                    groups.add(group)
+                self._series(f"{prefix}/series/{group}/plan", SIM_TIME, tp, y, name="plan", color=COLORS["plan"])
 
         for source, data in (("truth", truth), ("estimate", est)):
             t = data.get("t_s")
@@ -408,29 +438,27 @@ class Recorder:
                     src = override or source
                     if group == "heading_deg":
                         y = _unwrap_deg(y)
-                    if self._series(f"{prefix}/series/{group}/{src}", SIM_TIME, t, y, name=src, color=COLORS[src]):
-                        groups.add(group)
+                    self._series(f"{prefix}/series/{group}/{src}", SIM_TIME, t, y, name=src, color=COLORS[src])
                 else:
                     self._series(f"{prefix}/other/{key}/{source}", SIM_TIME, t, y, name=f"{source} {key}",
                                  color=COLORS[source])
 
-        self._log_sensors(prefix, sens, groups)
+        self._log_sensors(prefix, sens)
         self._log_link_stats(prefix, result.link_stats or {}, t_truth)
         status = getattr(result.status, "value", str(result.status))
         t_end = float(np.nanmax(t_truth)) if t_truth is not None and t_truth.size else 0.0
         self._rec.set_time(SIM_TIME, duration=t_end)
-        self._rec.log(f"{prefix}/status", rr.TextLog(f"{status}: {result.message}",
+        self._log(f"{prefix}/status", rr.TextLog(f"{status}: {result.message}",
                                                      level="INFO" if status == "completed" else "ERROR"))
         self._rec.reset_time()
         doc = {"status": status, "message": result.message, "seed": result.seed, "plan_t0_s": plan_t0_s,
                **{str(k): v for k, v in (result.metrics or {}).items()},
                **{f"file.{k}": v for k, v in (result.files or {}).items()}}
-        self._rec.log(f"{prefix}/metrics", rr.TextDocument(_markdown_table(f"run {prefix}", doc),
+        self._log(f"{prefix}/metrics", rr.TextDocument(_markdown_table(f"run {prefix}", doc),
                                                            media_type=rr.MediaType.MARKDOWN), static=True)
-        self._logged.runs[prefix] = [g for g in GROUP_ORDER if g in groups]
         self.flush()
 
-    def _log_sensors(self, prefix: str, sens: dict[str, np.ndarray], groups: set[str]) -> None:
+    def _log_sensors(self, prefix: str, sens: dict[str, np.ndarray]) -> None:
         t = sens.get("t_s")
         if t is None:
             return
@@ -438,7 +466,7 @@ class Recorder:
             xyz = np.stack([sens[f"gps_{a}_m"] for a in "xyz"], axis=1)
             ok = np.all(np.isfinite(xyz), axis=1)
             if ok.any():
-                self._rec.log(f"{prefix}/gps_fixes", rr.Points3D(xyz[ok], colors=[COLORS["sensor"]], radii=[0.8]),
+                self._log(f"{prefix}/gps_fixes", rr.Points3D(xyz[ok], colors=[COLORS["sensor"]], radii=[0.8]),
                               static=True)
         for key, y in sens.items():
             if key == "t_s" or y.shape != t.shape:
@@ -446,9 +474,8 @@ class Recorder:
             m = _AXIS_KEY.match(key)
             if key in SENSOR_QUANTITIES:
                 group = SENSOR_QUANTITIES[key]
-                if self._series(f"{prefix}/series/{group}/sensor", SIM_TIME, t, y, name=f"sensor {key}",
-                                color=COLORS["sensor"], points=True):
-                    groups.add(group)
+                self._series(f"{prefix}/series/{group}/sensor", SIM_TIME, t, y, name=f"sensor {key}",
+                             color=COLORS["sensor"], points=True)
             elif m:
                 self._series(f"{prefix}/sensors/{m['name']}_{m['unit']}/{m['axis']}", SIM_TIME, t, y, name=key,
                              color={"x": (230, 60, 60), "y": (60, 200, 60), "z": (60, 100, 240)}[m["axis"]],
@@ -470,7 +497,7 @@ class Recorder:
             else:
                 scalars_left[key] = value
         if scalars_left:
-            self._rec.log(f"{prefix}/link_stats", rr.TextDocument(_markdown_table(f"link {prefix}", scalars_left),
+            self._log(f"{prefix}/link_stats", rr.TextDocument(_markdown_table(f"link {prefix}", scalars_left),
                                                                   media_type=rr.MediaType.MARKDOWN), static=True)
 
     # -- demonstrations ------------------------------------------------------------
@@ -505,8 +532,6 @@ class Recorder:
         for i, (t, phi) in enumerate(shifted):
             self._series(f"{prefix}/aligned/{i}/bank_deg", DEMO_TIME, t, np.degrees(phi), name=f"aligned {i}",
                          color=color(i))
-        if prefix not in self._logged.demos:
-            self._logged.demos.append(prefix)
         self.flush()
 
     # -- tuning ------------------------------------------------------------------
@@ -514,7 +539,8 @@ class Recorder:
                            target_upsilon_deg_s: float | None = None) -> None:
         """Tuner iterations on the ``iteration`` sequence timeline (``entry['iteration']`` or the list index).
 
-        Reads w_t, w_s (or ``weights`` with .w_t/.w_s), g, upsilon_planned_deg_s, upsilon_flown_deg_s,
+        Reads the rows of ``tuning.tuners`` (wt, ws or w_t, w_s or ``weights`` with .w_t/.w_s; g_deg_s =
+        target - matched upsilon; upsilon_planned_deg_s, upsilon_flown_deg_s,
         upsilon_target_deg_s / target_upsilon_deg_s (or the ``target_upsilon_deg_s`` argument); other
         numeric keys go to ``<prefix>/other/<key>``. log10_ratio = log10(w_t / w_s).
         """
@@ -541,91 +567,255 @@ class Recorder:
         if target_upsilon_deg_s is not None:
             target = np.where(np.isfinite(target), target, target_upsilon_deg_s)
         for name, y, c in (("w_t", w_t, COLORS["plan"]), ("w_s", w_s, COLORS["estimate"]),
-                           ("log10_ratio", ratio, COLORS["command"]), ("g", col("g"), COLORS["truth"]),
+                           ("log10_ratio", ratio, COLORS["command"]), ("g_deg_s", col("g_deg_s"), COLORS["truth"]),
                            ("upsilon_deg_s/planned", col("upsilon_planned_deg_s"), COLORS["plan"]),
                            ("upsilon_deg_s/flown", col("upsilon_flown_deg_s"), COLORS["truth"]),
                            ("upsilon_deg_s/target", target, COLORS["target"])):
             self._series(f"{prefix}/{name}", ITERATION, it, y, name=name, color=c, sequence=True)
-        known = {"iteration", "w_t", "wt", "w_s", "ws", "weights", "g", "upsilon_planned_deg_s", "upsilon_flown_deg_s",
-                 "upsilon_target_deg_s", "target_upsilon_deg_s"}
+        # upsilon_deg_s is the one of planned/flown the tuner matched; log10_ratio is recomputed from w_t, w_s
+        known = {"iteration", "w_t", "wt", "w_s", "ws", "weights", "g_deg_s", "upsilon_planned_deg_s",
+                 "upsilon_flown_deg_s", "upsilon_target_deg_s", "target_upsilon_deg_s", "upsilon_deg_s", "log10_ratio"}
         extra = sorted({k for h in history for k, v in h.items() if k not in known
                         and isinstance(v, (int, float, np.floating, np.integer)) and not isinstance(v, bool)})
         for k in extra:
             self._series(f"{prefix}/other/{k}", ITERATION, it, col(k), name=k, color=COLORS["sensor"], sequence=True)
-        if prefix not in self._logged.tuning:
-            self._logged.tuning.append(prefix)
         self.flush()
+
+    # -- extraction ----------------------------------------------------------------
+    def log_extraction(self, records: Sequence[Any], rows: Sequence[dict[str, Any]],
+                       prefix: str = "extract") -> None:
+        """Each flight log whole on ``flight_time`` [s, the record's own t], with every candidate turn's window.
+
+        ``records``: tuning.record.FlightRecord, one per flight (t [s], phi/psi [rad], vn/ve [m/s], x/y/z [m],
+        ``source``). ``rows``: one dict per candidate (``source`` of its record, ``t_start_s``, ``t_end_s``,
+        ``heading_change_deg``, ``peak_bank_deg``, ``mean_speed_kt``, ``kept``, ``reason``).
+        Under ``<prefix>/<flight>``: ``{bank_deg,heading_deg,speed_kt}/log`` (the whole log) and ``/c<j>``
+        (candidate j's window: green kept, red rejected), ``verdict`` (+1 inside a kept window, -1 inside a
+        rejected one, 0 outside), ``verdicts`` (a text log entry at each window's start: verdict and reason),
+        ``candidates`` (a table of them all), ``path/log`` and ``path/c<j>`` (NED, static).
+        """
+        if self._rec is None or not records:
+            return
+        names: dict[str, int] = {}
+        for rec in records:
+            name = re.sub(r"[^A-Za-z0-9_-]+", "_", Path(str(rec.source)).name or "flight").strip("_") or "flight"
+            names[name] = names.get(name, 0) + 1
+            if names[name] > 1:
+                name = f"{name}_{names[name]}"
+            mine = [r for r in rows if str(r.get("source")) == str(rec.source)]
+            if not mine:  # a row may name the log file while the record names it differently
+                mine = [r for r in rows if Path(str(r.get("source"))).name == Path(str(rec.source)).name]
+            self._log_flight(f"{prefix}/{name}", rec, mine)
+        self.flush()
+
+    def _log_flight(self, f: str, rec: Any, rows: Sequence[dict[str, Any]]) -> None:
+        t = np.asarray(rec.t, dtype=float)
+        series = {"bank_deg": np.degrees(np.asarray(rec.phi, dtype=float)),
+                  "heading_deg": np.degrees(np.asarray(rec.psi, dtype=float)),  # unwrapped, as the record is
+                  "speed_kt": np.hypot(np.asarray(rec.vn, dtype=float), np.asarray(rec.ve, dtype=float)) / KT_TO_MPS}
+        xyz = np.stack([np.asarray(a, dtype=float) for a in (rec.x, rec.y, rec.z)], axis=1)
+        for key, y in series.items():
+            self._series(f"{f}/{key}/log", FLIGHT_TIME, t, y, name="log", color=COLORS["sensor"])
+        self._path(f"{f}/path/log", xyz, COLORS["sensor"], "log")
+        verdict = np.zeros_like(t)
+        table = ["# candidate turns", "", f"`{rec.source}`", "",
+                 "| # | t start s | t end s | heading change deg | peak bank deg | speed kt | verdict | reason |",
+                 "|---|---|---|---|---|---|---|---|"]
+        for j, row in enumerate(sorted(rows, key=lambda r: float(r["t_start_s"]))):
+            t0, t1, kept = float(row["t_start_s"]), float(row["t_end_s"]), bool(row["kept"])
+            color = COLORS["truth"] if kept else COLORS["target"]
+            word = "kept" if kept else "rejected"
+            w = (t >= t0) & (t <= t1)
+            verdict[w] = 1.0 if kept else -1.0
+            for key, y in series.items():
+                self._series(f"{f}/{key}/c{j}", FLIGHT_TIME, t[w], y[w], name=f"#{j} {word}", color=color,
+                             width=4.0)
+            if w.sum() >= 2:
+                self._log(f"{f}/path/c{j}", rr.LineStrips3D([xyz[w]], colors=[color], radii=[1.5],
+                                                            labels=[f"#{j} {word}"]), static=True)
+            hc, bank, kt = (float(row.get(k, math.nan)) for k in ("heading_change_deg", "peak_bank_deg",
+                                                                   "mean_speed_kt"))
+            reason = str(row.get("reason") or "")
+            self._rec.set_time(FLIGHT_TIME, duration=t0)
+            self._log(f"{f}/verdicts", rr.TextLog(
+                f"#{j} {t0:.1f}-{t1:.1f} s: {word} ({reason}); heading change {hc:+.0f} deg, "
+                f"peak bank {bank:.0f} deg, {kt:.0f} kt", level="INFO" if kept else "WARN"))
+            self._rec.reset_time()
+            table.append(f"| {j} | {t0:.1f} | {t1:.1f} | {hc:+.1f} | {bank:.1f} | {kt:.1f} | {word} | {reason} |")
+        self._series(f"{f}/verdict", FLIGHT_TIME, t, verdict, name="+1 kept, -1 rejected", color=COLORS["command"])
+        self._log(f"{f}/candidates", rr.TextDocument("\n".join(table), media_type=rr.MediaType.MARKDOWN),
+                  static=True)
 
     # -- blueprint ---------------------------------------------------------------
-    def send_default_blueprint(self, kind: str = "run") -> None:
-        """Send a layout for ``kind`` in {"plan", "run", "demo", "tuning", "all"} built from what was logged
-        (defaults to the standard prefixes when nothing of that kind was logged yet)."""
+    def send_blueprint(self) -> None:
+        """Send the layout of everything logged so far (:func:`blueprint_for`); ``close()`` calls it.
+
+        The layout is a function of the logged entity paths, so it is sent last: a layout sent before
+        the data would have to guess the run names. A live viewer shows rerun's automatic layout until then.
+        """
         if self._rec is None:
             return
-        builders = {"plan": self._plan_view, "run": self._run_view, "demo": self._demo_view,
-                    "tuning": self._tuning_view}
-        if kind == "all":
-            present = [k for k, v in (("run", self._logged.runs), ("plan", self._logged.plans),
-                                      ("demo", self._logged.demos), ("tuning", self._logged.tuning)) if v]
-            root: Any = rrb.Tabs(*(builders[k]() for k in present or ["run"]), name="heliturn")
-        elif kind in builders:
-            root = builders[kind]()
-        else:
-            raise ValueError(f"blueprint kind {kind!r} is not one of plan, run, demo, tuning, all")
-        self._rec.send_blueprint(rrb.Blueprint(root, collapse_panels=True))
+        bp = blueprint_for(self._entities)
+        if bp is not None:
+            self._rec.send_blueprint(bp)
+        self._blueprint_stale = False
         self.flush()
 
-    def _plan_view(self) -> Any:
-        plans = self._logged.plans or ["plan"]
-        series = [rrb.TimeSeriesView(name=q, origin="/", contents=[f"+ /{p}/{q}" for p in plans])
-                  for q in ("bank_deg", "roll_rate_deg_s", "heading_deg")]
-        return rrb.Horizontal(
-            rrb.Spatial3DView(name="plan path (NED)", origin="/", contents=[f"+ /{p}/**" for p in plans]),
-            rrb.Vertical(*series, rrb.TextDocumentView(name="plan summary", origin=f"/{plans[0]}/summary")),
-            column_shares=[2, 1], name="plan")
+    def include_rrd(self, paths: Iterable[str | Path]) -> None:
+        """Copy the recording data (not the layouts) of other ``.rrd`` files into this recording, so that
+        its one layout covers them too (e.g. the demo's validation runs, flown in worker processes)."""
+        if self._rec is None:
+            return
+        for path in paths:
+            reader = RrdReader(str(path))
+            for store in reader.recordings():
+                for chunk in reader.stream(store=store):
+                    rr.send_chunks(chunk, recording=self._rec)
+                    if not chunk.is_empty:
+                        self._entities.setdefault(chunk.entity_path, None)
+        self._blueprint_stale = True
+        self.flush()
 
-    def _run_view(self) -> Any:
-        runs = self._logged.runs or {"runs/run": list(GROUP_ORDER[:6])}
-        groups = [g for g in GROUP_ORDER if any(g in gs for gs in runs.values())]
-        series = [rrb.TimeSeriesView(name=g, origin="/", contents=[f"+ /{p}/series/{g}/**" for p in runs])
-                  for g in groups]
-        space = rrb.Spatial3DView(name="paths (NED)", origin="/", contents=[
-            c for p in runs for c in (f"+ /{p}/path/**", f"+ /{p}/truth/**", f"+ /{p}/estimate/**",
-                                      f"+ /{p}/gps_fixes")])
-        first = next(iter(runs))
-        details = rrb.Tabs(
-            rrb.TextDocumentView(name="metrics", origin=f"/{first}/metrics"),
-            rrb.TextLogView(name="status", origin="/", contents=[f"+ /{p}/status" for p in runs]),
-            rrb.TimeSeriesView(name="sensors", origin="/", contents=[f"+ /{p}/sensors/**" for p in runs]),
-            rrb.TimeSeriesView(name="link", origin="/", contents=[f"+ /{p}/link/**" for p in runs]),
-            rrb.TextDocumentView(name="link stats", origin=f"/{first}/link_stats"),
-            rrb.TimeSeriesView(name="other", origin="/", contents=[f"+ /{p}/other/**" for p in runs]))
-        return rrb.Horizontal(rrb.Vertical(space, details, row_shares=[3, 2]), rrb.Grid(*series, grid_columns=2),
-                              column_shares=[1, 1], name="run")
 
-    def _demo_view(self) -> Any:
-        demos = self._logged.demos or ["demos"]
-        parts = []
-        for part, title in (("raw", "I raw"), ("processed", "II smoothed"), ("aligned", "III time-aligned")):
-            bank = rrb.TimeSeriesView(name=f"{title}: bank [deg]", origin="/",
-                                      contents=[f"+ /{d}/{part}/**" for d in demos])
-            if part == "aligned":
-                parts.append(rrb.Vertical(bank, name=title))
-            else:
-                parts.append(rrb.Horizontal(
-                    rrb.Spatial3DView(name=f"{title}: paths (NED)", origin="/",
-                                      contents=[f"+ /{d}/{part}/**" for d in demos]), bank, name=title))
-        return rrb.Tabs(*parts, name="demonstrations")
+# -- blueprint from the logged entity paths -------------------------------------------------------------
+class _Entities:
+    """Logged entity paths (in logging order), with every ancestor of each, for O(1) checks of ``+ path`` and
+    ``+ path/**`` rules."""
 
-    def _tuning_view(self) -> Any:
-        tun = self._logged.tuning or ["tuning"]
-        return rrb.Grid(
-            rrb.TimeSeriesView(name="weights", origin="/",
-                               contents=[c for p in tun for c in (f"+ /{p}/w_t", f"+ /{p}/w_s")]),
-            rrb.TimeSeriesView(name="log10(w_t/w_s)", origin="/", contents=[f"+ /{p}/log10_ratio" for p in tun]),
-            rrb.TimeSeriesView(name="g", origin="/", contents=[f"+ /{p}/g" for p in tun]),
-            rrb.TimeSeriesView(name="upsilon [deg/s]", origin="/", contents=[f"+ /{p}/upsilon_deg_s/**" for p in tun]),
-            grid_columns=2, name="tuning")
+    def __init__(self, paths: Iterable[str]):
+        self.paths = dict.fromkeys("/" + p.strip("/") for p in paths)
+        self.subtrees: set[str] = set()
+        for p in self.paths:
+            parts = p.strip("/").split("/")
+            self.subtrees.update("/" + "/".join(parts[:i]) for i in range(1, len(parts) + 1))
+        self.subtrees.add("/")
+
+    def has(self, rule: str) -> bool:
+        path = rule.removeprefix("+ ").strip()
+        if path.endswith("/**"):
+            return path[:-3] in self.subtrees or (path == "/**" and bool(self.paths))
+        return path in self.paths
+
+    def rules(self, *rules: str) -> list[str]:
+        return [r for r in rules if self.has(r)]
+
+    def prefixes(self, pattern: str) -> list[str]:
+        """Distinct first groups of ``pattern`` (a regex on the full path), in the order first logged."""
+        rx = re.compile(pattern)
+        return list(dict.fromkeys(m.group(1) for p in self.paths if (m := rx.match(p))))
+
+
+def _series_view(ents: _Entities, name: str, *rules: str) -> Any | None:
+    kept = ents.rules(*rules)
+    return rrb.TimeSeriesView(name=name, origin="/", contents=kept) if kept else None
+
+
+def _space_view(ents: _Entities, name: str, *rules: str) -> Any | None:
+    kept = ents.rules(*rules)
+    return rrb.Spatial3DView(name=name, origin="/", contents=kept) if kept else None
+
+
+def _doc_view(ents: _Entities, name: str, path: str) -> Any | None:
+    return rrb.TextDocumentView(name=name, origin=path) if path in ents.paths else None
+
+
+def _log_view(ents: _Entities, name: str, path: str) -> Any | None:
+    return rrb.TextLogView(name=name, origin="/", contents=[f"+ {path}"]) if path in ents.paths else None
+
+
+def _present(*views: Any | None) -> list[Any]:
+    return [v for v in views if v is not None]
+
+
+def _plan_tab(ents: _Entities, p: str) -> Any:
+    series = [_series_view(ents, q, f"+ {p}/{q}") for q in ("bank_deg", "roll_rate_deg_s", "heading_deg")]
+    return rrb.Horizontal(*_present(
+        _space_view(ents, "plan path (NED)", f"+ {p}/path", f"+ {p}/position"),
+        rrb.Vertical(*_present(*series, _doc_view(ents, "plan summary", f"{p}/summary")))),
+        column_shares=[2, 1], name=p.strip("/"))
+
+
+def _run_tab(ents: _Entities, p: str) -> Any:
+    series = _present(*(_series_view(ents, g, f"+ {p}/series/{g}/**") for g in GROUP_ORDER))
+    space = _space_view(ents, "paths (NED)", f"+ {p}/path/**", f"+ {p}/truth/**", f"+ {p}/estimate/**",
+                        f"+ {p}/gps_fixes")
+    details = _present(
+        _doc_view(ents, "metrics", f"{p}/metrics"), _log_view(ents, "status", f"{p}/status"),
+        _series_view(ents, "sensors", f"+ {p}/sensors/**"), _series_view(ents, "link", f"+ {p}/link/**"),
+        _doc_view(ents, "link stats", f"{p}/link_stats"), _series_view(ents, "other", f"+ {p}/other/**"))
+    left = _present(space, rrb.Tabs(*details) if details else None)
+    return rrb.Horizontal(rrb.Vertical(*left, row_shares=[3, 2] if len(left) == 2 else None),
+                          *([rrb.Grid(*series, grid_columns=2)] if series else []),
+                          name=p.rsplit("/", 1)[-1])
+
+
+def _demo_tab(ents: _Entities, p: str) -> Any:
+    parts = []
+    for part, title in (("raw", "I raw"), ("processed", "II smoothed"), ("aligned", "III time-aligned")):
+        bank = _series_view(ents, f"{title}: bank [deg]", f"+ {p}/{part}/**")
+        space = _space_view(ents, f"{title}: paths (NED)", f"+ {p}/{part}/**") \
+            if any(e.startswith(f"{p}/{part}/") and e.endswith("/path") for e in ents.paths) else None
+        views = _present(space, bank)
+        if views:
+            parts.append(rrb.Horizontal(*views, name=title))
+    return rrb.Tabs(*parts, name="demonstrations" if p == "/demos" else p.strip("/"))
+
+
+def _tuning_tab(ents: _Entities, p: str) -> Any:
+    views = _present(
+        _series_view(ents, "weights", f"+ {p}/w_t", f"+ {p}/w_s"),
+        _series_view(ents, "log10(w_t/w_s)", f"+ {p}/log10_ratio"),
+        _series_view(ents, "upsilon [deg/s]: planned, flown, target", f"+ {p}/upsilon_deg_s/**"),
+        _series_view(ents, "g = target - upsilon [deg/s]", f"+ {p}/g_deg_s"),
+        _series_view(ents, "other", f"+ {p}/other/**"))
+    return rrb.Grid(*views, grid_columns=2, name=p.strip("/"))
+
+
+def _extraction_tab(ents: _Entities, p: str) -> Any:
+    series = _present(
+        _series_view(ents, "bank [deg]: log and candidate windows", f"+ {p}/bank_deg/**"),
+        _series_view(ents, "heading [deg, unwrapped]", f"+ {p}/heading_deg/**"),
+        _series_view(ents, "ground speed [kt]", f"+ {p}/speed_kt/**"),
+        _series_view(ents, "candidates: +1 kept, -1 rejected", f"+ {p}/verdict"))
+    side = _present(_space_view(ents, "flight path (NED)", f"+ {p}/path/**"),
+                    _log_view(ents, "verdicts", f"{p}/verdicts"),
+                    _doc_view(ents, "candidates", f"{p}/candidates"))
+    return rrb.Horizontal(rrb.Vertical(*series), *([rrb.Vertical(*side)] if side else []),
+                          column_shares=[3, 2] if side else None, name=p.strip("/"))
+
+
+# (kind, regex whose group 1 is the prefix, tab builder, timeline of its series), in tab order.
+_KINDS: tuple[tuple[str, str, Any, str], ...] = (
+    ("plan", r"^(/.+)/summary$", _plan_tab, PLAN_TIME),
+    ("extraction", r"^(/.+)/bank_deg/log$", _extraction_tab, FLIGHT_TIME),
+    ("demonstrations", r"^(/.+)/(?:raw|processed|aligned)/\d+/bank_deg$", _demo_tab, DEMO_TIME),
+    ("tuning", r"^(/.+)/(?:w_t|w_s|log10_ratio|g_deg_s|upsilon_deg_s/(?:planned|flown|target))$", _tuning_tab,
+     ITERATION),
+    ("run", r"^(/.+)/metrics$", _run_tab, SIM_TIME),
+)
+
+
+def blueprint_for(entity_paths: Iterable[str]) -> Any | None:
+    """The layout of a heliturn recording, from the entity paths it holds (``None`` when nothing is shown).
+
+    One tab per plan, extracted flight, demonstration set, tuning history and run (a merged recording has
+    one tab per run), found by the entity layout of the module docstring; a view is made only for rules
+    that match a logged entity. The time panel opens on the first tab's timeline; a tab whose series are
+    on another timeline says which in its name (rerun has one active timeline for all views).
+    """
+    ents = _Entities(entity_paths)
+    tabs: list[tuple[Any, str]] = []
+    for _kind, pattern, build, timeline in _KINDS:
+        for p in ents.prefixes(pattern):
+            tabs.append((build(ents, p), timeline))
+    if not tabs:
+        return None
+    first_timeline = tabs[0][1]
+    for tab, timeline in tabs:
+        if timeline != first_timeline:
+            tab.name = f"{tab.name} [timeline {timeline}]"
+    root = tabs[0][0] if len(tabs) == 1 else rrb.Tabs(*(t for t, _ in tabs), name="heliturn")
+    return rrb.Blueprint(root, rrb.TimePanel(state="collapsed", timeline=first_timeline), collapse_panels=True)
 
 
 def _spawn_viewer(url: str | None) -> None:
@@ -638,7 +828,7 @@ def _spawn_viewer(url: str | None) -> None:
     m = re.search(r":(\d+)/", url or "")
     if m:
         port = int(m.group(1))
-    import rerun_bindings  # rerun 0.41's own spawn; its public rr.spawn() cannot pass an environment
+    import rerun_bindings  # rerun's own spawn (0.41-0.46); its public rr.spawn() cannot pass an environment
 
     rerun_bindings.spawn(port=port, executable_path=str(find_rerun_executable()),
                          extra_env=[("RERUN_APP_ONLY", "true"), *NO_ANALYTICS_ENV.items()])
@@ -649,13 +839,129 @@ def _spawn_viewer(url: str | None) -> None:
                                     "(no display/GPU? use save_path= and open the .rrd later)")
 
 
+@dataclass
+class EntityInfo:
+    """What an ``.rrd`` holds at one entity path: component columns (``Scalars:scalars``) and timelines."""
+
+    components: set[str] = field(default_factory=set)
+    timelines: set[str] = field(default_factory=set)
+
+
+@dataclass
+class ViewInfo:
+    """One view of a blueprint as stored in an ``.rrd``."""
+
+    name: str
+    class_identifier: str  # "TimeSeries", "3D", "TextDocument", "TextLog", ...
+    origin: str
+    queries: list[str]  # entity-path filter rules, ``$origin`` substituted
+
+
+_CHUNK_CONTROL_COLUMNS = {"rerun.controls.RowId"}
+
+
+def read_recording(rrd_path: str | Path) -> dict[str, EntityInfo]:
+    """Every entity of every recording store in ``rrd_path``, read with rerun's own reader.
+
+    A file without a footer (its writer died) is read up to its last complete message.
+    """
+    reader = RrdReader(str(rrd_path))
+    out: dict[str, EntityInfo] = {}
+    for store in reader.recordings():
+        for chunk in reader.stream(store=store):
+            if chunk.is_empty:
+                continue
+            info = out.setdefault(chunk.entity_path, EntityInfo())
+            timelines = set(chunk.timeline_names)
+            info.timelines |= timelines
+            info.components |= {n for n in chunk.to_record_batch().schema.names
+                                if n not in _CHUNK_CONTROL_COLUMNS and n not in timelines}
+    return out
+
+
 def iter_entity_paths(rrd_path: str | Path) -> Iterable[str]:
-    """Entity paths in an ``.rrd`` (via ``rerun rrd print``); for tests and debugging."""
-    proc = subprocess.run([str(find_rerun_executable()), "rrd", "print", "--continue-on-error=true", str(rrd_path)],
-                          capture_output=True, text=True, timeout=120, env={**os.environ, **NO_ANALYTICS_ENV})
-    seen: dict[str, None] = {}
-    for line in proc.stdout.splitlines():
-        m = re.match(r"^Chunk\(\S+\) with \d+ rows .* - (/\S*) - data columns", line)
-        if m:
-            seen.setdefault(m.group(1), None)
-    return list(seen)
+    """Entity paths in an ``.rrd`` (via rerun's RrdReader); for tests and debugging."""
+    return list(read_recording(rrd_path))
+
+
+def read_blueprint(rrd_path: str | Path) -> tuple[list[ViewInfo], str | None]:
+    """The views of the last blueprint stored in ``rrd_path`` and its time panel's timeline (or None)."""
+    reader = RrdReader(str(rrd_path))
+    stores = reader.blueprints()
+    if not stores:
+        return [], None
+    views: dict[str, dict[str, Any]] = {}
+    timeline = None
+
+    def last(batch: Any, column: str) -> Any:
+        if column not in batch.schema.names:
+            return None
+        vals = [v for v in batch.column(column).to_pylist() if v is not None]
+        if not vals:
+            return None
+        v = vals[-1]
+        return v[0] if isinstance(v, list) and len(v) == 1 and not column.endswith(":query") else v
+
+    for chunk in reader.stream(store=stores[-1]):
+        batch = chunk.to_record_batch()
+        path = chunk.entity_path
+        if path.startswith("/view/"):
+            vid, _, sub = path[len("/view/"):].partition("/")
+            v = views.setdefault(vid, {})
+            if sub == "ViewContents":
+                v["queries"] = last(batch, "ViewContents:query")
+            elif not sub:
+                v["class"] = last(batch, "ViewBlueprint:class_identifier")
+                v["name"] = last(batch, "ViewBlueprint:display_name") or ""
+                v["origin"] = last(batch, "ViewBlueprint:space_origin") or "/"
+        elif path == "/time_panel":
+            timeline = last(batch, "TimePanelBlueprint:timeline") or timeline
+    out = []
+    for v in views.values():
+        origin = v.get("origin", "/")
+        queries = v.get("queries") or ["$origin/**"]
+        out.append(ViewInfo(v.get("name", ""), v.get("class", ""), origin,
+                            [q.replace("$origin", origin.rstrip("/") or "") for q in queries]))
+    return out, timeline
+
+
+# What each view class draws: an entity it matches must carry one of these components.
+VIEW_COMPONENTS = {
+    "TimeSeries": ("Scalars:scalars",),
+    "3D": ("LineStrips3D:strips", "Points3D:positions", "Boxes3D:half_sizes", "Arrows3D:vectors",
+           "Transform3D:translation"),
+    "TextDocument": ("TextDocument:text",),
+    "TextLog": ("TextLog:text",),
+}
+
+
+def _rule_matches(rule: str, entity: str) -> bool:
+    path = rule.removeprefix("+ ").strip()
+    if path.endswith("/**"):
+        base = path[:-3] or "/"
+        return base == "/" or entity == base or entity.startswith(base + "/")
+    return entity == path
+
+
+def blueprint_mismatches(rrd_path: str | Path) -> list[str]:
+    """What in the stored layout would show nothing: no blueprint, a view class heliturn does not check,
+    or a view rule that matches no logged entity carrying something the view draws. Empty = every view
+    of the layout shows data (on some timeline: see :func:`read_blueprint` for the active one)."""
+    views, _timeline = read_blueprint(rrd_path)
+    if not views:
+        return [f"{rrd_path}: no blueprint"]
+    ents = read_recording(rrd_path)
+    problems = []
+    for v in views:
+        wanted = VIEW_COMPONENTS.get(v.class_identifier)
+        if wanted is None:
+            problems.append(f"view {v.name!r}: class {v.class_identifier!r} not checked")
+            continue
+        for rule in v.queries:
+            if rule.startswith("-"):
+                continue
+            if not any(_rule_matches(rule, e) and any(c in info.components for c in wanted)
+                       for e, info in ents.items()):
+                problems.append(f"view {v.name!r} ({v.class_identifier}): {rule!r} matches no entity with "
+                                f"{' or '.join(wanted)}")
+    return problems

@@ -1,8 +1,10 @@
-"""Tests of harness.recording (Rerun 0.41 adapter): every log_* writes an .rrd that `rerun rrd verify` accepts."""
+"""Tests of harness.recording (Rerun 0.46 adapter): every log_* writes an .rrd that `rerun rrd verify` accepts, and
+every recording opens on a layout whose every view matches logged data."""
 
 from __future__ import annotations
 
 import math
+import shutil
 import re
 import signal
 import socket
@@ -23,7 +25,7 @@ from planner.types import G_MPS2, KT_TO_MPS, Trajectory
 
 @pytest.fixture(autouse=True)
 def _no_analytics_strict(monkeypatch):
-    # rerun 0.41 turns its analytics pipeline off when CI is set (re_analytics native/pipeline.rs).
+    # rerun turns its analytics pipeline off when CI is set (re_analytics native/pipeline.rs).
     monkeypatch.setenv("CI", "1")
     # Strict mode: a misused rerun API raises instead of only warning, so these tests see it.
     was = recording.rr.strict_mode()
@@ -98,7 +100,7 @@ def synthetic_history(n: int = 8) -> list[dict]:
     w_t = 500.0
     for i in range(n):
         w_t = min(w_t * 1.2, 990.0)
-        out.append({"iteration": i, "w_t": w_t, "w_s": 1000 - w_t, "g": 1.0 / (i + 1),
+        out.append({"iteration": i, "w_t": w_t, "w_s": 1000 - w_t, "g_deg_s": 1.0 / (i + 1),
                     "upsilon_planned_deg_s": 12 - i * 0.5, "upsilon_flown_deg_s": (13 - i * 0.5) if i % 2 else None,
                     "upsilon_target_deg_s": 9.0, "solve_time_ms": 20.0 + i})
     return out
@@ -135,7 +137,7 @@ def test_verify_rejects_garbage_and_missing(tmp_path):
 def test_rerun_executable_is_the_wheels():
     exe = recording.find_rerun_executable()
     out = subprocess.run([str(exe), "--version"], capture_output=True, text=True, env={"CI": "1"}).stdout
-    assert out.startswith("rerun-cli 0.41.")
+    assert out.startswith(f"rerun-cli {recording.rr.__version__} ")
 
 
 # -- no-op recorder -----------------------------------------------------------------------------------
@@ -147,7 +149,7 @@ def test_noop_recorder_does_nothing(tmp_path, monkeypatch):
         rec.log_run(synthetic_run(2.0))
         rec.log_demonstrations([synthetic_turn()], [synthetic_turn()])
         rec.log_tuning_history(synthetic_history())
-        rec.send_default_blueprint("all")
+        rec.send_blueprint()
     rec.close()
     assert list(tmp_path.iterdir()) == []
 
@@ -157,7 +159,6 @@ def test_log_plan_verifies(tmp_path):
     path = tmp_path / "plan.rrd"
     with Recorder.open(save_path=path) as rec:
         rec.log_plan(synthetic_turn())
-        rec.send_default_blueprint("plan")
     _assert_verifies(path)
     ents = set(iter_entity_paths(path))
     assert {"/plan/path", "/plan/bank_deg", "/plan/roll_rate_deg_s", "/plan/summary", "/"} <= ents
@@ -167,7 +168,6 @@ def test_log_run_verifies_and_groups_known_keys(tmp_path):
     path = tmp_path / "run.rrd"
     with Recorder.open(save_path=path) as rec:
         rec.log_run(synthetic_run(4.0), prefix="runs/a")
-        rec.send_default_blueprint("run")
     _assert_verifies(path)
     ents = set(iter_entity_paths(path))
     expected = {
@@ -189,7 +189,6 @@ def test_log_demonstrations_verifies(tmp_path):
     raw = [synthetic_turn(150, dpsi_deg=80 + 5 * i, seed=i) for i in range(3)]
     with Recorder.open(save_path=path) as rec:
         rec.log_demonstrations(raw, [tr.resampled(100) for tr in raw])
-        rec.send_default_blueprint("demo")
     _assert_verifies(path)
     ents = set(iter_entity_paths(path))
     for part in ("raw", "processed", "aligned"):
@@ -201,10 +200,9 @@ def test_log_tuning_history_verifies(tmp_path):
     path = tmp_path / "tune.rrd"
     with Recorder.open(save_path=path) as rec:
         rec.log_tuning_history(synthetic_history())
-        rec.send_default_blueprint("tuning")
     _assert_verifies(path)
     ents = set(iter_entity_paths(path))
-    assert {"/tuning/w_t", "/tuning/w_s", "/tuning/log10_ratio", "/tuning/g", "/tuning/upsilon_deg_s/planned",
+    assert {"/tuning/w_t", "/tuning/w_s", "/tuning/log10_ratio", "/tuning/g_deg_s", "/tuning/upsilon_deg_s/planned",
             "/tuning/upsilon_deg_s/flown", "/tuning/upsilon_deg_s/target", "/tuning/other/solve_time_ms"} <= ents
 
 
@@ -216,14 +214,7 @@ def test_everything_in_one_file_verifies(tmp_path):
         rec.log_run(synthetic_run(3.0, seed=2), prefix="runs/r2")
         rec.log_demonstrations([synthetic_turn()], [synthetic_turn()])
         rec.log_tuning_history(synthetic_history())
-        rec.send_default_blueprint("all")
     _assert_verifies(path)
-
-
-def test_unknown_blueprint_kind_is_rejected(tmp_path):
-    with Recorder.open(save_path=tmp_path / "x.rrd") as rec:
-        with pytest.raises(ValueError, match="blueprint kind 'map' is not one of"):
-            rec.send_default_blueprint("map")
 
 
 # -- multi-recorder merge -----------------------------------------------------------------------------
@@ -237,7 +228,9 @@ def test_two_recorders_same_id_merge_into_one_recording(tmp_path):
     subprocess.run([exe, "rrd", "merge", str(a), str(b), "-o", str(merged)], check=True, capture_output=True,
                    env={"CI": "1"})
     _assert_verifies(merged)
-    assert _store_ids(merged) == {("Recording", "heliturn", "shared")}
+    assert {sid for sid in _store_ids(merged) if sid[0] == "Recording"} == {("Recording", "heliturn", "shared")}
+    # rerun's own merge keeps each file's layout (two blueprints, each knowing one part): merge_rrd does not
+    assert sum(sid[0] == "Blueprint" for sid in _store_ids(merged)) == 2
     ents = set(iter_entity_paths(merged))
     assert {"/plan/path", "/tuning/w_t"} <= ents
 
@@ -341,7 +334,7 @@ def test_unreachable_viewer_does_not_block_logging_or_lose_the_file(tmp_path):
     path = tmp_path / "both.rrd"
     t0 = time.perf_counter()
     rec = Recorder.open(save_path=path, connect=f"rerun+http://127.0.0.1:{port}/proxy")
-    opened = time.perf_counter() - t0  # rerun 0.41 waits ~5 s for the first connection attempt
+    opened = time.perf_counter() - t0  # rerun may wait ~5 s for the first connection attempt
     rec.log_plan(synthetic_turn())
     rec.log_run(synthetic_run(5.0))
     logged = time.perf_counter() - t0 - opened
@@ -352,3 +345,294 @@ def test_unreachable_viewer_does_not_block_logging_or_lose_the_file(tmp_path):
     assert closed < 10.0, f"close() took {closed:.1f} s"
     _assert_verifies(path)
     assert "/runs/run/series/bank_deg/truth" in set(iter_entity_paths(path))
+
+
+# -- layouts: every view of every recording shows logged data ---------------------------------------------
+from harness.recording import blueprint_mismatches, merge_rrd, read_blueprint, read_recording  # noqa: E402
+
+ROOT = Path(__file__).resolve().parents[1]
+SCREENSHOT = ROOT.parent / "shared" / "tools" / "rrd-screenshot"
+
+
+def _tab_names(path: Path) -> set[str]:
+    """Names of the blueprint's containers (tabs and panels), read back from the file."""
+    from rerun.chunk import RrdReader
+
+    reader = RrdReader(str(path))
+    names = set()
+    for chunk in reader.stream(store=reader.blueprints()[-1]):
+        batch = chunk.to_record_batch()
+        if chunk.entity_path.startswith("/container/") and "ContainerBlueprint:display_name" in batch.schema.names:
+            names |= {v[0] if isinstance(v, list) else v for v in batch.column("ContainerBlueprint:display_name")
+                      .to_pylist() if v}
+    return names
+
+
+def _assert_layout_shows_data(path: Path) -> tuple[list, str | None]:
+    problems = blueprint_mismatches(path)
+    assert not problems, "\n".join(problems)
+    views, timeline = read_blueprint(path)
+    assert views
+    return views, timeline
+
+
+def synthetic_record(source: str = "flight.tlog"):
+    """A FlightRecord of two turns at 35 m/s: a 90 deg right turn (t 10-30 s) and a 45 deg left one (t 45-55 s)."""
+    from tuning.record import FlightRecord
+
+    t = np.arange(0.0, 70.0, 0.1)
+    v = 35.0
+    phi = np.radians(25.0) * (np.sin(np.pi * (t - 10) / 20) ** 2 * ((t >= 10) & (t <= 30))
+                              - np.sin(np.pi * (t - 45) / 10) ** 2 * ((t >= 45) & (t <= 55)))
+    psi_dot = G_MPS2 * np.tan(phi) / v
+    psi = np.concatenate([[0.0], np.cumsum(psi_dot[1:] * np.diff(t))])
+    vn, ve = v * np.cos(psi), v * np.sin(psi)
+    x = np.concatenate([[0.0], np.cumsum(vn[1:] * np.diff(t))])
+    y = np.concatenate([[0.0], np.cumsum(ve[1:] * np.diff(t))])
+    zero = np.zeros_like(t)
+    return FlightRecord(t=t, x=x, y=y, z=zero - 300.0, vn=vn, ve=ve, vd=zero, phi=phi, theta=zero, psi=psi,
+                        p=np.gradient(phi, t), q=zero, r=psi_dot, source=source, format="synthetic")
+
+
+EXTRACT_ROWS = [
+    {"source": "flight.tlog", "t_start_s": 10.0, "t_end_s": 30.0, "heading_change_deg": 90.0, "peak_bank_deg": 25.0,
+     "mean_speed_kt": 68.0, "kept": True, "reason": "kept"},
+    {"source": "flight.tlog", "t_start_s": 45.0, "t_end_s": 55.0, "heading_change_deg": -45.0,
+     "peak_bank_deg": 25.0, "mean_speed_kt": 68.0, "kept": False, "reason": "heading change -45 deg outside 90 +- 15"},
+]
+
+
+def test_blueprint_check_catches_the_layout_that_opened_empty(tmp_path):
+    """The bug of issue 13: a layout asking for /runs/run/... over runs logged under /runs/<name>/..."""
+    import rerun as rr
+    import rerun.blueprint as rrb
+
+    path = tmp_path / "old.rrd"
+    stream = rr.RecordingStream("heliturn", recording_id="old")
+    stream.set_sinks(rr.FileSink(str(path)))
+    stream.send_blueprint(rrb.Blueprint(rrb.TimeSeriesView(name="bank_deg", origin="/",
+                                                           contents=["+ /runs/run/series/bank_deg/**"])))
+    stream.send_columns("/runs/fly/series/bank_deg/truth", indexes=[rr.TimeColumn("sim_time", duration=[0.0, 1.0])],
+                        columns=rr.Scalars.columns(scalars=[0.0, 1.0]))
+    stream.log("/runs/fly/metrics", rr.TextDocument("x"), static=True)
+    stream.flush()
+    stream.disconnect()
+    problems = blueprint_mismatches(path)
+    assert len(problems) == 1 and "/runs/run/series/bank_deg/**" in problems[0]
+    # a view that matches an entity without anything it can draw is caught too
+    path2 = tmp_path / "doc.rrd"
+    stream = rr.RecordingStream("heliturn", recording_id="doc")
+    stream.set_sinks(rr.FileSink(str(path2)))
+    stream.log("/runs/fly/metrics", rr.TextDocument("x"), static=True)
+    stream.send_blueprint(rrb.Blueprint(rrb.TimeSeriesView(name="m", origin="/", contents=["+ /runs/fly/**"])))
+    stream.flush()
+    stream.disconnect()
+    assert any("Scalars:scalars" in p for p in blueprint_mismatches(path2))
+
+
+def test_recording_without_data_has_no_blueprint(tmp_path):
+    path = tmp_path / "empty.rrd"
+    with Recorder.open(save_path=path):
+        pass
+    assert read_blueprint(path) == ([], None)
+    assert blueprint_mismatches(path) == [f"{path}: no blueprint"]
+
+
+@pytest.mark.parametrize("kind", ["plan", "run", "demo", "tuning", "extraction"])
+def test_each_layout_shows_what_was_logged(tmp_path, kind):
+    path = tmp_path / f"{kind}.rrd"
+    with Recorder.open(save_path=path) as rec:
+        if kind == "plan":
+            rec.log_plan(synthetic_turn())
+        elif kind == "run":
+            rec.log_run(synthetic_run(4.0), prefix="runs/fly")
+        elif kind == "demo":
+            raw = [synthetic_turn(150, dpsi_deg=80 + 5 * i, seed=i) for i in range(3)]
+            rec.log_demonstrations(raw, [tr.resampled(100) for tr in raw])
+        elif kind == "tuning":
+            rec.log_tuning_history(synthetic_history())
+        else:
+            rec.log_extraction([synthetic_record()], EXTRACT_ROWS)
+    views, timeline = _assert_layout_shows_data(path)
+    by_class = {}
+    for v in views:
+        by_class.setdefault(v.class_identifier, []).append(v)
+    expected = {"plan": ("plan_time", {"TimeSeries": 3, "3D": 1, "TextDocument": 1}),
+                "run": ("sim_time", {"TimeSeries": 8 + 3, "3D": 1, "TextDocument": 2, "TextLog": 1}),
+                "demo": ("demo_time", {"TimeSeries": 3, "3D": 2}),
+                "tuning": ("iteration", {"TimeSeries": 5}),
+                "extraction": ("flight_time", {"TimeSeries": 4, "3D": 1, "TextDocument": 1, "TextLog": 1})}[kind]
+    assert timeline == expected[0]
+    assert {k: len(v) for k, v in by_class.items()} == expected[1]
+
+
+def test_run_layout_asks_for_the_run_it_logged(tmp_path):
+    path = tmp_path / "run.rrd"
+    with Recorder.open(save_path=path) as rec:
+        rec.log_run(synthetic_run(3.0), prefix="runs/my_turn")
+    views, _ = _assert_layout_shows_data(path)
+    bank = next(v for v in views if v.name == "bank_deg")
+    assert bank.queries == ["+ /runs/my_turn/series/bank_deg/**"]
+    assert "my_turn" in _tab_names(path)
+
+
+def test_tuning_layout_shows_a_real_tuner_history(tmp_path):
+    """The rows the tuner writes (wt/ws, g_deg_s, ...), not hand-made ones: ratio, upsilon and target per iteration."""
+    from planner import Weights
+    from tuning.tuners import SourceSample, bracket
+
+    def source(w: Weights) -> SourceSample:  # upsilon rises with log10(w_t/w_s), like the planner's
+        u = math.radians(20.0) * 10 ** (0.3 * w.log10_ratio)
+        return SourceSample(upsilon=u, upsilon_planned=u)
+
+    res = bracket(math.radians(12.0), source, rtol=1e-4)
+    assert res.converged and len(res.history) >= 3
+    path = tmp_path / "tune.rrd"
+    with Recorder.open(save_path=path) as rec:
+        rec.log_tuning_history(res.history, prefix="tuning/planned", target_upsilon_deg_s=12.0)
+    _assert_layout_shows_data(path)
+    ents = read_recording(path)
+    for e in ("/tuning/planned/log10_ratio", "/tuning/planned/upsilon_deg_s/planned",
+              "/tuning/planned/upsilon_deg_s/target", "/tuning/planned/g_deg_s"):
+        assert "Scalars:scalars" in ents[e].components and ents[e].timelines == {"iteration"}, e
+    assert "/tuning/planned/upsilon_deg_s/flown" not in ents  # a planned-only history has no flown upsilon
+    assert _scalars(path, "/tuning/planned/upsilon_deg_s/target") == pytest.approx([12.0] * len(res.history))
+
+
+def _scalars(path: Path, entity: str) -> list[float]:
+    from rerun.chunk import RrdReader
+
+    reader = RrdReader(str(path))
+    out: list[float] = []
+    for chunk in reader.stream():
+        if chunk.entity_path == entity:
+            batch = chunk.to_record_batch()
+            if "Scalars:scalars" in batch.schema.names:
+                out += [v[0] for v in batch.column("Scalars:scalars").to_pylist() if v]
+    return out
+
+
+def test_log_extraction_marks_each_candidate_window_with_its_verdict(tmp_path):
+    path = tmp_path / "extract.rrd"
+    with Recorder.open(save_path=path) as rec:
+        rec.log_extraction([synthetic_record()], EXTRACT_ROWS)
+    _assert_verifies(path)
+    _assert_layout_shows_data(path)
+    ents = read_recording(path)
+    f = "/extract/flight_tlog"
+    for key in ("bank_deg", "heading_deg", "speed_kt"):
+        assert ents[f"{f}/{key}/log"].timelines == {"flight_time"}
+        assert f"{f}/{key}/c0" in ents and f"{f}/{key}/c1" in ents
+    assert {f"{f}/path/log", f"{f}/path/c0", f"{f}/path/c1", f"{f}/candidates"} <= set(ents)
+    verdict = np.array(_scalars(path, f"{f}/verdict"))
+    t = synthetic_record().t
+    assert verdict.size == t.size
+    assert np.all(verdict[(t >= 10) & (t <= 30)] == 1.0)
+    assert np.all(verdict[(t >= 45) & (t <= 55)] == -1.0)
+    assert np.all(verdict[(t < 10) | ((t > 30) & (t < 45)) | (t > 55)] == 0.0)
+    # the whole log: 70 s of bank, in degrees
+    bank = np.array(_scalars(path, f"{f}/bank_deg/log"))
+    assert bank.size == t.size and bank.max() == pytest.approx(25.0, abs=0.1)
+    assert np.array(_scalars(path, f"{f}/bank_deg/c1")).min() == pytest.approx(-25.0, abs=0.1)
+    texts = _texts(path, f"{f}/verdicts")
+    assert len(texts) == 2
+    assert texts[0].startswith("#0 10.0-30.0 s: kept")
+    assert "rejected (heading change -45 deg outside 90 +- 15)" in texts[1]
+
+
+def _texts(path: Path, entity: str) -> list[str]:
+    from rerun.chunk import RrdReader
+
+    reader = RrdReader(str(path))
+    out: list[str] = []
+    for chunk in reader.stream():
+        batch = chunk.to_record_batch()
+        if chunk.entity_path == entity and "TextLog:text" in batch.schema.names:
+            out += [v[0] for v in batch.column("TextLog:text").to_pylist() if v]
+    return out
+
+
+def test_log_extraction_finds_rows_by_file_name_and_keeps_two_flights_apart(tmp_path):
+    path = tmp_path / "two.rrd"
+    rows = [dict(r, source="/logs/a/flight.tlog") for r in EXTRACT_ROWS]
+    with Recorder.open(save_path=path) as rec:
+        rec.log_extraction([synthetic_record("flight.tlog"), synthetic_record("/other/flight.tlog")], rows)
+    _assert_layout_shows_data(path)
+    ents = set(read_recording(path))
+    # two records named flight.tlog: two flights, each with the candidates of its file name
+    assert {"/extract/flight_tlog/verdict", "/extract/flight_tlog_2/verdict"} <= ents
+    assert "/extract/flight_tlog_2/bank_deg/c1" in ents
+    assert {"extract/flight_tlog", "extract/flight_tlog_2"} <= _tab_names(path)
+
+
+def test_merged_recording_has_one_tab_per_run(tmp_path):
+    files = []
+    for name in ("left90", "right90", "right45"):
+        files.append(tmp_path / f"{name}.rrd")
+        with Recorder.open(save_path=files[-1], recording_id="suite") as rec:
+            rec.log_run(synthetic_run(3.0), prefix=f"runs/{name}")
+    merged = merge_rrd(files, tmp_path / "all.rrd")
+    _assert_verifies(merged)
+    views, timeline = _assert_layout_shows_data(merged)
+    assert timeline == "sim_time"
+    assert {sid for sid in _store_ids(merged) if sid[0] == "Recording"} == {("Recording", "heliturn", "suite")}
+    from rerun.chunk import RrdReader
+
+    assert len(RrdReader(str(merged)).blueprints()) == 1  # the inputs' own layouts are not copied
+    assert {"left90", "right90", "right45"} <= _tab_names(merged)
+    banks = [v for v in views if v.name == "bank_deg"]
+    assert sorted(q for v in banks for q in v.queries) == [f"+ /runs/{n}/series/bank_deg/**"
+                                                            for n in ("left90", "right45", "right90")]
+    assert not list(tmp_path.glob(".all.rrd.*"))  # the temporary file was renamed into place
+
+
+def test_merge_rrd_names_an_unreadable_input(tmp_path):
+    bad = tmp_path / "bad.rrd"
+    bad.write_bytes(b"not an rrd")
+    with pytest.raises(OSError, match="bad.rrd: not a readable Rerun recording"):
+        merge_rrd([bad], tmp_path / "out.rrd")
+    assert not (tmp_path / "out.rrd").exists()
+
+
+def test_demo_layout_has_demonstrations_both_tuning_histories_and_every_run(tmp_path):
+    runs = []
+    for name in ("val_a", "val_b"):
+        runs.append(tmp_path / f"{name}.rrd")
+        with Recorder.open(save_path=runs[-1], recording_id="demo") as rec:
+            rec.log_run(synthetic_run(3.0), prefix=f"runs/{name}")
+    path = tmp_path / "heliturn.rrd"
+    with Recorder.open(save_path=path, recording_id="demo") as rec:
+        raw = [synthetic_turn(150, seed=i) for i in range(2)]
+        rec.log_demonstrations(raw, raw)
+        rec.log_tuning_history(synthetic_history(), prefix="tuning/planned")
+        rec.log_tuning_history(synthetic_history(), prefix="tuning/flown")
+        rec.include_rrd(runs)
+    _assert_verifies(path)
+    _, timeline = _assert_layout_shows_data(path)
+    assert timeline == "demo_time"  # the first tab's
+    names = _tab_names(path)
+    assert {"demonstrations", "I raw", "II smoothed", "III time-aligned", "tuning/planned [timeline iteration]",
+            "tuning/flown [timeline iteration]", "val_a [timeline sim_time]", "val_b [timeline sim_time]"} <= names
+
+
+def _screenshot(rrd: Path, png: Path) -> float:
+    if not SCREENSHOT.is_file() or shutil.which("Xvfb") is None:
+        pytest.skip("rrd-screenshot or Xvfb not available")
+    proc = subprocess.run(["bash", str(SCREENSHOT), str(rrd), "-o", str(png), "--rerun",
+                           str(recording.find_rerun_executable())], capture_output=True, text=True, timeout=180)
+    assert proc.returncode == 0, proc.stderr
+    m = re.search(r"data_fraction=([0-9.]+)", proc.stdout)
+    assert m, proc.stdout
+    return float(m.group(1))
+
+
+@pytest.mark.slow
+def test_fly_recording_shows_data_in_the_real_viewer(tmp_path):
+    from harness.cli import main
+
+    rrd = tmp_path / "fly.rrd"
+    rc = main(["fly", "--heading-change-deg", "90", "--airspeed-kt", "70", "--save", str(rrd)])
+    assert rc == 0
+    _assert_layout_shows_data(rrd)
+    # an all-empty layout scores ~0.0003; a run view with plan, truth and estimate 0.002-0.01
+    assert _screenshot(rrd, tmp_path / "fly.png") > 0.002

@@ -36,6 +36,7 @@ class Extraction:
     rows: list[dict[str, Any]]  # one per candidate turn: found, kept/discarded and why
     raw: list[Trajectory] = field(default_factory=list)  # kept candidates before post-processing
     processed: list[Trajectory] = field(default_factory=list)
+    records: list = field(default_factory=list)  # the FlightRecord of each log, in order
 
     @property
     def turns_found(self) -> int:
@@ -62,8 +63,10 @@ def extract_demos(paths: Sequence[str | Path], heading_change_deg: float = 90.0,
     candidates: list[Trajectory] = []
     row_of: dict[int, dict[str, Any]] = {}
     sources = []
+    records = []
     for p in paths:
         rec = read_log(p)
+        records.append(rec)
         sources.append(source_entry(p))
         report = extract_turns(rec, heading_change_deg=heading_change_deg, tolerance_deg=tolerance_deg,
                                config=segment_config, direction=direction)
@@ -105,7 +108,7 @@ def extract_demos(paths: Sequence[str | Path], heading_change_deg: float = 90.0,
                     "direction": direction, "mirror_left": mirror_left, **_plain(asdict(segment_config))},
         postprocess=_plain(asdict(post_config)), heliturn_version=heliturn_version(),
     )
-    return Extraction(demo_set, rows, raw=candidates, processed=list(processed))
+    return Extraction(demo_set, rows, raw=candidates, processed=list(processed), records=records)
 
 
 def _plain(d: dict[str, Any]) -> dict[str, Any]:
