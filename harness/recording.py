@@ -707,7 +707,11 @@ class _Entities:
 
 def _series_view(ents: _Entities, name: str, *rules: str) -> Any | None:
     kept = ents.rules(*rules)
-    return rrb.TimeSeriesView(name=name, origin="/", contents=kept) if kept else None
+    # the whole timeline on the x axis: the viewer's own default is ~1 min about the time cursor (seen in
+    # rrd-screenshot of a 270 s log), which hides most of a flight log
+    whole = rrb.TimeAxis(view_range=rrb.TimeRange(start=rrb.TimeRangeBoundary.infinite(),
+                                                  end=rrb.TimeRangeBoundary.infinite()))
+    return rrb.TimeSeriesView(name=name, origin="/", contents=kept, axis_x=whole) if kept else None
 
 
 def _space_view(ents: _Entities, name: str, *rules: str) -> Any | None:
