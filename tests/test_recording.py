@@ -4,7 +4,6 @@ every recording opens on a layout whose every view matches logged data."""
 from __future__ import annotations
 
 import math
-import shutil
 import re
 import signal
 import socket
@@ -349,31 +348,7 @@ def test_unreachable_viewer_does_not_block_logging_or_lose_the_file(tmp_path):
 
 # -- layouts: every view of every recording shows logged data ---------------------------------------------
 from harness.recording import blueprint_mismatches, merge_rrd, read_blueprint, read_recording  # noqa: E402
-
-ROOT = Path(__file__).resolve().parents[1]
-SCREENSHOT = ROOT.parent / "shared" / "tools" / "rrd-screenshot"
-
-
-def _tab_names(path: Path) -> set[str]:
-    """Names of the blueprint's containers (tabs and panels), read back from the file."""
-    from rerun.chunk import RrdReader
-
-    reader = RrdReader(str(path))
-    names = set()
-    for chunk in reader.stream(store=reader.blueprints()[-1]):
-        batch = chunk.to_record_batch()
-        if chunk.entity_path.startswith("/container/") and "ContainerBlueprint:display_name" in batch.schema.names:
-            names |= {v[0] if isinstance(v, list) else v for v in batch.column("ContainerBlueprint:display_name")
-                      .to_pylist() if v}
-    return names
-
-
-def _assert_layout_shows_data(path: Path) -> tuple[list, str | None]:
-    problems = blueprint_mismatches(path)
-    assert not problems, "\n".join(problems)
-    views, timeline = read_blueprint(path)
-    assert views
-    return views, timeline
+from tests.rrdhelp import ROOT, assert_layout_shows_data, scalars, screenshot, tab_names, texts  # noqa: E402
 
 
 def synthetic_record(source: str = "flight.tlog"):
@@ -453,7 +428,7 @@ def test_each_layout_shows_what_was_logged(tmp_path, kind):
             rec.log_tuning_history(synthetic_history())
         else:
             rec.log_extraction([synthetic_record()], EXTRACT_ROWS)
-    views, timeline = _assert_layout_shows_data(path)
+    views, timeline = assert_layout_shows_data(path)
     by_class = {}
     for v in views:
         by_class.setdefault(v.class_identifier, []).append(v)
@@ -470,10 +445,10 @@ def test_run_layout_asks_for_the_run_it_logged(tmp_path):
     path = tmp_path / "run.rrd"
     with Recorder.open(save_path=path) as rec:
         rec.log_run(synthetic_run(3.0), prefix="runs/my_turn")
-    views, _ = _assert_layout_shows_data(path)
+    views, _ = assert_layout_shows_data(path)
     bank = next(v for v in views if v.name == "bank_deg")
     assert bank.queries == ["+ /runs/my_turn/series/bank_deg/**"]
-    assert "my_turn" in _tab_names(path)
+    assert "my_turn" in tab_names(path)
 
 
 def test_tuning_layout_shows_a_real_tuner_history(tmp_path):
@@ -490,26 +465,13 @@ def test_tuning_layout_shows_a_real_tuner_history(tmp_path):
     path = tmp_path / "tune.rrd"
     with Recorder.open(save_path=path) as rec:
         rec.log_tuning_history(res.history, prefix="tuning/planned", target_upsilon_deg_s=12.0)
-    _assert_layout_shows_data(path)
+    assert_layout_shows_data(path)
     ents = read_recording(path)
     for e in ("/tuning/planned/log10_ratio", "/tuning/planned/upsilon_deg_s/planned",
               "/tuning/planned/upsilon_deg_s/target", "/tuning/planned/g_deg_s"):
         assert "Scalars:scalars" in ents[e].components and ents[e].timelines == {"iteration"}, e
     assert "/tuning/planned/upsilon_deg_s/flown" not in ents  # a planned-only history has no flown upsilon
-    assert _scalars(path, "/tuning/planned/upsilon_deg_s/target") == pytest.approx([12.0] * len(res.history))
-
-
-def _scalars(path: Path, entity: str) -> list[float]:
-    from rerun.chunk import RrdReader
-
-    reader = RrdReader(str(path))
-    out: list[float] = []
-    for chunk in reader.stream():
-        if chunk.entity_path == entity:
-            batch = chunk.to_record_batch()
-            if "Scalars:scalars" in batch.schema.names:
-                out += [v[0] for v in batch.column("Scalars:scalars").to_pylist() if v]
-    return out
+    assert scalars(path, "/tuning/planned/upsilon_deg_s/target") == pytest.approx([12.0] * len(res.history))
 
 
 def test_log_extraction_marks_each_candidate_window_with_its_verdict(tmp_path):
@@ -517,39 +479,27 @@ def test_log_extraction_marks_each_candidate_window_with_its_verdict(tmp_path):
     with Recorder.open(save_path=path) as rec:
         rec.log_extraction([synthetic_record()], EXTRACT_ROWS)
     _assert_verifies(path)
-    _assert_layout_shows_data(path)
+    assert_layout_shows_data(path)
     ents = read_recording(path)
     f = "/extract/flight_tlog"
     for key in ("bank_deg", "heading_deg", "speed_kt"):
         assert ents[f"{f}/{key}/log"].timelines == {"flight_time"}
         assert f"{f}/{key}/c0" in ents and f"{f}/{key}/c1" in ents
     assert {f"{f}/path/log", f"{f}/path/c0", f"{f}/path/c1", f"{f}/candidates"} <= set(ents)
-    verdict = np.array(_scalars(path, f"{f}/verdict"))
+    verdict = np.array(scalars(path, f"{f}/verdict"))
     t = synthetic_record().t
     assert verdict.size == t.size
     assert np.all(verdict[(t >= 10) & (t <= 30)] == 1.0)
     assert np.all(verdict[(t >= 45) & (t <= 55)] == -1.0)
     assert np.all(verdict[(t < 10) | ((t > 30) & (t < 45)) | (t > 55)] == 0.0)
     # the whole log: 70 s of bank, in degrees
-    bank = np.array(_scalars(path, f"{f}/bank_deg/log"))
+    bank = np.array(scalars(path, f"{f}/bank_deg/log"))
     assert bank.size == t.size and bank.max() == pytest.approx(25.0, abs=0.1)
-    assert np.array(_scalars(path, f"{f}/bank_deg/c1")).min() == pytest.approx(-25.0, abs=0.1)
-    texts = _texts(path, f"{f}/verdicts")
-    assert len(texts) == 2
-    assert texts[0].startswith("#0 10.0-30.0 s: kept")
-    assert "rejected (heading change -45 deg outside 90 +- 15)" in texts[1]
-
-
-def _texts(path: Path, entity: str) -> list[str]:
-    from rerun.chunk import RrdReader
-
-    reader = RrdReader(str(path))
-    out: list[str] = []
-    for chunk in reader.stream():
-        batch = chunk.to_record_batch()
-        if chunk.entity_path == entity and "TextLog:text" in batch.schema.names:
-            out += [v[0] for v in batch.column("TextLog:text").to_pylist() if v]
-    return out
+    assert np.array(scalars(path, f"{f}/bank_deg/c1")).min() == pytest.approx(-25.0, abs=0.1)
+    logged = texts(path, f"{f}/verdicts")
+    assert len(logged) == 2
+    assert logged[0].startswith("#0 10.0-30.0 s: kept")
+    assert "rejected (heading change -45 deg outside 90 +- 15)" in logged[1]
 
 
 def test_log_extraction_finds_rows_by_file_name_and_keeps_two_flights_apart(tmp_path):
@@ -557,12 +507,12 @@ def test_log_extraction_finds_rows_by_file_name_and_keeps_two_flights_apart(tmp_
     rows = [dict(r, source="/logs/a/flight.tlog") for r in EXTRACT_ROWS]
     with Recorder.open(save_path=path) as rec:
         rec.log_extraction([synthetic_record("flight.tlog"), synthetic_record("/other/flight.tlog")], rows)
-    _assert_layout_shows_data(path)
+    assert_layout_shows_data(path)
     ents = set(read_recording(path))
     # two records named flight.tlog: two flights, each with the candidates of its file name
     assert {"/extract/flight_tlog/verdict", "/extract/flight_tlog_2/verdict"} <= ents
     assert "/extract/flight_tlog_2/bank_deg/c1" in ents
-    assert {"extract/flight_tlog", "extract/flight_tlog_2"} <= _tab_names(path)
+    assert {"extract/flight_tlog", "extract/flight_tlog_2"} <= tab_names(path)
 
 
 def test_merged_recording_has_one_tab_per_run(tmp_path):
@@ -573,13 +523,13 @@ def test_merged_recording_has_one_tab_per_run(tmp_path):
             rec.log_run(synthetic_run(3.0), prefix=f"runs/{name}")
     merged = merge_rrd(files, tmp_path / "all.rrd")
     _assert_verifies(merged)
-    views, timeline = _assert_layout_shows_data(merged)
+    views, timeline = assert_layout_shows_data(merged)
     assert timeline == "sim_time"
     assert {sid for sid in _store_ids(merged) if sid[0] == "Recording"} == {("Recording", "heliturn", "suite")}
     from rerun.chunk import RrdReader
 
     assert len(RrdReader(str(merged)).blueprints()) == 1  # the inputs' own layouts are not copied
-    assert {"left90", "right90", "right45"} <= _tab_names(merged)
+    assert {"left90", "right90", "right45"} <= tab_names(merged)
     banks = [v for v in views if v.name == "bank_deg"]
     assert sorted(q for v in banks for q in v.queries) == [f"+ /runs/{n}/series/bank_deg/**"
                                                             for n in ("left90", "right45", "right90")]
@@ -608,22 +558,11 @@ def test_demo_layout_has_demonstrations_both_tuning_histories_and_every_run(tmp_
         rec.log_tuning_history(synthetic_history(), prefix="tuning/flown")
         rec.include_rrd(runs)
     _assert_verifies(path)
-    _, timeline = _assert_layout_shows_data(path)
+    _, timeline = assert_layout_shows_data(path)
     assert timeline == "demo_time"  # the first tab's
-    names = _tab_names(path)
+    names = tab_names(path)
     assert {"demonstrations", "I raw", "II smoothed", "III time-aligned", "tuning/planned [timeline iteration]",
             "tuning/flown [timeline iteration]", "val_a [timeline sim_time]", "val_b [timeline sim_time]"} <= names
-
-
-def _screenshot(rrd: Path, png: Path) -> float:
-    if not SCREENSHOT.is_file() or shutil.which("Xvfb") is None:
-        pytest.skip("rrd-screenshot or Xvfb not available")
-    proc = subprocess.run(["bash", str(SCREENSHOT), str(rrd), "-o", str(png), "--rerun",
-                           str(recording.find_rerun_executable())], capture_output=True, text=True, timeout=180)
-    assert proc.returncode == 0, proc.stderr
-    m = re.search(r"data_fraction=([0-9.]+)", proc.stdout)
-    assert m, proc.stdout
-    return float(m.group(1))
 
 
 @pytest.mark.slow
@@ -633,6 +572,74 @@ def test_fly_recording_shows_data_in_the_real_viewer(tmp_path):
     rrd = tmp_path / "fly.rrd"
     rc = main(["fly", "--heading-change-deg", "90", "--airspeed-kt", "70", "--save", str(rrd)])
     assert rc == 0
-    _assert_layout_shows_data(rrd)
+    assert_layout_shows_data(rrd)
     # an all-empty layout scores ~0.0003; a run view with plan, truth and estimate 0.002-0.01
-    assert _screenshot(rrd, tmp_path / "fly.png") > 0.002
+    assert screenshot(rrd, tmp_path / "fly.png") > 0.002
+
+
+# -- what the CLI writes: every recording a user opens shows data ----------------------------------------
+BUNDLED_LOG = ROOT / "tuning" / "data" / "demos" / "flight_0.tlog"
+
+
+def _cli(argv, capsys):
+    from tests.clihelp import run_cli
+
+    return run_cli(argv, capsys)
+
+
+def test_plan_save_opens_on_the_plan(tmp_path, capsys):
+    rrd = tmp_path / "plan.rrd"
+    rc, _, err = _cli(["plan", "--heading-change-deg", "90", "--airspeed-kt", "70", "--wt", "970", "--ws", "30",
+                       "--save", str(rrd)], capsys)
+    assert rc == 0, err
+    _, timeline = assert_layout_shows_data(rrd)
+    assert timeline == "plan_time"
+
+
+def test_extract_save_shows_the_log_and_every_candidate_with_its_verdict(tmp_path, capsys):
+    import json
+
+    rrd = tmp_path / "extract.rrd"
+    rc, out, err = _cli(["extract", str(BUNDLED_LOG), "-o", str(tmp_path / "d.json"), "--json", "--save", str(rrd)],
+                        capsys)
+    assert rc == 0, err
+    turns = json.loads(out)["turns"]
+    assert any(t["kept"] for t in turns) and any(not t["kept"] for t in turns)  # the log has both
+    _, timeline = assert_layout_shows_data(rrd)
+    assert timeline == "flight_time"
+    assert {"extract/flight_0_tlog", "demonstrations [timeline demo_time]"} <= tab_names(rrd)
+    logged = texts(rrd, "/extract/flight_0_tlog/verdicts")
+    assert len(logged) == len(turns)
+    for turn in turns:
+        word = "kept" if turn["kept"] else "rejected"
+        assert any(f"{turn['t_start_s']:.1f}-{turn['t_end_s']:.1f} s: {word} ({turn['reason']})" in t
+                   for t in logged), turn
+
+
+def test_tune_save_shows_ratio_upsilon_and_target_per_iteration(tmp_path, capsys):
+    import json
+
+    demos, rrd = tmp_path / "d.json", tmp_path / "tune.rrd"
+    assert _cli(["extract", str(BUNDLED_LOG), "-o", str(demos)], capsys)[0] == 0
+    rc, out, err = _cli(["tune", str(demos), "-o", str(tmp_path / "w.toml"), "--json", "--save", str(rrd)], capsys)
+    assert rc == 0, err
+    res = json.loads(out)
+    views, timeline = assert_layout_shows_data(rrd)
+    assert timeline == "iteration"
+    queries = {q for v in views for q in v.queries}
+    assert {"+ /tuning/log10_ratio", "+ /tuning/upsilon_deg_s/**", "+ /tuning/g_deg_s"} <= queries
+    ratio = scalars(rrd, "/tuning/log10_ratio")
+    assert len(ratio) == res["planner_solves"] >= 3  # one row per tuner iteration
+    assert ratio[-1] == pytest.approx(res["log10_ratio"])
+    assert scalars(rrd, "/tuning/upsilon_deg_s/target") == pytest.approx([res["upsilon_target_deg_s"]] * len(ratio))
+    assert scalars(rrd, "/tuning/upsilon_deg_s/planned")[-1] == pytest.approx(res["upsilon_learned_deg_s"])
+
+
+@pytest.mark.slow
+def test_regress_save_merges_the_runs_with_one_tab_each(tmp_path, capsys):
+    rrd = tmp_path / "suite.rrd"
+    rc, _, err = _cli(["regress", str(ROOT / "scenarios"), "--filter", "*90_70kt_calm", "--record-dir",
+                       str(tmp_path / "runs"), "--save", str(rrd), "--quiet", "--workers", "2"], capsys)
+    assert rc == 0, err
+    assert_layout_shows_data(rrd)
+    assert {"left90_70kt_calm", "right90_70kt_calm"} <= tab_names(rrd)

@@ -99,6 +99,17 @@ def test_demo_reduced_mode_end_to_end(tmp_path, capsys):
     for r in runs:
         assert verify_rrd(r)[0]
     assert "rerun" in text and str(out / "weights.toml") in text
+    # heliturn.rrd opens on demonstrations, both tuning histories and a tab per validation run, all with data
+    from tests.rrdhelp import assert_layout_shows_data, screenshot, tab_names
+
+    _, timeline = assert_layout_shows_data(out / "heliturn.rrd")
+    assert timeline == "demo_time"
+    tabs = tab_names(out / "heliturn.rrd")
+    assert {"demonstrations", "I raw", "II smoothed", "III time-aligned", "tuning/planned [timeline iteration]",
+            "tuning/flown [timeline iteration]"} <= tabs
+    assert {f"{r.stem} [timeline sim_time]" for r in runs} <= tabs
+    # the real viewer: an all-empty layout scores ~0.0003
+    assert screenshot(out / "heliturn.rrd", tmp_path / "demo.png") > 0.002
 
 
 def test_validate_monte_carlo_samples(tmp_path, demos_file, capsys):
