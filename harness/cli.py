@@ -79,7 +79,6 @@ def cmd_plan(args: argparse.Namespace) -> int:
         from harness.recording import Recorder
 
         with Recorder.open(save_path=args.save, connect=args.connect) as rec:
-            rec.send_default_blueprint("plan")
             rec.log_plan(res.trajectory)
     if args.json:
         _emit(summary | {"smoothness": args.smoothness})
@@ -203,7 +202,7 @@ def cmd_extract(args: argparse.Namespace) -> int:
         from harness.recording import Recorder
 
         with Recorder.open(save_path=args.save, connect=args.connect) as rec:
-            rec.send_default_blueprint("demo")
+            rec.log_extraction(ex.records, ex.rows)
             rec.log_demonstrations(ex.raw, ex.processed)
     written = args.output if ex.demo_set is not None else None
     if args.json:
@@ -404,7 +403,6 @@ def _record_history(args: argparse.Namespace, results: list) -> None:
     from harness.recording import Recorder
 
     with Recorder.open(save_path=args.save, connect=args.connect) as rec:
-        rec.send_default_blueprint("tuning")
         for prefix, res in results:
             rec.log_tuning_history(res.history, prefix=prefix, target_upsilon_deg_s=math.degrees(res.upsilon_target))
 
