@@ -32,6 +32,7 @@ import numpy as np
 import jsbsim
 
 from harness.types import ActuatorCommand, ExitStatus, SimulationDiverged, TruthState
+from planner.geodesy import GeoOrigin
 
 FT_TO_M = 0.3048
 KT_TO_FPS = 1.6878098571
@@ -158,6 +159,11 @@ class JsbsimVehicle:
             out[key] = float(v)
         out.update(kwargs)
         return cls(**out)  # type: ignore[arg-type]
+
+    @property
+    def geodetic_origin(self) -> GeoOrigin:
+        """Where ``p_ned_m = 0`` is: the air-start point's latitude/longitude at MSL altitude 0."""
+        return GeoOrigin(lat_deg=self.lat0_deg, lon_deg=self.lon0_deg, alt_msl_m=0.0)
 
     # -- setup ---------------------------------------------------------------
     def _new_fdm(self) -> jsbsim.FGFDMExec:

@@ -524,7 +524,7 @@ def plan_for(cfg: FlightConfig, planner: TurnPlanner | None = None):
 def run_flight(cfg: FlightConfig, plan: Trajectory | None = None, planner: TurnPlanner | None = None,
                transport: str = "mavlink", progress: Callable[[float], None] | None = None) -> RunResult:
     """Plan (unless ``plan`` is given) and fly one turn; writes the tlog if ``cfg.tlog_path``."""
-    from .mavlink_adapter import GeoOrigin, load_signing_key
+    from .mavlink_adapter import load_signing_key
     from .mavlink_link import GcsTelemetry, Impairment, LinkConfig, TlogWriter, make_link_pair
 
     if plan is None:
@@ -562,8 +562,7 @@ def run_flight(cfg: FlightConfig, plan: Trajectory | None = None, planner: TurnP
             lc = LinkConfig(watchdog_s=cfg.watchdog_s, control_rate_hz=cfg.control_hz, signing_key=key,
                             truth_every_n_steps=max(1, int(round(cfg.control_hz / TLOG_TRUTH_RATE_HZ))),
                             sensor_impairment=imp, actuator_impairment=imp,
-                            origin=GeoOrigin(vehicle.lat_deg, vehicle.lon_deg, 0.0) if hasattr(vehicle, "lat_deg")
-                            else GeoOrigin())
+                            origin=vehicle.geodetic_origin)
             sim_link, fc_link = make_link_pair(lc, rng=rng_link, tlog=tlog, hold_cmd=vehicle.trim_command())
             if cfg.gcs_url:
                 gcs = GcsTelemetry(cfg.gcs_url, origin=lc.origin, tlog=None)

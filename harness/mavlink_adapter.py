@@ -2,8 +2,9 @@
 
 Everything outside this module speaks SI units in the NED frame of the run's
 origin (see ``harness.types``). Here those values become MAVLink's integer
-units (degE7, mm, cm/s, cdeg, mG, hPa) and WGS-84 latitude/longitude, via a
-flat-earth projection about a :class:`GeoOrigin`.
+units (degE7, mm, cm/s, cdeg, mG, hPa) and WGS-84 latitude/longitude, via the
+local tangent-plane projection of :class:`planner.geodesy.GeoOrigin` (the one
+the vehicle uses, so HIL_GPS shows the aircraft where JSBSim flies it).
 
 Messages (dialect ``pymavlink.dialects.v20.common``, imported directly so
 that no environment variable picks the dialect):
@@ -36,6 +37,7 @@ import numpy as np
 from pymavlink.dialects.v20 import common as mavlink2
 
 from harness.types import ActuatorCommand, SensorFrame, TruthState, as_floats
+from planner.geodesy import GeoOrigin  # noqa: F401  (re-exported: the link and the GCS take one)
 
 MAV = mavlink2
 G0_MPS2 = 9.80665
@@ -44,8 +46,6 @@ P0_PA = 101325.0
 T0_K = 288.15
 LAPSE_KPM = 0.0065
 ISA_EXP = 5.25588
-WGS84_A_M = 6378137.0
-WGS84_E2 = 6.69437999014e-3
 
 # HIL_SENSOR fields_updated bits (HIL_SENSOR_UPDATED_FLAGS)
 IMU_BITS = 0x3F  # xacc..zacc, xgyro..zgyro
@@ -94,44 +94,6 @@ def load_signing_key(path: str | Path) -> bytes:
     if len(data) == 32:
         return data
     raise SigningKeyError(f"{p}: signing key must be 32 raw bytes or 64 hex digits, got {len(data)} bytes")
-
-
-@dataclass(frozen=True)
-class GeoOrigin:
-    """Geodetic origin of the run's NED frame (the air-start point on the ground)."""
-
-    lat_deg: float = 37.6188
-    lon_deg: float = -122.3756
-    alt_msl_m: float = 0.0
-
-    @classmethod
-    def from_truth(cls, truth: TruthState) -> "GeoOrigin":
-        """The origin that puts ``truth``'s NED position at its own lat/lon/alt."""
-        r_m, r_n = _radii_m(truth.lat_deg)
-        lat0 = truth.lat_deg - math.degrees(truth.p_ned_m[0] / r_m)
-        lon0 = truth.lon_deg - math.degrees(truth.p_ned_m[1] / (r_n * math.cos(math.radians(lat0))))
-        return cls(lat_deg=lat0, lon_deg=lon0, alt_msl_m=truth.alt_msl_m + float(truth.p_ned_m[2]))
-
-    def ned_to_geodetic(self, p_ned_m: np.ndarray) -> tuple[float, float, float]:
-        """Flat-earth (lat_deg, lon_deg, alt_msl_m) of a NED position [m] about this origin."""
-        r_m, r_n = _radii_m(self.lat_deg)
-        lat = self.lat_deg + math.degrees(float(p_ned_m[0]) / r_m)
-        lon = self.lon_deg + math.degrees(float(p_ned_m[1]) / (r_n * math.cos(math.radians(self.lat_deg))))
-        return lat, lon, self.alt_msl_m - float(p_ned_m[2])
-
-    def geodetic_to_ned(self, lat_deg: float, lon_deg: float, alt_msl_m: float) -> np.ndarray:
-        """Inverse of :meth:`ned_to_geodetic`; (3,) NED [m]."""
-        r_m, r_n = _radii_m(self.lat_deg)
-        n = math.radians(lat_deg - self.lat_deg) * r_m
-        e = math.radians(lon_deg - self.lon_deg) * r_n * math.cos(math.radians(self.lat_deg))
-        return np.array([n, e, self.alt_msl_m - alt_msl_m])
-
-
-def _radii_m(lat_deg: float) -> tuple[float, float]:
-    """WGS-84 meridian and prime-vertical radii of curvature [m] at ``lat_deg``."""
-    s2 = math.sin(math.radians(lat_deg)) ** 2
-    w = 1.0 - WGS84_E2 * s2
-    return WGS84_A_M * (1.0 - WGS84_E2) / w**1.5, WGS84_A_M / math.sqrt(w)
 
 
 def isa_pressure_hpa(alt_m: float) -> float:

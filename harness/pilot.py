@@ -53,7 +53,7 @@ import numpy as np
 from pymavlink.dialects.v20 import common as mavlink2
 
 from harness.jsbsim_vehicle import JsbsimVehicle
-from harness.mavlink_adapter import GeoOrigin, encode_gcs_state, encode_heartbeat
+from harness.mavlink_adapter import encode_gcs_state, encode_heartbeat
 from harness.mavlink_link import TlogWriter
 from harness.types import ActuatorCommand, TruthState
 
@@ -392,7 +392,7 @@ def fly_flight(profile: FlightProfile, traits: PilotTraits, rng: np.random.Gener
                                          wind_from_deg=profile.wind_from_deg)
     truth = vehicle.reset(profile.airspeed_kt, profile.altitude_ft, profile.heading_deg)
     pilot = HumanPilot(profile, traits, rng, vehicle.trim_bank_rad, dt, truth)
-    origin = GeoOrigin(lat_deg=vehicle.lat0_deg, lon_deg=vehicle.lon0_deg, alt_msl_m=0.0)
+    origin = vehicle.geodetic_origin
     sink = _Sink()
     mav = mavlink2.MAVLink(sink, srcSystem=1, srcComponent=1)
     writer = TlogWriter(tlog_path) if tlog_path is not None else None

@@ -22,6 +22,8 @@ from typing import Any, Protocol
 
 import numpy as np
 
+from planner.geodesy import GeoOrigin
+
 
 def as_floats(a: Any) -> list[float]:
     """A vector (numpy array or sequence) as a list of Python floats.
@@ -122,6 +124,13 @@ class EstimateState:
 
 
 class Vehicle(Protocol):
+    """A flight model: air-started at a trim, stepped with commands; positions NED about ``geodetic_origin``."""
+
+    trim_bank_rad: float  # bank of straight trimmed flight (the AH-1S needs ~-1.5 deg)
+    trim_ay_mps2: float  # lateral specific force in that trim
+
+    @property
+    def geodetic_origin(self) -> GeoOrigin: ...
     def reset(self, airspeed_kt: float, altitude_ft: float, heading_deg: float) -> TruthState: ...
     def step(self, cmd: ActuatorCommand, dt_s: float) -> TruthState: ...
     def trim_command(self) -> ActuatorCommand: ...
