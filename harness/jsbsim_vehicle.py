@@ -18,8 +18,9 @@ Pilot commands are then deviations from the speed-scheduled trim, so
 Frames and origin: NED, origin = the air-start point's latitude/longitude at
 MSL altitude 0 (terrain elevation is set to 0 there), so ``p_ned_m[2] ==
 -alt_msl_m`` and ``agl_m == alt_msl_m``. North/east come from the geodetic
-offset to the start point on a local flat-earth tangent plane (exact enough
-over a few km).
+offset to the start point on the local tangent plane of
+:class:`planner.geodesy.GeoOrigin`, the projection the MAVLink adapter uses
+(exact to centimetres over a few km).
 """
 
 from __future__ import annotations
@@ -37,7 +38,6 @@ from planner.geodesy import GeoOrigin
 FT_TO_M = 0.3048
 KT_TO_FPS = 1.6878098571
 KT_TO_MPS = 0.514444
-_EARTH_RADIUS_M = 6378137.0
 
 #: turbulence level -> (atmosphere/turbulence/milspec/windspeed_at_20ft_AGL-fps, severity),
 #: the reference values of FGWinds.h (MIL-F-8785C figures 7 and 9).
@@ -122,6 +122,7 @@ class JsbsimVehicle:
         self.seed = int(seed)
         self.lat0_deg = float(lat_deg)
         self.lon0_deg = float(lon_deg)
+        self._origin = GeoOrigin(lat_deg=self.lat0_deg, lon_deg=self.lon0_deg, alt_msl_m=0.0)
         self.spinup_s = float(spinup_s)
         if not (pitch_rate_gain >= 0 and math.isfinite(pitch_rate_gain)):
             raise ValueError(f"pitch_rate_gain must be a finite number >= 0, got {pitch_rate_gain!r}")
@@ -163,7 +164,7 @@ class JsbsimVehicle:
     @property
     def geodetic_origin(self) -> GeoOrigin:
         """Where ``p_ned_m = 0`` is: the air-start point's latitude/longitude at MSL altitude 0."""
-        return GeoOrigin(lat_deg=self.lat0_deg, lon_deg=self.lon0_deg, alt_msl_m=0.0)
+        return self._origin
 
     # -- setup ---------------------------------------------------------------
     def _new_fdm(self) -> jsbsim.FGFDMExec:
@@ -376,8 +377,7 @@ class JsbsimVehicle:
         f = self._require()
         (lat, lon, h_sl, psi_raw, vn, ve, vd, phi, theta, p, q, r, ax, ay, az, vt, beta, h_agl,
          rpm) = [g() for g in self._nodes(f)[0]]
-        north = math.radians(lat - self.lat0_deg) * _EARTH_RADIUS_M
-        east = math.radians(lon - self.lon0_deg) * _EARTH_RADIUS_M * math.cos(math.radians(self.lat0_deg))
+        north, east = self._origin.geodetic_to_ne(lat, lon)
         alt_m = h_sl * FT_TO_M
         psi = math.atan2(math.sin(psi_raw), math.cos(psi_raw))
         vn, ve, vd = vn * FT_TO_M, ve * FT_TO_M, vd * FT_TO_M

@@ -11,6 +11,7 @@ flown turn (a sphere of radius ``a`` instead is 0.34 % long in north at 35 deg).
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 from typing import Any
@@ -46,10 +47,20 @@ class GeoOrigin:
 
     def geodetic_to_ned(self, lat_deg: float, lon_deg: float, alt_msl_m: float) -> np.ndarray:
         """Inverse of :meth:`ned_to_geodetic`; (3,) NED [m]."""
-        r_m, r_n = _radii_m(self.lat_deg)
-        n = math.radians(lat_deg - self.lat_deg) * r_m
-        e = math.radians(lon_deg - self.lon_deg) * r_n * math.cos(math.radians(self.lat_deg))
+        n, e = self.geodetic_to_ne(lat_deg, lon_deg)
         return np.array([n, e, self.alt_msl_m - alt_msl_m])
+
+    def geodetic_to_ne(self, lat_deg: float, lon_deg: float) -> tuple[float, float]:
+        """North and east [m] of a latitude/longitude about this origin, as Python floats (the vehicle's
+        per-step call)."""
+        r_m, r_n_cos = self._scale
+        return math.radians(lat_deg - self.lat_deg) * r_m, math.radians(lon_deg - self.lon_deg) * r_n_cos
+
+    @functools.cached_property
+    def _scale(self) -> tuple[float, float]:
+        """(meridian radius, prime-vertical radius x cos(lat0)) [m] at the origin."""
+        r_m, r_n = _radii_m(self.lat_deg)
+        return r_m, r_n * math.cos(math.radians(self.lat_deg))
 
 
 def _radii_m(lat_deg: float) -> tuple[float, float]:
