@@ -395,6 +395,8 @@ def cmd_make_demos(args: argparse.Namespace) -> int:
 
 # ---------------------------------------------------------------------------- entry
 def build_parser() -> argparse.ArgumentParser:
+    from harness.types import TURBULENCE_LEVELS
+
     ap = _Parser(prog="heliturn", description="Learn, plan and fly coordinated helicopter turns.")
     sub = ap.add_subparsers(dest="command", parser_class=_Parser, metavar="COMMAND")
     sub.required = True
@@ -432,7 +434,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--control-hz", type=float, default=50.0)
     p.add_argument("--wind-kt", type=float, default=0.0)
     p.add_argument("--wind-from-deg", type=float, default=0.0)
-    p.add_argument("--turbulence", choices=["none", "light", "moderate", "severe"], default="none")
+    p.add_argument("--turbulence", choices=list(TURBULENCE_LEVELS), default="none")
     p.add_argument("--link-loss-pct", type=float, default=0.0)
     p.add_argument("--link-latency-ms", type=float, default=0.0)
     p.add_argument("--signing-key", metavar="FILE", help="MAVLink 2 signing key (32 bytes raw or 64 hex digits)")

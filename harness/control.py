@@ -74,10 +74,9 @@ from typing import Any
 import numpy as np
 
 from harness.types import ActuatorCommand, EstimateState, SimulationDiverged, TruthState, as_floats
+from planner.kinematics import euler_roll_rate
+from planner.units import FT_TO_M, G_MPS2, KT_TO_MPS
 
-G_MPS2 = 9.80665
-KT_TO_MPS = 0.514444
-FT_TO_M = 0.3048
 
 
 class GainsError(ValueError):
@@ -431,7 +430,7 @@ def perfect_estimate(truth: TruthState, prev: EstimateState | None = None) -> Es
     """Truth mapped onto an estimate (no noise): phi_dot from Euler kinematics, ay from ``f_b[1]``."""
     phi, theta, _ = (float(a) for a in truth.euler_rad)
     p, q, r = (float(a) for a in truth.omega_b_rps)
-    phi_dot = p + math.tan(theta) * (q * math.sin(phi) + r * math.cos(phi))
+    phi_dot = euler_roll_rate(p, q, r, phi, theta)
     return EstimateState(t_s=truth.t_s, p_ned_m=np.array(truth.p_ned_m, dtype=float),
                          v_ned_mps=np.array(truth.v_ned_mps, dtype=float), euler_rad=np.array(truth.euler_rad, dtype=float),
                          omega_b_rps=np.array(truth.omega_b_rps, dtype=float), phi_dot_rps=phi_dot,

@@ -50,7 +50,9 @@ from filterpy.common import Q_discrete_white_noise
 from filterpy.kalman import KalmanFilter
 from scipy.linalg import lapack
 
-from planner.types import G_MPS2, Trajectory
+from planner.kinematics import euler_roll_rate
+from planner.types import Trajectory
+from planner.units import G_MPS2
 
 from .sensors import G_NED_MPS2, SensorConfig, R_nb_to_euler, euler_rates, euler_to_R_nb
 from .types import EstimateState, ExitStatus, SensorFrame, SimulationDiverged
@@ -552,7 +554,7 @@ class OnlineEstimator:
         psi = math.atan2(R[3], R[0])
         bg = self._bg
         p, q, r = gyro[0] - bg[0], gyro[1] - bg[1], gyro[2] - bg[2]
-        phi_dot = p + (q * math.sin(phi) + r * math.cos(phi)) * math.tan(theta)
+        phi_dot = euler_roll_rate(p, q, r, phi, theta)
         if frame.airspeed_mps is not None:
             if math.isnan(self._airspeed):
                 self._airspeed = frame.airspeed_mps

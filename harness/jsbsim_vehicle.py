@@ -32,21 +32,11 @@ import numpy as np
 
 import jsbsim
 
-from harness.types import ActuatorCommand, ExitStatus, SimulationDiverged, TruthState
+from harness.types import TURBULENCE_LEVELS, ActuatorCommand, ExitStatus, SimulationDiverged, TruthState
 from planner.geodesy import GeoOrigin
+from planner.units import FT_TO_M, KT_TO_FPS
 
-FT_TO_M = 0.3048
-KT_TO_FPS = 1.6878098571
-KT_TO_MPS = 0.514444
 
-#: turbulence level -> (atmosphere/turbulence/milspec/windspeed_at_20ft_AGL-fps, severity),
-#: the reference values of FGWinds.h (MIL-F-8785C figures 7 and 9).
-TURBULENCE_LEVELS: dict[str, tuple[float, int]] = {
-    "none": (0.0, 0),
-    "light": (25.0, 3),
-    "moderate": (50.0, 4),
-    "severe": (75.0, 6),
-}
 _TURB_TYPE_MILSPEC = 3  # FGWinds::ttMilspec (Dryden spectrum)
 # Properties _truth reads (in its unpacking order) and _apply writes.
 _TRUTH_PROPS = ("position/lat-geod-deg", "position/long-gc-deg", "position/h-sl-ft", "attitude/psi-rad",

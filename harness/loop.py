@@ -43,8 +43,9 @@ from typing import Any
 
 import numpy as np
 
-from planner import FT_TO_M, KT_TO_MPS, Trajectory, TurnPlanner, TurnRequest, Weights, get_planner, load_envelope
-from planner.types import G_MPS2
+from planner import Trajectory, TurnPlanner, TurnRequest, Weights, get_planner, load_envelope
+from planner.kinematics import euler_roll_rate
+from planner.units import FT_TO_M, G_MPS2, KT_TO_MPS
 from tuning.postprocess import smoothed_upsilon
 
 from .control import TurnController, load_gains
@@ -361,7 +362,7 @@ def fly(
                 gcs.update(t, truth)
             # -- record step k (truth at t, the command applied over [t, t + dt], the sample sent at t)
             x_t, y_t, z_t, phi, theta, psi, p_b, q_b, r_b = _truth_xyz_euler_pqr(truth)
-            phi_dot_true = p_b + math.tan(theta) * (q_b * math.sin(phi) + r_b * math.cos(phi))  # Euler roll rate
+            phi_dot_true = euler_roll_rate(p_b, q_b, r_b, phi, theta)
             tr.row((  # raw values, in the order of _TRUTH_COLUMNS
                 t, x_t, y_t, z_t, phi, theta, psi, phi_dot_true, p_b, q_b, r_b, truth.beta_rad, truth.alt_msl_m,
                 truth.airspeed_mps, truth.rotor_rpm, applied.collective, applied.lateral, applied.longitudinal,

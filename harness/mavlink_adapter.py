@@ -29,7 +29,6 @@ from __future__ import annotations
 import hashlib
 import math
 import struct
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -37,10 +36,11 @@ import numpy as np
 from pymavlink.dialects.v20 import common as mavlink2
 
 from harness.types import ActuatorCommand, SensorFrame, TruthState, as_floats
+from planner.units import G_MPS2
 from planner.geodesy import GeoOrigin  # noqa: F401  (re-exported: the link and the GCS take one)
 
 MAV = mavlink2
-G0_MPS2 = 9.80665
+G0_MPS2 = G_MPS2
 RHO0_KGPM3 = 1.225
 P0_PA = 101325.0
 T0_K = 288.15

@@ -56,10 +56,9 @@ from harness.jsbsim_vehicle import JsbsimVehicle
 from harness.mavlink_adapter import encode_gcs_state, encode_heartbeat
 from harness.mavlink_link import TlogWriter
 from harness.types import ActuatorCommand, TruthState
+from planner.kinematics import euler_roll_rate as _euler_roll_rate
+from planner.units import FT_TO_M, G_MPS2, KT_TO_MPS
 
-G_MPS2 = 9.80665
-KT_TO_MPS = 0.514444
-FT_TO_M = 0.3048
 ROLL_RATE_PER_UNIT_DEG_S = 15.5  # lateral cyclic is a roll-rate command (jsbsim_vehicle)
 PEDAL_PER_YAW_RATE_DEG_S = 0.007  # steady pedal per deg/s of turn yaw rate (measured with TurnController)
 COLLECTIVE_PER_G = 0.45  # collective per extra g of load factor (aircraft/ah1s.toml coll_ff_per_g)
@@ -78,7 +77,7 @@ def euler_roll_rate(s: TruthState) -> float:
     """Euler roll rate ``phi_dot = p + tan(theta) (q sin(phi) + r cos(phi))`` [rad/s]."""
     phi, theta = float(s.euler_rad[0]), float(s.euler_rad[1])
     p, q, r = (float(a) for a in s.omega_b_rps)
-    return p + math.tan(theta) * (q * math.sin(phi) + r * math.cos(phi))
+    return _euler_roll_rate(p, q, r, phi, theta)
 
 
 @dataclass(frozen=True)

@@ -29,9 +29,10 @@ import numpy as np
 
 from planner.types import EnvelopeError, TurnRequest, Weights
 
+from .types import TURBULENCE_LEVELS as _TURBULENCE
 from .types import ExitStatus
 
-TURBULENCE_LEVELS = ("none", "light", "moderate", "severe")
+TURBULENCE_LEVELS = tuple(_TURBULENCE)
 
 # name -> (allowed distributions, support [lo, hi] the draws are clipped to, how it applies)
 DISPERSIONS: dict[str, tuple[tuple[str, ...], tuple[float, float], str]] = {

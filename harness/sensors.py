@@ -26,7 +26,9 @@ from dataclasses import dataclass
 import numpy as np
 
 from aircraft import load_profile
-from planner.types import G_MPS2, Trajectory
+from planner.kinematics import euler_roll_rate
+from planner.types import Trajectory
+from planner.units import G_MPS2
 
 from .types import SensorFrame, TruthState, as_floats
 
@@ -161,8 +163,8 @@ def euler_rates(euler_rad: np.ndarray, omega_b_rps: np.ndarray) -> np.ndarray:
     w = np.asarray(omega_b_rps, dtype=float)
     phi, theta = e[..., 0], e[..., 1]
     p, q, r = w[..., 0], w[..., 1], w[..., 2]
-    sf, cf, tt, ct = np.sin(phi), np.cos(phi), np.tan(theta), np.cos(theta)
-    return np.stack([p + (q * sf + r * cf) * tt, q * cf - r * sf, (q * sf + r * cf) / ct], axis=-1)
+    sf, cf, ct = np.sin(phi), np.cos(phi), np.cos(theta)
+    return np.stack([euler_roll_rate(p, q, r, phi, theta), q * cf - r * sf, (q * sf + r * cf) / ct], axis=-1)
 
 
 # -- the sensor model ----------------------------------------------------------

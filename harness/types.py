@@ -35,6 +35,16 @@ def as_floats(a: Any) -> list[float]:
     return np.asarray(a, dtype=float).tolist()
 
 
+#: The one list of turbulence levels (scenarios, the CLI and the vehicle take it from here):
+#: level -> (atmosphere/turbulence/milspec/windspeed_at_20ft_AGL-fps, severity),
+#: the reference values of FGWinds.h (MIL-F-8785C figures 7 and 9).
+TURBULENCE_LEVELS: dict[str, tuple[float, int]] = {
+    "none": (0.0, 0),
+    "light": (25.0, 3),
+    "moderate": (50.0, 4),
+    "severe": (75.0, 6),
+}
+
 class ExitStatus(str, enum.Enum):
     """How a closed-loop run ended."""
 

@@ -14,9 +14,7 @@ from typing import Any
 
 import numpy as np
 
-G_MPS2 = 9.80665
-KT_TO_MPS = 0.514444
-FT_TO_M = 0.3048
+from .units import FT_TO_M, G_MPS2, KT_TO_MPS  # noqa: F401  (re-exported)
 
 
 class EnvelopeError(ValueError):

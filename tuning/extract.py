@@ -27,6 +27,7 @@ from typing import Any
 import numpy as np
 from scipy.signal import find_peaks
 
+from planner.kinematics import euler_roll_rate as _euler_roll_rate
 from planner.types import G_MPS2, Trajectory
 
 from .record import FlightRecord
@@ -178,7 +179,7 @@ def _moving_average(a: np.ndarray, t: np.ndarray, window_s: float) -> np.ndarray
 
 def euler_roll_rate(record: FlightRecord) -> np.ndarray:
     """Euler roll rate ``phi_dot = p + tan(theta) (q sin phi + r cos phi)`` [rad/s]."""
-    return record.p + np.tan(record.theta) * (record.q * np.sin(record.phi) + record.r * np.cos(record.phi))
+    return _euler_roll_rate(record.p, record.q, record.r, record.phi, record.theta)
 
 
 def heading_rate(record: FlightRecord, window_s: float) -> np.ndarray:

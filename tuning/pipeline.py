@@ -15,7 +15,7 @@ from typing import Any, Callable, Sequence
 
 import numpy as np
 
-from planner import Trajectory, TurnPlanner, TurnRequest, load_envelope
+from planner import KT_TO_MPS, Trajectory, TurnPlanner, TurnRequest, load_envelope
 
 from .demos import DemoSet, heliturn_version, source_entry
 from .extract import SegmentConfig, extract_turns
@@ -70,7 +70,7 @@ def extract_demos(paths: Sequence[str | Path], heading_change_deg: float = 90.0,
         for c in report.candidates:
             row = {"source": str(p), "t_start_s": c.t_start_s, "t_end_s": c.t_end_s,
                    "heading_change_deg": c.heading_change_deg, "peak_bank_deg": c.peak_bank_deg,
-                   "mean_speed_kt": c.mean_speed_mps / 0.514444, "upsilon_deg_s": None, "kept": bool(c.kept),
+                   "mean_speed_kt": c.mean_speed_mps / KT_TO_MPS, "upsilon_deg_s": None, "kept": bool(c.kept),
                    "reason": c.reason}
             rows.append(row)
             if c.kept and c.demonstration is not None:
@@ -117,7 +117,7 @@ def demo_request(demos: DemoSet, altitude_ft: float = 1000.0) -> TurnRequest:
     dpsi = float(np.mean([math.degrees(d.delta_psi) for d in demos.demonstrations]))
     v = float(np.mean([np.mean(d.v) for d in demos.demonstrations]))
     dpsi = float(np.clip(round(dpsi, 1), -179.9, 180.0))
-    return TurnRequest(airspeed_kt=round(v / 0.514444, 1), heading_change_deg=dpsi, altitude_ft=altitude_ft)
+    return TurnRequest(airspeed_kt=round(v / KT_TO_MPS, 1), heading_change_deg=dpsi, altitude_ft=altitude_ft)
 
 
 def learn_weights(demos: DemoSet, *, method: str = "bracket", source: TrajectorySource | None = None,
