@@ -73,14 +73,14 @@ from typing import Any
 
 import numpy as np
 
+from aircraft import DEFAULT_AIRCRAFT, ProfileError, profile_table
 from harness.types import ActuatorCommand, EstimateState, SimulationDiverged, TruthState, as_floats
 from planner.kinematics import euler_roll_rate
 from planner.units import FT_TO_M, G_MPS2, KT_TO_MPS
 
 
 
-class GainsError(ValueError):
-    """A ``[control]`` table that is missing, incomplete or invalid; the message names file and key."""
+GainsError = ProfileError  # the one profile error (the name kept for callers that catch it)
 
 
 @dataclass(frozen=True)
@@ -129,18 +129,16 @@ class ControlGains:
     wind_track_s: float
 
 
-def load_gains(aircraft: str = "ah1s") -> ControlGains:
+def load_gains(aircraft: str | Path = DEFAULT_AIRCRAFT) -> ControlGains:
     """Read ``[control]`` from an aircraft profile (bundled name or TOML path)."""
-    from aircraft import load_profile
-
-    path, data = load_profile(aircraft)
-    return gains_from_table(data.get("control"), path)
+    path, table = profile_table(aircraft, "control")
+    return gains_from_table(table, path)
 
 
 def gains_from_table(table: Any, path: Path | str = "<table>") -> ControlGains:
     """Validate a ``[control]`` mapping; errors name ``path`` and the key."""
     if not isinstance(table, dict):
-        raise GainsError(f"{path}: no [control] table")
+        raise GainsError(f"{path}: missing [control] table")
     names = [f.name for f in dataclasses.fields(ControlGains)]
     missing = [n for n in names if n not in table]
     if missing:

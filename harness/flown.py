@@ -20,6 +20,7 @@ from typing import Any
 
 import numpy as np
 
+from aircraft import DEFAULT_AIRCRAFT
 from planner import TurnPlanner, TurnRequest, Weights, load_envelope
 from tuning.tuners import SourceSample
 
@@ -53,7 +54,7 @@ class FlownSource:
     """
 
     def __init__(self, request: TurnRequest, base: FlightConfig | None = None, seeds: int = 2,
-                 objective: str = "flown", workers: int = 1, aircraft: str = "ah1s", nodes: int = 100,
+                 objective: str = "flown", workers: int = 1, aircraft: str = DEFAULT_AIRCRAFT, nodes: int = 100,
                  first_seed: int = 1):
         if objective not in ("flown", "planned"):
             raise ValueError(f"objective must be 'flown' or 'planned', got {objective!r}")

@@ -1,19 +1,22 @@
-"""JSBSim AH-1S adapter: the one place that talks to JSBSim.
+"""JSBSim adapter: the one place that talks to JSBSim.
 
-The model is loaded from the jsbsim package's own data directory
-(``jsbsim.get_default_root_dir()``); nothing of its XML is copied.
+The aircraft is data: its profile names the JSBSim model and, when it is not
+one of JSBSim's own, the folder to load it from (``[jsbsim]``); JSBSim's own
+models load from the jsbsim package's data directory
+(``jsbsim.get_default_root_dir()``), nothing of their XML is copied.
 
-Air start (``simulation/do_simple_trim`` fails for the AH-1S, see
-shared/DESIGN.md): set ``ic/*`` for speed, heading and height; select linear
-control mappings, the steady-flight trim tables and the rpm governor; spin the
-rotor up for ``spinup_s`` of sim time with the body frozen
-(``simulation/models/FGPropagate/enabled=0``); copy the AFCS trim attitude
-(``ap/afcs/automatic/{theta,phi}-trim-rad``) into ``ic/*`` and ``run_ic()``
-again; engage the AFCS pitch, roll and yaw channels with the stick
-feed-forward gains at 0, the roll-attitude term at 0 (lateral cyclic is then
-a roll-rate command) and the heading hold off (it would fight every turn).
-Pilot commands are then deviations from the speed-scheduled trim, so
-:meth:`JsbsimVehicle.trim_command` is all zeros.
+Air start by the profile's recipe (``[airstart]``, :class:`harness.airframe.
+AirstartRecipe`; for the AH-1S ``simulation/do_simple_trim`` fails, see
+shared/DESIGN.md and ``aircraft/ah1s.toml``): set ``ic/*`` for speed,
+heading and height, ``run_ic()``; set the spin-up properties in order (for
+the AH-1S: linear control mappings, the steady-flight trim tables, the rpm
+governor); spin the rotor up for ``spinup_s`` of sim time with the body
+frozen; copy the trim attitude the model computed into ``ic/*`` and
+``run_ic()`` again; set the engage properties in order (for the AH-1S: the
+AFCS pitch, roll and yaw channels with the stick feed-forward gains at 0, the
+roll-attitude term at 0 so that lateral cyclic is a roll-rate command, and
+the heading hold off). Pilot commands are then deviations from the
+speed-scheduled trim, so :meth:`JsbsimVehicle.trim_command` is all zeros.
 
 Frames and origin: NED, origin = the air-start point's latitude/longitude at
 MSL altitude 0 (terrain elevation is set to 0 there), so ``p_ned_m[2] ==
@@ -26,12 +29,15 @@ offset to the start point on the local tangent plane of
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
 
 import numpy as np
 
 import jsbsim
 
+from aircraft import DEFAULT_AIRCRAFT
+from harness.airframe import AirstartRecipe, DivergenceLimits, load_airstart  # noqa: F401  (re-exported)
 from harness.types import TURBULENCE_LEVELS, ActuatorCommand, ExitStatus, SimulationDiverged, TruthState
 from planner.geodesy import GeoOrigin
 from planner.units import FT_TO_M, KT_TO_FPS
@@ -48,55 +54,52 @@ _TRUTH_PROPS = ("position/lat-geod-deg", "position/long-gc-deg", "position/h-sl-
 _CMD_PROPS = ("fcs/collective-cmd-norm", "fcs/aileron-cmd-norm", "fcs/elevator-cmd-norm", "fcs/rudder-cmd-norm")
 
 
-@dataclass(frozen=True)
-class DivergenceLimits:
-    """Bounds beyond which a run is declared diverged (see :class:`SimulationDiverged`)."""
-
-    bank_max_deg: float = 80.0
-    pitch_max_deg: float = 60.0
-    rate_max_deg_s: float = 200.0
-    agl_min_ft: float = 8.0  # JSBSim's h-agl is the cg's; it sits ~6.3 ft above the skids (reset00.xml)
-    rotor_rpm_min: float = 260.0
-    rotor_rpm_max: float = 380.0
-
-
 class JsbsimVehicle:
-    """JSBSim's ``ah1s`` behind the :class:`harness.types.Vehicle` protocol.
+    """A JSBSim model, air-started by its profile's recipe, behind the :class:`harness.types.Vehicle` protocol.
 
     Parameters
     ----------
-    rate_hz : JSBSim integration rate [Hz]; each :meth:`step` runs
-        ``round(dt_s * rate_hz)`` substeps (``dt_s`` must be an integer multiple).
+    aircraft : the profile (bundled name or TOML path) that names the JSBSim
+        model, where to load it from and its air-start recipe
+        (:func:`harness.airframe.load_airstart`); or the recipe itself.
+    rate_hz : JSBSim integration rate [Hz] (default: the profile's); each
+        :meth:`step` runs ``round(dt_s * rate_hz)`` substeps (``dt_s`` must be
+        an integer multiple).
     wind_speed_kt, wind_from_deg : steady wind, speed [kt] and the direction it
         blows FROM [deg true, clockwise from north].
     turbulence : one of :data:`TURBULENCE_LEVELS` (JSBSim's MIL-F-8785C Dryden model).
     seed : ``atmosphere/randomseed`` for the turbulence generator.
     lat_deg, lon_deg : geodetic position of the air start (the NED origin).
-    spinup_s : rotor spin-up time with the body frozen [s].
-    pitch_rate_gain : the AFCS pitch-rate damper gain
-        (``ap/afcs/adj/pitch-rate-ctrl-gain``; default the model's own 0.727).
+    spinup_s : rotor spin-up time with the body frozen [s] (default: the profile's).
+    pitch_rate_gain : the recipe's ``"pitch_rate_gain"`` value (default: the
+        profile's; for the AH-1S the AFCS pitch-rate damper,
+        ``ap/afcs/adj/pitch-rate-ctrl-gain``, the model's own 0.727).
         Measured: at 0.727 the longitudinal cyclic saturates holding the steady
         pitch rate of a 45 deg banked turn; at half of it (with the controller's
         ``long_q_ff_per_rad_s`` halved too) such a turn is flown within
         acceptance. Changing it changes every pilot model tuned on this vehicle.
-    limits : divergence bounds.
+    limits : divergence bounds (default: the profile's ``[airstart.limits]``).
     """
-
-    model = "ah1s"
 
     def __init__(
         self,
-        rate_hz: float = 150.0,
+        rate_hz: float | None = None,
         wind_speed_kt: float = 0.0,
         wind_from_deg: float = 0.0,
         turbulence: str = "none",
         seed: int = 0,
         lat_deg: float = 34.95,
         lon_deg: float = -117.87,
-        spinup_s: float = 5.0,
-        pitch_rate_gain: float = 0.727,
-        limits: DivergenceLimits = DivergenceLimits(),
+        spinup_s: float | None = None,
+        pitch_rate_gain: float | None = None,
+        limits: DivergenceLimits | None = None,
+        aircraft: str | Path | AirstartRecipe = DEFAULT_AIRCRAFT,
     ) -> None:
+        recipe = aircraft if isinstance(aircraft, AirstartRecipe) else load_airstart(aircraft)
+        self.recipe = recipe
+        rate_hz = recipe.rate_hz if rate_hz is None else rate_hz
+        spinup_s = recipe.spinup_s if spinup_s is None else spinup_s
+        pitch_rate_gain = recipe.pitch_rate_gain if pitch_rate_gain is None else pitch_rate_gain
         if turbulence not in TURBULENCE_LEVELS:
             raise ValueError(
                 f"turbulence {turbulence!r} is not one of {', '.join(TURBULENCE_LEVELS)}"
@@ -105,6 +108,7 @@ class JsbsimVehicle:
             raise ValueError(f"rate_hz must be a positive number, got {rate_hz!r}")
         if wind_speed_kt < 0 or not math.isfinite(wind_speed_kt):
             raise ValueError(f"wind_speed_kt must be a finite number >= 0, got {wind_speed_kt!r}")
+        self.model = recipe.model
         self.rate_hz = float(rate_hz)
         self.wind_speed_kt = float(wind_speed_kt)
         self.wind_from_deg = float(wind_from_deg)
@@ -117,7 +121,7 @@ class JsbsimVehicle:
         if not (pitch_rate_gain >= 0 and math.isfinite(pitch_rate_gain)):
             raise ValueError(f"pitch_rate_gain must be a finite number >= 0, got {pitch_rate_gain!r}")
         self.pitch_rate_gain = float(pitch_rate_gain)
-        self.limits = limits
+        self.limits = recipe.limits if limits is None else limits
         self.trim_bank_rad = 0.0
         self.trim_pitch_rad = 0.0
         self.trim_ay_mps2 = 0.0
@@ -129,27 +133,9 @@ class JsbsimVehicle:
         self._t0_s = 0.0
 
     @classmethod
-    def from_profile(cls, aircraft: str = "ah1s", **kwargs: object) -> "JsbsimVehicle":
-        """A vehicle with ``rate_hz``/``spinup_s`` (and ``pitch_rate_gain`` if given) from ``[airstart]``.
-
-        Other keyword arguments (wind, turbulence, seed, ...) pass through.
-        """
-        from aircraft import load_profile
-
-        path, data = load_profile(aircraft)
-        table = data.get("airstart")
-        if not isinstance(table, dict):
-            raise ValueError(f"{path}: no [airstart] table")
-        out: dict[str, object] = {}
-        for key in ("rate_hz", "spinup_s", "pitch_rate_gain"):
-            if key == "pitch_rate_gain" and key not in table:
-                continue
-            v = table.get(key)
-            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v <= 0:
-                raise ValueError(f"{path}: [airstart].{key} must be a positive number, got {v!r}")
-            out[key] = float(v)
-        out.update(kwargs)
-        return cls(**out)  # type: ignore[arg-type]
+    def from_profile(cls, aircraft: str | Path = DEFAULT_AIRCRAFT, **kwargs: Any) -> "JsbsimVehicle":
+        """The vehicle of a profile; keyword arguments (wind, turbulence, seed, ...) pass through."""
+        return cls(aircraft=aircraft, **kwargs)
 
     @property
     def geodetic_origin(self) -> GeoOrigin:
@@ -162,8 +148,12 @@ class JsbsimVehicle:
         fdm = jsbsim.FGFDMExec(jsbsim.get_default_root_dir())
         fdm.set_debug_level(0)
         fdm["atmosphere/randomseed"] = self.seed
+        where = self.recipe.aircraft_dir
+        if where is not None:  # a model outside JSBSim's own aircraft folder (engines and systems beside it)
+            fdm.set_aircraft_path(str(where))
         if not fdm.load_model(self.model):
-            raise RuntimeError(f"JSBSim could not load model {self.model!r} from {jsbsim.get_default_root_dir()}")
+            raise RuntimeError(f"JSBSim could not load model {self.model!r} from "
+                               f"{where or jsbsim.get_default_root_dir()}")
         fdm.set_dt(1.0 / self.rate_hz)
         return fdm
 
@@ -214,48 +204,37 @@ class JsbsimVehicle:
         for name, v in (("airspeed_kt", airspeed_kt), ("altitude_ft", altitude_ft), ("heading_deg", heading_deg)):
             if not math.isfinite(v):
                 raise ValueError(f"air start {name} must be finite, got {v!r}")
-        if not 30.0 <= airspeed_kt <= 130.0:
-            raise ValueError(f"air start airspeed_kt={airspeed_kt:g} outside the supported 30..130 kt")
-        if altitude_ft < 50.0:
-            raise ValueError(f"air start altitude_ft={altitude_ft:g} below the 50 ft minimum")
+        rc = self.recipe
+        if not rc.airspeed_min_kt <= airspeed_kt <= rc.airspeed_max_kt:
+            raise ValueError(f"air start airspeed_kt={airspeed_kt:g} outside the supported "
+                             f"{rc.airspeed_min_kt:g}..{rc.airspeed_max_kt:g} kt")
+        if altitude_ft < rc.altitude_min_ft:
+            raise ValueError(f"air start altitude_ft={altitude_ft:g} below the {rc.altitude_min_ft:g} ft minimum")
         fdm = self._new_fdm()
         self._apply_atmosphere(fdm, turbulence_on=False)
         self._set_ic(fdm, airspeed_kt, altitude_ft, heading_deg, 0.0, 0.0)
         if not fdm.run_ic():
-            raise RuntimeError("JSBSim run_ic failed for the AH-1S air start")
-        fdm["fcs/adj/collective-profile"] = 0.0
-        fdm["fcs/adj/center-sensitivity"] = 1.0
-        fdm["fcs/automatic/steady-flight-data-enable"] = 1.0
-        fdm["fcs/rpm-governor-active-norm"] = 1.0
-        fdm["simulation/models/FGPropagate/enabled"] = 0
+            raise RuntimeError(f"JSBSim run_ic failed for the {self.model} air start")
+        run_values = {"pitch_rate_gain": self.pitch_rate_gain, "heading_rad": math.radians(heading_deg)}
+        self._set_properties(fdm, rc.spinup_properties, run_values)
+        fdm[rc.freeze_property] = 0
         for _ in range(int(round(self.spinup_s * self.rate_hz))):
             fdm.run()
-        theta = fdm["ap/afcs/automatic/theta-trim-rad"]
-        phi = fdm["ap/afcs/automatic/phi-trim-rad"]
-        fdm["simulation/models/FGPropagate/enabled"] = 1
+        theta = fdm[rc.trim_theta_property]
+        phi = fdm[rc.trim_phi_property]
+        fdm[rc.freeze_property] = 1
         self._set_ic(fdm, airspeed_kt, altitude_ft, heading_deg, theta, phi)
         if not fdm.run_ic():
-            raise RuntimeError("JSBSim run_ic (after rotor spin-up) failed for the AH-1S air start")
-        fdm["ap/afcs/adj/lateral-ctrl-gain"] = 0.0
-        fdm["ap/afcs/adj/longitudinal-ctrl-gain"] = 0.0
-        # The AFCS roll-attitude hold would need more lateral authority than
-        # the stick has to hold 25-30 deg of bank (measured: ~21 deg per unit
-        # of stick); keep only its roll-rate damping, so lateral cyclic is a
-        # roll-rate command.
-        fdm["ap/afcs/adj/roll-err-ctrl-gain"] = 0.0
-        fdm["ap/afcs/adj/pitch-rate-ctrl-gain"] = self.pitch_rate_gain
-        fdm["ap/afcs/heading-hold-enable"] = 0.0
-        fdm["ap/afcs/psi-trim-rad"] = math.radians(heading_deg)
-        for ch in ("pitch", "roll", "yaw"):
-            fdm[f"ap/afcs/{ch}-channel-active-norm"] = 1.0
+            raise RuntimeError(f"JSBSim run_ic (after rotor spin-up) failed for the {self.model} air start")
+        self._set_properties(fdm, rc.engage_properties, run_values)
         self._apply_atmosphere(fdm, turbulence_on=True)
         # run_ic() does not run FGWinds: until the next frame the air data
         # (vt, beta, ...) ignore the wind. One frame with the body frozen
         # brings them up to date without moving the aircraft.
         self._apply(self.trim_command(), fdm)
-        fdm["simulation/models/FGPropagate/enabled"] = 0
+        fdm[rc.freeze_property] = 0
         fdm.run()
-        fdm["simulation/models/FGPropagate/enabled"] = 1
+        fdm[rc.freeze_property] = 1
         self._fdm = fdm
         self._t0_s = fdm.get_sim_time()
         self.trim_bank_rad = float(phi)
@@ -266,6 +245,12 @@ class JsbsimVehicle:
         truth = self._truth()
         self.trim_ay_mps2 = float(truth.f_b_mps2[1])
         return truth
+
+    @staticmethod
+    def _set_properties(fdm: jsbsim.FGFDMExec, props: tuple[tuple[str, float | str], ...],
+                        run_values: dict[str, float]) -> None:
+        for name, value in props:
+            fdm[name] = run_values[value] if isinstance(value, str) else value
 
     def trim_command(self) -> ActuatorCommand:
         """The command that holds the air-start trim (the trim tables add the trim itself)."""

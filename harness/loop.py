@@ -43,6 +43,7 @@ from typing import Any
 
 import numpy as np
 
+from aircraft import DEFAULT_AIRCRAFT
 from planner import Trajectory, TurnPlanner, TurnRequest, Weights, get_planner, load_envelope
 from planner.kinematics import euler_roll_rate
 from planner.units import FT_TO_M, G_MPS2, KT_TO_MPS
@@ -80,7 +81,7 @@ class FlightConfig:
     heading_deg: float = 0.0
     heading_change_deg: float = 90.0
     weights: Weights = field(default_factory=lambda: Weights.from_log10_ratio(1.0))
-    aircraft: str = "ah1s"
+    aircraft: str = DEFAULT_AIRCRAFT  # a bundled profile name or a profile's TOML path
     nodes: int = 100
     control_hz: float = 50.0
     seed: int = 1

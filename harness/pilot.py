@@ -52,6 +52,7 @@ from typing import Any
 import numpy as np
 from pymavlink.dialects.v20 import common as mavlink2
 
+from aircraft import DEFAULT_AIRCRAFT, ProfileError, profile_table
 from harness.jsbsim_vehicle import JsbsimVehicle
 from harness.mavlink_adapter import encode_gcs_state, encode_heartbeat
 from harness.mavlink_link import TlogWriter
@@ -59,10 +60,6 @@ from harness.types import ActuatorCommand, TruthState
 from planner.kinematics import euler_roll_rate as _euler_roll_rate
 from planner.units import FT_TO_M, G_MPS2, KT_TO_MPS
 
-ROLL_RATE_PER_UNIT_DEG_S = 15.5  # lateral cyclic is a roll-rate command (jsbsim_vehicle)
-PEDAL_PER_YAW_RATE_DEG_S = 0.007  # steady pedal per deg/s of turn yaw rate (measured with TurnController)
-COLLECTIVE_PER_G = 0.45  # collective per extra g of load factor (aircraft/ah1s.toml coll_ff_per_g)
-PITCH_COMP_PER_RAD_S = 5.8  # aft stick per rad/s of turn pitch rate (aircraft/ah1s.toml long_q_ff_per_rad_s)
 DEFAULT_EPOCH_UNIX_S = 1717232400.0  # 2024-06-01T09:00:00Z; tlog time = epoch + flight offset + sim time
 MANIFEST_NAME = "manifest.json"
 
@@ -78,6 +75,30 @@ def euler_roll_rate(s: TruthState) -> float:
     phi, theta = float(s.euler_rad[0]), float(s.euler_rad[1])
     p, q, r = (float(a) for a in s.omega_b_rps)
     return _euler_roll_rate(p, q, r, phi, theta)
+
+
+@dataclass(frozen=True)
+class PilotGains:
+    """The aircraft's side of the pilot model: ``[pilot]`` of its profile (see ``aircraft/ah1s.toml``)."""
+
+    roll_rate_per_unit_deg_s: float  # lateral cyclic is a roll-rate command
+    pedal_per_yaw_rate_deg_s: float  # steady pedal per deg/s of turn yaw rate
+    collective_per_g: float  # collective per extra g of load factor
+    pitch_comp_per_rad_s: float  # aft stick per rad/s of turn pitch rate
+
+    @classmethod
+    def load(cls, aircraft: str | Path = DEFAULT_AIRCRAFT) -> "PilotGains":
+        """``[pilot]`` of a profile (bundled name or TOML path); errors name the file and key."""
+        path, table = profile_table(aircraft, "pilot")
+        names = [f.name for f in dataclasses.fields(cls)]
+        unknown = sorted(set(table) - set(names))
+        if unknown:
+            raise ProfileError(f"{path}: unknown key pilot.{unknown[0]} (expected one of {', '.join(names)})")
+        for n in names:
+            v = table.get(n)
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v <= 0:
+                raise ProfileError(f"{path}: pilot.{n} must be a positive number, got {v!r}")
+        return cls(**{n: float(table[n]) for n in names})
 
 
 @dataclass(frozen=True)
@@ -172,8 +193,9 @@ class HumanPilot:
     """
 
     def __init__(self, profile: FlightProfile, traits: PilotTraits, rng: np.random.Generator, trim_bank_rad: float,
-                 dt_s: float, start: TruthState) -> None:
+                 dt_s: float, start: TruthState, gains: PilotGains | None = None) -> None:
         self.profile, self.tr, self.rng, self.dt = profile, traits, rng, dt_s
+        self.gains = gains or PilotGains.load()
         self.trim_bank = trim_bank_rad
         self._buf: deque[tuple[TruthState, float]] = deque(maxlen=max(1, int(round(traits.reaction_delay_s / dt_s))) + 1)
         self._psi_prev, self._psi_unwrapped = float(start.euler_rad[2]), float(start.euler_rad[2])
@@ -306,12 +328,12 @@ class HumanPilot:
             lim = math.radians(tr.heading_bank_max_deg)
             e_psi = self.psi_ref + hdg_w - psi_p
             bank_i = blend * float(np.clip(tr.heading_gain * e_psi, -lim, lim))
-        lateral = (math.degrees(bank_rate_i + tr.bank_gain_per_s * (bank_i - phi_p)) / ROLL_RATE_PER_UNIT_DEG_S
+        lateral = (math.degrees(bank_rate_i + tr.bank_gain_per_s * (bank_i - phi_p)) / self.gains.roll_rate_per_unit_deg_s
                    + tremor[1])
 
         # pedal: under-applied, lagged coordination + a weak ball correction (+ pedal yaws the nose LEFT)
         r_coord_deg_s = math.degrees(G_MPS2 * math.sin(phi_p) * math.cos(theta_p) / v_p)
-        target = (-tr.pedal_fraction * PEDAL_PER_YAW_RATE_DEG_S * r_coord_deg_s
+        target = (-tr.pedal_fraction * self.gains.pedal_per_yaw_rate_deg_s * r_coord_deg_s
                   - tr.pedal_beta_gain_per_deg * math.degrees(float(s.beta_rad))
                   - tr.pedal_roll_per_deg_s * math.degrees(bank_rate_i))
         self._pedal += (target - self._pedal) * dt / tr.pedal_lag_s
@@ -322,7 +344,7 @@ class HumanPilot:
         hdot = -float(s.v_ned_mps[2])
         cphi = max(math.cos(phi_p), 0.5)
         collective = (tr.altitude_gain_per_m * e_h - tr.climb_gain_per_mps * hdot
-                      + tr.collective_ff_fraction * COLLECTIVE_PER_G * (1.0 / cphi - 1.0) + tremor[0])
+                      + tr.collective_ff_fraction * self.gains.collective_per_g * (1.0 / cphi - 1.0) + tremor[0])
 
         # longitudinal: airspeed (+ = forward stick); the speed target moves at ~1 kt/s
         step = 1.0 * KT_TO_MPS * dt
@@ -331,7 +353,7 @@ class HumanPilot:
         self._i_long = float(np.clip(self._i_long + tr.speed_integral_per_m * e_v * dt, -0.5, 0.5))
         q_turn = G_MPS2 * math.tan(phi_p) / v_p * math.sin(phi_p) * math.cos(theta_p)
         longitudinal = (tr.speed_gain_per_mps * e_v + self._i_long
-                        - tr.pitch_comp_fraction * PITCH_COMP_PER_RAD_S * q_turn + tremor[2])
+                        - tr.pitch_comp_fraction * self.gains.pitch_comp_per_rad_s * q_turn + tremor[2])
         c = lambda x: float(np.clip(x, -1.0, 1.0))  # noqa: E731
         return ActuatorCommand(collective=c(collective), lateral=c(lateral), longitudinal=c(longitudinal),
                                pedal=c(pedal))
@@ -373,8 +395,9 @@ class _Sink:
 
 def fly_flight(profile: FlightProfile, traits: PilotTraits, rng: np.random.Generator, tlog_path: str | Path | None = None,
                epoch_unix_s: float = DEFAULT_EPOCH_UNIX_S, boot_offset_s: float = 120.0, control_hz: float = 50.0,
-               rates: TelemetryRates = TelemetryRates(), max_duration_s: float = 900.0) -> FlightResult:
-    """Air-start the AH-1S, let :class:`HumanPilot` fly ``profile``, optionally write telemetry to ``tlog_path``.
+               rates: TelemetryRates = TelemetryRates(), max_duration_s: float = 900.0,
+               aircraft: str | Path = DEFAULT_AIRCRAFT) -> FlightResult:
+    """Air-start the aircraft, let :class:`HumanPilot` fly ``profile``, optionally write telemetry to ``tlog_path``.
 
     Telemetry times: ``time_boot_ms`` = ``boot_offset_s`` + sim time; tlog record
     time = ``epoch_unix_s`` + sim time + a seeded 5-25 ms "radio latency"
@@ -387,10 +410,10 @@ def fly_flight(profile: FlightProfile, traits: PilotTraits, rng: np.random.Gener
         if abs(n - round(n)) > 1e-9 or round(n) < 1:
             raise ValueError(f"TelemetryRates.{name}={getattr(rates, name):g} does not divide control_hz={control_hz:g}")
         every[name] = int(round(n))
-    vehicle = JsbsimVehicle.from_profile("ah1s", wind_speed_kt=profile.wind_speed_kt,
+    vehicle = JsbsimVehicle.from_profile(aircraft, wind_speed_kt=profile.wind_speed_kt,
                                          wind_from_deg=profile.wind_from_deg)
     truth = vehicle.reset(profile.airspeed_kt, profile.altitude_ft, profile.heading_deg)
-    pilot = HumanPilot(profile, traits, rng, vehicle.trim_bank_rad, dt, truth)
+    pilot = HumanPilot(profile, traits, rng, vehicle.trim_bank_rad, dt, truth, PilotGains.load(aircraft))
     origin = vehicle.geodetic_origin
     sink = _Sink()
     mav = mavlink2.MAVLink(sink, srcSystem=1, srcComponent=1)
@@ -546,7 +569,8 @@ def turn_summary(result: FlightResult) -> list[dict[str, Any]]:
 
 
 def generate_demo_logs(out_dir: str | Path, seed: int = 7, n_flights: int = 3, turns_per_flight: int = 6,
-                       settings: DemoSettings | None = None, epoch_unix_s: float = DEFAULT_EPOCH_UNIX_S) -> list[Path]:
+                       settings: DemoSettings | None = None, epoch_unix_s: float = DEFAULT_EPOCH_UNIX_S,
+                       aircraft: str | Path = DEFAULT_AIRCRAFT) -> list[Path]:
     """Fly ``n_flights`` seeded pilot flights and write ``flight_<k>.tlog`` + ``manifest.json`` into ``out_dir``.
 
     Deterministic: the same arguments give byte-identical files (tlog times are
@@ -565,7 +589,7 @@ def generate_demo_logs(out_dir: str | Path, seed: int = 7, n_flights: int = 3, t
         profile = draw_profile(rng, st, k)
         path = out / f"flight_{k}.tlog"
         res = fly_flight(profile, traits, rng, path, epoch_unix_s=epoch_unix_s + 3600.0 * k,
-                         control_hz=st.control_hz)
+                         control_hz=st.control_hz, aircraft=aircraft)
         paths.append(path)
         flights.append({"file": path.name, "sha256": hashlib.sha256(path.read_bytes()).hexdigest(),
                         "bytes": path.stat().st_size, "duration_s": round(float(res.series["t_s"][-1]), 3),
@@ -575,7 +599,7 @@ def generate_demo_logs(out_dir: str | Path, seed: int = 7, n_flights: int = 3, t
                         "turns": turn_summary(res)})
     manifest = {"format": "heliturn-pilot-demos", "version": 1, "seed": int(seed), "generator": "harness.pilot",
                 "settings": dataclasses.asdict(st), "epoch_unix_s": epoch_unix_s,
-                "telemetry_rates_hz": dataclasses.asdict(TelemetryRates()), "aircraft": "ah1s",
+                "telemetry_rates_hz": dataclasses.asdict(TelemetryRates()), "aircraft": Path(str(aircraft)).stem,
                 "flights": flights}
     (out / MANIFEST_NAME).write_text(json.dumps(manifest, indent=1, sort_keys=True) + "\n")
     return paths

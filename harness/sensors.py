@@ -22,10 +22,11 @@ import collections
 import dataclasses
 import math
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 
-from aircraft import load_profile
+from aircraft import DEFAULT_AIRCRAFT, ProfileError, profile_table
 from planner.kinematics import euler_roll_rate
 from planner.types import Trajectory
 from planner.units import G_MPS2
@@ -35,8 +36,7 @@ from .types import SensorFrame, TruthState, as_floats
 G_NED_MPS2 = np.array([0.0, 0.0, G_MPS2])
 
 
-class SensorConfigError(ValueError):
-    """A bad [sensors] table or override; the message names the file/key."""
+SensorConfigError = ProfileError  # the one profile error (a bad [sensors] table or override names file/key)
 
 
 @dataclass(frozen=True)
@@ -94,17 +94,14 @@ class SensorConfig:
 _FIELDS = tuple(f.name for f in dataclasses.fields(SensorConfig))
 
 
-def load_sensor_config(aircraft: str = "ah1s", overrides: dict | None = None) -> SensorConfig:
+def load_sensor_config(aircraft: str | Path = DEFAULT_AIRCRAFT, overrides: dict | None = None) -> SensorConfig:
     """The [sensors] table of an aircraft profile, with ``overrides`` (e.g. from a scenario) applied.
 
     Raises :class:`SensorConfigError` naming the file and key for a missing
     table, a missing/unknown key or a bad value, and naming the key for a bad
     override.
     """
-    path, data = load_profile(aircraft)
-    table = data.get("sensors")
-    if not isinstance(table, dict):
-        raise SensorConfigError(f"{path}: missing [sensors] table")
+    path, table = profile_table(aircraft, "sensors")
     unknown = sorted(set(table) - set(_FIELDS))
     if unknown:
         raise SensorConfigError(f"{path}: unknown key sensors.{unknown[0]} (expected one of {', '.join(_FIELDS)})")

@@ -53,7 +53,7 @@ def test_gains_errors_name_file_and_key():
     table = dataclasses.asdict(load_gains()) | {"coll_kh_per_m": -1.0}
     with pytest.raises(GainsError, match=r"x\.toml: \[control\]\.coll_kh_per_m must be a finite number >= 0"):
         gains_from_table(table, "x.toml")
-    with pytest.raises(GainsError, match=r"x\.toml: no \[control\] table"):
+    with pytest.raises(GainsError, match=r"x\.toml: missing \[control\] table"):
         gains_from_table(None, "x.toml")
     with pytest.raises(GainsError, match="unknown key"):
         gains_from_table(dataclasses.asdict(load_gains()) | {"roll_kp": 1.0}, "x.toml")
