@@ -29,7 +29,7 @@ import time
 from _common import table, write_result
 
 from harness.jsbsim_vehicle import JsbsimVehicle
-from harness.loop import FlightConfig, run_flight, sim_rate_for
+from harness.flight import FlightConfig, run_flight, sim_rate_for
 
 SIM_S = 37.0
 CASES = (("direct", "loop, direct calls, filter"), ("mavlink", "loop over MAVLink/UDP, filter"),

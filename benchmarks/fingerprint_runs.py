@@ -89,7 +89,10 @@ def closed_loop_runs(tmp: Path) -> tuple[dict, dict]:
     try:
         from harness.sim.flight import FlightConfig, run_flight
     except ImportError:
-        from harness.loop import FlightConfig, run_flight
+        try:
+            from harness.flight import FlightConfig, run_flight
+        except ImportError:  # before the loop was split
+            from harness.loop import FlightConfig, run_flight
 
     runs = {
         "right90_calm": dict(heading_change_deg=90.0, airspeed_kt=70.0, seed=3),
@@ -110,13 +113,18 @@ def acceptance_truth_run() -> dict:
 
     planner = TurnPlanner(load_envelope("ah1s"), 100)
     plan = planner.plan(TurnRequest(airspeed_kt=70.0, heading_change_deg=90.0), Weights.from_log10_ratio(1.0)).trajectory
-    try:
-        from harness.sim.acceptance import fly_on_truth
-    except ImportError:
-        fly_on_truth = None
-    if fly_on_truth is not None:
-        res, m = fly_on_truth(plan, altitude_ft=1000.0, lead_in_s=5.0, lead_out_s=8.0)
-        return {"metrics": _metrics(m), "truth": _series(res.truth)}
+    fly_on_truth = turn_metrics = None
+    for where in ("harness.sim.truth_feedback", "harness.truth_feedback"):
+        try:
+            mod = __import__(where, fromlist=["fly_on_truth"])
+            ev = __import__(where.replace("truth_feedback", "evaluation"), fromlist=["turn_metrics"])
+            fly_on_truth, turn_metrics = mod.fly_on_truth, ev.turn_metrics
+            break
+        except ImportError:
+            continue
+    if fly_on_truth is not None:  # the one loop, with truth-feedback parts
+        res = fly_on_truth(plan, control_hz=50, lead_in_s=5, lead_out_s=8)
+        return {"metrics": _metrics(turn_metrics(res.truth, 1000.0, 70.0, 90.0)), "truth": _series(res.truth)}
     from harness.control import fly_direct, turn_metrics
     from harness.jsbsim_vehicle import JsbsimVehicle
 

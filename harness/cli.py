@@ -121,7 +121,7 @@ def _weights_from_args(args: argparse.Namespace):
 
 
 def cmd_fly(args: argparse.Namespace) -> int:
-    from harness.loop import FlightConfig, result_to_json, run_flight, write_recording
+    from harness.flight import FlightConfig, result_to_json, run_flight, write_recording
 
     cfg = FlightConfig(
         airspeed_kt=args.airspeed_kt, altitude_ft=args.altitude_ft, heading_deg=args.heading_deg,
@@ -209,7 +209,7 @@ def _flown_source(args: argparse.Namespace, request):
     from dataclasses import replace
 
     from harness.flown import FlownSource
-    from harness.loop import FlightConfig
+    from harness.flight import FlightConfig
 
     base = FlightConfig()
     if args.scenario:

@@ -74,9 +74,9 @@ from typing import Any
 import numpy as np
 
 from aircraft import DEFAULT_AIRCRAFT, ProfileError, profile_table
-from harness.types import ActuatorCommand, EstimateState, SimulationDiverged, TruthState, as_floats
-from planner.kinematics import euler_roll_rate
-from planner.units import FT_TO_M, G_MPS2, KT_TO_MPS
+from harness.types import ActuatorCommand, ControlReference, EstimateState, SimulationDiverged, as_floats
+from planner.types import Trajectory
+from planner.units import G_MPS2
 
 
 
@@ -153,6 +153,30 @@ def gains_from_table(table: Any, path: Path | str = "<table>") -> ControlGains:
     return ControlGains(**{n: float(table[n]) for n in names})
 
 
+@dataclass(slots=True)
+class TurnDiagnostics:
+    """What one :meth:`TurnController.command` computed (SI units, radians; errors are estimate - reference)."""
+
+    tau_s: float  # plan time
+    in_turn: bool  # 0 <= tau <= plan duration
+    bank_cmd_rad: float
+    plan_phi_rad: float
+    plan_psi_rad: float
+    bank_error_rad: float  # phi - trim bank - plan phi
+    heading_error_rad: float  # psi - plan psi, wrapped
+    cross_track_m: float  # from the drifting reference, + right
+    altitude_error_m: float
+    airspeed_error_mps: float
+    course_err_rad: float
+    beta_est_rad: float  # air-relative sideslip
+    wind_n_mps: float  # the wind estimate
+    wind_e_mps: float
+    ref_n_m: float  # the drifting reference
+    ref_e_m: float
+    bank_corr_rad: float  # the smoothed outer-loop bank correction
+    roll_held: float  # 1.0 when the roll-rate command was held at the envelope, else 0.0
+
+
 def _wrap(a: float) -> float:
     return (a + math.pi) % (2.0 * math.pi) - math.pi
 
@@ -179,18 +203,10 @@ class TurnController:
         the controller engages later than that (e.g. after a trim hold), so
         the wind drift in between is accounted for.
 
-    After each :meth:`command`, ``last`` holds (SI units, radians): tau_s,
-    in_turn (0 <= tau <= plan duration), bank_cmd_rad, plan_phi_rad,
-    plan_psi_rad, bank_error_rad (phi - trim bank - plan phi),
-    heading_error_rad (psi - plan psi, wrapped), cross_track_m (from the
-    drifting reference, + right), altitude_error_m and airspeed_error_mps
-    (estimate - reference), beta_est_rad (air-relative), wind_n_mps,
-    wind_e_mps (the wind estimate), ref_n_m, ref_e_m (the drifting reference),
-    bank_corr_rad (the smoothed outer-loop bank correction) and roll_held (1.0
-    when the roll-rate command was held at the envelope, else 0.0).
+    After each :meth:`command`, :attr:`diagnostics` is a :class:`TurnDiagnostics`.
     """
 
-    def __init__(self, plan: Any, gains: ControlGains, trim_bank_rad: float, turn_start_s: float,
+    def __init__(self, plan: Trajectory, gains: ControlGains, trim_bank_rad: float, turn_start_s: float,
                  origin_ned_m: np.ndarray, altitude_ref_m: float, airspeed_ref_mps: float | None = None,
                  trim_ay_mps2: float = 0.0, air_mass_epoch_s: float | None = None) -> None:
         self.plan = plan
@@ -224,7 +240,7 @@ class TurnController:
         self._drift_n_m = 0.0
         self._drift_e_m = 0.0
         self.air_mass_epoch_s = None if air_mass_epoch_s is None else float(air_mass_epoch_s)
-        self.last: dict[str, float] = {}
+        self.diagnostics: TurnDiagnostics | None = None  # set by each command()
 
     # -- reference ------------------------------------------------------------
     def reference(self, tau_s: float) -> tuple[float, float, float, float, float]:
@@ -358,13 +374,27 @@ class TurnController:
 
         cmd = ActuatorCommand(collective=_clip(collective, 1.0), lateral=_clip(lateral, 1.0),
                               longitudinal=_clip(longitudinal, 1.0), pedal=_clip(pedal, 1.0))
-        self.last = {"tau_s": tau, "in_turn": 0.0 <= tau <= self.duration_s, "bank_cmd_rad": phi_cmd,
-                     "plan_phi_rad": phi_ff, "plan_psi_rad": psi_r, "bank_error_rad": phi_rel - phi_ff,
-                     "heading_error_rad": e_psi, "cross_track_m": e_ct, "altitude_error_m": -e_h,
-                     "airspeed_error_mps": -e_v, "course_err_rad": chi_err, "beta_est_rad": beta,
-                     "wind_n_mps": wn, "wind_e_mps": we, "ref_n_m": x_r, "ref_e_m": y_r,
-                     "bank_corr_rad": bank_corr, "roll_held": held}
+        self.diagnostics = TurnDiagnostics(
+            tau_s=tau, in_turn=0.0 <= tau <= self.duration_s, bank_cmd_rad=phi_cmd, plan_phi_rad=phi_ff,
+            plan_psi_rad=psi_r, bank_error_rad=phi_rel - phi_ff, heading_error_rad=e_psi, cross_track_m=e_ct,
+            altitude_error_m=-e_h, airspeed_error_mps=-e_v, course_err_rad=chi_err, beta_est_rad=beta,
+            wind_n_mps=wn, wind_e_mps=we, ref_n_m=x_r, ref_e_m=y_r, bank_corr_rad=bank_corr, roll_held=held)
         return cmd
+
+    def reference_at(self, t_s: float, engaged: bool) -> ControlReference:
+        """What the controller flew to at ``t_s``: its last command's reference when ``engaged``, else
+        (holding trim before it engages) the plan's reference at that time."""
+        d = self.diagnostics
+        if engaged and d is not None:
+            return ControlReference(d.tau_s, d.plan_phi_rad, d.plan_psi_rad, d.ref_n_m, d.ref_e_m, d.bank_cmd_rad)
+        tau = t_s - self.turn_start_s
+        x, y, psi, phi, _ = self.reference(tau)
+        return ControlReference(tau, phi, psi, x, y, math.nan)
+
+    @property
+    def finished(self) -> bool:
+        """A turn controller flies until the loop's duration ends."""
+        return False
 
     def _smooth_correction(self, raw: float, dt: float, tau: float, phi_dot_ff: float) -> float:
         """The bank correction ``raw`` [rad], low-passed then rate-limited (initialised to ``raw``).
@@ -424,101 +454,5 @@ def _sideslip(phi: float, theta: float, psi: float, vn: float, ve: float, vd: fl
     return math.asin(max(-1.0, min(1.0, vy / vt))) if vt > 1.0 else 0.0
 
 
-def perfect_estimate(truth: TruthState, prev: EstimateState | None = None) -> EstimateState:
-    """Truth mapped onto an estimate (no noise): phi_dot from Euler kinematics, ay from ``f_b[1]``."""
-    phi, theta, _ = (float(a) for a in truth.euler_rad)
-    p, q, r = (float(a) for a in truth.omega_b_rps)
-    phi_dot = euler_roll_rate(p, q, r, phi, theta)
-    return EstimateState(t_s=truth.t_s, p_ned_m=np.array(truth.p_ned_m, dtype=float),
-                         v_ned_mps=np.array(truth.v_ned_mps, dtype=float), euler_rad=np.array(truth.euler_rad, dtype=float),
-                         omega_b_rps=np.array(truth.omega_b_rps, dtype=float), phi_dot_rps=phi_dot,
-                         airspeed_mps=float(truth.airspeed_mps), ay_mps2=float(truth.f_b_mps2[1]))
-
-
-def fly_direct(plan: Any, vehicle: Any, controller: TurnController | None = None, control_hz: float = 50.0,
-               lead_in_s: float = 5.0, lead_out_s: float = 8.0, airspeed_kt: float | None = None,
-               altitude_ft: float = 1000.0, gains: ControlGains | None = None) -> dict[str, np.ndarray]:
-    """Air-start ``vehicle``, fly ``plan`` on perfect (truth) estimates, return truth series.
-
-    The vehicle is reset at the plan's initial speed (or ``airspeed_kt``),
-    ``altitude_ft`` and initial heading; the turn starts ``lead_in_s`` later,
-    on the straight line ahead. When ``controller`` is None one is built from
-    ``gains`` (default: :func:`load_gains`). Returns arrays keyed t_s, x_m,
-    y_m, z_m, phi_deg, theta_deg, psi_deg (unwrapped), phi_dot_deg_s,
-    beta_deg, alt_ft, airspeed_kt, rotor_rpm, bank_cmd_deg, plan_phi_deg,
-    plan_psi_deg (unwrapped), cross_track_m, tau_s, trim_bank_deg (scalar
-    repeated), the four commands, the controller's wind estimate wind_n_mps,
-    wind_e_mps, heading_error_deg and in_turn (bool); on divergence, ``status``/``message`` keys
-    are absent and :class:`SimulationDiverged` propagates.
-    """
-    v0_kt = float(plan.v[0] / KT_TO_MPS) if airspeed_kt is None else float(airspeed_kt)
-    psi0_deg = math.degrees(float(plan.psi[0]))
-    truth = vehicle.reset(v0_kt, altitude_ft, psi0_deg)
-    if controller is None:
-        v = v0_kt * KT_TO_MPS
-        origin = truth.p_ned_m[:2] + v * lead_in_s * np.array([math.cos(plan.psi[0]), math.sin(plan.psi[0])])
-        controller = TurnController(plan, gains or load_gains(), vehicle.trim_bank_rad, truth.t_s + lead_in_s, origin,
-                                    altitude_ref_m=-truth.p_ned_m[2], airspeed_ref_mps=v,
-                                    trim_ay_mps2=getattr(vehicle, "trim_ay_mps2", 0.0))
-    dt = 1.0 / control_hz
-    n = int(round((lead_in_s + float(plan.t[-1] - plan.t[0]) + lead_out_s) * control_hz))
-    keys = ("t_s", "x_m", "y_m", "z_m", "phi_deg", "theta_deg", "psi_deg", "phi_dot_deg_s", "beta_deg", "alt_ft",
-            "airspeed_kt", "rotor_rpm", "bank_cmd_deg", "plan_phi_deg", "plan_psi_deg", "cross_track_m", "tau_s",
-            "collective", "lateral", "longitudinal", "pedal", "wind_n_mps", "wind_e_mps", "heading_error_deg",
-            "in_turn")
-    out: dict[str, list[float]] = {k: [] for k in keys}
-    est = perfect_estimate(truth)
-    for _ in range(n):
-        cmd = controller.command(est)
-        info = controller.last
-        s = truth
-        for k, val in (("t_s", s.t_s), ("x_m", s.p_ned_m[0]), ("y_m", s.p_ned_m[1]), ("z_m", s.p_ned_m[2]),
-                       ("phi_deg", math.degrees(s.euler_rad[0])), ("theta_deg", math.degrees(s.euler_rad[1])),
-                       ("psi_deg", math.degrees(s.euler_rad[2])), ("phi_dot_deg_s", math.degrees(est.phi_dot_rps)),
-                       ("beta_deg", math.degrees(s.beta_rad)), ("alt_ft", s.alt_msl_m / FT_TO_M),
-                       ("airspeed_kt", s.airspeed_mps / KT_TO_MPS), ("rotor_rpm", s.rotor_rpm),
-                       ("bank_cmd_deg", math.degrees(info["bank_cmd_rad"])),
-                       ("plan_phi_deg", math.degrees(info["plan_phi_rad"])),
-                       ("plan_psi_deg", math.degrees(info["plan_psi_rad"])), ("cross_track_m", info["cross_track_m"]),
-                       ("tau_s", info["tau_s"]), ("collective", cmd.collective), ("lateral", cmd.lateral),
-                       ("longitudinal", cmd.longitudinal), ("pedal", cmd.pedal), ("wind_n_mps", info["wind_n_mps"]),
-                       ("wind_e_mps", info["wind_e_mps"]), ("heading_error_deg", math.degrees(info["heading_error_rad"])),
-                       ("in_turn", info["in_turn"])):
-            out[k].append(float(val))
-        truth = vehicle.step(cmd, dt)
-        est = perfect_estimate(truth, est)
-    res = {k: np.asarray(v) for k, v in out.items()}
-    res["psi_deg"] = np.degrees(np.unwrap(np.radians(res["psi_deg"])))
-    res["trim_bank_deg"] = np.full(n, math.degrees(vehicle.trim_bank_rad))
-    res["in_turn"] = res["in_turn"].astype(bool)
-    return res
-
-
-def turn_metrics(series: dict[str, np.ndarray], altitude_ft: float, airspeed_kt: float,
-                 heading_change_deg: float) -> dict[str, float]:
-    """Acceptance metrics of a :func:`fly_direct` run (bank judged relative to the trim bank).
-
-    Bank error = (phi - trim_bank) - plan phi over the turn and lead-out; the
-    heading change is the final heading minus the heading at turn entry.
-    """
-    m = series["tau_s"] >= 0.0
-    trim = series["trim_bank_deg"][0]
-    e_bank = (series["phi_deg"] - trim - series["plan_phi_deg"])[m]
-    beta = series["beta_deg"][m]
-    i0 = int(np.argmax(m))
-    dpsi = series["psi_deg"][-1] - series["psi_deg"][i0]
-    return {
-        "bank_err_rms_deg": float(np.sqrt(np.mean(e_bank ** 2))),
-        "bank_err_max_deg": float(np.max(np.abs(e_bank))),
-        "beta_rms_deg": float(np.sqrt(np.mean(beta ** 2))),
-        "beta_max_deg": float(np.max(np.abs(beta))),
-        "alt_err_max_ft": float(np.max(np.abs(series["alt_ft"] - altitude_ft))),
-        "airspeed_err_max_kt": float(np.max(np.abs(series["airspeed_kt"] - airspeed_kt))),
-        "heading_change_deg": float(dpsi),
-        "heading_err_deg": float(dpsi - heading_change_deg),
-        "cross_track_max_m": float(np.max(np.abs(series["cross_track_m"][m]))),
-    }
-
-
-__all__ = ["ControlGains", "GainsError", "TurnController", "fly_direct", "gains_from_table", "load_gains",
-           "perfect_estimate", "turn_metrics", "SimulationDiverged"]
+__all__ = ["ControlGains", "GainsError", "TurnController", "TurnDiagnostics", "gains_from_table", "load_gains",
+           "SimulationDiverged"]

@@ -26,7 +26,7 @@ from rich.console import Console
 from tuning.pipeline import criterion_section, demo_request, extract_demos, learn_weights, save_learned
 
 from .flown import FlownSource
-from .loop import FlightConfig
+from .flight import FlightConfig
 
 
 def bundled_demo_logs() -> list[Path]:

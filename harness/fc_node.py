@@ -1,6 +1,6 @@
 """The flight-control node in its own process, in parallel with the simulator (pipelined lockstep).
 
-In the default loop (``harness.loop.fly``) both MAVLink nodes take turns in
+In the default loop (:func:`harness.loop.fly`) both MAVLink nodes take turns in
 one process: the answer to tick ``k`` is applied over step ``k`` itself, so
 the whole chain sensors -> filter -> controller -> JSBSim is serial. With
 ``fc_process=True`` the flight-control node runs in a child process and the
@@ -29,10 +29,13 @@ import gc
 import multiprocessing
 import os
 import signal
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
-from .mavlink_link import PeerStopped
+from .mavlink_link import PeerStopped, SimLink
 from .types import ExitStatus, LinkTimeout, SimulationDiverged
+
+if TYPE_CHECKING:
+    from .loop import FcNode
 
 SPIN_S = 0.002  # longer than one side ever waits for the other in a healthy run (~0.1-0.3 ms)
 
@@ -47,7 +50,7 @@ def spin_s() -> float:
     return SPIN_S if cpus >= 2 else 0.0
 
 
-def _child_main(conn: Any, node: Any, n_steps: int, spin: float) -> None:
+def _child_main(conn: Any, node: FcNode, n_steps: int, spin: float) -> None:
     """Run ``node.step(k)`` for every tick, then send ``node.payload(...)`` to the parent."""
     status = message = error = None
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the parent's to handle; it stops the child
@@ -74,7 +77,7 @@ def _child_main(conn: Any, node: Any, n_steps: int, spin: float) -> None:
 class FcProcess:
     """Handle on the forked flight-control node. ``start`` -> the sim's loop -> ``finish``."""
 
-    def __init__(self, node: Any, n_steps: int, watchdog_s: float) -> None:
+    def __init__(self, node: FcNode, n_steps: int, watchdog_s: float) -> None:
         if "fork" not in multiprocessing.get_all_start_methods():
             raise ValueError("fc_process: the flight-control process needs os.fork (not available on this platform)")
         if multiprocessing.current_process().daemon:
@@ -88,7 +91,7 @@ class FcProcess:
                                  name="heliturn-fc", daemon=True)
         self._child_conn = child_conn
 
-    def start(self, sim_link: Any) -> None:
+    def start(self, sim_link: SimLink) -> None:
         """Fork the child; set ``sim_link`` up for the pipelined loop: two ticks outstanding (tick k goes out
         before the answer to tick k - 1 is read), polling, and watching the child while it waits."""
         self._proc.start()

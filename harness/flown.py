@@ -24,7 +24,7 @@ from aircraft import DEFAULT_AIRCRAFT
 from planner import TurnPlanner, TurnRequest, Weights, load_envelope
 from tuning.tuners import SourceSample
 
-from .loop import FlightConfig, run_flight
+from .flight import FlightConfig, run_flight
 
 
 class FlownEvaluationFailed(RuntimeError):

@@ -54,7 +54,7 @@ import numpy as np
 
 from harness import mavlink_adapter as ad
 from harness.mavlink_adapter import GeoOrigin, load_signing_key  # noqa: F401  (re-exported)
-from harness.types import ActuatorCommand, LinkTimeout, SensorFrame, TruthState
+from harness.types import ActuatorCommand, EstimateState, LinkTimeout, SensorFrame, TruthState
 
 SIM_SYSTEM_ID, SIM_COMPONENT_ID = 1, 200
 FC_SYSTEM_ID, FC_COMPONENT_ID = 1, 1  # the flight controller is the "autopilot"
@@ -527,7 +527,7 @@ class GcsTelemetry:
     def address(self) -> tuple[str, int]:
         return self.sock.getsockname()
 
-    def update(self, t_s: float, state: Any, throttle_pct: int = 0) -> None:
+    def update(self, t_s: float, state: TruthState | EstimateState, throttle_pct: int = 0) -> None:
         """Send what is due at sim time ``t_s`` [s] from ``state`` (TruthState or EstimateState); drain input."""
         self._t_s = t_s
         msgs = []

@@ -54,10 +54,9 @@ from pymavlink.dialects.v20 import common as mavlink2
 
 from aircraft import DEFAULT_AIRCRAFT, ProfileError, profile_table
 from harness.jsbsim_vehicle import JsbsimVehicle
-from harness.mavlink_adapter import encode_gcs_state, encode_heartbeat
+from harness.mavlink_adapter import GeoOrigin, encode_gcs_state, encode_heartbeat
 from harness.mavlink_link import TlogWriter
-from harness.types import ActuatorCommand, TruthState
-from planner.kinematics import euler_roll_rate as _euler_roll_rate
+from harness.types import ActuatorCommand, ControlReference, EstimateState, ExitStatus, SimulationDiverged, TruthState
 from planner.units import FT_TO_M, G_MPS2, KT_TO_MPS
 
 DEFAULT_EPOCH_UNIX_S = 1717232400.0  # 2024-06-01T09:00:00Z; tlog time = epoch + flight offset + sim time
@@ -68,13 +67,6 @@ def min_jerk(u: float) -> tuple[float, float]:
     """Minimum-jerk blend ``s(u)`` and ``ds/du`` for ``u`` in [0, 1] (clipped)."""
     u = min(max(u, 0.0), 1.0)
     return u ** 3 * (10.0 - 15.0 * u + 6.0 * u * u), 30.0 * u * u * (1.0 - u) ** 2
-
-
-def euler_roll_rate(s: TruthState) -> float:
-    """Euler roll rate ``phi_dot = p + tan(theta) (q sin(phi) + r cos(phi))`` [rad/s]."""
-    phi, theta = float(s.euler_rad[0]), float(s.euler_rad[1])
-    p, q, r = (float(a) for a in s.omega_b_rps)
-    return _euler_roll_rate(p, q, r, phi, theta)
 
 
 @dataclass(frozen=True)
@@ -385,6 +377,27 @@ class FlightResult:
     events: list[dict[str, float]]
 
 
+class PilotController:
+    """:class:`HumanPilot` as the controller part of a truth-feedback flight computer (it flies on the truth)."""
+
+    turn_start_s = math.nan  # no plan
+
+    def __init__(self, pilot: HumanPilot) -> None:
+        self.pilot = pilot
+
+    def command(self, est: EstimateState) -> ActuatorCommand:
+        if est.truth is None:
+            raise TypeError("PilotController flies on the truth: use harness.truth_feedback.TruthEstimator")
+        return self.pilot.command(est.truth)
+
+    def reference_at(self, t_s: float, engaged: bool) -> ControlReference:
+        return ControlReference(math.nan, math.nan, math.nan, math.nan, math.nan, math.nan)
+
+    @property
+    def finished(self) -> bool:
+        return self.pilot.done
+
+
 class _Sink:
     def __init__(self) -> None:
         self.packets: list[bytes] = []
@@ -393,69 +406,94 @@ class _Sink:
         self.packets.append(bytes(buf))
 
 
-def fly_flight(profile: FlightProfile, traits: PilotTraits, rng: np.random.Generator, tlog_path: str | Path | None = None,
-               epoch_unix_s: float = DEFAULT_EPOCH_UNIX_S, boot_offset_s: float = 120.0, control_hz: float = 50.0,
-               rates: TelemetryRates = TelemetryRates(), max_duration_s: float = 900.0,
-               aircraft: str | Path = DEFAULT_AIRCRAFT) -> FlightResult:
-    """Air-start the aircraft, let :class:`HumanPilot` fly ``profile``, optionally write telemetry to ``tlog_path``.
+class DemoTelemetry:
+    """The telemetry part that writes a flight as a ground-station ``.tlog`` (HEARTBEAT, ATTITUDE,
+    GLOBAL_POSITION_INT, VFR_HUD at ``rates``), from sim time only.
 
-    Telemetry times: ``time_boot_ms`` = ``boot_offset_s`` + sim time; tlog record
-    time = ``epoch_unix_s`` + sim time + a seeded 5-25 ms "radio latency"
-    (non-decreasing). Nothing depends on the wall clock.
+    ``time_boot_ms`` = ``boot_offset_s`` + sim time; tlog record time =
+    ``epoch_unix_s`` + sim time + a "radio latency" of 5-25 ms drawn from
+    ``rng`` per step (non-decreasing). Called once per control step.
     """
+
+    def __init__(self, path: str | Path, rng: np.random.Generator, origin: GeoOrigin, control_hz: float,
+                 rates: TelemetryRates, epoch_unix_s: float, boot_offset_s: float) -> None:
+        self.every = {}
+        for name in ("heartbeat_hz", "attitude_hz", "position_hz", "vfr_hud_hz"):
+            n = control_hz / getattr(rates, name)
+            if abs(n - round(n)) > 1e-9 or round(n) < 1:
+                raise ValueError(f"TelemetryRates.{name}={getattr(rates, name):g} does not divide "
+                                 f"control_hz={control_hz:g}")
+            self.every[name] = int(round(n))
+        self.rng, self.origin, self.boot_offset_s = rng, origin, boot_offset_s
+        self.sink = _Sink()
+        self.mav = mavlink2.MAVLink(self.sink, srcSystem=1, srcComponent=1)
+        self.writer = TlogWriter(path)
+        self.epoch_us = int(round(epoch_unix_s * 1e6))
+        self.last_us = 0
+        self.i = 0
+
+    def update(self, t_s: float, state: TruthState) -> None:
+        i, every, mav = self.i, self.every, self.mav
+        self.i += 1
+        msgs = []
+        if i % every["heartbeat_hz"] == 0:
+            msgs.append(encode_heartbeat(mav))
+        due = [i % every[k] == 0 for k in ("attitude_hz", "position_hz", "vfr_hud_hz")]
+        if any(due):
+            # encode_gcs_state truncates to ms: hand it whole ms (+ a hair) so 40 ms stays 40 ms
+            t_boot_s = round((state.t_s + self.boot_offset_s) * 1000.0) / 1000.0 + 1e-7
+            gcs = encode_gcs_state(mav, t_boot_s, state, self.origin)  # ATTITUDE, GPI, VFR_HUD
+            msgs.extend(m for m, d in zip(gcs, due) if d)
+        t_us = self.epoch_us + int(round(state.t_s * 1e6)) + int(self.rng.integers(5_000, 25_000))
+        for m in msgs:
+            mav.send(m)
+            self.last_us = max(self.last_us + 1, t_us)
+            self.writer.write(self.last_us, self.sink.packets.pop())
+
+    def close(self) -> None:
+        self.writer.close()
+
+
+def fly_profile(profile: FlightProfile, traits: PilotTraits, rng: np.random.Generator,
+                tlog_path: str | Path | None = None, epoch_unix_s: float = DEFAULT_EPOCH_UNIX_S,
+                boot_offset_s: float = 120.0, control_hz: float = 50.0, rates: TelemetryRates = TelemetryRates(),
+                max_duration_s: float = 900.0, aircraft: str | Path = DEFAULT_AIRCRAFT) -> FlightResult:
+    """Air-start the aircraft and let :class:`HumanPilot` fly ``profile`` through :func:`harness.loop.fly`
+    on truth feedback; with ``tlog_path``, :class:`DemoTelemetry` writes the flight. Nothing depends on the
+    wall clock.
+    """
+    from harness.loop import AirStart, DirectLink, FlightComputer, LinkPair, fly
+    from harness.truth_feedback import TruthEstimator, TruthSensors
+
     dt = 1.0 / control_hz
-    every = {}
-    for name in ("heartbeat_hz", "attitude_hz", "position_hz", "vfr_hud_hz"):
-        n = control_hz / getattr(rates, name)
-        if abs(n - round(n)) > 1e-9 or round(n) < 1:
-            raise ValueError(f"TelemetryRates.{name}={getattr(rates, name):g} does not divide control_hz={control_hz:g}")
-        every[name] = int(round(n))
     vehicle = JsbsimVehicle.from_profile(aircraft, wind_speed_kt=profile.wind_speed_kt,
                                          wind_from_deg=profile.wind_from_deg)
-    truth = vehicle.reset(profile.airspeed_kt, profile.altitude_ft, profile.heading_deg)
-    pilot = HumanPilot(profile, traits, rng, vehicle.trim_bank_rad, dt, truth, PilotGains.load(aircraft))
-    origin = vehicle.geodetic_origin
-    sink = _Sink()
-    mav = mavlink2.MAVLink(sink, srcSystem=1, srcComponent=1)
-    writer = TlogWriter(tlog_path) if tlog_path is not None else None
-    epoch_us = int(round(epoch_unix_s * 1e6))
-    last_us = 0
-    keys = ("t_s", "phi_deg", "theta_deg", "psi_deg", "phi_dot_deg_s", "beta_deg", "alt_ft", "airspeed_kt",
-            "north_m", "east_m")
-    out: dict[str, list[float]] = {k: [] for k in keys}
+    gains = PilotGains.load(aircraft)
+    pilots: list[HumanPilot] = []
+
+    def make_controller(truth0: TruthState) -> PilotController:
+        pilots.append(HumanPilot(profile, traits, rng, vehicle.trim_bank_rad, dt, truth0, gains))
+        return PilotController(pilots[0])
+
+    telemetry = (DemoTelemetry(tlog_path, rng, vehicle.geodetic_origin, control_hz, rates, epoch_unix_s, boot_offset_s)
+                 if tlog_path is not None else None)
+    link = DirectLink()
     try:
-        for i in range(int(round(max_duration_s * control_hz)) + 1):
-            cmd = pilot.command(truth)
-            if pilot.done:
-                break
-            e = truth.euler_rad
-            for k, val in zip(keys, (truth.t_s, math.degrees(e[0]), math.degrees(e[1]), math.degrees(e[2]),
-                                     math.degrees(euler_roll_rate(truth)), math.degrees(truth.beta_rad),
-                                     truth.alt_msl_m / FT_TO_M, truth.airspeed_mps / KT_TO_MPS,
-                                     truth.p_ned_m[0], truth.p_ned_m[1])):
-                out[k].append(float(val))
-            if writer is not None:
-                msgs = []
-                if i % every["heartbeat_hz"] == 0:
-                    msgs.append(encode_heartbeat(mav))
-                due = [i % every[k] == 0 for k in ("attitude_hz", "position_hz", "vfr_hud_hz")]
-                if any(due):
-                    # encode_gcs_state truncates to ms: hand it whole ms (+ a hair) so 40 ms stays 40 ms
-                    t_boot_s = round((truth.t_s + boot_offset_s) * 1000.0) / 1000.0 + 1e-7
-                    gcs = encode_gcs_state(mav, t_boot_s, truth, origin)  # ATTITUDE, GPI, VFR_HUD
-                    msgs.extend(m for m, d in zip(gcs, due) if d)
-                t_us = epoch_us + int(round(truth.t_s * 1e6)) + int(rng.integers(5_000, 25_000))
-                for m in msgs:
-                    mav.send(m)
-                    last_us = max(last_us + 1, t_us)
-                    writer.write(last_us, sink.packets.pop())
-            truth = vehicle.step(cmd, dt)
+        flown = fly(vehicle=vehicle, sensors=TruthSensors(), link=LinkPair(link, link),
+                    computer=FlightComputer(TruthEstimator(), make_controller),
+                    air_start=AirStart(profile.airspeed_kt, profile.altitude_ft, profile.heading_deg),
+                    control_hz=control_hz, duration_s=max_duration_s, telemetry=telemetry)
     finally:
-        if writer is not None:
-            writer.close()
-    series = {k: np.asarray(v) for k, v in out.items()}
-    series["psi_deg"] = np.degrees(np.unwrap(np.radians(series["psi_deg"])))
-    return FlightResult(profile, traits, math.degrees(vehicle.trim_bank_rad), series, pilot.events)
+        if telemetry is not None:
+            telemetry.close()
+    if flown.status is not ExitStatus.COMPLETED:
+        raise SimulationDiverged(f"pilot flight: {flown.message}", flown.status)
+    tr = flown.truth
+    series = {"t_s": tr["t_s"], "phi_deg": tr["phi_deg"], "theta_deg": tr["theta_deg"],
+              "psi_deg": np.degrees(np.unwrap(np.radians(tr["psi_deg"]))), "phi_dot_deg_s": tr["phi_dot_deg_s"],
+              "beta_deg": tr["beta_deg"], "alt_ft": tr["alt_ft"], "airspeed_kt": tr["airspeed_kt"],
+              "north_m": tr["x_m"], "east_m": tr["y_m"]}
+    return FlightResult(profile, traits, flown.trim_bank_deg, series, pilots[0].events)
 
 
 # ---------------------------------------------------------------- the demonstration set
@@ -588,7 +626,7 @@ def generate_demo_logs(out_dir: str | Path, seed: int = 7, n_flights: int = 3, t
         traits = PilotTraits.draw(rng)
         profile = draw_profile(rng, st, k)
         path = out / f"flight_{k}.tlog"
-        res = fly_flight(profile, traits, rng, path, epoch_unix_s=epoch_unix_s + 3600.0 * k,
+        res = fly_profile(profile, traits, rng, path, epoch_unix_s=epoch_unix_s + 3600.0 * k,
                          control_hz=st.control_hz, aircraft=aircraft)
         paths.append(path)
         flights.append({"file": path.name, "sha256": hashlib.sha256(path.read_bytes()).hexdigest(),

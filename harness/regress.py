@@ -24,7 +24,7 @@ from planner import PlannerInfeasible, Weights
 
 from .executor import JobError, run_jobs
 from .expect import evaluate
-from .loop import FlightConfig, run_flight, write_recording
+from .flight import FlightConfig, run_flight, write_recording
 from .scenario import Distribution, MonteCarlo, Scenario, ScenarioSample, load_suite
 
 

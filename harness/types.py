@@ -23,6 +23,7 @@ from typing import Any, Protocol
 import numpy as np
 
 from planner.geodesy import GeoOrigin
+from planner.types import Trajectory
 
 
 def as_floats(a: Any) -> list[float]:
@@ -131,6 +132,19 @@ class EstimateState:
     phi_dot_rps: float  # Euler roll rate
     airspeed_mps: float
     ay_mps2: float  # lateral specific force (the "ball"), filtered
+    truth: TruthState | None = None  # set only by a truth-feedback estimator (a pilot model flies on it)
+
+
+@dataclass(slots=True)
+class ControlReference:
+    """What a controller flew to at one tick (the loop records it; NaN where a controller has no such thing)."""
+
+    tau_s: float  # plan time (t - turn entry)
+    plan_phi_rad: float
+    plan_psi_rad: float
+    ref_n_m: float  # the reference position (drifting with the wind estimate)
+    ref_e_m: float
+    bank_cmd_rad: float  # NaN before the controller engages
 
 
 class Vehicle(Protocol):
@@ -146,12 +160,56 @@ class Vehicle(Protocol):
     def trim_command(self) -> ActuatorCommand: ...
 
 
+class Sensors(Protocol):
+    """Samples the truth as the flight computer's sensors would (noise, rates, latency)."""
+
+    def sample(self, truth: TruthState) -> SensorFrame: ...
+
+
+class SimLinkEnd(Protocol):
+    """The simulator's end of the link: sends each tick, waits for the flight computer's answer."""
+
+    stats: Any  # .as_dict() -> counters
+
+    def send_step(self, step_index: int, t_s: float, frame: SensorFrame | None, truth: TruthState | None) -> None: ...
+    def wait_actuators(self, step_index: int) -> ActuatorCommand: ...
+    def close(self) -> None: ...
+
+
+class FcLinkEnd(Protocol):
+    """The flight computer's end of the link."""
+
+    stats: Any
+
+    def recv_step(self, timeout_s: float | None = None) -> tuple[int, float, SensorFrame | None]: ...
+    def send_actuators(self, step_index: int, t_s: float, cmd: ActuatorCommand) -> None: ...
+    def close(self) -> None: ...
+
+
 class Estimator(Protocol):
     def update(self, frame: SensorFrame) -> EstimateState: ...
 
 
 class Controller(Protocol):
+    """Flies a turn from estimates. ``turn_start_s``: when its plan's turn begins (``nan`` without a plan)."""
+
+    turn_start_s: float
+
     def command(self, est: EstimateState) -> ActuatorCommand: ...
+    def reference_at(self, t_s: float, engaged: bool) -> ControlReference:
+        """What it flew to at ``t_s``: after :meth:`command` when ``engaged``, else (holding trim) its plan's."""
+        ...
+    @property
+    def finished(self) -> bool:
+        """True when it has nothing more to fly (the loop then ends the run early)."""
+        ...
+
+
+class Telemetry(Protocol):
+    """A per-step observer of the truth (the ground-station stream, a demonstration log)."""
+
+    def update(self, t_s: float, state: TruthState) -> None: ...
+    def close(self) -> None: ...
 
 
 @dataclass
@@ -160,11 +218,11 @@ class RunResult:
 
     status: ExitStatus
     message: str
-    plan: Any  # planner.Trajectory
+    plan: Trajectory
     truth: dict[str, np.ndarray] = field(default_factory=dict)
     estimate: dict[str, np.ndarray] = field(default_factory=dict)
     sensors: dict[str, np.ndarray] = field(default_factory=dict)
-    reconstructed: Any = None  # planner.Trajectory from the offline smoother
+    reconstructed: Trajectory | None = None  # from the offline smoother
     metrics: dict[str, Any] = field(default_factory=dict)
     link_stats: dict[str, Any] = field(default_factory=dict)
     files: dict[str, str] = field(default_factory=dict)

@@ -12,7 +12,7 @@ import pytest
 from aircraft import DEFAULT_AIRCRAFT, ProfileError, load_profile, profile_path, profile_table
 from harness.airframe import load_airstart
 from harness.jsbsim_vehicle import JsbsimVehicle
-from harness.loop import FlightConfig, run_flight
+from harness.flight import FlightConfig, run_flight
 
 
 def _profile_copy(tmp_path: Path, jsbsim_table: str) -> Path:

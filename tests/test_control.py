@@ -8,8 +8,9 @@ import math
 import numpy as np
 import pytest
 
-from harness.control import (ControlGains, GainsError, TurnController, fly_direct, gains_from_table, load_gains,
-                             perfect_estimate, turn_metrics)
+from harness.control import ControlGains, GainsError, TurnController, gains_from_table, load_gains
+from harness.evaluation import turn_metrics
+from harness.truth_feedback import fly_on_truth, perfect_estimate
 from harness.jsbsim_vehicle import JsbsimVehicle
 from harness.types import EstimateState, TruthState
 from planner import TurnPlanner, TurnRequest, Weights, load_envelope
@@ -26,7 +27,7 @@ def planner() -> TurnPlanner:
 def _fly(planner: TurnPlanner, kt: float, dpsi: float, weights: Weights = W_ACCEPT, gains: ControlGains | None = None,
          **vehicle: object) -> tuple[dict, dict]:
     plan = planner.plan(TurnRequest(airspeed_kt=kt, heading_change_deg=dpsi), weights).trajectory
-    s = fly_direct(plan, JsbsimVehicle(**vehicle), control_hz=50, lead_in_s=5, lead_out_s=8, gains=gains)
+    s = fly_on_truth(plan, JsbsimVehicle(**vehicle), control_hz=50, lead_in_s=5, lead_out_s=8, gains=gains).truth
     return s, turn_metrics(s, 1000.0, kt, dpsi)
 
 
@@ -169,13 +170,13 @@ def test_wind_estimate_and_air_relative_sideslip(planner):
     euler = (0.5, 0.1, 1.0)
     for i in range(3):  # lead-in (tau < 0): the estimate is initialised and filtered
         ctl.command(_coordinated_estimate(0.02 * i, euler, (36.0, 0.0, 1.0), wind))
-    assert (ctl.last["wind_n_mps"], ctl.last["wind_e_mps"]) == (pytest.approx(3.0, abs=1e-9), pytest.approx(-4.0, abs=1e-9))
-    assert ctl.last["beta_est_rad"] == pytest.approx(0.0, abs=1e-12)
+    assert (ctl.diagnostics.wind_n_mps, ctl.diagnostics.wind_e_mps) == (pytest.approx(3.0, abs=1e-9), pytest.approx(-4.0, abs=1e-9))
+    assert ctl.diagnostics.beta_est_rad == pytest.approx(0.0, abs=1e-12)
     # held after turn entry (wind_track_s = 0): a real sideslip of 3 deg is seen as 3 deg, air-relative
     v_b = (36.0 * math.cos(math.radians(3.0)), 36.0 * math.sin(math.radians(3.0)), 0.0)
     ctl.command(_coordinated_estimate(6.0, euler, v_b, wind))
-    assert math.degrees(ctl.last["beta_est_rad"]) == pytest.approx(3.0, abs=1e-9)
-    assert ctl.last["wind_n_mps"] == pytest.approx(3.0, abs=1e-9)
+    assert math.degrees(ctl.diagnostics.beta_est_rad) == pytest.approx(3.0, abs=1e-9)
+    assert ctl.diagnostics.wind_n_mps == pytest.approx(3.0, abs=1e-9)
     # the ground-relative sideslip (wind ignored) would be far off
     beta_ground = math.degrees(TurnController.sideslip_estimate(_coordinated_estimate(0, euler, v_b, wind)))
     assert abs(beta_ground - 3.0) > 5.0
@@ -193,20 +194,20 @@ def test_reference_drifts_with_the_wind_and_errors_are_exposed(planner):
         x_ref, y_ref, psi_ref, phi_ref, _ = ctl.reference(t - 5.0)
         p = (x_ref + wind[0] * t, y_ref + wind[1] * t + 1.0, -304.8 - 2.0)  # 1 m right of the drifting path, 2 m high
         ctl.command(_coordinated_estimate(t, (-0.026 + phi_ref + 0.01, 0.0, psi_ref + 0.02), (37.0, 0.0, 0.0), wind, p))
-    last = ctl.last
-    assert last["tau_s"] == pytest.approx(5.0) and last["in_turn"] is True
+    last = ctl.diagnostics
+    assert last.tau_s == pytest.approx(5.0) and last.in_turn is True
     x_ref, y_ref, psi_ref, _, _ = ctl.reference(5.0)
-    assert last["ref_n_m"] == pytest.approx(x_ref + wind[0] * 10.0, abs=1e-6)
-    assert last["ref_e_m"] == pytest.approx(y_ref + wind[1] * 10.0, abs=1e-6)
-    assert last["cross_track_m"] == pytest.approx(math.cos(psi_ref), abs=1e-6)
-    assert last["bank_error_rad"] == pytest.approx(0.01, abs=1e-9)
-    assert last["heading_error_rad"] == pytest.approx(0.02, abs=1e-9)
-    assert last["altitude_error_m"] == pytest.approx(2.0, abs=1e-9)
-    assert last["airspeed_error_mps"] == pytest.approx(1.0, abs=1e-9)
+    assert last.ref_n_m == pytest.approx(x_ref + wind[0] * 10.0, abs=1e-6)
+    assert last.ref_e_m == pytest.approx(y_ref + wind[1] * 10.0, abs=1e-6)
+    assert last.cross_track_m == pytest.approx(math.cos(psi_ref), abs=1e-6)
+    assert last.bank_error_rad == pytest.approx(0.01, abs=1e-9)
+    assert last.heading_error_rad == pytest.approx(0.02, abs=1e-9)
+    assert last.altitude_error_m == pytest.approx(2.0, abs=1e-9)
+    assert last.airspeed_error_mps == pytest.approx(1.0, abs=1e-9)
     ctl.command(_coordinated_estimate(5.0 + plan.duration + 0.1, (-0.026, 0.0, plan.psi[-1] + 2 * math.pi - 0.01),
                                       (36.0, 0.0, 0.0), wind))
-    assert ctl.last["in_turn"] is False
-    assert ctl.last["heading_error_rad"] == pytest.approx(-0.01, abs=1e-9)  # wrapped
+    assert ctl.diagnostics.in_turn is False
+    assert ctl.diagnostics.heading_error_rad == pytest.approx(-0.01, abs=1e-9)  # wrapped
 
 
 def test_air_mass_epoch_accounts_for_drift_before_the_first_command(planner):
@@ -217,8 +218,8 @@ def test_air_mass_epoch_accounts_for_drift_before_the_first_command(planner):
     wind = (0.0, 7.7)
     ctl.command(_coordinated_estimate(2.0, (-0.026, 0.0, 0.0), (36.0, 0.0, 0.0), wind, (72.0, 15.4, -304.8)))
     x_ref, y_ref, _, _, _ = ctl.reference(-3.0)
-    assert (ctl.last["ref_n_m"], ctl.last["ref_e_m"]) == (pytest.approx(x_ref), pytest.approx(y_ref + 15.4))
-    assert ctl.last["cross_track_m"] == pytest.approx(0.0, abs=1e-9)  # engaged 2 s late, on the drifted path
+    assert (ctl.diagnostics.ref_n_m, ctl.diagnostics.ref_e_m) == (pytest.approx(x_ref), pytest.approx(y_ref + 15.4))
+    assert ctl.diagnostics.cross_track_m == pytest.approx(0.0, abs=1e-9)  # engaged 2 s late, on the drifted path
 
 
 @pytest.mark.slow
@@ -285,12 +286,12 @@ def test_bank_correction_rate_is_limited(planner):
                         euler_rad=np.array([-0.026, 0, 0]), omega_b_rps=np.zeros(3), phi_dot_rps=0.0,
                         airspeed_mps=36.0, ay_mps2=0.0)
     ctl.command(est)
-    assert ctl.last["bank_cmd_rad"] == pytest.approx(-0.026, abs=1e-9)
+    assert ctl.diagnostics.bank_cmd_rad == pytest.approx(-0.026, abs=1e-9)
     turned = dataclasses.replace(est, euler_rad=np.array([-0.026, 0, math.radians(-10.0)]))
     cmds = []
     for i in range(1, 26):  # 0.5 s at 50 Hz, tau = -5 .. -4.5 s: outside the roll-rate envelope
         ctl.command(dataclasses.replace(turned, t_s=0.02 * i))
-        cmds.append(ctl.last["bank_cmd_rad"])
+        cmds.append(ctl.diagnostics.bank_cmd_rad)
     steps = np.degrees(np.diff([-0.026] + cmds))
     assert np.all(steps >= 0.0) and np.max(steps) <= g.bank_correction_rate_max_deg_s * 0.02 + 1e-9
     assert math.degrees(cmds[-1] + 0.026) == pytest.approx(0.5 * g.bank_correction_rate_max_deg_s, rel=0.05)

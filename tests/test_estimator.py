@@ -184,7 +184,8 @@ def test_single_gps_outlier_is_rejected_not_fatal(run):
 @pytest.mark.slow
 @pytest.mark.parametrize("turbulence", ["none", "light"])
 def test_jsbsim_closed_loop_accuracy(turbulence):
-    from harness.loop import UPSILON_WINDOW_AFTER_S, UPSILON_WINDOW_BEFORE_S, FlightConfig, run_flight
+    from harness.evaluation import UPSILON_WINDOW_AFTER_S, UPSILON_WINDOW_BEFORE_S
+    from harness.flight import FlightConfig, run_flight
 
     res = run_flight(FlightConfig(heading_change_deg=90.0, turbulence=turbulence), transport="direct")
     assert res.ok, res.message

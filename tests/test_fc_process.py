@@ -14,7 +14,7 @@ import harness.loop as loop
 import harness.mavlink_link as ml
 from harness.estimator import EstimatorDiverged, OnlineEstimator
 from harness.jsbsim_vehicle import JsbsimVehicle
-from harness.loop import FlightConfig, run_flight
+from harness.flight import FlightConfig, run_flight
 from harness.types import ExitStatus, SimulationDiverged
 
 from .test_loop import ACCEPT, _check_acceptance

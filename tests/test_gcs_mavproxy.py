@@ -12,7 +12,7 @@ from pathlib import Path
 
 import pytest
 
-from harness.loop import FlightConfig, run_flight
+from harness.flight import FlightConfig, run_flight
 from harness.types import ExitStatus
 
 pytestmark = pytest.mark.slow

@@ -8,7 +8,7 @@ import time
 import numpy as np
 import pytest
 
-from harness.loop import FlightConfig, run_flight
+from harness.flight import FlightConfig, run_flight
 from harness.types import ExitStatus
 
 pytestmark = pytest.mark.slow
@@ -111,7 +111,7 @@ class _SilentAfter:
 
 
 def test_silent_peer_ends_run_with_link_lost(tmp_path, monkeypatch):
-    import harness.loop as loop
+    import harness.flight as loop
     import harness.mavlink_link as ml
 
     real = ml.make_link_pair

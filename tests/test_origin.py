@@ -17,7 +17,7 @@ import pytest
 from pymavlink.dialects.v20 import common as mavlink2
 
 from harness.jsbsim_vehicle import JsbsimVehicle
-from harness.loop import FlightConfig, run_flight
+from harness.flight import FlightConfig, run_flight
 
 pytestmark = pytest.mark.slow
 

@@ -120,15 +120,14 @@ def test_flown_heading_changes_match_intent_and_sideslip_is_untidy(small_set):
 @pytest.mark.slow
 def test_pilot_is_less_tidy_than_heliturn_controller(small_set):
     """Same speed and heading change: the pilot's roll-in sideslip is several times the controller's."""
-    from harness.control import fly_direct
-    from harness.jsbsim_vehicle import JsbsimVehicle
+    from harness.truth_feedback import fly_on_truth
     from planner import TurnPlanner, TurnRequest, Weights, load_envelope
 
     _, manifest = small_set
     turn = manifest["flights"][0]["turns"][0]
     plan = TurnPlanner(load_envelope("ah1s"), 60).plan(
         TurnRequest(airspeed_kt=70.0, heading_change_deg=90.0), Weights.from_log10_ratio(1.0)).trajectory
-    s = fly_direct(plan, JsbsimVehicle(), lead_in_s=2.0, lead_out_s=2.0)
+    s = fly_on_truth(plan, lead_in_s=2.0, lead_out_s=2.0).truth
     m = (s["tau_s"] >= 0) & (s["tau_s"] <= 6.0)
     beta_ctrl = float(np.sqrt(np.mean(s["beta_deg"][m] ** 2)))
     assert beta_ctrl < 0.4

@@ -52,7 +52,8 @@ def test_open_loop_trim_holds_for_20s():
 @pytest.mark.slow
 def test_airstart_holds_60s_with_controller_straight():
     """Air start + the controller in its lead-in (straight-and-level) mode: 60 s within 5 ft and 1 kt."""
-    from harness.control import TurnController, load_gains, perfect_estimate
+    from harness.control import TurnController, load_gains
+    from harness.truth_feedback import perfect_estimate
     from planner import TurnPlanner, TurnRequest, Weights, load_envelope
 
     plan = TurnPlanner(load_envelope("ah1s"), 40).plan(TurnRequest(70, 90), Weights(909, 91)).trajectory
@@ -64,7 +65,7 @@ def test_airstart_holds_60s_with_controller_straight():
     est = perfect_estimate(s)
     for _ in range(3000):
         s = v.step(ctl.command(est), 0.02)
-        est = perfect_estimate(s, est)
+        est = perfect_estimate(s)
         alt.append(s.alt_msl_m / FT)
         spd.append(s.airspeed_mps / KT)
     assert np.max(np.abs(np.array(alt) - 1000.0)) < 5.0
