@@ -28,8 +28,8 @@ import time
 
 from _common import table, write_result
 
-from harness.jsbsim_vehicle import JsbsimVehicle
-from harness.flight import FlightConfig, run_flight, sim_rate_for
+from harness.sim.jsbsim_vehicle import JsbsimVehicle
+from harness.sim.flight import FlightConfig, run_flight, sim_rate_for
 
 SIM_S = 37.0
 CASES = (("direct", "loop, direct calls, filter"), ("mavlink", "loop over MAVLink/UDP, filter"),

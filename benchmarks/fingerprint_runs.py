@@ -90,9 +90,9 @@ def closed_loop_runs(tmp: Path) -> tuple[dict, dict]:
         from harness.sim.flight import FlightConfig, run_flight
     except ImportError:
         try:
-            from harness.flight import FlightConfig, run_flight
+            from harness.sim.flight import FlightConfig, run_flight
         except ImportError:  # before the loop was split
-            from harness.loop import FlightConfig, run_flight
+            from harness.sim.loop import FlightConfig, run_flight
 
     runs = {
         "right90_calm": dict(heading_change_deg=90.0, airspeed_kt=70.0, seed=3),
@@ -114,7 +114,7 @@ def acceptance_truth_run() -> dict:
     planner = TurnPlanner(load_envelope("ah1s"), 100)
     plan = planner.plan(TurnRequest(airspeed_kt=70.0, heading_change_deg=90.0), Weights.from_log10_ratio(1.0)).trajectory
     fly_on_truth = turn_metrics = None
-    for where in ("harness.sim.truth_feedback", "harness.truth_feedback"):
+    for where in ("harness.sim.truth_feedback", "harness.sim.truth_feedback"):
         try:
             mod = __import__(where, fromlist=["fly_on_truth"])
             ev = __import__(where.replace("truth_feedback", "evaluation"), fromlist=["turn_metrics"])
@@ -125,8 +125,8 @@ def acceptance_truth_run() -> dict:
     if fly_on_truth is not None:  # the one loop, with truth-feedback parts
         res = fly_on_truth(plan, control_hz=50, lead_in_s=5, lead_out_s=8)
         return {"metrics": _metrics(turn_metrics(res.truth, 1000.0, 70.0, 90.0)), "truth": _series(res.truth)}
-    from harness.control import fly_direct, turn_metrics
-    from harness.jsbsim_vehicle import JsbsimVehicle
+    from harness.sim.control import fly_direct, turn_metrics
+    from harness.sim.jsbsim_vehicle import JsbsimVehicle
 
     s = fly_direct(plan, JsbsimVehicle(), control_hz=50, lead_in_s=5, lead_out_s=8)
     return {"metrics": _metrics(turn_metrics(s, 1000.0, 70.0, 90.0)), "truth": _series(s)}

@@ -20,7 +20,7 @@ import time
 from _common import table, write_result
 
 from harness.flown import FlownSource
-from harness.flight import FlightConfig, run_flight
+from harness.sim.flight import FlightConfig, run_flight
 from planner import TurnPlanner, TurnRequest, load_envelope
 from tuning.tuners import PlannerSource, bracket
 

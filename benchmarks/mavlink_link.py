@@ -16,8 +16,8 @@ import time
 import numpy as np
 from _common import table, write_result
 
-from harness.mavlink_link import LinkConfig, make_link_pair
-from harness.types import ActuatorCommand, SensorFrame, TruthState
+from harness.sim.mavlink_link import LinkConfig, make_link_pair
+from harness.sim.types import ActuatorCommand, SensorFrame, TruthState
 
 CASES = (("unsigned, truth every step", False, 1), ("signed, truth every step", True, 1),
          ("unsigned, truth every 5th step (the loop's 10 Hz)", False, 5),

@@ -11,8 +11,8 @@ import time
 
 from _common import table, write_result
 
-from harness import reporting
-from harness.regress import load_scenarios, run_suite
+from harness.ci import reporting
+from harness.ci.regress import load_scenarios, run_suite
 from scenarios import shipped_dir
 
 

@@ -121,7 +121,7 @@ def _weights_from_args(args: argparse.Namespace):
 
 
 def cmd_fly(args: argparse.Namespace) -> int:
-    from harness.flight import FlightConfig, result_to_json, run_flight, write_recording
+    from harness.sim.flight import FlightConfig, result_to_json, run_flight, write_recording
 
     cfg = FlightConfig(
         airspeed_kt=args.airspeed_kt, altitude_ft=args.altitude_ft, heading_deg=args.heading_deg,
@@ -209,11 +209,11 @@ def _flown_source(args: argparse.Namespace, request):
     from dataclasses import replace
 
     from harness.flown import FlownSource
-    from harness.flight import FlightConfig
+    from harness.sim.flight import FlightConfig
 
     base = FlightConfig()
     if args.scenario:
-        from harness.regress import load_scenarios, sample_config
+        from harness.ci.regress import load_scenarios, sample_config
 
         smp = load_scenarios([args.scenario])[0].nominal()
         base = sample_config(smp, weights=smp.weights or _placeholder_weights())
@@ -326,8 +326,8 @@ def _record_history(args: argparse.Namespace, results: list) -> None:
 
 # ---------------------------------------------------------------------------- regress
 def cmd_regress(args: argparse.Namespace) -> int:
-    from harness import reporting
-    from harness.regress import load_scenarios, run_suite
+    from harness.ci import reporting
+    from harness.ci.regress import load_scenarios, run_suite
 
     if args.update_baseline and not args.baseline:
         raise UsageError("--update-baseline needs --baseline FILE")
@@ -363,7 +363,7 @@ def _shipped_scenarios() -> Path:
 
 # ---------------------------------------------------------------------------- validate
 def cmd_validate(args: argparse.Namespace) -> int:
-    from harness.validate import validate
+    from harness.ci.validate import validate
 
     out = validate(args.weights_file, demos_path=args.demos, suite=args.suite, monte_carlo=args.monte_carlo,
                    report_dir=args.report, workers=args.workers, executor=args.executor,
@@ -385,7 +385,7 @@ def cmd_demo(args: argparse.Namespace) -> int:
 
 
 def cmd_make_demos(args: argparse.Namespace) -> int:
-    from harness.pilot import generate_demo_logs
+    from harness.pilot.demos import generate_demo_logs
 
     files = generate_demo_logs(args.out, seed=args.seed, n_flights=args.flights, turns_per_flight=args.turns)
     for f in files:
@@ -395,7 +395,7 @@ def cmd_make_demos(args: argparse.Namespace) -> int:
 
 # ---------------------------------------------------------------------------- entry
 def build_parser() -> argparse.ArgumentParser:
-    from harness.types import TURBULENCE_LEVELS
+    from harness.sim.types import TURBULENCE_LEVELS
 
     ap = _Parser(prog="heliturn", description="Learn, plan and fly coordinated helicopter turns.")
     sub = ap.add_subparsers(dest="command", parser_class=_Parser, metavar="COMMAND")
@@ -523,7 +523,7 @@ def _user_errors() -> tuple[type[BaseException], ...]:
     errs: list[type[BaseException]] = [ValueError, PlannerInfeasible, OSError, UsageError]
     try:
         from harness.flown import FlownEvaluationFailed
-        from harness.types import LinkTimeout, SimulationDiverged
+        from harness.sim.types import LinkTimeout, SimulationDiverged
 
         errs += [LinkTimeout, SimulationDiverged, FlownEvaluationFailed]
     except ImportError:  # pragma: no cover

@@ -26,7 +26,7 @@ from rich.console import Console
 from tuning.pipeline import criterion_section, demo_request, extract_demos, learn_weights, save_learned
 
 from .flown import FlownSource
-from .flight import FlightConfig
+from harness.sim.flight import FlightConfig
 
 
 def bundled_demo_logs() -> list[Path]:
@@ -40,7 +40,7 @@ def bundled_demo_logs() -> list[Path]:
 def run_demo(out_dir: str | Path = "heliturn-demo", *, quick: bool = False, seeds: int = 2,
              workers: int | None = None, connect: Any = False, console: Console | None = None) -> dict[str, Any]:
     from .recording import Recorder
-    from .validate import validate
+    from harness.ci.validate import validate
 
     con = console or Console()
     out = Path(out_dir)

@@ -24,7 +24,7 @@ from aircraft import DEFAULT_AIRCRAFT
 from planner import TurnPlanner, TurnRequest, Weights, load_envelope
 from tuning.tuners import SourceSample
 
-from .flight import FlightConfig, run_flight
+from harness.sim.flight import FlightConfig, run_flight
 
 
 class FlownEvaluationFailed(RuntimeError):

@@ -1,6 +1,6 @@
 """Scenario files (data): shipped regression scenarios, ``validation/`` and ``failing/`` sub-suites.
 
-Schema and conventions: ``scenarios/README.md``; loader: ``harness.scenario``.
+Schema and conventions: ``scenarios/README.md``; loader: ``harness.ci.scenario``.
 """
 
 from __future__ import annotations

@@ -10,9 +10,9 @@ import jsbsim
 import pytest
 
 from aircraft import DEFAULT_AIRCRAFT, ProfileError, load_profile, profile_path, profile_table
-from harness.airframe import load_airstart
-from harness.jsbsim_vehicle import JsbsimVehicle
-from harness.flight import FlightConfig, run_flight
+from harness.sim.airframe import load_airstart
+from harness.sim.jsbsim_vehicle import JsbsimVehicle
+from harness.sim.flight import FlightConfig, run_flight
 
 
 def _profile_copy(tmp_path: Path, jsbsim_table: str) -> Path:

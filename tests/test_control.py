@@ -8,11 +8,11 @@ import math
 import numpy as np
 import pytest
 
-from harness.control import ControlGains, GainsError, TurnController, gains_from_table, load_gains
-from harness.evaluation import turn_metrics
-from harness.truth_feedback import fly_on_truth, perfect_estimate
-from harness.jsbsim_vehicle import JsbsimVehicle
-from harness.types import EstimateState, TruthState
+from harness.sim.control import ControlGains, GainsError, TurnController, gains_from_table, load_gains
+from harness.sim.evaluation import turn_metrics
+from harness.sim.truth_feedback import fly_on_truth, perfect_estimate
+from harness.sim.jsbsim_vehicle import JsbsimVehicle
+from harness.sim.types import EstimateState, TruthState
 from planner import TurnPlanner, TurnRequest, Weights, load_envelope
 
 # log10(w_t/w_s) = 1 plans 27.6 deg of bank for a 90 deg turn at 70 kt (Weights(970, 30) plans 33 deg).

@@ -13,9 +13,10 @@ import pytest
 from filterpy.common import Q_discrete_white_noise
 from filterpy.kalman import KalmanFilter
 
-from harness.estimator import ROLL_JERK_GRID_DPS3, EstimatorDiverged, OnlineEstimator, reconstruct, smooth_channels
-from harness.sensors import SensorModel, load_sensor_config, synthetic_turn_truth, trajectory_from_truth
-from harness.types import ExitStatus, SimulationDiverged
+from harness.sim.estimator import EstimatorDiverged, OnlineEstimator
+from harness.sim.smoother import ROLL_JERK_GRID_DPS3, reconstruct, smooth_channels
+from harness.sim.sensors import SensorModel, load_sensor_config, synthetic_turn_truth, trajectory_from_truth
+from harness.sim.types import ExitStatus, SimulationDiverged
 from planner import TurnPlanner, TurnRequest, Weights, load_envelope
 
 DT = 0.02
@@ -184,8 +185,8 @@ def test_single_gps_outlier_is_rejected_not_fatal(run):
 @pytest.mark.slow
 @pytest.mark.parametrize("turbulence", ["none", "light"])
 def test_jsbsim_closed_loop_accuracy(turbulence):
-    from harness.evaluation import UPSILON_WINDOW_AFTER_S, UPSILON_WINDOW_BEFORE_S
-    from harness.flight import FlightConfig, run_flight
+    from harness.sim.evaluation import UPSILON_WINDOW_AFTER_S, UPSILON_WINDOW_BEFORE_S
+    from harness.sim.flight import FlightConfig, run_flight
 
     res = run_flight(FlightConfig(heading_change_deg=90.0, turbulence=turbulence), transport="direct")
     assert res.ok, res.message

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import pytest
 
-from harness.executor import JobError, run_jobs
+from harness.ci.executor import JobError, run_jobs
 
 
 def square_or_fail(x: int) -> int:

@@ -8,9 +8,9 @@ import math
 import numpy as np
 import pytest
 
-from harness.expect import DemosFormatError, evaluate, load_demo_upsilons
-from harness.scenario import Expectations, load_scenario
-from harness.types import ExitStatus, RunResult
+from harness.ci.expect import DemosFormatError, evaluate, load_demo_upsilons
+from harness.ci.scenario import Expectations, load_scenario
+from harness.sim.types import ExitStatus, RunResult
 from scenarios import shipped_dir
 
 RATE_HZ = 50

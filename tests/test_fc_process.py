@@ -10,12 +10,12 @@ import time
 import numpy as np
 import pytest
 
-import harness.loop as loop
-import harness.mavlink_link as ml
-from harness.estimator import EstimatorDiverged, OnlineEstimator
-from harness.jsbsim_vehicle import JsbsimVehicle
-from harness.flight import FlightConfig, run_flight
-from harness.types import ExitStatus, SimulationDiverged
+import harness.sim.loop as loop
+import harness.sim.mavlink_link as ml
+from harness.sim.estimator import EstimatorDiverged, OnlineEstimator
+from harness.sim.jsbsim_vehicle import JsbsimVehicle
+from harness.sim.flight import FlightConfig, run_flight
+from harness.sim.types import ExitStatus, SimulationDiverged
 
 from .test_loop import ACCEPT, _check_acceptance
 
@@ -59,7 +59,7 @@ def test_fc_process_is_the_one_process_loop_with_a_one_step_actuator_delay(forke
 
 
 def test_fc_process_without_polling_flies_the_same_run(forked, monkeypatch):
-    import harness.fc_node as fc_node
+    import harness.sim.fc_node as fc_node
 
     monkeypatch.setattr(fc_node.os, "sched_getaffinity", lambda pid: {0})  # one CPU: both ends sleep in select
     assert fc_node.spin_s() == 0.0

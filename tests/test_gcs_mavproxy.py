@@ -12,8 +12,8 @@ from pathlib import Path
 
 import pytest
 
-from harness.flight import FlightConfig, run_flight
-from harness.types import ExitStatus
+from harness.sim.flight import FlightConfig, run_flight
+from harness.sim.types import ExitStatus
 
 pytestmark = pytest.mark.slow
 

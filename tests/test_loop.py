@@ -8,8 +8,8 @@ import time
 import numpy as np
 import pytest
 
-from harness.flight import FlightConfig, run_flight
-from harness.types import ExitStatus
+from harness.sim.flight import FlightConfig, run_flight
+from harness.sim.types import ExitStatus
 
 pytestmark = pytest.mark.slow
 
@@ -111,8 +111,8 @@ class _SilentAfter:
 
 
 def test_silent_peer_ends_run_with_link_lost(tmp_path, monkeypatch):
-    import harness.flight as loop
-    import harness.mavlink_link as ml
+    import harness.sim.flight as loop
+    import harness.sim.mavlink_link as ml
 
     real = ml.make_link_pair
 
@@ -140,8 +140,8 @@ def test_silent_peer_ends_run_with_link_lost(tmp_path, monkeypatch):
 
 
 def test_wrong_signing_key_is_rejected(tmp_path, monkeypatch):
-    import harness.mavlink_link as ml
-    from harness.mavlink_link import FcLink, LinkConfig, SimLink
+    import harness.sim.mavlink_link as ml
+    from harness.sim.mavlink_link import FcLink, LinkConfig, SimLink
 
     key = tmp_path / "key.hex"
     key.write_text("11" * 32)

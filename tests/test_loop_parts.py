@@ -7,9 +7,9 @@ import math
 import numpy as np
 import pytest
 
-from harness.loop import AirStart, DirectLink, FlightComputer, LinkPair, fly
-from harness.truth_feedback import TruthEstimator, TruthSensors
-from harness.types import (ActuatorCommand, Controller, ControlReference, EstimateState, ExitStatus, Sensors,
+from harness.sim.loop import AirStart, DirectLink, FlightComputer, LinkPair, fly
+from harness.sim.truth_feedback import TruthEstimator, TruthSensors
+from harness.sim.types import (ActuatorCommand, Controller, ControlReference, EstimateState, ExitStatus, Sensors,
                            Telemetry, TruthState, Vehicle)
 from planner.geodesy import GeoOrigin
 from planner.units import FT_TO_M, G_MPS2, KT_TO_MPS

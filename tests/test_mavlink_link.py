@@ -1,4 +1,4 @@
-"""Tests of the MAVLink 2 lockstep link (harness.mavlink_link / harness.mavlink_adapter)."""
+"""Tests of the MAVLink 2 lockstep link (harness.sim.mavlink_link / harness.sim.mavlink_adapter)."""
 
 from __future__ import annotations
 
@@ -11,11 +11,11 @@ import pytest
 from pymavlink import mavutil
 from pymavlink.dialects.v20 import common as mavlink2
 
-from harness import mavlink_adapter as ad
-from harness.mavlink_link import (
-    FcLink, GcsTelemetry, GeoOrigin, Impairment, LinkConfig, SimLink, TlogWriter, load_signing_key, make_link_pair,
-)
-from harness.types import ActuatorCommand, LinkTimeout, SensorFrame, TruthState
+from harness.sim import mavlink_adapter as ad
+from harness.sim.gcs import GcsTelemetry
+from harness.sim.mavlink_link import FcLink, GeoOrigin, Impairment, LinkConfig, SimLink, load_signing_key, make_link_pair
+from harness.sim.tlog import TlogWriter
+from harness.sim.types import ActuatorCommand, LinkTimeout, SensorFrame, TruthState
 
 KEY = bytes(range(32))
 ORIGIN = GeoOrigin(lat_deg=37.6, lon_deg=-122.4, alt_msl_m=10.0)
@@ -251,7 +251,7 @@ def test_two_outstanding_ticks_are_answered_in_order():
 def test_a_readable_abort_fd_ends_the_wait_at_once():
     import socket
 
-    from harness.mavlink_link import PeerStopped
+    from harness.sim.mavlink_link import PeerStopped
 
     sim, fc = make_link_pair(LinkConfig(watchdog_s=5.0))
     a, b = socket.socketpair()

@@ -16,8 +16,8 @@ import numpy as np
 import pytest
 from pymavlink.dialects.v20 import common as mavlink2
 
-from harness.jsbsim_vehicle import JsbsimVehicle
-from harness.flight import FlightConfig, run_flight
+from harness.sim.jsbsim_vehicle import JsbsimVehicle
+from harness.sim.flight import FlightConfig, run_flight
 
 pytestmark = pytest.mark.slow
 

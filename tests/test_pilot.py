@@ -11,8 +11,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from harness.pilot import (DEFAULT_EPOCH_UNIX_S, MANIFEST_NAME, DemoSettings, draw_profile, generate_demo_logs,
-                           min_jerk)
+from harness.pilot.demos import DEFAULT_EPOCH_UNIX_S, MANIFEST_NAME, DemoSettings, draw_profile, generate_demo_logs
+from harness.pilot.model import min_jerk
 
 SHIPPED = Path(__file__).resolve().parents[1] / "tuning" / "data" / "demos"
 # A short configuration: one flight, an air start, two ~90 deg turns and a cut turn (~75 s of sim time).
@@ -120,7 +120,7 @@ def test_flown_heading_changes_match_intent_and_sideslip_is_untidy(small_set):
 @pytest.mark.slow
 def test_pilot_is_less_tidy_than_heliturn_controller(small_set):
     """Same speed and heading change: the pilot's roll-in sideslip is several times the controller's."""
-    from harness.truth_feedback import fly_on_truth
+    from harness.sim.truth_feedback import fly_on_truth
     from planner import TurnPlanner, TurnRequest, Weights, load_envelope
 
     _, manifest = small_set

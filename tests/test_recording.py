@@ -17,7 +17,7 @@ import pytest
 
 from harness import recording
 from harness.recording import Recorder, euler_to_quat_xyzw, iter_entity_paths, verify_rrd
-from harness.types import ExitStatus, RunResult
+from harness.sim.types import ExitStatus, RunResult
 from planner.types import G_MPS2, KT_TO_MPS, Trajectory
 
 

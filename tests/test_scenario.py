@@ -8,7 +8,7 @@ from pathlib import Path
 
 import pytest
 
-from harness.scenario import ScenarioError, load_scenario, load_suite
+from harness.ci.scenario import ScenarioError, load_scenario, load_suite
 from planner import TurnPlanner, Weights, load_envelope
 from scenarios import shipped_dir
 

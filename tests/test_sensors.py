@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from aircraft import load_profile
-from harness.sensors import (
+from harness.sim.sensors import (
     SensorConfigError, SensorModel, euler_to_R_nb, load_sensor_config, synthetic_turn_truth, trajectory_from_truth,
 )
 from planner import G_MPS2, TurnPlanner, TurnRequest, Weights, load_envelope

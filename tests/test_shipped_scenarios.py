@@ -6,8 +6,8 @@ from pathlib import Path
 
 import pytest
 
-from harness import reporting
-from harness.regress import load_scenarios, run_suite
+from harness.ci import reporting
+from harness.ci.regress import load_scenarios, run_suite
 from scenarios import shipped_dir
 
 FILES = sorted(shipped_dir().glob("*.toml"))

@@ -60,7 +60,7 @@ def test_flown_tuner_converges_and_beats_planned_tuning():
     planned one by ~9 % (the controller's roll response), well above the ~2 % seed-to-seed spread: tuning on
     planned turns misses what is flown; tuning on flown turns matches it."""
     from harness.flown import FlownSource
-    from harness.flight import FlightConfig, run_flight
+    from harness.sim.flight import FlightConfig, run_flight
     from tuning.tuners import PlannerSource, bracket
 
     req = TurnRequest(90.0, 90.0)

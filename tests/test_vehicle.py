@@ -7,8 +7,8 @@ import math
 import numpy as np
 import pytest
 
-from harness.jsbsim_vehicle import DivergenceLimits, JsbsimVehicle
-from harness.types import ActuatorCommand, ExitStatus, SimulationDiverged
+from harness.sim.jsbsim_vehicle import DivergenceLimits, JsbsimVehicle
+from harness.sim.types import ActuatorCommand, ExitStatus, SimulationDiverged
 
 KT = 0.514444
 FT = 0.3048
@@ -52,8 +52,8 @@ def test_open_loop_trim_holds_for_20s():
 @pytest.mark.slow
 def test_airstart_holds_60s_with_controller_straight():
     """Air start + the controller in its lead-in (straight-and-level) mode: 60 s within 5 ft and 1 kt."""
-    from harness.control import TurnController, load_gains
-    from harness.truth_feedback import perfect_estimate
+    from harness.sim.control import TurnController, load_gains
+    from harness.sim.truth_feedback import perfect_estimate
     from planner import TurnPlanner, TurnRequest, Weights, load_envelope
 
     plan = TurnPlanner(load_envelope("ah1s"), 40).plan(TurnRequest(70, 90), Weights(909, 91)).trajectory

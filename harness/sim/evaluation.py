@@ -1,6 +1,6 @@
 """Evaluation of a flown run: offline reconstruction, tracking errors, metrics -> :class:`RunResult`.
 
-Separate from the loop (:func:`harness.loop.fly` records, this judges). The
+Separate from the loop (:func:`harness.sim.loop.fly` records, this judges). The
 offline RTS smoother reconstructs the flown trajectory from the sensor frames
 the FC received; the flown ``upsilon`` comes from that reconstruction, not
 from the truth, smoothed as the demonstrations are
@@ -23,7 +23,7 @@ import numpy as np
 from planner import Trajectory
 from tuning.postprocess import smoothed_upsilon
 
-from .estimator import reconstruct
+from .smoother import reconstruct
 from .loop import FlownRun
 from .sensors import SensorConfig
 from .types import RunResult, SimulationDiverged

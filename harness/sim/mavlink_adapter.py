@@ -1,7 +1,7 @@
 """MAVLink 2 encode/decode for the harness: the ONLY place with MAVLink units and geodetic frames.
 
 Everything outside this module speaks SI units in the NED frame of the run's
-origin (see ``harness.types``). Here those values become MAVLink's integer
+origin (see ``harness.sim.types``). Here those values become MAVLink's integer
 units (degE7, mm, cm/s, cdeg, mG, hPa) and WGS-84 latitude/longitude, via the
 local tangent-plane projection of :class:`planner.geodesy.GeoOrigin` (the one
 the vehicle uses, so HIL_GPS shows the aircraft where JSBSim flies it).
@@ -35,7 +35,7 @@ from typing import Any
 import numpy as np
 from pymavlink.dialects.v20 import common as mavlink2
 
-from harness.types import ActuatorCommand, SensorFrame, TruthState, as_floats
+from harness.sim.types import ActuatorCommand, SensorFrame, TruthState, as_floats
 from planner.units import G_MPS2
 from planner.geodesy import GeoOrigin  # noqa: F401  (re-exported: the link and the GCS take one)
 

@@ -5,7 +5,7 @@ one of JSBSim's own, the folder to load it from (``[jsbsim]``); JSBSim's own
 models load from the jsbsim package's data directory
 (``jsbsim.get_default_root_dir()``), nothing of their XML is copied.
 
-Air start by the profile's recipe (``[airstart]``, :class:`harness.airframe.
+Air start by the profile's recipe (``[airstart]``, :class:`harness.sim.airframe.
 AirstartRecipe`; for the AH-1S ``simulation/do_simple_trim`` fails, see
 shared/DESIGN.md and ``aircraft/ah1s.toml``): set ``ic/*`` for speed,
 heading and height, ``run_ic()``; set the spin-up properties in order (for
@@ -37,8 +37,8 @@ import numpy as np
 import jsbsim
 
 from aircraft import DEFAULT_AIRCRAFT
-from harness.airframe import AirstartRecipe, DivergenceLimits, load_airstart  # noqa: F401  (re-exported)
-from harness.types import TURBULENCE_LEVELS, ActuatorCommand, ExitStatus, SimulationDiverged, TruthState
+from harness.sim.airframe import AirstartRecipe, DivergenceLimits, load_airstart  # noqa: F401  (re-exported)
+from harness.sim.types import TURBULENCE_LEVELS, ActuatorCommand, ExitStatus, SimulationDiverged, TruthState
 from planner.geodesy import GeoOrigin
 from planner.units import FT_TO_M, KT_TO_FPS
 
@@ -55,13 +55,13 @@ _CMD_PROPS = ("fcs/collective-cmd-norm", "fcs/aileron-cmd-norm", "fcs/elevator-c
 
 
 class JsbsimVehicle:
-    """A JSBSim model, air-started by its profile's recipe, behind the :class:`harness.types.Vehicle` protocol.
+    """A JSBSim model, air-started by its profile's recipe, behind the :class:`harness.sim.types.Vehicle` protocol.
 
     Parameters
     ----------
     aircraft : the profile (bundled name or TOML path) that names the JSBSim
         model, where to load it from and its air-start recipe
-        (:func:`harness.airframe.load_airstart`); or the recipe itself.
+        (:func:`harness.sim.airframe.load_airstart`); or the recipe itself.
     rate_hz : JSBSim integration rate [Hz] (default: the profile's); each
         :meth:`step` runs ``round(dt_s * rate_hz)`` substeps (``dt_s`` must be
         an integer multiple).

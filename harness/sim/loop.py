@@ -2,11 +2,11 @@
 
 :func:`fly` builds none of its parts and evaluates nothing: it returns the
 raw :class:`FlownRun` (series, the frames the flight computer received, link
-counters). :mod:`harness.evaluation` turns that into a :class:`RunResult`
-(offline reconstruction, metrics); :mod:`harness.flight` composes the parts
-of a production run from a :class:`~harness.flight.FlightConfig`. The same
+counters). :mod:`harness.sim.evaluation` turns that into a :class:`RunResult`
+(offline reconstruction, metrics); :mod:`harness.sim.flight` composes the parts
+of a production run from a :class:`~harness.sim.flight.FlightConfig`. The same
 loop flies the controller's acceptance tests on truth feedback and the pilot
-model (:mod:`harness.truth_feedback`), with other parts.
+model (:mod:`harness.sim.truth_feedback`), with other parts.
 
 One control step ``k`` (lockstep, one thread, deterministic):
 
@@ -22,7 +22,7 @@ One control step ``k`` (lockstep, one thread, deterministic):
 With ``fc_process=True`` (``heliturn fly --fc-process``) the FC node runs in
 its own process and steps 3-4 for tick ``k`` overlap the vehicle's step ``k``,
 which flies the answer to tick ``k - 1``: a one-step actuator delay, about
-1.4-1.7x faster on two cores (:mod:`harness.fc_node`).
+1.4-1.7x faster on two cores (:mod:`harness.sim.fc_node`).
 
 A sensor packet lost on the link reaches the FC as a tick without data: the
 filter then coasts on the last IMU sample it had (as a real FC holds its last
@@ -213,7 +213,7 @@ class FcNode:
     from the *estimate* (the hold command until ``t_engage``), answers, and
     records the estimate, the reference the controller flew to and whether
     the tick carried a sample. The same object runs inline (one process) or
-    forked (:mod:`harness.fc_node`), whose records come back via
+    forked (:mod:`harness.sim.fc_node`), whose records come back via
     :meth:`payload` / :meth:`absorb`.
     """
 
@@ -296,7 +296,7 @@ def fly(
 
     ``fc_process``: run the flight-control node in its own process, in
     parallel with the sim (each command then takes effect one control step
-    after the tick it answers; see :mod:`harness.fc_node`). Needs a MAVLink
+    after the tick it answers; see :mod:`harness.sim.fc_node`). Needs a MAVLink
     link pair; ``watchdog_s`` bounds the wait for the child's records.
 
     Never raises for a run that ends badly: divergence, ground contact, rotor

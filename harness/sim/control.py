@@ -30,7 +30,7 @@ heading loop is what makes the turn end on the requested heading (an
 open-loop bank profile ends 2-4 deg short, shared/DESIGN.md).
 
 Inner loops (AH-1S with AFCS pitch/yaw engaged and the roll-attitude hold
-off, see :mod:`harness.jsbsim_vehicle`):
+off, see :mod:`harness.sim.jsbsim_vehicle`):
 
 * lateral cyclic: a roll-rate command (measured: ~15.1 deg/s per unit at
   60-70 kt, 15.5 at 90 kt, 63 % of a step in 0.08 s with 10 % overshoot, i.e.
@@ -74,7 +74,7 @@ from typing import Any
 import numpy as np
 
 from aircraft import DEFAULT_AIRCRAFT, ProfileError, profile_table
-from harness.types import ActuatorCommand, ControlReference, EstimateState, SimulationDiverged, as_floats
+from harness.sim.types import ActuatorCommand, ControlReference, EstimateState, SimulationDiverged, as_floats
 from planner.types import Trajectory
 from planner.units import G_MPS2
 

@@ -3,7 +3,7 @@
 Each scenario sample is one job: plan, fly closed-loop, evaluate the
 scenario's expectations, and keep the run's ``.tlog`` (always written while
 flying, so a run that dies leaves it on disk) and ``.rrd``. Jobs run on
-:func:`harness.executor.run_jobs` (a local process pool or Ray) and their
+:func:`harness.ci.executor.run_jobs` (a local process pool or Ray) and their
 outcomes are plain dicts in job order, so the summary does not depend on the
 number of workers.
 """
@@ -24,7 +24,7 @@ from planner import PlannerInfeasible, Weights
 
 from .executor import JobError, run_jobs
 from .expect import evaluate
-from .flight import FlightConfig, run_flight, write_recording
+from harness.sim.flight import FlightConfig, run_flight, write_recording
 from .scenario import Distribution, MonteCarlo, Scenario, ScenarioSample, load_suite
 
 
@@ -145,7 +145,7 @@ def run_suite(scenarios: Sequence[Scenario], *, record_dir: str | None = None, k
         Path(record_dir).rmdir()  # every run passed and kept nothing: leave no empty folder behind
     outcomes = [(_job_error_outcome(j, r) if isinstance(r, JobError) else r) for j, r in zip(jobs, results)]
     if save:
-        from .recording import merge_rrd
+        from harness.recording import merge_rrd
 
         rrds = [o["files"]["rrd"] for o in outcomes if (o.get("files") or {}).get("rrd")]
         if rrds:

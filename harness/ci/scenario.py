@@ -29,8 +29,8 @@ import numpy as np
 
 from planner.types import EnvelopeError, TurnRequest, Weights
 
-from .types import TURBULENCE_LEVELS as _TURBULENCE
-from .types import ExitStatus
+from harness.sim.types import TURBULENCE_LEVELS as _TURBULENCE
+from harness.sim.types import ExitStatus
 
 TURBULENCE_LEVELS = tuple(_TURBULENCE)
 

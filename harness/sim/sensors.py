@@ -1,7 +1,7 @@
 """Noisy flight-computer sensors: IMU, GNSS, barometer, magnetometer, pitot.
 
-:class:`SensorModel` turns the flight model's :class:`~harness.types.TruthState`
-into the :class:`~harness.types.SensorFrame` a flight computer would receive,
+:class:`SensorModel` turns the flight model's :class:`~harness.sim.types.TruthState`
+into the :class:`~harness.sim.types.SensorFrame` a flight computer would receive,
 once per control step. The IMU (gyro, accelerometer) is sampled every call
 with white noise plus a bias random walk; GNSS, baro, magnetometer and pitot
 arrive at their own rates; GNSS is delayed by its latency (truth is buffered,
@@ -9,7 +9,7 @@ so the latency is quantised to the IMU step). Every random number is drawn
 from the ``numpy.random.Generator`` handed in, in a fixed order, so a seed
 reproduces a run exactly.
 
-Frames as in :mod:`harness.types`: NED navigation frame, FRD body frame,
+Frames as in :mod:`harness.sim.types`: NED navigation frame, FRD body frame,
 ``R_nb`` maps body vectors to NED.
 
 :func:`synthetic_turn_truth` builds a kinematically consistent truth sequence

@@ -1,7 +1,7 @@
 """Judging a finished closed-loop run against a scenario's expectations (corridors).
 
-:func:`evaluate` turns a :class:`~harness.types.RunResult` and
-:class:`~harness.scenario.Expectations` into a :class:`Verdict`: one
+:func:`evaluate` turns a :class:`~harness.sim.types.RunResult` and
+:class:`~harness.ci.scenario.Expectations` into a :class:`Verdict`: one
 :class:`Check` per expectation the scenario sets. Nothing here raises on a
 bad or incomplete result: a missing series or metric is a failed check whose
 message names the missing key.
@@ -16,7 +16,7 @@ boolean ``in_turn`` mask (turn entry to turn exit). Corridors are judged on
 there counts as a violation.
 ``result.metrics``: ``bank_rms_err_deg``, ``sideslip_rms_deg``,
 ``final_heading_error_deg``, ``upsilon_flown_deg_s``, ``upsilon_planned_deg_s``.
-``result.status``: the run's :class:`~harness.types.ExitStatus`.
+``result.status``: the run's :class:`~harness.sim.types.ExitStatus`.
 """
 
 from __future__ import annotations
@@ -30,7 +30,7 @@ from typing import Any, Sequence
 import numpy as np
 
 from .scenario import Expectations, Scenario
-from .types import RunResult
+from harness.sim.types import RunResult
 
 # expectation -> (truth series, quantity in messages, unit)
 CORRIDORS: dict[str, tuple[str, str, str]] = {

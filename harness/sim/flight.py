@@ -3,7 +3,7 @@
 What the CLI, the scenario runner and the flown tuner call. :func:`run_flight`
 builds the parts (JSBSim vehicle, sensor model, MAVLink link pair or a direct
 one, the online filter and the turn controller, the ground-station stream)
-and hands them to :func:`harness.loop.fly`; :func:`harness.evaluation.evaluate`
+and hands them to :func:`harness.sim.loop.fly`; :func:`harness.sim.evaluation.evaluate`
 then judges the run.
 """
 
@@ -97,7 +97,9 @@ def run_flight(cfg: FlightConfig, plan: Trajectory | None = None, planner: TurnP
     """Plan (unless ``plan`` is given), compose the parts, fly one turn and evaluate it; writes the tlog if
     ``cfg.tlog_path``."""
     from .mavlink_adapter import load_signing_key
-    from .mavlink_link import GcsTelemetry, Impairment, LinkConfig, TlogWriter, make_link_pair
+    from .gcs import GcsTelemetry
+    from .mavlink_link import Impairment, LinkConfig, make_link_pair
+    from .tlog import TlogWriter
 
     if plan is None:
         plan = plan_for(cfg, planner).trajectory
@@ -172,7 +174,7 @@ def write_recording(result: RunResult, path: str | Path | None, connect: Any = F
     """The run as a Rerun recording (file and/or live viewer); runs sharing ``recording_id`` merge."""
     if not path and not connect:
         return
-    from .recording import Recorder
+    from harness.recording import Recorder
 
     with Recorder.open(save_path=path, connect=connect, recording_id=recording_id) as rec:
         rec.send_default_blueprint("run")

@@ -1,10 +1,10 @@
 """Truth feedback as parts of the one loop: sensors that pass the truth on, an estimator that hands it over.
 
-With :class:`TruthSensors`, a :class:`harness.loop.DirectLink` and
+With :class:`TruthSensors`, a :class:`harness.sim.loop.DirectLink` and
 :class:`TruthEstimator`, the controller flies on the vehicle's truth (no
 noise, no filter): the controller's acceptance tests (:func:`fly_on_truth`)
 and the pilot model (:mod:`harness.pilot`) fly this way, through the same
-:func:`harness.loop.fly` as a production run.
+:func:`harness.sim.loop.fly` as a production run.
 """
 
 from __future__ import annotations
@@ -87,7 +87,7 @@ def fly_on_truth(plan: Trajectory, vehicle: Vehicle | None = None, controller: C
                  control_hz: float = 50.0, lead_in_s: float = 5.0, lead_out_s: float = 8.0,
                  airspeed_kt: float | None = None, altitude_ft: float = 1000.0,
                  gains: ControlGains | None = None) -> RunResult:
-    """Air-start ``vehicle`` and fly ``plan`` on truth feedback through :func:`harness.loop.fly`.
+    """Air-start ``vehicle`` and fly ``plan`` on truth feedback through :func:`harness.sim.loop.fly`.
 
     The controller's acceptance run: the vehicle (default: the default
     profile's) is reset at the plan's initial speed (or ``airspeed_kt``),
@@ -97,7 +97,7 @@ def fly_on_truth(plan: Trajectory, vehicle: Vehicle | None = None, controller: C
     is built from ``gains`` (default: the profile's), and its wind estimate
     per step is added to the truth series (``wind_n_mps``, ``wind_e_mps``).
     Returns the evaluated run (no reconstruction); its acceptance metrics are
-    :func:`harness.evaluation.turn_metrics` of ``result.truth``.
+    :func:`harness.sim.evaluation.turn_metrics` of ``result.truth``.
     """
     from .jsbsim_vehicle import JsbsimVehicle
 

@@ -1,6 +1,6 @@
 """The flight-control node in its own process, in parallel with the simulator (pipelined lockstep).
 
-In the default loop (:func:`harness.loop.fly`) both MAVLink nodes take turns in
+In the default loop (:func:`harness.sim.loop.fly`) both MAVLink nodes take turns in
 one process: the answer to tick ``k`` is applied over step ``k`` itself, so
 the whole chain sensors -> filter -> controller -> JSBSim is serial. With
 ``fc_process=True`` the flight-control node runs in a child process and the

@@ -20,7 +20,7 @@ RUN_VALUES = ("pitch_rate_gain", "heading_rad")
 
 @dataclass(frozen=True)
 class DivergenceLimits:
-    """Bounds beyond which a run is declared diverged (see :class:`harness.types.SimulationDiverged`)."""
+    """Bounds beyond which a run is declared diverged (see :class:`harness.sim.types.SimulationDiverged`)."""
 
     bank_max_deg: float = 80.0
     pitch_max_deg: float = 60.0

@@ -1,0 +1,228 @@
+"""Offline reconstruction of a flown trajectory: the online filter run over the logged frames, then RTS smoothing.
+
+(Moved from ``harness/estimator.py``; the method is described in that module's
+docstring, "Offline".) filterpy stays imported by :mod:`harness.sim.estimator`
+alone: ``Q_discrete_white_noise`` comes from there.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from planner.types import Trajectory
+from planner.units import G_MPS2
+
+from .estimator import OnlineEstimator, Q_discrete_white_noise
+from .sensors import G_NED_MPS2, SensorConfig, euler_rates
+from .types import SensorFrame
+
+
+def smooth_channels(dt_s: float, jerk_sigma: np.ndarray, z: np.ndarray, r: np.ndarray, *,
+                    loglik_from: int | None = None) -> np.ndarray | tuple[np.ndarray, np.ndarray]:
+    """RTS-smoothed (value, rate, acceleration) of ``c`` independent channels, shape (n, c, 3).
+
+    Model per channel: piecewise-constant white jerk (filterpy's
+    ``Q_discrete_white_noise(dim=3, var=jerk_sigma**2)``), ``jerk_sigma`` = 1-sigma
+    change of acceleration per step. Measurements are direct readings of state
+    components: ``z[k, j, i]`` of component i of channel j at step k, variance
+    ``r[k, j, i]`` (``inf`` = not measured).
+
+    How (filterpy's ``KalmanFilter`` + ``rts_smoother`` per channel cost ~0.1 s
+    per channel per 35 s run in Python calls): the covariances do not depend on
+    the data, so they are computed first, batched over channels, with the
+    update in information form ``P+ = (P^-1 + W)^-1`` (W = diag(1/r), 0 where
+    unmeasured; equal to the stacked update with a diagonal R). All gains then
+    come from one batched inverse, and the state recursions are
+    ``x_k = G_k x_{k-1} + u_k`` forward and ``xs_k = C_k xs_{k+1} + v_k``
+    backward (RTS), one small matmul per step each.
+
+    Parameters
+    ----------
+    dt_s : float
+        Step [s].
+    jerk_sigma : array (c,)
+    z, r : arrays (n, c, 3)
+    loglik_from : int, optional
+        Also return each channel's log-likelihood of its innovations from this
+        step on, shape (c,): ``-1/2 sum (log det S + y' S^-1 y)`` with
+        ``S = H Pp H' + R``, by Woodbury and the determinant lemma from the
+        information form (no per-step loop).
+    """
+    n, c, _ = z.shape
+    F = np.array([[1.0, dt_s, 0.5 * dt_s * dt_s], [0.0, 1.0, dt_s], [0.0, 0.0, 1.0]])
+    FT = F.T
+    Q = np.stack([Q_discrete_white_noise(dim=3, dt=dt_s, var=float(s) ** 2) for s in jerk_sigma])
+    seen = np.isfinite(r)
+    w = np.where(seen, 1.0 / np.where(seen, r, 1.0), 0.0)  # information of each reading
+    Wz = w * np.where(seen, z, 0.0)
+    W = np.zeros((n, c, 3, 3))
+    W[..., [0, 1, 2], [0, 1, 2]] = w
+    x = np.zeros((c, 3))
+    for j in range(c):  # start at the first reading of each component
+        for i in range(3):
+            k = np.flatnonzero(seen[:, j, i])
+            if k.size:
+                x[j, i] = z[k[0], j, i]
+    # -- covariances (data-independent)
+    Pp = np.empty((n, c, 3, 3))  # prior
+    Pf = np.empty((n, c, 3, 3))  # posterior
+    inv, matmul = np.linalg.inv, np.matmul
+    P = np.broadcast_to(np.diag([1e4, 1e2, 1e2]), (c, 3, 3)).copy()
+    for k in range(n):
+        if k:
+            P = matmul(matmul(F, P), FT) + Q
+        Pp[k] = P
+        P = inv(inv(P) + W[k])
+        Pf[k] = P
+    # -- states: x_k = Pf_k (Pp_k^-1 F x_{k-1} + Wz_k)
+    Ppi = inv(Pp)
+    G = Pf @ Ppi @ F
+    u = np.einsum("kcij,kcj->kci", Pf, Wz)
+    xf = np.empty((n, c, 3))
+    x_init = x
+    x = np.einsum("cij,cj->ci", Pf[0], np.einsum("cij,cj->ci", Ppi[0], x) + Wz[0])
+    xf[0] = x
+    for k in range(1, n):
+        x = matmul(G[k], x[:, :, None])[:, :, 0] + u[k]
+        xf[k] = x
+    ll = None
+    if loglik_from is not None:
+        xp = np.concatenate([x_init[None], xf[:-1] @ FT])
+        e = np.where(seen, z - xp, 0.0)[loglik_from:]
+        We = w[loglik_from:] * e
+        quad = np.sum(We * e, -1) - np.einsum("kci,kcij,kcj->kc", We, Pf[loglik_from:], We)
+        logdet = (np.sum(np.where(seen, np.log(np.where(seen, r, 1.0)), 0.0)[loglik_from:], -1)
+                  + np.linalg.slogdet(Pp[loglik_from:])[1] - np.linalg.slogdet(Pf[loglik_from:])[1])
+        ll = -0.5 * np.sum(logdet + quad, axis=0)
+    # -- RTS: xs_k = xf_k + C_k (xs_{k+1} - F xf_k), C_k = Pf_k F^T Pp_{k+1}^-1
+    C = Pf[:-1] @ FT @ Ppi[1:]
+    v = xf[:-1] - np.einsum("kcij,kcj->kci", C, xf[:-1] @ FT)
+    xs = np.empty_like(xf)
+    d = xs[-1] = xf[-1]
+    for k in range(n - 2, -1, -1):
+        d = matmul(C[k], d[:, :, None])[:, :, 0] + v[k]
+        xs[k] = d
+    return xs if ll is None else (xs, ll)
+
+
+ROLL_JERK_GRID_DPS3 = (1.0, 2.0, 4.0, 8.0, 16.0, 32.0)
+"""Candidates for the roll smoother's process noise when it is chosen from the data (``roll_jerk_dps3=None``)."""
+
+
+def reconstruct(frames: list[SensorFrame], config: SensorConfig, dt_s: float | None = None, *,
+                roll_jerk_dps3: float | None = None, heading_jerk_dps3: float = 1.0, position_jerk_mps3: float = 0.5,
+                passes: int = 2) -> Trajectory:
+    """The flown trajectory reconstructed from logged sensor frames (what a flight test would have).
+
+    ``passes`` causal passes of :class:`OnlineEstimator` (each after the first
+    starts from the biases the previous one ended with), then RTS smoothing of
+    roll (estimated bank + gyro Euler roll rate), heading (estimated heading +
+    gyro Euler yaw rate) and each NED position axis (GNSS position and velocity
+    at their time of validity, INS acceleration, baro for height).
+
+    Parameters
+    ----------
+    frames : list of SensorFrame
+        One per control step, equally spaced.
+    config : SensorConfig
+        The noise the frames were made with (the smoother's measurement noise).
+    dt_s : float, optional
+        Step; default from the frame times.
+    roll_jerk_dps3, heading_jerk_dps3, position_jerk_mps3 : float
+        Smoother process noise: 1-sigma change of roll/yaw acceleration
+        [deg/s^2] and of linear acceleration [m/s^2] per step. Smaller is smoother.
+        ``roll_jerk_dps3=None`` (default) picks it from :data:`ROLL_JERK_GRID_DPS3`
+        by maximum likelihood of the roll channel's innovations after the first
+        2 s (all candidates in the same batched smoother run). On JSBSim runs
+        calm air chose 2, twice the sensor noise 4, light turbulence 16. No
+        fixed value serves all three: 0.5 (the old default) under-reads
+        ``upsilon`` by 9% in light turbulence, 8 over-reads calm turns by ~2%.
+    passes : int
+        Causal filter passes (1 or more). Each pass costs ~30-60 ms per 35 s
+        at 50 Hz; with one, the bank of the first half of the run is worse
+        (0.15-0.3 deg RMS instead of 0.05-0.2: the biases become observable
+        only in the turn).
+
+    Returns
+    -------
+    planner.Trajectory
+        t [s], x, y, z [m NED], psi [rad, unwrapped], phi [rad], phi_dot
+        [rad/s, Euler roll rate], v [m/s, horizontal speed]; ``meta`` records
+        the process noise used (and ``roll_jerk_loglik``, by candidate, when chosen).
+    """
+    n = len(frames)
+    if n < 10:
+        raise ValueError(f"reconstruct: need at least 10 frames, got {n}")
+    if passes < 1:
+        raise ValueError(f"reconstruct: passes must be >= 1, got {passes}")
+    t = np.array([f.t_s for f in frames])
+    if dt_s is None:
+        dt_s = float(np.median(np.diff(t)))
+    bg = ba = None
+    for _ in range(passes - 1):
+        first = OnlineEstimator(config, dt_s, initial_gyro_bias_rps=bg, initial_accel_bias_mps2=ba)
+        for f in frames:
+            first._advance(f, f.gyro_rps.tolist(), f.accel_mps2.tolist())
+        bg, ba = first.bg, first.ba
+    est = OnlineEstimator(config, dt_s, initial_gyro_bias_rps=bg, initial_accel_bias_mps2=ba)
+    hist = []  # per step: R_nb (9, row-major), gyro bias (3), accel bias (3), baro bias
+    for f in frames:
+        est._advance(f, f.gyro_rps.tolist(), f.accel_mps2.tolist())
+        hist.append(est._R + est._bg + est._ba + [est.bb])
+    h = np.array(hist)
+    R_nb = h[:, 0:9].reshape(n, 3, 3)
+    euler = np.stack([np.arctan2(R_nb[:, 2, 1], R_nb[:, 2, 2]), -np.arcsin(np.clip(R_nb[:, 2, 0], -1.0, 1.0)),
+                      np.arctan2(R_nb[:, 1, 0], R_nb[:, 0, 0])], axis=1)
+    omega = np.array([f.gyro_rps for f in frames]) - h[:, 9:12]
+    baro_bias = h[:, 15]
+    accel = np.array([f.accel_mps2 for f in frames])
+    a_ned = np.einsum("kij,kj->ki", R_nb, accel - h[:, 12:15]) + G_NED_MPS2
+    rates = euler_rates(euler, omega)
+    roll_grid = ROLL_JERK_GRID_DPS3 if roll_jerk_dps3 is None else (roll_jerk_dps3,)
+    nr = len(roll_grid)
+    HEAD, PN = nr, nr + 1  # channels: roll candidates, heading, position north, east, down
+    z = np.zeros((n, nr + 4, 3))
+    r = np.full((n, nr + 4, 3), np.inf)
+    r_gyro = math.radians(max(config.gyro_noise_dps, 0.01)) ** 2
+    r_att = math.radians(0.5) ** 2  # the causal attitude is used only as a slow reference
+    z[:, :nr, 0], z[:, :nr, 1] = euler[:, 0:1], rates[:, 0:1]
+    r[:, :nr, 0], r[:, :nr, 1] = r_att, r_gyro
+    z[:, HEAD, 0], z[:, HEAD, 1], r[:, HEAD, 0], r[:, HEAD, 1] = np.unwrap(euler[:, 2]), rates[:, 2], r_att, r_gyro
+    z[:, PN:, 2] = a_ned
+    r[:, PN:, 2] = max(config.accel_noise_mps2, 0.01) ** 2 + (G_MPS2 * math.radians(0.1)) ** 2
+    lag = est._lag_steps
+    pos_var = np.maximum([config.gps_pos_sigma_m**2, config.gps_pos_sigma_m**2, config.gps_alt_sigma_m**2], 0.01)
+    r_vel = max(config.gps_vel_sigma_mps, 0.01) ** 2
+    for k, f in enumerate(frames):
+        if f.gps_p_ned_m is not None and f.gps_v_ned_mps is not None and k - lag >= 0:
+            z[k - lag, PN:, 0] = f.gps_p_ned_m
+            r[k - lag, PN:, 0] = pos_var
+            z[k - lag, PN:, 1] = f.gps_v_ned_mps
+            r[k - lag, PN:, 1] = r_vel
+    if est.baro_ref_m is not None:  # baro height: fused with a GNSS height of the same step (information sum)
+        r_baro = max(config.baro_sigma_m, 0.05) ** 2
+        D = PN + 2
+        for k, f in enumerate(frames):
+            if f.baro_alt_m is not None:
+                zb = -(f.baro_alt_m - est.baro_ref_m - baro_bias[k])
+                r0 = r[k, D, 0]
+                if math.isinf(r0):
+                    z[k, D, 0], r[k, D, 0] = zb, r_baro
+                else:
+                    rr = 1.0 / (1.0 / r0 + 1.0 / r_baro)
+                    z[k, D, 0], r[k, D, 0] = rr * (z[k, D, 0] / r0 + zb / r_baro), rr
+    jerk = np.array([math.radians(j) for j in roll_grid] + [math.radians(heading_jerk_dps3)] + [position_jerk_mps3] * 3)
+    meta = {"source": "rts_smoother", "heading_jerk_dps3": heading_jerk_dps3, "position_jerk_mps3": position_jerk_mps3,
+            "passes": passes}
+    if nr > 1:
+        xs, ll = smooth_channels(dt_s, jerk, z, r, loglik_from=min(int(round(2.0 / dt_s)), n // 2))
+        best = int(np.argmax(ll[:nr]))
+        meta["roll_jerk_loglik"] = {g: float(v) for g, v in zip(roll_grid, ll[:nr])}
+    else:
+        xs, best = smooth_channels(dt_s, jerk, z, r), 0
+    meta["roll_jerk_dps3"] = roll_grid[best]
+    roll, head, pn, pe, pd = xs[:, best], xs[:, HEAD], xs[:, PN], xs[:, PN + 1], xs[:, PN + 2]
+    return Trajectory(t, pn[:, 0], pe[:, 0], pd[:, 0], head[:, 0], roll[:, 0], roll[:, 1], np.hypot(pn[:, 1], pe[:, 1]),
+                      meta=meta)
