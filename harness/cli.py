@@ -2,7 +2,9 @@
 
 Every user-facing failure (bad argument, bad file, infeasible turn, lost
 link, diverged simulation) is one line on stderr and a non-zero exit code
-(2 for usage and input errors), never a traceback.
+(2 for usage and input errors), never a traceback. Anything else is a bug:
+its traceback is shown and the exit code is 3 (:func:`_is_user_error` says
+which is which).
 """
 
 from __future__ import annotations
@@ -17,6 +19,7 @@ from typing import Any, Sequence
 EXIT_OK = 0
 EXIT_FAIL = 1
 EXIT_USAGE = 2
+EXIT_INTERNAL = 3
 
 
 class UsageError(ValueError):
@@ -517,18 +520,54 @@ def build_parser() -> argparse.ArgumentParser:
     return ap
 
 
-def _user_errors() -> tuple[type[BaseException], ...]:
+_USER_OS_ERRORS = (FileNotFoundError, PermissionError, IsADirectoryError, NotADirectoryError, FileExistsError)
+_OUR_PACKAGES = ("planner", "tuning", "harness", "aircraft", "scenarios")
+
+
+def _user_error_types() -> tuple[type[BaseException], ...]:
     from planner import PlannerInfeasible
 
-    errs: list[type[BaseException]] = [ValueError, PlannerInfeasible, OSError, UsageError]
-    try:
-        from harness.flown import FlownEvaluationFailed
-        from harness.sim.types import LinkTimeout, SimulationDiverged
+    errs: list[type[BaseException]] = [PlannerInfeasible, UsageError, *_USER_OS_ERRORS]
+    from harness.flown import FlownEvaluationFailed
+    from harness.sim.types import LinkTimeout, SimulationDiverged
 
-        errs += [LinkTimeout, SimulationDiverged, FlownEvaluationFailed]
-    except ImportError:  # pragma: no cover
-        pass
+    errs += [LinkTimeout, SimulationDiverged, FlownEvaluationFailed]
     return tuple(errs)
+
+
+def _raised_on_purpose(exc: BaseException) -> bool:
+    """True if heliturn's own code raised ``exc`` with a ``raise`` statement (a message for the user),
+    False if it came out of a library or a builtin (numpy's broadcasting error, ``float('x')``: a bug)."""
+    import linecache
+    import os
+
+    tb = exc.__traceback__
+    if tb is None:
+        return False
+    while tb.tb_next is not None:
+        tb = tb.tb_next
+    filename = os.path.abspath(tb.tb_frame.f_code.co_filename)
+    root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+    ours = any(filename.startswith(os.path.join(root, pkg) + os.sep) for pkg in _OUR_PACKAGES)
+    return ours and linecache.getline(filename, tb.tb_lineno).lstrip().startswith("raise")
+
+
+def _is_user_error(exc: BaseException) -> bool:
+    """A failure the user can fix (bad input, an infeasible request, a run that ended badly) vs a bug.
+
+    User errors: the types of :func:`_user_error_types`; any ``ValueError``
+    subclass heliturn defines (``ProfileError``, ``EnvelopeError``,
+    ``ScenarioError``, ``LogFormatError``, ...); and a plain ``ValueError``
+    that heliturn's code raised on purpose. A ``ValueError`` from numpy or a
+    builtin, a ``TypeError``, ``KeyError``, ... is a bug.
+    """
+    if isinstance(exc, _user_error_types()):
+        return True
+    if isinstance(exc, ValueError):
+        if type(exc) is not ValueError and type(exc).__module__.split(".")[0] in _OUR_PACKAGES:
+            return True
+        return _raised_on_purpose(exc)
+    return False
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -539,7 +578,14 @@ def main(argv: Sequence[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("heliturn: interrupted; files written so far are kept", file=sys.stderr)
         return 130
-    except _user_errors() as exc:
+    except Exception as exc:
+        if not _is_user_error(exc):
+            import traceback
+
+            traceback.print_exc()
+            print(f"heliturn {args.command}: internal error (a bug, not your input): {type(exc).__name__}; "
+                  f"please report it with the traceback above", file=sys.stderr)
+            return EXIT_INTERNAL
         msg = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
         print(f"heliturn {args.command}: error: {msg}", file=sys.stderr)
         return int(getattr(exc, "exit_code", EXIT_USAGE))
