@@ -22,6 +22,21 @@ from tuning.record import FlightRecord, LogFormatError
 FLIGHT = lf.synthetic_flight()
 
 
+def _pyulog_imports() -> bool:
+    try:
+        import pyulog  # noqa: F401
+    except ImportError:
+        return False
+    return True
+
+
+# PX4 ULog needs the optional 'ulog' extra (pyulog): without it those cases skip (test_ulog_without_pyulog
+# checks the error a user then gets).
+NEEDS_PYULOG = pytest.mark.skipif(not _pyulog_imports(),
+                                  reason="pyulog is not installed (pip install 'heliturn[ulog]')")
+ULG = pytest.param("ulg", marks=NEEDS_PYULOG)
+
+
 @pytest.fixture(scope="module")
 def logdir(tmp_path_factory):
     return tmp_path_factory.mktemp("logs")
@@ -86,7 +101,7 @@ def test_tlog_from_simulator_hil_messages(logs):
         assert err < tol, f"{name}: max error {err}"
 
 
-@pytest.mark.parametrize("key", ["tlog", "tlog-hil", "bin", "log", "bin-old", "log-old", "ulg",
+@pytest.mark.parametrize("key", ["tlog", "tlog-hil", "bin", "log", "bin-old", "log-old", ULG,
                                  "heliturn-csv", "csv-dir", "csv-files"])
 def test_every_reader_recovers_turn(logs, key):
     src = logs[key]
@@ -150,6 +165,7 @@ def test_mavlogdump_csv_of_tlog(logs, logdir):
     assert rec.airspeed is not None and np.median(rec.airspeed) == pytest.approx(35.0)
 
 
+@NEEDS_PYULOG
 def test_uniform_resampling_and_read_logs(logs):
     rec = read_log(logs["bin"], rate_hz=20.0)
     np.testing.assert_allclose(np.diff(rec.t), 0.05, atol=1e-9)
@@ -209,7 +225,7 @@ def test_empty_file(tmp_path, ext):
         read_log(path)
 
 
-@pytest.mark.parametrize("key", ["tlog", "bin", "log", "ulg"])
+@pytest.mark.parametrize("key", ["tlog", "bin", "log", ULG])
 def test_truncated_mid_packet(logs, tmp_path, key):
     src = logs[key]
     # Cut in the middle of a packet: half the file still makes a (shorter) record.
@@ -222,7 +238,7 @@ def test_truncated_mid_packet(logs, tmp_path, key):
         read_log(sliver)
 
 
-@pytest.mark.parametrize("key", ["tlog", "bin", "log", "ulg"])
+@pytest.mark.parametrize("key", ["tlog", "bin", "log", ULG])
 def test_corrupt_bytes(logs, tmp_path, key):
     src = logs[key]
     data = bytearray(src.read_bytes())
