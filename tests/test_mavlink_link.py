@@ -288,7 +288,7 @@ def test_watchdog_raises_link_timeout_when_fc_thread_stops_answering():
         with pytest.raises(LinkTimeout, match=r"no HIL_ACTUATOR_CONTROLS for step 5 .* within watchdog_s=0.3 s"):
             sim.wait_actuators(5)
         elapsed = time.monotonic() - t0
-    assert 0.29 <= elapsed < 0.6
+    assert elapsed >= 0.29  # it waited the watchdog out (how soon after: benchmarks/timing_limits.py)
 
 
 def test_fc_times_out_when_sim_is_silent():
