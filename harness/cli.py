@@ -336,7 +336,7 @@ def cmd_regress(args: argparse.Namespace) -> int:
         raise UsageError("--update-baseline needs --baseline FILE")
     paths = args.paths or [str(_shipped_scenarios())]
     scen = load_scenarios(paths, args.filter)
-    baseline = reporting.load_baseline(args.baseline) if args.baseline else {}
+    baseline = reporting.load_baseline(args.baseline) if args.baseline else reporting.Baseline()
     record_dir = args.record_dir or "heliturn-runs"
     outcomes = run_suite(scen, record_dir=record_dir, keep_passing=bool(args.record_dir), workers=args.workers,
                          executor=args.executor, ray_address=args.ray_address, progress=not args.quiet,

@@ -74,6 +74,32 @@ def test_baseline_regression_detected(tmp_path, capsys):
     assert rc == 1 and "regression: bank_rms_err_deg" in out
 
 
+def test_baseline_tolerances_are_the_files(tmp_path, capsys):
+    scen = tmp_path / "s.toml"
+    shutil.copy(QUICK[0], scen)
+    base = tmp_path / "baseline.json"
+    assert _run(["regress", str(scen), "--baseline", str(base), "--update-baseline", "--quiet", "--workers", "1"],
+                capsys)[0] == 0
+    doc = json.loads(base.read_text())
+    name = next(iter(doc["scenarios"]))
+    # a bank error 0.05 deg off is inside the default tolerance (0.15 deg abs) ...
+    doc["scenarios"][name]["bank_rms_err_deg"] += 0.05
+    base.write_text(json.dumps(doc))
+    assert _run(["regress", str(scen), "--baseline", str(base), "--quiet", "--workers", "1"], capsys)[0] == 0
+    # ... and a regression once the file's own tolerance for it is tighter
+    doc["tolerances"]["bank_rms_err_deg"] = [0.01, 0.01]
+    base.write_text(json.dumps(doc))
+    rc, out, _ = _run(["regress", str(scen), "--baseline", str(base), "--quiet", "--workers", "1"], capsys)
+    assert rc == 1 and "regression: bank_rms_err_deg" in out and "tolerance 0.01 abs" in out
+    # an update keeps the file's tolerances
+    _run(["regress", str(scen), "--baseline", str(base), "--update-baseline", "--quiet", "--workers", "1"], capsys)
+    assert json.loads(base.read_text())["tolerances"]["bank_rms_err_deg"] == [0.01, 0.01]
+    doc["tolerances"]["bank_rms_err_deg"] = [-1, 0]
+    base.write_text(json.dumps(doc))
+    rc, _, err = _run(["regress", str(scen), "--baseline", str(base), "--quiet", "--workers", "1"], capsys)
+    assert rc == 2 and "tolerances.bank_rms_err_deg: expected [absolute, relative] numbers >= 0" in err
+
+
 @pytest.mark.parametrize(
     "edit, match",
     [

@@ -12,6 +12,7 @@ from __future__ import annotations
 import json
 import math
 import xml.etree.ElementTree as ET
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Sequence
 
@@ -93,28 +94,57 @@ def write_json(obj: Any, path: str | Path) -> Path:
     return path
 
 
-def load_baseline(path: str | Path) -> dict[str, dict[str, float]]:
+@dataclass(frozen=True)
+class Baseline:
+    """A regression baseline: metrics per scenario, and the tolerances they are compared with.
+
+    ``tolerances``: metric -> (absolute, relative); a move beyond BOTH is a
+    regression. The file's own table is used (a baseline without one uses
+    :data:`BASELINE_TOLERANCES`), and an updated baseline keeps it.
+    """
+
+    scenarios: dict[str, dict[str, float]] = field(default_factory=dict)
+    tolerances: dict[str, tuple[float, float]] = field(default_factory=lambda: dict(BASELINE_TOLERANCES))
+
+    def __bool__(self) -> bool:
+        return bool(self.scenarios)
+
+
+def load_baseline(path: str | Path) -> Baseline:
+    """The baseline in ``path`` (an empty one if the file does not exist yet); errors name the file and key."""
     path = Path(path)
     if not path.exists():
-        return {}
+        return Baseline()
     try:
         doc = json.loads(path.read_text())
     except json.JSONDecodeError as exc:
         raise ValueError(f"{path}: baseline is not valid JSON: {exc}") from None
     if not isinstance(doc, dict) or doc.get("format") != BASELINE_FORMAT or not isinstance(doc.get("scenarios"), dict):
         raise ValueError(f"{path}: not a heliturn baseline (expected format={BASELINE_FORMAT!r} and a 'scenarios' table)")
-    return doc["scenarios"]
+    table = doc.get("tolerances", BASELINE_TOLERANCES)
+    if not isinstance(table, dict):
+        raise ValueError(f"{path}: tolerances must be a table of metric -> [absolute, relative], got {table!r}")
+    tolerances: dict[str, tuple[float, float]] = {}
+    for key, v in table.items():
+        if key not in BASELINE_TOLERANCES:
+            raise ValueError(f"{path}: tolerances.{key}: not a baseline metric (expected one of "
+                             f"{', '.join(BASELINE_TOLERANCES)})")
+        ok = (isinstance(v, (list, tuple)) and len(v) == 2
+              and all(isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x) and x >= 0 for x in v))
+        if not ok:
+            raise ValueError(f"{path}: tolerances.{key}: expected [absolute, relative] numbers >= 0, got {v!r}")
+        tolerances[key] = (float(v[0]), float(v[1]))
+    return Baseline(scenarios=doc["scenarios"], tolerances=tolerances)
 
 
-def compare_baseline(outcomes: list[dict[str, Any]], baseline: dict[str, dict[str, float]],
-                     tolerances: dict[str, tuple[float, float]] = BASELINE_TOLERANCES) -> None:
-    """Mark outcomes whose metrics moved beyond tolerance from the baseline (in place): they fail."""
+def compare_baseline(outcomes: list[dict[str, Any]], baseline: Baseline) -> None:
+    """Mark outcomes whose metrics moved beyond the baseline's tolerances (in place): they fail."""
     for o in outcomes:
-        ref = baseline.get(o["name"])
+        ref = baseline.scenarios.get(o["name"])
         o.setdefault("regressions", [])
         if not ref or not o.get("metrics"):
             continue
-        for key, (atol, rtol) in tolerances.items():
+        for key, (atol, rtol) in baseline.tolerances.items():
             if key not in ref or key not in o["metrics"]:
                 continue
             new, old = o["metrics"][key], ref[key]
@@ -128,14 +158,15 @@ def compare_baseline(outcomes: list[dict[str, Any]], baseline: dict[str, dict[st
             o["passed"] = False
 
 
-def updated_baseline(outcomes: Sequence[dict[str, Any]], old: dict[str, dict[str, float]]) -> dict[str, Any]:
+def updated_baseline(outcomes: Sequence[dict[str, Any]], old: Baseline) -> dict[str, Any]:
     """Baseline with the metrics of every outcome whose expectations held (a regression against the old
-    baseline is accepted: that is what updating means); failing ones keep their old entry."""
-    scen = dict(old)
+    baseline is accepted: that is what updating means); failing ones keep their old entry. The old
+    baseline's tolerances are kept."""
+    scen = dict(old.scenarios)
     for o in outcomes:
         if not o.get("failures") and o.get("status") == "completed":
             scen[o["name"]] = {k: o["metrics"][k] for k in BASELINE_TOLERANCES if k in o.get("metrics", {})}
-    return {"format": BASELINE_FORMAT, "version": 1, "tolerances": {k: list(v) for k, v in BASELINE_TOLERANCES.items()},
+    return {"format": BASELINE_FORMAT, "version": 1, "tolerances": {k: list(v) for k, v in old.tolerances.items()},
             "scenarios": dict(sorted(scen.items()))}
 
 
