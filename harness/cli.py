@@ -5,6 +5,10 @@ link, diverged simulation) is one line on stderr and a non-zero exit code
 (2 for usage and input errors), never a traceback. Anything else is a bug:
 its traceback is shown and the exit code is 3 (:func:`_is_user_error` says
 which is which).
+
+Size (~600 lines): argument parsers and one thin ``cmd_*`` function per
+subcommand, each calling library functions that tests call directly; no
+logic of its own beyond wiring and error reporting.
 """
 
 from __future__ import annotations

@@ -13,6 +13,10 @@ quantity from its own stream ``SeedSequence(s, spawn_key=(i, k))`` where
 ``k`` is the quantity's fixed index in :data:`DISPERSIONS`. Sample ``i``
 therefore never depends on ``count``, on worker count, or on which other
 quantities are dispersed.
+
+Size (~600 lines): the scenario schema and its validator; each key's check
+sits next to its default so that the error for a key (``<file>: <key>:
+expected ..., got ...``) and its documentation cannot drift apart.
 """
 
 from __future__ import annotations

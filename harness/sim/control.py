@@ -60,6 +60,10 @@ off, see :mod:`harness.sim.jsbsim_vehicle`):
 Angles are relative to the trim bank: straight flight needs ~-1.5 deg.
 :meth:`TurnController.command` is plain-float arithmetic (no numpy per
 step): 10-16 us on one core here (measured, 50 Hz input).
+
+Size (~460 lines): the gains, the diagnostics and the controller; the four
+control laws stay in one :meth:`TurnController.command` (per-step cost, and
+they share the wind estimate and reference of the same tick).
 """
 
 from __future__ import annotations

@@ -38,6 +38,11 @@ with), then smooths roll, heading and each position axis with 3-state
 (value, rate, acceleration) linear Kalman filters and an RTS smoother, all five
 channels batched in numpy (:func:`smooth_channels`). Roll rate is the one the
 tuner takes ``upsilon`` (max minus min) of.
+
+Size (~570 lines): one class, the filter. Its strapdown, covariance and update
+steps share the error-state layout (``DP``, ``DV``, ...) and run on Python
+floats inlined for the per-step budget above; split into modules they would
+need that layout in several places. The offline smoother is :mod:`.smoother`.
 """
 
 from __future__ import annotations

@@ -38,6 +38,9 @@ wrong key ends in ``LinkTimeout``. Signing timestamps start at
 
 The tlog (:class:`TlogWriter`) is written by the sim node: every packet it
 sends and every accepted packet it receives, stamped ``epoch_unix_s + t_s``.
+
+Size (~440 lines): the two link ends, their impairment schedule and the
+watchdog; the tlog writer is :mod:`.tlog`, the ground-station stream :mod:`.gcs`.
 """
 
 from __future__ import annotations
