@@ -375,12 +375,12 @@ def cmd_validate(args: argparse.Namespace) -> int:
     out = validate(args.weights_file, demos_path=args.demos, suite=args.suite, monte_carlo=args.monte_carlo,
                    report_dir=args.report, workers=args.workers, executor=args.executor,
                    ray_address=args.ray_address, progress=not args.quiet, connect=args.connect, save=args.save)
-    print(f"{'GO' if out['go'] else 'NO-GO'}: {len(out['outcomes'])} runs, "
-          f"{sum(o['passed'] for o in out['outcomes'])} passed")
-    for r in out["reasons"]:
+    print(f"{'GO' if out.go else 'NO-GO'}: {len(out.outcomes)} runs, "
+          f"{sum(o['passed'] for o in out.outcomes)} passed")
+    for r in out.reasons:
         print(f"  - {r}")
-    print(f"report: {out['report']}")
-    return EXIT_OK if out["go"] else EXIT_FAIL
+    print(f"report: {out.report}")
+    return EXIT_OK if out.go else EXIT_FAIL
 
 
 # ---------------------------------------------------------------------------- demo

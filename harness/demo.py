@@ -114,16 +114,16 @@ def run_demo(out_dir: str | Path = "heliturn-demo", *, quick: bool = False, seed
     elapsed = time.perf_counter() - t_start
     ok = res_p.converged and res_f.identifiable
     con.rule("[bold]done")
-    con.print(f"{'GO' if val['go'] else 'NO-GO'} for {weights_path} ({elapsed:.0f} s)")
-    for r in val["reasons"]:
+    con.print(f"{'GO' if val.go else 'NO-GO'} for {weights_path} ({elapsed:.0f} s)")
+    for r in val.reasons:
         con.print(f"  - {r}")
     con.print(f"learned weights      {weights_path}")
     con.print(f"planned-only weights {out / 'weights_planned.toml'}")
     con.print(f"demonstrations       {demos_path}")
-    con.print(f"validation report    {val['report']}")
+    con.print(f"validation report    {val.report}")
     con.print(f"Rerun recording      {rrd}")
     con.print(f"flown runs           {out / 'report' / 'runs'}/*.rrd (same recording id)")
     con.print(f"open them together:  rerun {rrd} {out / 'report' / 'runs'}/*.rrd")
-    summary.update(ok=ok, go=val["go"], weights=str(weights_path), report=val["report"], rrd=str(rrd),
+    summary.update(ok=ok, go=val.go, weights=str(weights_path), report=str(val.report), rrd=str(rrd),
                    demos=str(demos_path), elapsed_s=elapsed, planned=res_p.summary(), flown=res_f.summary())
     return summary

@@ -4,9 +4,12 @@ from __future__ import annotations
 
 import math
 from pathlib import Path
-from typing import Any, Sequence
+from typing import TYPE_CHECKING, Any, Sequence
 
 import numpy as np
+
+if TYPE_CHECKING:
+    from .validate import Agreement
 
 
 def _plt():
@@ -87,7 +90,7 @@ def plot_profiles(outcomes: Sequence[dict[str, Any]], demos: Sequence[Any] | Non
 
 def write_validation_report(report_dir: Path, *, go: bool, reasons: list[str], weights: Any, weights_file: Path,
                             outcomes: Sequence[dict[str, Any]], demo_upsilons_deg_s: Sequence[float] | None,
-                            demos: Sequence[Any] | None, epsilon_deg_s: float | None, agreement: dict[str, Any],
+                            demos: Sequence[Any] | None, epsilon_deg_s: float | None, agreement: Agreement | None,
                             demos_path: Path | None) -> Path:
     report_dir.mkdir(parents=True, exist_ok=True)
     p1 = plot_upsilon_distribution(outcomes, demo_upsilons_deg_s, report_dir / "upsilon_distribution.png",
@@ -105,12 +108,12 @@ def write_validation_report(report_dir: Path, *, go: bool, reasons: list[str], w
     ]
     if reasons:
         lines += ["## Why not go", ""] + [f"- {r}" for r in reasons] + [""]
-    if agreement:
+    if agreement is not None:
         lines += ["## Agreement with the demonstrations (paper's criterion on the flown turns)", "",
-                  f"- mean flown upsilon {agreement['flown_mean_deg_s']:.3f} deg/s, demonstrations "
-                  f"{agreement['demos_mean_deg_s']:.3f} ± {agreement['demos_std_deg_s']:.3f} deg/s",
-                  f"- |difference| {agreement['difference_deg_s']:.3f} deg/s vs epsilon {agreement['epsilon_deg_s']:.3f}"
-                  f" deg/s: {'met' if agreement['accepted'] else 'NOT met'}", ""]
+                  f"- mean flown upsilon {agreement.flown_mean_deg_s:.3f} deg/s, demonstrations "
+                  f"{agreement.demos_mean_deg_s:.3f} ± {agreement.demos_std_deg_s:.3f} deg/s",
+                  f"- |difference| {agreement.difference_deg_s:.3f} deg/s vs epsilon {agreement.epsilon_deg_s:.3f}"
+                  f" deg/s: {'met' if agreement.accepted else 'NOT met'}", ""]
     lines += ["## Runs", "", "| run | result | exit | bank err max deg | sideslip max deg | alt dev max ft | "
               "upsilon flown deg/s | reason | recording |", "|---|---|---|---|---|---|---|---|---|"]
     for o in outcomes:

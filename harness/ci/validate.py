@@ -13,7 +13,9 @@ Go needs both:
 
 from __future__ import annotations
 
+import dataclasses
 import math
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Sequence
 
@@ -28,6 +30,34 @@ EPSILON_FLOOR_FRACTION = 0.05
 HEADING_MATCH_TOLERANCE_DEG = 15.0
 
 
+@dataclass(frozen=True)
+class Agreement:
+    """Flown vs demonstrated upsilon over the runs whose heading change matches the demonstrations' [deg/s]."""
+
+    flown_mean_deg_s: float
+    flown_n: int
+    demos_mean_deg_s: float
+    demos_std_deg_s: float
+    epsilon_deg_s: float
+    difference_deg_s: float
+    accepted: bool
+
+    def to_dict(self) -> dict[str, Any]:
+        return dataclasses.asdict(self)
+
+
+@dataclass(frozen=True)
+class ValidationResult:
+    """Go / no-go for a weights file: why not (``reasons``), every run's outcome, the upsilon agreement
+    (None without demonstrations or matching runs) and the report written."""
+
+    go: bool
+    reasons: list[str]
+    outcomes: list[dict[str, Any]]
+    agreement: Agreement | None
+    report: Path
+
+
 def _shipped_validation_suite() -> Path:
     from scenarios import shipped_dir
 
@@ -39,7 +69,7 @@ def validate(weights_file: str | Path, *, demos_path: str | Path | None = None,
              report_dir: str | Path = "heliturn-validation", workers: int | None = None, executor: str = "local",
              ray_address: str | None = None, epsilon_sigmas: float = 2.0, progress: bool = True,
              recording_id: str | None = None, connect: Any = False,
-             save: str | Path | None = None) -> dict[str, Any]:
+             save: str | Path | None = None) -> ValidationResult:
     weights_file = Path(weights_file)
     weights = load_weights(weights_file)
     demos = DemoSet.load(demos_path) if demos_path else None
@@ -57,7 +87,7 @@ def validate(weights_file: str | Path, *, demos_path: str | Path | None = None,
     for o in outcomes:
         if not o["passed"]:
             reasons.append(f"{o['name']}: " + ("; ".join(o.get("failures") or []) or o.get("status", "failed")))
-    agreement: dict[str, Any] = {}
+    agreement: Agreement | None = None
     eps = None
     if demos is not None:
         dpsi_demo = float(np.mean([abs(math.degrees(d.delta_psi)) for d in demos.demonstrations]))
@@ -71,9 +101,8 @@ def validate(weights_file: str | Path, *, demos_path: str | Path | None = None,
             reasons.append(f"no flown turn matches the demonstrations' heading change ({dpsi_demo:.0f} deg)")
         else:
             diff = abs(float(flown.mean()) - mu)
-            agreement = {"flown_mean_deg_s": float(flown.mean()), "flown_n": int(flown.size), "demos_mean_deg_s": mu,
-                         "demos_std_deg_s": sd, "epsilon_deg_s": eps, "difference_deg_s": diff,
-                         "accepted": diff <= eps}
+            agreement = Agreement(flown_mean_deg_s=float(flown.mean()), flown_n=int(flown.size), demos_mean_deg_s=mu,
+                                  demos_std_deg_s=sd, epsilon_deg_s=eps, difference_deg_s=diff, accepted=diff <= eps)
             if diff > eps:
                 reasons.append(f"flown upsilon {flown.mean():.3f} deg/s differs from the demonstrations' "
                                f"{mu:.3f} deg/s by {diff:.3f} > epsilon {eps:.3f} deg/s")
@@ -87,7 +116,7 @@ def validate(weights_file: str | Path, *, demos_path: str | Path | None = None,
                                  demos=list(demos.demonstrations) if demos is not None else None,
                                  epsilon_deg_s=eps, agreement=agreement,
                                  demos_path=Path(demos_path) if demos_path else None)
-    return {"go": go, "reasons": reasons, "outcomes": outcomes, "agreement": agreement, "report": str(md)}
+    return ValidationResult(go=go, reasons=reasons, outcomes=outcomes, agreement=agreement, report=Path(md))
 
 
 def _heading_change(outcome: dict[str, Any], scenarios) -> float:
