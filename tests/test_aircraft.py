@@ -80,3 +80,19 @@ def test_profile_and_model_outside_the_package_fly_the_acceptance_turn_the_same(
     bundled, copied = metrics(DEFAULT_AIRCRAFT), metrics(str(own_model_profile))
     assert copied == bundled
     assert copied["bank_rms_err_deg"] <= 1.0 and abs(copied["heading_change_error_deg"]) <= 2.0
+
+
+@pytest.mark.slow
+def test_cli_flies_a_profile_given_by_path(own_model_profile, capsys):
+    import json
+
+    from tests.clihelp import run_cli
+
+    def fly(*extra: str) -> dict:
+        rc, out, err = run_cli(["fly", "--heading-change-deg", "45", "--airspeed-kt", "70", "--seed", "2", "--json",
+                                *extra], capsys)
+        assert rc == 0, err
+        doc = json.loads(out)
+        return {k: v for k, v in doc.items() if not k.endswith("_wall_s") and k != "real_time_factor"}
+
+    assert fly("--aircraft", str(own_model_profile)) == fly()
