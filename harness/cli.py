@@ -354,11 +354,11 @@ def cmd_regress(args: argparse.Namespace) -> int:
     if args.json:
         reporting.write_json(reporting.summary_dict(outcomes), args.json)
     reporting.print_table(outcomes)
-    failed = [o for o in outcomes if not o["passed"]]
+    failed = [o for o in outcomes if not o.passed]
     for o in failed:
-        files = o.get("files") or {}
+        files = o.files
         if files:
-            print(f"  {o['name']}: recordings kept: {', '.join(files.values())}")
+            print(f"  {o.name}: recordings kept: {', '.join(files.values())}")
     return EXIT_FAIL if failed else EXIT_OK
 
 
@@ -376,7 +376,7 @@ def cmd_validate(args: argparse.Namespace) -> int:
                    report_dir=args.report, workers=args.workers, executor=args.executor,
                    ray_address=args.ray_address, progress=not args.quiet, connect=args.connect, save=args.save)
     print(f"{'GO' if out.go else 'NO-GO'}: {len(out.outcomes)} runs, "
-          f"{sum(o['passed'] for o in out.outcomes)} passed")
+          f"{sum(o.passed for o in out.outcomes)} passed")
     for r in out.reasons:
         print(f"  - {r}")
     print(f"report: {out.report}")

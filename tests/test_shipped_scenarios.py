@@ -25,4 +25,4 @@ def test_shipped_scenario(path):
     outcomes = run_suite(load_scenarios([path]), workers=1, progress=False)
     reporting.compare_baseline(outcomes, reporting.load_baseline(BASELINE))
     for o in outcomes:
-        assert o["passed"], f"{o['name']}: {o['failures'] + o['regressions']}"
+        assert o.passed, f"{o.name}: {o.failures + o.regressions}"

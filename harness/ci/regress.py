@@ -25,6 +25,7 @@ from planner import PlannerInfeasible, Weights
 from .executor import JobError, run_jobs
 from .expect import evaluate
 from harness.sim.flight import FlightConfig, run_flight, write_recording
+from .reporting import Outcome
 from .scenario import Distribution, MonteCarlo, Scenario, ScenarioSample, load_suite
 
 
@@ -61,12 +62,11 @@ def sample_config(sample: ScenarioSample, tlog_path: str | None = None, weights:
     )
 
 
-def run_job(job: Job) -> dict[str, Any]:
+def run_job(job: Job) -> Outcome:
     """Fly one scenario sample; never raises for an expected failure (it becomes a failed outcome)."""
     t0 = time.perf_counter()
     s = job.sample
-    out: dict[str, Any] = {"name": s.name, "scenario": str(job.scenario.path), "seed": s.seed, "files": {},
-                           "metrics": {}, "failures": [], "regressions": []}
+    out = Outcome(name=s.name, scenario=str(job.scenario.path), seed=s.seed)
     rec_dir = Path(job.record_dir) if job.record_dir else None
     tlog = None
     if rec_dir is not None:
@@ -76,28 +76,29 @@ def run_job(job: Job) -> dict[str, Any]:
         cfg = sample_config(s, tlog)
         result = run_flight(cfg)
     except (PlannerInfeasible, ValueError) as exc:
-        out.update(passed=False, status="error", failures=[f"{type(exc).__name__}: {str(exc).splitlines()[0]}"],
-                   wall_s=time.perf_counter() - t0)
+        out.passed, out.status = False, "error"
+        out.failures = [f"{type(exc).__name__}: {str(exc).splitlines()[0]}"]
+        out.wall_s = time.perf_counter() - t0
         return out
     verdict = evaluate(job.scenario, result, demos_upsilon_deg_s=list(job.demos_upsilon_deg_s)
                        if job.demos_upsilon_deg_s else None)
-    out["status"] = result.status.value
-    out["passed"] = bool(verdict.passed)
-    out["failures"] = [c.message for c in verdict.checks if not c.passed]
-    out["checks"] = [{"name": c.name, "passed": c.passed, "value": c.value, "bound": c.bound, "unit": c.unit,
-                      "message": c.message} for c in verdict.checks]
-    out["metrics"] = {k: (float(v) if isinstance(v, (float, np.floating)) else v) for k, v in result.metrics.items()
-                      if isinstance(v, (int, float, np.floating, str))}
-    out["profiles"] = _profiles(result)
-    keep = rec_dir is not None and (job.keep_passing or not out["passed"])
+    out.status = result.status.value
+    out.passed = bool(verdict.passed)
+    out.failures = [c.message for c in verdict.checks if not c.passed]
+    out.checks = [{"name": c.name, "passed": c.passed, "value": c.value, "bound": c.bound, "unit": c.unit,
+                   "message": c.message} for c in verdict.checks]
+    out.metrics = {k: (float(v) if isinstance(v, (float, np.floating)) else v) for k, v in result.metrics.items()
+                   if isinstance(v, (int, float, np.floating, str))}
+    out.profiles = _profiles(result)
+    keep = rec_dir is not None and (job.keep_passing or not out.passed)
     rrd = rec_dir / f"{_safe(s.name)}.rrd" if keep else None
     if keep or job.connect:
         write_recording(result, rrd, connect=job.connect, name=_safe(s.name), recording_id=job.recording_id)
     if keep:
-        out["files"] = {"tlog": tlog, "rrd": str(rrd)}
+        out.files = {"tlog": str(tlog), "rrd": str(rrd)}
     elif tlog:
         Path(tlog).unlink(missing_ok=True)
-    out["wall_s"] = time.perf_counter() - t0
+    out.wall_s = time.perf_counter() - t0
     return out
 
 
@@ -119,17 +120,16 @@ def _profiles(result) -> dict[str, list[float]]:
     return prof
 
 
-def _job_error_outcome(job: Job, err: JobError) -> dict[str, Any]:
-    return {"name": job.sample.name, "scenario": str(job.scenario.path), "seed": job.sample.seed, "passed": False,
-            "status": "error", "failures": [f"internal error: {err.message}"], "regressions": [], "metrics": {},
-            "files": {}, "wall_s": 0.0}
+def _job_error_outcome(job: Job, err: JobError) -> Outcome:
+    return Outcome(name=job.sample.name, scenario=str(job.scenario.path), seed=job.sample.seed, passed=False,
+                   status="error", failures=[f"internal error: {err.message}"])
 
 
 def run_suite(scenarios: Sequence[Scenario], *, record_dir: str | None = None, keep_passing: bool = False,
               workers: int | None = None, executor: str = "local", ray_address: str | None = None,
               demos_upsilon_deg_s: Sequence[float] | None = None, progress: bool = True,
               label: str = "scenarios", recording_id: str | None = None, connect: Any = False,
-              save: str | Path | None = None) -> list[dict[str, Any]]:
+              save: str | Path | None = None) -> list[Outcome]:
     """Fly every sample of every scenario. ``save``: also merge all runs' recordings into that one .rrd."""
     demo_u = tuple(demos_upsilon_deg_s) if demos_upsilon_deg_s else None
     if save and record_dir is None:
@@ -147,7 +147,7 @@ def run_suite(scenarios: Sequence[Scenario], *, record_dir: str | None = None, k
     if save:
         from harness.recording import merge_rrd
 
-        rrds = [o["files"]["rrd"] for o in outcomes if (o.get("files") or {}).get("rrd")]
+        rrds = [o.files["rrd"] for o in outcomes if o.files.get("rrd")]
         if rrds:
             merge_rrd(rrds, save)
     return outcomes
@@ -179,8 +179,8 @@ def load_scenarios(paths: Sequence[str | Path], filter_pattern: str | None = Non
     return scen
 
 
-def upsilon_stats(outcomes: Sequence[dict[str, Any]]) -> dict[str, float]:
-    u = np.array([o["metrics"].get("upsilon_flown_deg_s", math.nan) for o in outcomes], dtype=float)
+def upsilon_stats(outcomes: Sequence[Outcome]) -> dict[str, float]:
+    u = np.array([o.metrics.get("upsilon_flown_deg_s", math.nan) for o in outcomes], dtype=float)
     u = u[np.isfinite(u)]
     if u.size == 0:
         return {}

@@ -9,6 +9,7 @@ from typing import TYPE_CHECKING, Any, Sequence
 import numpy as np
 
 if TYPE_CHECKING:
+    from .reporting import Outcome
     from .validate import Agreement
 
 
@@ -21,10 +22,10 @@ def _plt():
     return plt
 
 
-def plot_upsilon_distribution(outcomes: Sequence[dict[str, Any]], demo_upsilons_deg_s: Sequence[float] | None,
+def plot_upsilon_distribution(outcomes: Sequence[Outcome], demo_upsilons_deg_s: Sequence[float] | None,
                               path: Path, epsilon_deg_s: float | None = None) -> Path:
     plt = _plt()
-    flown = [o["metrics"].get("upsilon_flown_deg_s") for o in outcomes]
+    flown = [o.metrics.get("upsilon_flown_deg_s") for o in outcomes]
     flown = [f for f in flown if f is not None and math.isfinite(f)]
     fig, ax = plt.subplots(figsize=(7, 4))
     data, labels = [], []
@@ -53,7 +54,7 @@ def plot_upsilon_distribution(outcomes: Sequence[dict[str, Any]], demo_upsilons_
     return path
 
 
-def plot_profiles(outcomes: Sequence[dict[str, Any]], demos: Sequence[Any] | None, path: Path) -> Path:
+def plot_profiles(outcomes: Sequence[Outcome], demos: Sequence[Any] | None, path: Path) -> Path:
     """Bank and roll-rate profiles of the flown turns over the demonstrations' (peaks aligned)."""
     plt = _plt()
     fig, axes = plt.subplots(2, 1, figsize=(8, 6), sharex=True)
@@ -63,14 +64,14 @@ def plot_profiles(outcomes: Sequence[dict[str, Any]], demos: Sequence[Any] | Non
         axes[0].plot(d.t - t_pk, sgn * np.degrees(d.phi), color="tab:blue", alpha=0.35, lw=1)
         axes[1].plot(d.t - t_pk, sgn * np.degrees(d.phi_dot), color="tab:blue", alpha=0.35, lw=1)
     for o in outcomes:
-        p = o.get("profiles") or {}
+        p = o.profiles
         if not p.get("tau_s"):
             continue
         tau = np.asarray(p["tau_s"])
         bank = np.asarray(p["bank_deg"])
         sgn = 1.0 if float(np.sum(bank)) >= 0 else -1.0
         t_pk = tau[int(np.argmax(np.abs(bank)))]
-        color = "tab:red" if o["passed"] else "black"
+        color = "tab:red" if o.passed else "black"
         axes[0].plot(tau - t_pk, sgn * bank, color=color, alpha=0.6, lw=1)
         if p.get("roll_rate_deg_s"):
             axes[1].plot(tau - t_pk, sgn * np.asarray(p["roll_rate_deg_s"]), color=color, alpha=0.6, lw=1)
@@ -89,7 +90,7 @@ def plot_profiles(outcomes: Sequence[dict[str, Any]], demos: Sequence[Any] | Non
 
 
 def write_validation_report(report_dir: Path, *, go: bool, reasons: list[str], weights: Any, weights_file: Path,
-                            outcomes: Sequence[dict[str, Any]], demo_upsilons_deg_s: Sequence[float] | None,
+                            outcomes: Sequence[Outcome], demo_upsilons_deg_s: Sequence[float] | None,
                             demos: Sequence[Any] | None, epsilon_deg_s: float | None, agreement: Agreement | None,
                             demos_path: Path | None) -> Path:
     report_dir.mkdir(parents=True, exist_ok=True)
@@ -102,8 +103,8 @@ def write_validation_report(report_dir: Path, *, go: bool, reasons: list[str], w
         f"- weights file: `{weights_file}` (w_t = {weights.w_t:.6g}, w_s = {weights.w_s:.6g}, "
         f"log10(w_t/w_s) = {weights.log10_ratio:.4f})",
         f"- demonstrations: `{demos_path}`" if demos_path else "- demonstrations: none given",
-        f"- runs: {len(outcomes)}, passed {sum(o['passed'] for o in outcomes)}, "
-        f"failed {sum(not o['passed'] for o in outcomes)}",
+        f"- runs: {len(outcomes)}, passed {sum(o.passed for o in outcomes)}, "
+        f"failed {sum(not o.passed for o in outcomes)}",
         "",
     ]
     if reasons:
@@ -117,16 +118,16 @@ def write_validation_report(report_dir: Path, *, go: bool, reasons: list[str], w
     lines += ["## Runs", "", "| run | result | exit | bank err max deg | sideslip max deg | alt dev max ft | "
               "upsilon flown deg/s | reason | recording |", "|---|---|---|---|---|---|---|---|---|"]
     for o in outcomes:
-        m = o.get("metrics") or {}
+        m = o.metrics
 
         def f(k: str) -> str:
             v = m.get(k)
             return "-" if v is None or (isinstance(v, float) and not math.isfinite(v)) else f"{v:.2f}"
 
-        reason = "; ".join(o.get("failures") or []) or ""
-        rrd = (o.get("files") or {}).get("rrd")
+        reason = "; ".join(o.failures) or ""
+        rrd = o.files.get("rrd")
         rel = Path(rrd).name if rrd else ""
-        lines.append(f"| {o['name']} | {'pass' if o['passed'] else '**FAIL**'} | {o.get('status')} | "
+        lines.append(f"| {o.name} | {'pass' if o.passed else '**FAIL**'} | {o.status} | "
                      f"{f('bank_max_err_deg')} | {f('sideslip_max_deg')} | {f('altitude_max_dev_ft')} | "
                      f"{f('upsilon_flown_deg_s')} | {reason} | {rel} |")
     lines += ["", "## Plots", "", f"![upsilon distribution]({p1.name})", "", f"![profiles]({p2.name})", "",

@@ -1,10 +1,7 @@
 """Outputs of the regression runner: JUnit XML, JSON summary, baselines, the terminal table.
 
-An *outcome* is one flown scenario sample as plain data (a dict), so it
-crosses process and Ray boundaries and is written as-is to JSON:
-``name``, ``scenario`` (file), ``passed``, ``status``, ``failures`` (list of
-one-line messages), ``metrics`` (units in keys), ``files``, ``wall_s``,
-``seed``, and after :func:`compare_baseline` ``regressions``.
+An :class:`Outcome` is one flown scenario sample: plain, picklable data (it
+crosses process and Ray boundaries), written to JSON with :meth:`Outcome.to_dict`.
 """
 
 from __future__ import annotations
@@ -12,7 +9,7 @@ from __future__ import annotations
 import json
 import math
 import xml.etree.ElementTree as ET
-from dataclasses import dataclass, field
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any, Sequence
 
@@ -31,25 +28,53 @@ BASELINE_TOLERANCES: dict[str, tuple[float, float]] = {
 BASELINE_FORMAT = "heliturn-baseline"
 
 
-def write_junit(outcomes: Sequence[dict[str, Any]], path: str | Path, suite_name: str = "heliturn.regress") -> Path:
+@dataclass
+class Outcome:
+    """One flown scenario sample and its verdict.
+
+    ``failures``: one-line messages of the failed expectations;
+    ``regressions``: those of :func:`compare_baseline`; ``metrics``: the run's
+    (units in keys); ``files``: recordings kept (``tlog``, ``rrd``);
+    ``checks``: every expectation with value and bound; ``profiles``: flown
+    bank and roll-rate around the turn (for the validation report's plots).
+    """
+
+    name: str
+    scenario: str  # the scenario file
+    seed: int
+    passed: bool = False
+    status: str = "error"  # an ExitStatus value, or "error" when the run could not be made
+    failures: list[str] = field(default_factory=list)
+    regressions: list[str] = field(default_factory=list)
+    metrics: dict[str, Any] = field(default_factory=dict)
+    files: dict[str, str] = field(default_factory=dict)
+    wall_s: float = 0.0
+    checks: list[dict[str, Any]] = field(default_factory=list)
+    profiles: dict[str, list[float]] = field(default_factory=dict)
+
+    def to_dict(self) -> dict[str, Any]:
+        return asdict(self)
+
+
+def write_junit(outcomes: Sequence[Outcome], path: str | Path, suite_name: str = "heliturn.regress") -> Path:
     """One <testcase> per outcome (scenario, or Monte Carlo sample); failures name the violated expectation."""
-    failures = sum(1 for o in outcomes if not o["passed"])
-    total_t = sum(float(o.get("wall_s", 0.0)) for o in outcomes)
+    failures = sum(1 for o in outcomes if not o.passed)
+    total_t = sum(float(o.wall_s) for o in outcomes)
     suite = ET.Element("testsuite", name=suite_name, tests=str(len(outcomes)), failures=str(failures),
                        errors="0", time=f"{total_t:.3f}")
     for o in outcomes:
-        case = ET.SubElement(suite, "testcase", classname=Path(o.get("scenario", "scenario")).stem,
-                             name=o["name"], time=f"{float(o.get('wall_s', 0.0)):.3f}")
-        if not o["passed"]:
-            msgs = list(o.get("failures") or []) + list(o.get("regressions") or [])
-            f = ET.SubElement(case, "failure", message=(msgs[0] if msgs else o.get("status", "failed")),
-                              type=o.get("status", "failed"))
+        case = ET.SubElement(suite, "testcase", classname=Path(o.scenario).stem,
+                             name=o.name, time=f"{float(o.wall_s):.3f}")
+        if not o.passed:
+            msgs = list(o.failures) + list(o.regressions)
+            f = ET.SubElement(case, "failure", message=(msgs[0] if msgs else o.status),
+                              type=o.status)
             f.text = "\n".join(msgs)
         props = ET.SubElement(case, "properties")
-        for k, v in sorted((o.get("metrics") or {}).items()):
+        for k, v in sorted(o.metrics.items()):
             if isinstance(v, (int, float)) and not isinstance(v, bool):
                 ET.SubElement(props, "property", name=k, value=f"{v:.6g}")
-        for k, v in sorted((o.get("files") or {}).items()):
+        for k, v in sorted(o.files.items()):
             ET.SubElement(props, "property", name=f"file.{k}", value=str(v))
     tree = ET.ElementTree(ET.Element("testsuites"))
     tree.getroot().append(suite)
@@ -60,19 +85,19 @@ def write_junit(outcomes: Sequence[dict[str, Any]], path: str | Path, suite_name
     return path
 
 
-def summary_dict(outcomes: Sequence[dict[str, Any]]) -> dict[str, Any]:
+def summary_dict(outcomes: Sequence[Outcome]) -> dict[str, Any]:
     """Deterministic summary: no wall times or paths (those depend on the machine and worker count)."""
     rows = []
     for o in outcomes:
         rows.append({
-            "name": o["name"],
-            "scenario": Path(o.get("scenario", "")).name,
-            "passed": o["passed"],
-            "status": o.get("status"),
-            "failures": o.get("failures", []),
-            "regressions": o.get("regressions", []),
-            "seed": o.get("seed"),
-            "metrics": {k: v for k, v in sorted((o.get("metrics") or {}).items()) if not _machine_dependent(k)},
+            "name": o.name,
+            "scenario": Path(o.scenario).name,
+            "passed": o.passed,
+            "status": o.status,
+            "failures": o.failures,
+            "regressions": o.regressions,
+            "seed": o.seed,
+            "metrics": {k: v for k, v in sorted(o.metrics.items()) if not _machine_dependent(k)},
         })
     return {
         "total": len(rows),
@@ -137,40 +162,39 @@ def load_baseline(path: str | Path) -> Baseline:
     return Baseline(scenarios=doc["scenarios"], tolerances=tolerances)
 
 
-def compare_baseline(outcomes: list[dict[str, Any]], baseline: Baseline) -> None:
+def compare_baseline(outcomes: list[Outcome], baseline: Baseline) -> None:
     """Mark outcomes whose metrics moved beyond the baseline's tolerances (in place): they fail."""
     for o in outcomes:
-        ref = baseline.scenarios.get(o["name"])
-        o.setdefault("regressions", [])
-        if not ref or not o.get("metrics"):
+        ref = baseline.scenarios.get(o.name)
+        if not ref or not o.metrics:
             continue
         for key, (atol, rtol) in baseline.tolerances.items():
-            if key not in ref or key not in o["metrics"]:
+            if key not in ref or key not in o.metrics:
                 continue
-            new, old = o["metrics"][key], ref[key]
+            new, old = o.metrics[key], ref[key]
             if new is None or old is None or not all(map(math.isfinite, (new, old))):
                 continue
             d = abs(new - old)
             if d > atol and d > rtol * abs(old):
-                o["regressions"].append(
+                o.regressions.append(
                     f"regression: {key} moved from {old:.4g} to {new:.4g} (tolerance {atol:g} abs and {rtol:.0%} rel)")
-        if o["regressions"]:
-            o["passed"] = False
+        if o.regressions:
+            o.passed = False
 
 
-def updated_baseline(outcomes: Sequence[dict[str, Any]], old: Baseline) -> dict[str, Any]:
+def updated_baseline(outcomes: Sequence[Outcome], old: Baseline) -> dict[str, Any]:
     """Baseline with the metrics of every outcome whose expectations held (a regression against the old
     baseline is accepted: that is what updating means); failing ones keep their old entry. The old
     baseline's tolerances are kept."""
     scen = dict(old.scenarios)
     for o in outcomes:
-        if not o.get("failures") and o.get("status") == "completed":
-            scen[o["name"]] = {k: o["metrics"][k] for k in BASELINE_TOLERANCES if k in o.get("metrics", {})}
+        if not o.failures and o.status == "completed":
+            scen[o.name] = {k: o.metrics[k] for k in BASELINE_TOLERANCES if k in o.metrics}
     return {"format": BASELINE_FORMAT, "version": 1, "tolerances": {k: list(v) for k, v in old.tolerances.items()},
             "scenarios": dict(sorted(scen.items()))}
 
 
-def print_table(outcomes: Sequence[dict[str, Any]], console=None) -> None:
+def print_table(outcomes: Sequence[Outcome], console=None) -> None:
     from rich.console import Console
     from rich.table import Table
 
@@ -180,16 +204,16 @@ def print_table(outcomes: Sequence[dict[str, Any]], console=None) -> None:
                 "upsilon flown deg/s", "reason"):
         t.add_column(col)
     for o in outcomes:
-        m = o.get("metrics") or {}
+        m = o.metrics
 
         def f(key: str, fmt: str = ".2f") -> str:
             v = m.get(key)
             return "-" if v is None else format(v, fmt)
 
-        reasons = list(o.get("failures") or []) + list(o.get("regressions") or [])
+        reasons = list(o.failures) + list(o.regressions)
         t.add_row(
-            o["name"],
-            "[green]PASS[/green]" if o["passed"] else "[red]FAIL[/red]",
+            o.name,
+            "[green]PASS[/green]" if o.passed else "[red]FAIL[/red]",
             f"{f('bank_rms_err_deg')}/{f('bank_max_err_deg')}",
             f"{f('sideslip_rms_deg')}/{f('sideslip_max_deg')}",
             f("altitude_max_dev_ft", ".1f"),
@@ -199,7 +223,7 @@ def print_table(outcomes: Sequence[dict[str, Any]], console=None) -> None:
         )
     console.print(t)
     for o in outcomes:
-        for msg in list(o.get("failures") or []) + list(o.get("regressions") or []):
-            console.print(f"FAIL {o['name']}: {msg}", soft_wrap=True, highlight=False)
-    n_fail = sum(not o["passed"] for o in outcomes)
+        for msg in list(o.failures) + list(o.regressions):
+            console.print(f"FAIL {o.name}: {msg}", soft_wrap=True, highlight=False)
+    n_fail = sum(not o.passed for o in outcomes)
     console.print(f"{len(outcomes) - n_fail} passed, {n_fail} failed")

@@ -25,6 +25,8 @@ from tuning.demos import DemoSet
 from tuning.weights_file import load_weights
 
 from .regress import run_suite, validation_suite
+from .reporting import Outcome
+from .scenario import Scenario
 
 EPSILON_FLOOR_FRACTION = 0.05
 HEADING_MATCH_TOLERANCE_DEG = 15.0
@@ -53,7 +55,7 @@ class ValidationResult:
 
     go: bool
     reasons: list[str]
-    outcomes: list[dict[str, Any]]
+    outcomes: list[Outcome]
     agreement: Agreement | None
     report: Path
 
@@ -85,15 +87,15 @@ def validate(weights_file: str | Path, *, demos_path: str | Path | None = None,
                          connect=connect, save=save)
     reasons: list[str] = []
     for o in outcomes:
-        if not o["passed"]:
-            reasons.append(f"{o['name']}: " + ("; ".join(o.get("failures") or []) or o.get("status", "failed")))
+        if not o.passed:
+            reasons.append(f"{o.name}: " + ("; ".join(o.failures) or o.status))
     agreement: Agreement | None = None
     eps = None
     if demos is not None:
         dpsi_demo = float(np.mean([abs(math.degrees(d.delta_psi)) for d in demos.demonstrations]))
         matching = [o for o in outcomes
                     if abs(abs(_heading_change(o, scenarios)) - dpsi_demo) <= HEADING_MATCH_TOLERANCE_DEG]
-        flown = np.array([o["metrics"].get("upsilon_flown_deg_s", math.nan) for o in matching], dtype=float)
+        flown = np.array([o.metrics.get("upsilon_flown_deg_s", math.nan) for o in matching], dtype=float)
         flown = flown[np.isfinite(flown)]
         mu, sd = float(np.mean(demo_ups)), float(np.std(demo_ups, ddof=1)) if len(demo_ups) > 1 else 0.0
         eps = max(epsilon_sigmas * sd, EPSILON_FLOOR_FRACTION * mu)
@@ -119,8 +121,8 @@ def validate(weights_file: str | Path, *, demos_path: str | Path | None = None,
     return ValidationResult(go=go, reasons=reasons, outcomes=outcomes, agreement=agreement, report=Path(md))
 
 
-def _heading_change(outcome: dict[str, Any], scenarios) -> float:
-    base = outcome["name"].split("#")[0]
+def _heading_change(outcome: Outcome, scenarios: Sequence[Scenario]) -> float:
+    base = outcome.name.split("#")[0]
     for sc in scenarios:
         if sc.name == base:
             return sc.turn.heading_change_deg
