@@ -1,4 +1,4 @@
-"""Human-like pilot model and the bundled demonstration tlogs (harness/pilot.py, tuning/data/demos/)."""
+"""Human-like pilot model and the bundled demonstration tlogs (harness/pilot/, tuning/data/demos/)."""
 
 from __future__ import annotations
 
