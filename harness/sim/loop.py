@@ -26,8 +26,9 @@ which flies the answer to tick ``k - 1``: a one-step actuator delay, about
 
 A sensor packet lost on the link reaches the FC as a tick without data: the
 filter then coasts on the last IMU sample it had (as a real FC holds its last
-reading), with no aiding. A controller that reports :attr:`finished` (the
-pilot model at the end of its flight) ends the run at that tick.
+reading), with no aiding. A controller that reports ``finished`` (the
+pilot model at the end of its flight) ends the run at that tick (with the FC
+node in this process; a forked FC node flies to ``duration_s``).
 """
 
 from __future__ import annotations
