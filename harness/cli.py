@@ -2,12 +2,19 @@
 
 Every user-facing failure (bad argument, bad file, infeasible turn, lost
 link, diverged simulation) is one line on stderr and a non-zero exit code
-(2 for usage and input errors), never a traceback.
+(2 for usage and input errors), never a traceback. Anything else is a bug:
+its traceback is shown and the exit code is 3 (:func:`_is_user_error` says
+which is which).
+
+Size (~600 lines): argument parsers and one thin ``cmd_*`` function per
+subcommand, each calling library functions that tests call directly; no
+logic of its own beyond wiring and error reporting.
 """
 
 from __future__ import annotations
 
 import argparse
+import errno
 import json
 import math
 import sys
@@ -17,6 +24,7 @@ from typing import Any, Sequence
 EXIT_OK = 0
 EXIT_FAIL = 1
 EXIT_USAGE = 2
+EXIT_INTERNAL = 3
 
 
 class UsageError(ValueError):
@@ -132,7 +140,7 @@ def _weights_from_args(args: argparse.Namespace):
 
 
 def cmd_fly(args: argparse.Namespace) -> int:
-    from harness.loop import FlightConfig, result_to_json, run_flight, write_recording
+    from harness.sim.flight import FlightConfig, result_to_json, run_flight, write_recording
 
     cfg = FlightConfig(
         airspeed_kt=args.airspeed_kt, altitude_ft=args.altitude_ft, heading_deg=args.heading_deg,
@@ -249,11 +257,11 @@ def _flown_source(args: argparse.Namespace, request):
     from dataclasses import replace
 
     from harness.flown import FlownSource
-    from harness.loop import FlightConfig
+    from harness.sim.flight import FlightConfig
 
     base = FlightConfig()
     if args.scenario:
-        from harness.regress import load_scenarios, sample_config
+        from harness.ci.regress import load_scenarios, sample_config
 
         smp = load_scenarios([args.scenario])[0].nominal()
         base = sample_config(smp, weights=smp.weights or _placeholder_weights())
@@ -409,14 +417,14 @@ def _record_history(args: argparse.Namespace, results: list) -> None:
 
 # ---------------------------------------------------------------------------- regress
 def cmd_regress(args: argparse.Namespace) -> int:
-    from harness import reporting
-    from harness.regress import load_scenarios, run_suite
+    from harness.ci import reporting
+    from harness.ci.regress import load_scenarios, run_suite
 
     if args.update_baseline and not args.baseline:
         raise UsageError("--update-baseline needs --baseline FILE")
     paths = args.paths or [str(_shipped_scenarios())]
     scen = load_scenarios(paths, args.filter)
-    baseline = reporting.load_baseline(args.baseline) if args.baseline else {}
+    baseline = reporting.load_baseline(args.baseline) if args.baseline else reporting.Baseline()
     record_dir = args.record_dir or "heliturn-runs"
     outcomes = run_suite(scen, record_dir=record_dir, keep_passing=bool(args.record_dir), workers=args.workers,
                          executor=args.executor, ray_address=args.ray_address, progress=not args.quiet,
@@ -430,11 +438,11 @@ def cmd_regress(args: argparse.Namespace) -> int:
     if args.json:
         reporting.write_json(reporting.summary_dict(outcomes), args.json)
     reporting.print_table(outcomes)
-    failed = [o for o in outcomes if not o["passed"]]
+    failed = [o for o in outcomes if not o.passed]
     for o in failed:
-        files = o.get("files") or {}
+        files = o.files
         if files:
-            print(f"  {o['name']}: recordings kept: {', '.join(files.values())}")
+            print(f"  {o.name}: recordings kept: {', '.join(files.values())}")
     return EXIT_FAIL if failed else EXIT_OK
 
 
@@ -446,19 +454,19 @@ def _shipped_scenarios() -> Path:
 
 # ---------------------------------------------------------------------------- validate
 def cmd_validate(args: argparse.Namespace) -> int:
-    from harness.validate import validate
+    from harness.ci.validate import validate
 
     out = validate(args.weights_file, demos_path=args.demos, suite=args.suite, monte_carlo=args.monte_carlo,
                    report_dir=args.report, workers=args.workers, executor=args.executor,
                    ray_address=args.ray_address, progress=not args.quiet, connect=args.connect, save=args.save)
-    print(f"{'GO' if out['go'] else 'NO-GO'}: {len(out['outcomes'])} runs, "
-          f"{sum(o['passed'] for o in out['outcomes'])} passed")
-    for r in out["reasons"]:
+    print(f"{'GO' if out.go else 'NO-GO'}: {len(out.outcomes)} runs, "
+          f"{sum(o.passed for o in out.outcomes)} passed")
+    for r in out.reasons:
         print(f"  - {r}")
-    if out.get("interval"):
-        print(f"  {out['interval']['line']}")
-    print(f"report: {out['report']}")
-    return EXIT_OK if out["go"] else EXIT_FAIL
+    if out.interval:
+        print(f"  {out.interval['line']}")
+    print(f"report: {out.report}")
+    return EXIT_OK if out.go else EXIT_FAIL
 
 
 # ---------------------------------------------------------------------------- demo
@@ -470,7 +478,7 @@ def cmd_demo(args: argparse.Namespace) -> int:
 
 
 def cmd_make_demos(args: argparse.Namespace) -> int:
-    from harness.pilot import generate_demo_logs
+    from harness.pilot.demos import generate_demo_logs
 
     files = generate_demo_logs(args.out, seed=args.seed, n_flights=args.flights, turns_per_flight=args.turns)
     for f in files:
@@ -491,6 +499,8 @@ def _finite_float(text: str) -> float:
 
 
 def build_parser() -> argparse.ArgumentParser:
+    from harness.sim.types import TURBULENCE_LEVELS
+
     ap = _Parser(prog="heliturn", description="Learn, plan and fly coordinated helicopter turns.")
     sub = ap.add_subparsers(dest="command", parser_class=_Parser, metavar="COMMAND")
     sub.required = True
@@ -530,7 +540,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--control-hz", type=float, default=50.0)
     p.add_argument("--wind-kt", type=float, default=0.0)
     p.add_argument("--wind-from-deg", type=float, default=0.0)
-    p.add_argument("--turbulence", choices=["none", "light", "moderate", "severe"], default="none")
+    p.add_argument("--turbulence", choices=list(TURBULENCE_LEVELS), default="none")
     p.add_argument("--link-loss-pct", type=float, default=0.0)
     p.add_argument("--link-latency-ms", type=float, default=0.0)
     p.add_argument("--signing-key", metavar="FILE", help="MAVLink 2 signing key (32 bytes raw or 64 hex digits)")
@@ -641,17 +651,19 @@ def build_parser() -> argparse.ArgumentParser:
     return ap
 
 
-def _user_errors() -> tuple[type[BaseException], ...]:
+_USER_OS_ERRORS = (FileNotFoundError, PermissionError, IsADirectoryError, NotADirectoryError, FileExistsError)
+_OUR_PACKAGES = ("planner", "tuning", "harness", "aircraft", "scenarios")
+_USER_ERRNOS = (errno.ENOSPC, errno.EDQUOT, errno.EROFS)  # the machine's state, not a bug
+
+
+def _user_error_types() -> tuple[type[BaseException], ...]:
     from planner import PlannerInfeasible
 
-    errs: list[type[BaseException]] = [ValueError, PlannerInfeasible, OSError, UsageError]
-    try:
-        from harness.flown import FlownEvaluationFailed
-        from harness.types import LinkTimeout, SimulationDiverged
+    errs: list[type[BaseException]] = [PlannerInfeasible, UsageError, *_USER_OS_ERRORS]
+    from harness.flown import FlownEvaluationFailed
+    from harness.sim.types import LinkTimeout, SimulationDiverged
 
-        errs += [LinkTimeout, SimulationDiverged, FlownEvaluationFailed]
-    except ImportError:  # pragma: no cover
-        pass
+    errs += [LinkTimeout, SimulationDiverged, FlownEvaluationFailed]
     return tuple(errs)
 
 
@@ -669,6 +681,44 @@ def check_output_files(args: argparse.Namespace) -> None:
             check_output_path(value, what="--" + name.replace("_", "-"))
 
 
+def _raised_on_purpose(exc: BaseException) -> bool:
+    """True if heliturn's own code raised ``exc`` with a ``raise`` statement (a message for the user),
+    False if it came out of a library or a builtin (numpy's broadcasting error, ``float('x')``: a bug)."""
+    import linecache
+    import os
+
+    tb = exc.__traceback__
+    if tb is None:
+        return False
+    while tb.tb_next is not None:
+        tb = tb.tb_next
+    filename = os.path.abspath(tb.tb_frame.f_code.co_filename)
+    root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+    ours = any(filename.startswith(os.path.join(root, pkg) + os.sep) for pkg in _OUR_PACKAGES)
+    return ours and linecache.getline(filename, tb.tb_lineno).lstrip().startswith("raise")
+
+
+def _is_user_error(exc: BaseException) -> bool:
+    """A failure the user can fix (bad input, an infeasible request, a run that ended badly) vs a bug.
+
+    User errors: the types of :func:`_user_error_types`; any ``ValueError``
+    subclass heliturn defines (``ProfileError``, ``EnvelopeError``,
+    ``ScenarioError``, ``LogFormatError``, ...); and a plain ``ValueError``
+    that heliturn's code raised on purpose. A ``ValueError`` from numpy or a
+    builtin, a ``TypeError``, ``KeyError``, ... is a bug.
+    """
+    if isinstance(exc, _user_error_types()):
+        return True
+    if isinstance(exc, OSError) and (type(exc).__module__.split(".")[0] in _OUR_PACKAGES
+                                     or exc.errno in _USER_ERRNOS):
+        return True  # heliturn's own OSErrors (an output path) and a full or read-only disk
+    if isinstance(exc, ValueError):
+        if type(exc) is not ValueError and type(exc).__module__.split(".")[0] in _OUR_PACKAGES:
+            return True
+        return _raised_on_purpose(exc)
+    return False
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
@@ -678,7 +728,14 @@ def main(argv: Sequence[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("heliturn: interrupted; files written so far are kept", file=sys.stderr)
         return 130
-    except _user_errors() as exc:
+    except Exception as exc:
+        if not _is_user_error(exc):
+            import traceback
+
+            traceback.print_exc()
+            print(f"heliturn {args.command}: internal error (a bug, not your input): {type(exc).__name__}; "
+                  f"please report it with the traceback above", file=sys.stderr)
+            return EXIT_INTERNAL
         msg = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
         print(f"heliturn {args.command}: error: {msg}", file=sys.stderr)
         return int(getattr(exc, "exit_code", EXIT_USAGE))

@@ -26,7 +26,7 @@ from rich.console import Console
 from tuning.pipeline import criterion_section, demo_request, extract_demos, learn_weights, save_learned
 
 from .flown import FlownSource
-from .loop import FlightConfig
+from harness.sim.flight import FlightConfig
 
 
 def bundled_demo_logs() -> list[Path]:
@@ -40,7 +40,7 @@ def bundled_demo_logs() -> list[Path]:
 def run_demo(out_dir: str | Path = "heliturn-demo", *, quick: bool = False, seeds: int = 2,
              workers: int | None = None, connect: Any = False, console: Console | None = None) -> dict[str, Any]:
     from .recording import Recorder
-    from .validate import validate
+    from harness.ci.validate import validate
 
     con = console or Console()
     out = Path(out_dir)
@@ -109,20 +109,20 @@ def run_demo(out_dir: str | Path = "heliturn-demo", *, quick: bool = False, seed
         # here, they get a tab each in heliturn.rrd's layout
         val = validate(weights_path, demos_path=demos_path, suite=suite, report_dir=out / "report",
                        workers=workers, progress=True, recording_id=rec_id)
-        rec.include_rrd(o["files"]["rrd"] for o in val["outcomes"] if (o.get("files") or {}).get("rrd"))
+        rec.include_rrd(o.files["rrd"] for o in val.outcomes if o.files.get("rrd"))
     elapsed = time.perf_counter() - t_start
     ok = res_p.converged and res_f.identifiable
     con.rule("[bold]done")
-    con.print(f"{'GO' if val['go'] else 'NO-GO'} for {weights_path} ({elapsed:.0f} s)")
-    for r in val["reasons"]:
+    con.print(f"{'GO' if val.go else 'NO-GO'} for {weights_path} ({elapsed:.0f} s)")
+    for r in val.reasons:
         con.print(f"  - {r}")
     con.print(f"learned weights      {weights_path}")
     con.print(f"planned-only weights {out / 'weights_planned.toml'}")
     con.print(f"demonstrations       {demos_path}")
-    con.print(f"validation report    {val['report']}")
+    con.print(f"validation report    {val.report}")
     con.print(f"Rerun recording      {rrd}")
     con.print(f"flown runs           {out / 'report' / 'runs'}/*.rrd (also in {rrd.name}, one tab each)")
     con.print(f"open it:             rerun {rrd}")
-    summary.update(ok=ok, go=val["go"], weights=str(weights_path), report=val["report"], rrd=str(rrd),
+    summary.update(ok=ok, go=val.go, weights=str(weights_path), report=str(val.report), rrd=str(rrd),
                    demos=str(demos_path), elapsed_s=elapsed, planned=res_p.summary(), flown=res_f.summary())
     return summary

@@ -17,8 +17,7 @@ from typing import Any, Callable, Sequence
 
 import numpy as np
 
-from planner import Trajectory, TurnPlanner, TurnRequest, load_envelope
-from planner.types import KT_TO_MPS
+from planner import KT_TO_MPS, Trajectory, TurnPlanner, TurnRequest, load_envelope
 
 from .demos import DemoSet, heliturn_version, source_entry
 from .extract import CATEGORIES, SegmentConfig, extract_turns
@@ -194,7 +193,7 @@ def demo_request(demos: DemoSet, altitude_ft: float = 1000.0) -> TurnRequest:
     dpsi = float(np.mean([math.degrees(d.delta_psi) for d in demos.demonstrations]))
     v = float(np.mean([np.mean(d.v) for d in demos.demonstrations]))
     dpsi = float(np.clip(round(dpsi, 1), -179.9, 180.0))
-    return TurnRequest(airspeed_kt=round(v / 0.514444, 1), heading_change_deg=dpsi, altitude_ft=altitude_ft)
+    return TurnRequest(airspeed_kt=round(v / KT_TO_MPS, 1), heading_change_deg=dpsi, altitude_ft=altitude_ft)
 
 
 def learn_weights(demos: DemoSet, *, method: str = "bracket", source: TrajectorySource | None = None,

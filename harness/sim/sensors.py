@@ -1,7 +1,7 @@
 """Noisy flight-computer sensors: IMU, GNSS, barometer, magnetometer, pitot.
 
-:class:`SensorModel` turns the flight model's :class:`~harness.types.TruthState`
-into the :class:`~harness.types.SensorFrame` a flight computer would receive,
+:class:`SensorModel` turns the flight model's :class:`~harness.sim.types.TruthState`
+into the :class:`~harness.sim.types.SensorFrame` a flight computer would receive,
 once per control step. The IMU (gyro, accelerometer) is sampled every call
 with white noise plus a bias random walk; GNSS, baro, magnetometer and pitot
 arrive at their own rates; GNSS is delayed by its latency (truth is buffered,
@@ -9,7 +9,7 @@ so the latency is quantised to the IMU step). Every random number is drawn
 from the ``numpy.random.Generator`` handed in, in a fixed order, so a seed
 reproduces a run exactly.
 
-Frames as in :mod:`harness.types`: NED navigation frame, FRD body frame,
+Frames as in :mod:`harness.sim.types`: NED navigation frame, FRD body frame,
 ``R_nb`` maps body vectors to NED.
 
 :func:`synthetic_turn_truth` builds a kinematically consistent truth sequence
@@ -22,19 +22,21 @@ import collections
 import dataclasses
 import math
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 
-from aircraft import load_profile
-from planner.types import G_MPS2, Trajectory
+from aircraft import DEFAULT_AIRCRAFT, ProfileError, profile_table
+from planner.kinematics import euler_roll_rate
+from planner.types import Trajectory
+from planner.units import G_MPS2
 
 from .types import SensorFrame, TruthState, as_floats
 
 G_NED_MPS2 = np.array([0.0, 0.0, G_MPS2])
 
 
-class SensorConfigError(ValueError):
-    """A bad [sensors] table or override; the message names the file/key."""
+SensorConfigError = ProfileError  # the one profile error (a bad [sensors] table or override names file/key)
 
 
 @dataclass(frozen=True)
@@ -92,17 +94,14 @@ class SensorConfig:
 _FIELDS = tuple(f.name for f in dataclasses.fields(SensorConfig))
 
 
-def load_sensor_config(aircraft: str = "ah1s", overrides: dict | None = None) -> SensorConfig:
+def load_sensor_config(aircraft: str | Path = DEFAULT_AIRCRAFT, overrides: dict | None = None) -> SensorConfig:
     """The [sensors] table of an aircraft profile, with ``overrides`` (e.g. from a scenario) applied.
 
     Raises :class:`SensorConfigError` naming the file and key for a missing
     table, a missing/unknown key or a bad value, and naming the key for a bad
     override.
     """
-    path, data = load_profile(aircraft)
-    table = data.get("sensors")
-    if not isinstance(table, dict):
-        raise SensorConfigError(f"{path}: missing [sensors] table")
+    path, table = profile_table(aircraft, "sensors")
     unknown = sorted(set(table) - set(_FIELDS))
     if unknown:
         raise SensorConfigError(f"{path}: unknown key sensors.{unknown[0]} (expected one of {', '.join(_FIELDS)})")
@@ -161,8 +160,8 @@ def euler_rates(euler_rad: np.ndarray, omega_b_rps: np.ndarray) -> np.ndarray:
     w = np.asarray(omega_b_rps, dtype=float)
     phi, theta = e[..., 0], e[..., 1]
     p, q, r = w[..., 0], w[..., 1], w[..., 2]
-    sf, cf, tt, ct = np.sin(phi), np.cos(phi), np.tan(theta), np.cos(theta)
-    return np.stack([p + (q * sf + r * cf) * tt, q * cf - r * sf, (q * sf + r * cf) / ct], axis=-1)
+    sf, cf, ct = np.sin(phi), np.cos(phi), np.cos(theta)
+    return np.stack([euler_roll_rate(p, q, r, phi, theta), q * cf - r * sf, (q * sf + r * cf) / ct], axis=-1)
 
 
 # -- the sensor model ----------------------------------------------------------

@@ -1,6 +1,6 @@
 """A human-like pilot model flying the JSBSim AH-1S through turns, and the bundled demonstration logs.
 
-The pilot is deliberately NOT :class:`harness.control.TurnController`: it has
+The pilot is deliberately NOT :class:`harness.sim.control.TurnController`: it has
 no plan, no cross-track guidance and no integrator on sideslip. It sees the
 aircraft through a delay line (reaction delay ~0.2-0.4 s) and flies each turn
 from a bank-angle *intent*:
@@ -41,29 +41,17 @@ says ``_deg``; bank is judged relative to the trim bank (~-1.5 deg).
 from __future__ import annotations
 
 import dataclasses
-import hashlib
-import json
 import math
 from collections import deque
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
 
 import numpy as np
-from pymavlink.dialects.v20 import common as mavlink2
 
-from harness.jsbsim_vehicle import JsbsimVehicle
-from harness.mavlink_adapter import GeoOrigin, encode_gcs_state, encode_heartbeat
-from harness.mavlink_link import TlogWriter
-from harness.types import ActuatorCommand, TruthState
+from aircraft import DEFAULT_AIRCRAFT, ProfileError, profile_table
+from harness.sim.types import ActuatorCommand, ControlReference, EstimateState, TruthState
+from planner.units import FT_TO_M, G_MPS2, KT_TO_MPS
 
-G_MPS2 = 9.80665
-KT_TO_MPS = 0.514444
-FT_TO_M = 0.3048
-ROLL_RATE_PER_UNIT_DEG_S = 15.5  # lateral cyclic is a roll-rate command (jsbsim_vehicle)
-PEDAL_PER_YAW_RATE_DEG_S = 0.007  # steady pedal per deg/s of turn yaw rate (measured with TurnController)
-COLLECTIVE_PER_G = 0.45  # collective per extra g of load factor (aircraft/ah1s.toml coll_ff_per_g)
-PITCH_COMP_PER_RAD_S = 5.8  # aft stick per rad/s of turn pitch rate (aircraft/ah1s.toml long_q_ff_per_rad_s)
 DEFAULT_EPOCH_UNIX_S = 1717232400.0  # 2024-06-01T09:00:00Z; tlog time = epoch + flight offset + sim time
 MANIFEST_NAME = "manifest.json"
 
@@ -74,11 +62,28 @@ def min_jerk(u: float) -> tuple[float, float]:
     return u ** 3 * (10.0 - 15.0 * u + 6.0 * u * u), 30.0 * u * u * (1.0 - u) ** 2
 
 
-def euler_roll_rate(s: TruthState) -> float:
-    """Euler roll rate ``phi_dot = p + tan(theta) (q sin(phi) + r cos(phi))`` [rad/s]."""
-    phi, theta = float(s.euler_rad[0]), float(s.euler_rad[1])
-    p, q, r = (float(a) for a in s.omega_b_rps)
-    return p + math.tan(theta) * (q * math.sin(phi) + r * math.cos(phi))
+@dataclass(frozen=True)
+class PilotGains:
+    """The aircraft's side of the pilot model: ``[pilot]`` of its profile (see ``aircraft/ah1s.toml``)."""
+
+    roll_rate_per_unit_deg_s: float  # lateral cyclic is a roll-rate command
+    pedal_per_yaw_rate_deg_s: float  # steady pedal per deg/s of turn yaw rate
+    collective_per_g: float  # collective per extra g of load factor
+    pitch_comp_per_rad_s: float  # aft stick per rad/s of turn pitch rate
+
+    @classmethod
+    def load(cls, aircraft: str | Path = DEFAULT_AIRCRAFT) -> "PilotGains":
+        """``[pilot]`` of a profile (bundled name or TOML path); errors name the file and key."""
+        path, table = profile_table(aircraft, "pilot")
+        names = [f.name for f in dataclasses.fields(cls)]
+        unknown = sorted(set(table) - set(names))
+        if unknown:
+            raise ProfileError(f"{path}: unknown key pilot.{unknown[0]} (expected one of {', '.join(names)})")
+        for n in names:
+            v = table.get(n)
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v <= 0:
+                raise ProfileError(f"{path}: pilot.{n} must be a positive number, got {v!r}")
+        return cls(**{n: float(table[n]) for n in names})
 
 
 @dataclass(frozen=True)
@@ -173,8 +178,9 @@ class HumanPilot:
     """
 
     def __init__(self, profile: FlightProfile, traits: PilotTraits, rng: np.random.Generator, trim_bank_rad: float,
-                 dt_s: float, start: TruthState) -> None:
+                 dt_s: float, start: TruthState, gains: PilotGains | None = None) -> None:
         self.profile, self.tr, self.rng, self.dt = profile, traits, rng, dt_s
+        self.gains = gains or PilotGains.load()
         self.trim_bank = trim_bank_rad
         self._buf: deque[tuple[TruthState, float]] = deque(maxlen=max(1, int(round(traits.reaction_delay_s / dt_s))) + 1)
         self._psi_prev, self._psi_unwrapped = float(start.euler_rad[2]), float(start.euler_rad[2])
@@ -307,12 +313,12 @@ class HumanPilot:
             lim = math.radians(tr.heading_bank_max_deg)
             e_psi = self.psi_ref + hdg_w - psi_p
             bank_i = blend * float(np.clip(tr.heading_gain * e_psi, -lim, lim))
-        lateral = (math.degrees(bank_rate_i + tr.bank_gain_per_s * (bank_i - phi_p)) / ROLL_RATE_PER_UNIT_DEG_S
+        lateral = (math.degrees(bank_rate_i + tr.bank_gain_per_s * (bank_i - phi_p)) / self.gains.roll_rate_per_unit_deg_s
                    + tremor[1])
 
         # pedal: under-applied, lagged coordination + a weak ball correction (+ pedal yaws the nose LEFT)
         r_coord_deg_s = math.degrees(G_MPS2 * math.sin(phi_p) * math.cos(theta_p) / v_p)
-        target = (-tr.pedal_fraction * PEDAL_PER_YAW_RATE_DEG_S * r_coord_deg_s
+        target = (-tr.pedal_fraction * self.gains.pedal_per_yaw_rate_deg_s * r_coord_deg_s
                   - tr.pedal_beta_gain_per_deg * math.degrees(float(s.beta_rad))
                   - tr.pedal_roll_per_deg_s * math.degrees(bank_rate_i))
         self._pedal += (target - self._pedal) * dt / tr.pedal_lag_s
@@ -323,7 +329,7 @@ class HumanPilot:
         hdot = -float(s.v_ned_mps[2])
         cphi = max(math.cos(phi_p), 0.5)
         collective = (tr.altitude_gain_per_m * e_h - tr.climb_gain_per_mps * hdot
-                      + tr.collective_ff_fraction * COLLECTIVE_PER_G * (1.0 / cphi - 1.0) + tremor[0])
+                      + tr.collective_ff_fraction * self.gains.collective_per_g * (1.0 / cphi - 1.0) + tremor[0])
 
         # longitudinal: airspeed (+ = forward stick); the speed target moves at ~1 kt/s
         step = 1.0 * KT_TO_MPS * dt
@@ -332,251 +338,29 @@ class HumanPilot:
         self._i_long = float(np.clip(self._i_long + tr.speed_integral_per_m * e_v * dt, -0.5, 0.5))
         q_turn = G_MPS2 * math.tan(phi_p) / v_p * math.sin(phi_p) * math.cos(theta_p)
         longitudinal = (tr.speed_gain_per_mps * e_v + self._i_long
-                        - tr.pitch_comp_fraction * PITCH_COMP_PER_RAD_S * q_turn + tremor[2])
+                        - tr.pitch_comp_fraction * self.gains.pitch_comp_per_rad_s * q_turn + tremor[2])
         c = lambda x: float(np.clip(x, -1.0, 1.0))  # noqa: E731
         return ActuatorCommand(collective=c(collective), lateral=c(lateral), longitudinal=c(longitudinal),
                                pedal=c(pedal))
 
 
 # ---------------------------------------------------------------- flights and logs
-@dataclass(frozen=True)
-class TelemetryRates:
-    """Ground-station message rates [Hz]; each must divide the control rate."""
+class PilotController:
+    """:class:`HumanPilot` as the controller part of a truth-feedback flight computer (it flies on the truth)."""
 
-    heartbeat_hz: float = 1.0
-    attitude_hz: float = 25.0
-    position_hz: float = 10.0
-    vfr_hud_hz: float = 5.0
+    turn_start_s = math.nan  # no plan
 
+    def __init__(self, pilot: HumanPilot) -> None:
+        self.pilot = pilot
 
-@dataclass
-class FlightResult:
-    """A flown :class:`FlightProfile`: truth series at the control rate and the pilot's per-turn events.
+    def command(self, est: EstimateState) -> ActuatorCommand:
+        if est.truth is None:
+            raise TypeError("PilotController flies on the truth: use harness.sim.truth_feedback.TruthEstimator")
+        return self.pilot.command(est.truth)
 
-    ``series`` keys: t_s, phi_deg, theta_deg, psi_deg (unwrapped), phi_dot_deg_s
-    (Euler roll rate), beta_deg, alt_ft, airspeed_kt, north_m, east_m.
-    """
+    def reference_at(self, t_s: float, engaged: bool) -> ControlReference:
+        return ControlReference(math.nan, math.nan, math.nan, math.nan, math.nan, math.nan)
 
-    profile: FlightProfile
-    traits: PilotTraits
-    trim_bank_deg: float
-    series: dict[str, np.ndarray]
-    events: list[dict[str, float]]
-
-
-class _Sink:
-    def __init__(self) -> None:
-        self.packets: list[bytes] = []
-
-    def write(self, buf: bytes) -> None:
-        self.packets.append(bytes(buf))
-
-
-def fly_flight(profile: FlightProfile, traits: PilotTraits, rng: np.random.Generator, tlog_path: str | Path | None = None,
-               epoch_unix_s: float = DEFAULT_EPOCH_UNIX_S, boot_offset_s: float = 120.0, control_hz: float = 50.0,
-               rates: TelemetryRates = TelemetryRates(), max_duration_s: float = 900.0) -> FlightResult:
-    """Air-start the AH-1S, let :class:`HumanPilot` fly ``profile``, optionally write telemetry to ``tlog_path``.
-
-    Telemetry times: ``time_boot_ms`` = ``boot_offset_s`` + sim time; tlog record
-    time = ``epoch_unix_s`` + sim time + a seeded 5-25 ms "radio latency"
-    (non-decreasing). Nothing depends on the wall clock.
-    """
-    dt = 1.0 / control_hz
-    every = {}
-    for name in ("heartbeat_hz", "attitude_hz", "position_hz", "vfr_hud_hz"):
-        n = control_hz / getattr(rates, name)
-        if abs(n - round(n)) > 1e-9 or round(n) < 1:
-            raise ValueError(f"TelemetryRates.{name}={getattr(rates, name):g} does not divide control_hz={control_hz:g}")
-        every[name] = int(round(n))
-    vehicle = JsbsimVehicle.from_profile("ah1s", wind_speed_kt=profile.wind_speed_kt,
-                                         wind_from_deg=profile.wind_from_deg)
-    truth = vehicle.reset(profile.airspeed_kt, profile.altitude_ft, profile.heading_deg)
-    pilot = HumanPilot(profile, traits, rng, vehicle.trim_bank_rad, dt, truth)
-    origin = GeoOrigin(lat_deg=vehicle.lat0_deg, lon_deg=vehicle.lon0_deg, alt_msl_m=0.0)
-    sink = _Sink()
-    mav = mavlink2.MAVLink(sink, srcSystem=1, srcComponent=1)
-    writer = TlogWriter(tlog_path) if tlog_path is not None else None
-    epoch_us = int(round(epoch_unix_s * 1e6))
-    last_us = 0
-    keys = ("t_s", "phi_deg", "theta_deg", "psi_deg", "phi_dot_deg_s", "beta_deg", "alt_ft", "airspeed_kt",
-            "north_m", "east_m")
-    out: dict[str, list[float]] = {k: [] for k in keys}
-    try:
-        for i in range(int(round(max_duration_s * control_hz)) + 1):
-            cmd = pilot.command(truth)
-            if pilot.done:
-                break
-            e = truth.euler_rad
-            for k, val in zip(keys, (truth.t_s, math.degrees(e[0]), math.degrees(e[1]), math.degrees(e[2]),
-                                     math.degrees(euler_roll_rate(truth)), math.degrees(truth.beta_rad),
-                                     truth.alt_msl_m / FT_TO_M, truth.airspeed_mps / KT_TO_MPS,
-                                     truth.p_ned_m[0], truth.p_ned_m[1])):
-                out[k].append(float(val))
-            if writer is not None:
-                msgs = []
-                if i % every["heartbeat_hz"] == 0:
-                    msgs.append(encode_heartbeat(mav))
-                due = [i % every[k] == 0 for k in ("attitude_hz", "position_hz", "vfr_hud_hz")]
-                if any(due):
-                    # encode_gcs_state truncates to ms: hand it whole ms (+ a hair) so 40 ms stays 40 ms
-                    t_boot_s = round((truth.t_s + boot_offset_s) * 1000.0) / 1000.0 + 1e-7
-                    gcs = encode_gcs_state(mav, t_boot_s, truth, origin)  # ATTITUDE, GPI, VFR_HUD
-                    msgs.extend(m for m, d in zip(gcs, due) if d)
-                t_us = epoch_us + int(round(truth.t_s * 1e6)) + int(rng.integers(5_000, 25_000))
-                for m in msgs:
-                    mav.send(m)
-                    last_us = max(last_us + 1, t_us)
-                    writer.write(last_us, sink.packets.pop())
-            truth = vehicle.step(cmd, dt)
-    finally:
-        if writer is not None:
-            writer.close()
-    series = {k: np.asarray(v) for k, v in out.items()}
-    series["psi_deg"] = np.degrees(np.unwrap(np.radians(series["psi_deg"])))
-    return FlightResult(profile, traits, math.degrees(vehicle.trim_bank_rad), series, pilot.events)
-
-
-# ---------------------------------------------------------------- the demonstration set
-@dataclass(frozen=True)
-class DemoSettings:
-    """What :func:`generate_demo_logs` draws flights from (all recorded in the manifest)."""
-
-    n_flights: int = 3
-    turns_per_flight: int = 6  # complete turns, before the final cut turn
-    odd_turns_per_flight: int = 1  # of those, turns of 45/135/180 deg (the rest ~90 deg)
-    rebank_every: int = 2  # flights 0, rebank_every, ... contain one re-bank turn (0 = none)
-    cut_last_turn: bool = True  # every flight ends mid-turn
-    bank_deg: tuple[float, float] = (15.0, 35.0)
-    airspeed_kt: tuple[float, float] = (60.0, 85.0)
-    roll_rate_deg_s: tuple[float, float] = (3.5, 8.0)
-    straight_s: tuple[float, float] = (12.0, 20.0)
-    first_straight_s: tuple[float, float] = (15.0, 25.0)
-    wind_max_kt: float = 5.0
-    control_hz: float = 50.0
-
-    def __post_init__(self) -> None:
-        if self.n_flights < 1 or self.turns_per_flight < 1:
-            raise ValueError(f"DemoSettings: n_flights and turns_per_flight must be >= 1, got "
-                             f"{self.n_flights}, {self.turns_per_flight}")
-        if not 0 <= self.odd_turns_per_flight <= self.turns_per_flight:
-            raise ValueError(f"DemoSettings: odd_turns_per_flight={self.odd_turns_per_flight} not in "
-                             f"0..turns_per_flight={self.turns_per_flight}")
-
-
-def draw_profile(rng: np.random.Generator, settings: DemoSettings, flight_index: int) -> FlightProfile:
-    """One seeded flight: air start, straight leg, turns (~90 deg, a few 45/135/180), maybe a re-bank, a cut turn."""
-    st = settings
-    n = st.turns_per_flight
-    sizes = [90.0] * (n - st.odd_turns_per_flight) + [float(rng.choice([45.0, 135.0, 180.0]))
-                                                      for _ in range(st.odd_turns_per_flight)]
-    order = rng.permutation(n)
-    sizes = [sizes[int(k)] for k in order]
-    rebank_at = -1
-    if st.rebank_every > 0 and flight_index % st.rebank_every == 0:
-        cands = [k for k, d in enumerate(sizes) if d >= 90.0]
-        if cands:
-            rebank_at = int(rng.choice(cands))
-            if sizes[rebank_at] < 135.0:
-                sizes[rebank_at] = 135.0  # room for two bank peaks before the roll-out
-    v_kt = float(rng.uniform(*st.airspeed_kt))
-    v0 = v_kt
-    turns = []
-    for k in range(n + (1 if st.cut_last_turn else 0)):
-        cut = k == n
-        size = 90.0 if cut else sizes[k]
-        sign = float(rng.choice([-1.0, 1.0]))
-        v_new = float(np.clip(v_kt + rng.normal(0.0, 8.0), *st.airspeed_kt))
-        lo, hi = st.first_straight_s if k == 0 else st.straight_s
-        straight = max(float(rng.uniform(lo, hi)), abs(v_new - v_kt) / 1.0 + 8.0)  # time to change speed
-        bank = float(rng.uniform(*st.bank_deg))
-        if size <= 45.0:
-            bank = min(bank, 22.0)
-        # faster rolls into steeper banks (humans roll to a bank in a similar time)
-        frac = (bank - st.bank_deg[0]) / max(st.bank_deg[1] - st.bank_deg[0], 1e-9)
-        r_lo, r_hi = st.roll_rate_deg_s
-        rin = float(np.clip(r_lo + (r_hi - r_lo) * (0.6 * frac + 0.4 * rng.uniform()), r_lo, r_hi))
-        rout = float(np.clip(rin * rng.uniform(0.8, 1.25), r_lo, r_hi))
-        turns.append(TurnStyle(heading_change_deg=sign * size, peak_bank_deg=round(bank, 2),
-                               roll_in_rate_deg_s=round(rin, 2), roll_out_rate_deg_s=round(rout, 2),
-                               airspeed_kt=round(v_new, 2), anticipation=round(float(rng.normal(1.0, 0.08)), 3),
-                               straight_before_s=round(straight, 2), rebank=k == rebank_at,
-                               cut_fraction=round(float(rng.uniform(0.35, 0.6)), 3) if cut else 0.0))
-        v_kt = v_new
-    return FlightProfile(airspeed_kt=round(v0, 2), altitude_ft=float(round(rng.uniform(800.0, 1500.0), -1)),
-                         heading_deg=float(round(rng.uniform(0.0, 360.0), 1)),
-                         wind_speed_kt=round(float(rng.uniform(0.0, st.wind_max_kt)), 2),
-                         wind_from_deg=float(round(rng.uniform(0.0, 360.0))), turns=tuple(turns),
-                         final_straight_s=round(float(rng.uniform(*st.straight_s)), 2))
-
-
-def turn_summary(result: FlightResult) -> list[dict[str, Any]]:
-    """Per turn: intent, and what was flown (heading change, peak bank, speed, sideslip, upsilon).
-
-    Heading change = heading 8 s after the roll-out ends minus heading 2 s
-    before the roll-in (or at the end of the log for a cut turn). Upsilon is
-    max - min of the true Euler roll rate from roll-in to the end of the roll-out,
-    raw and after a 0.5 s moving average.
-    """
-    s, out = result.series, []
-    t = s["t_s"]
-    for style, ev in zip(result.profile.turns, result.events):
-        a = ev["t_roll_in_s"]
-        b = ev.get("t_roll_out_end_s", float(t[-1]))
-        i0 = int(np.searchsorted(t, a - 2.0))
-        i1 = min(int(np.searchsorted(t, b + 8.0)), len(t) - 1)
-        m = (t >= a) & (t <= b)
-        mi = (t >= a) & (t <= a + 1.875 * style.peak_bank_deg / style.roll_in_rate_deg_s)
-        k = max(1, int(round(0.5 / float(np.median(np.diff(t))))))
-        pd = s["phi_dot_deg_s"][m]
-        smooth = np.convolve(pd, np.ones(k) / k, mode="valid") if pd.size > k else pd
-        out.append({
-            "intended_heading_change_deg": style.heading_change_deg, "intended_peak_bank_deg": style.peak_bank_deg,
-            "intended_airspeed_kt": style.airspeed_kt, "roll_in_rate_deg_s": style.roll_in_rate_deg_s,
-            "roll_out_rate_deg_s": style.roll_out_rate_deg_s, "rebank": style.rebank, "cut": style.cut_fraction > 0,
-            "t_roll_in_s": round(a, 3), "t_end_s": round(b, 3),
-            "flown_heading_change_deg": round(float(s["psi_deg"][i1] - s["psi_deg"][i0]), 3),
-            "flown_peak_bank_deg": round(float(np.max(np.abs(s["phi_deg"][m] - result.trim_bank_deg))), 3),
-            "flown_mean_airspeed_kt": round(float(np.mean(s["airspeed_kt"][m])), 3),
-            "beta_rms_roll_in_deg": round(float(np.sqrt(np.mean(s["beta_deg"][mi] ** 2))), 3),
-            "beta_max_deg": round(float(np.max(np.abs(s["beta_deg"][m]))), 3),
-            "alt_range_ft": round(float(np.ptp(s["alt_ft"][m])), 3),
-            "upsilon_true_deg_s": round(float(np.ptp(pd)), 3),
-            "upsilon_smoothed_deg_s": round(float(np.ptp(smooth)), 3),
-        })
-    return out
-
-
-def generate_demo_logs(out_dir: str | Path, seed: int = 7, n_flights: int = 3, turns_per_flight: int = 6,
-                       settings: DemoSettings | None = None, epoch_unix_s: float = DEFAULT_EPOCH_UNIX_S) -> list[Path]:
-    """Fly ``n_flights`` seeded pilot flights and write ``flight_<k>.tlog`` + ``manifest.json`` into ``out_dir``.
-
-    Deterministic: the same arguments give byte-identical files (tlog times are
-    ``epoch_unix_s`` + one hour per flight + sim time; no wall clock). ``settings``
-    overrides everything but ``n_flights``/``turns_per_flight`` when given.
-    Returns the tlog paths (the manifest is ``out_dir / "manifest.json"``).
-    """
-    st = dataclasses.replace(settings or DemoSettings(), n_flights=int(n_flights), turns_per_flight=int(turns_per_flight))
-    out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
-    root = np.random.SeedSequence(int(seed))
-    paths, flights = [], []
-    for k, child in enumerate(root.spawn(st.n_flights)):
-        rng = np.random.default_rng(child)
-        traits = PilotTraits.draw(rng)
-        profile = draw_profile(rng, st, k)
-        path = out / f"flight_{k}.tlog"
-        res = fly_flight(profile, traits, rng, path, epoch_unix_s=epoch_unix_s + 3600.0 * k,
-                         control_hz=st.control_hz)
-        paths.append(path)
-        flights.append({"file": path.name, "sha256": hashlib.sha256(path.read_bytes()).hexdigest(),
-                        "bytes": path.stat().st_size, "duration_s": round(float(res.series["t_s"][-1]), 3),
-                        "trim_bank_deg": round(res.trim_bank_deg, 4), "traits": dataclasses.asdict(traits),
-                        "profile": {f.name: getattr(profile, f.name) for f in dataclasses.fields(profile)
-                                    if f.name != "turns"},
-                        "turns": turn_summary(res)})
-    manifest = {"format": "heliturn-pilot-demos", "version": 1, "seed": int(seed), "generator": "harness.pilot",
-                "settings": dataclasses.asdict(st), "epoch_unix_s": epoch_unix_s,
-                "telemetry_rates_hz": dataclasses.asdict(TelemetryRates()), "aircraft": "ah1s",
-                "flights": flights}
-    (out / MANIFEST_NAME).write_text(json.dumps(manifest, indent=1, sort_keys=True) + "\n")
-    return paths
+    @property
+    def finished(self) -> bool:
+        return self.pilot.done

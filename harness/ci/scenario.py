@@ -13,6 +13,10 @@ quantity from its own stream ``SeedSequence(s, spawn_key=(i, k))`` where
 ``k`` is the quantity's fixed index in :data:`DISPERSIONS`. Sample ``i``
 therefore never depends on ``count``, on worker count, or on which other
 quantities are dispersed.
+
+Size (~600 lines): the scenario schema and its validator; each key's check
+sits next to its default so that the error for a key (``<file>: <key>:
+expected ..., got ...``) and its documentation cannot drift apart.
 """
 
 from __future__ import annotations
@@ -29,9 +33,10 @@ import numpy as np
 
 from planner.types import EnvelopeError, TurnRequest, Weights
 
-from .types import ExitStatus
+from harness.sim.types import TURBULENCE_LEVELS as _TURBULENCE
+from harness.sim.types import ExitStatus
 
-TURBULENCE_LEVELS = ("none", "light", "moderate", "severe")
+TURBULENCE_LEVELS = tuple(_TURBULENCE)
 
 # name -> (allowed distributions, support [lo, hi] the draws are clipped to, how it applies)
 DISPERSIONS: dict[str, tuple[tuple[str, ...], tuple[float, float], str]] = {
