@@ -56,6 +56,13 @@ class GeoOrigin:
         r_m, r_n_cos = self._scale
         return math.radians(lat_deg - self.lat_deg) * r_m, math.radians(lon_deg - self.lon_deg) * r_n_cos
 
+    def geodetic_to_ne_arrays(self, lat_deg: np.ndarray, lon_deg: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """North and east [m] of arrays of latitude/longitude (a flight log's fixes); a longitude
+        difference is taken across the antimeridian the short way."""
+        r_m, r_n_cos = self._scale
+        dlon = (np.radians(np.asarray(lon_deg, dtype=float) - self.lon_deg) + math.pi) % (2 * math.pi) - math.pi
+        return np.radians(np.asarray(lat_deg, dtype=float) - self.lat_deg) * r_m, dlon * r_n_cos
+
     @functools.cached_property
     def _scale(self) -> tuple[float, float]:
         """(meridian radius, prime-vertical radius x cos(lat0)) [m] at the origin."""

@@ -26,7 +26,15 @@ from pathlib import Path
 import numpy as np
 
 G = 9.80665
-R_EARTH = 6378137.0
+
+
+def m_per_deg(lat_deg: float) -> tuple[float, float]:
+    """Length of one degree of latitude and of longitude [m] at ``lat_deg`` on the WGS-84 ellipsoid,
+    from the standard series (independent of the radii formula heliturn's code uses)."""
+    p = math.radians(lat_deg)
+    lat = 111132.954 - 559.822 * math.cos(2 * p) + 1.175 * math.cos(4 * p)
+    lon = 111412.84 * math.cos(p) - 93.5 * math.cos(3 * p) + 0.118 * math.cos(5 * p)
+    return lat, lon
 ORIGIN = (47.0, 8.0, 500.0)  # lat deg, lon deg, alt m (MSL)
 
 
@@ -98,8 +106,8 @@ def synthetic_flight(rate_hz: float = 50.0, straight_s: float = 8.0, ramp_s: flo
     q = psi_dot * np.sin(phi) * np.cos(theta)
     r = psi_dot * np.cos(phi) * np.cos(theta)
     z = np.zeros_like(t)
-    lat = ORIGIN[0] + np.degrees(x / R_EARTH)
-    lon = ORIGIN[1] + np.degrees(y / (R_EARTH * math.cos(math.radians(ORIGIN[0]))))
+    lat = ORIGIN[0] + x / m_per_deg(ORIGIN[0])[0]
+    lon = ORIGIN[1] + y / m_per_deg(ORIGIN[0])[1]
     return Flight(t=t, x=x, y=y, z=z, vn=v * np.cos(psi), ve=v * np.sin(psi), vd=np.zeros_like(t),
                   phi=phi, theta=theta, psi=psi, p=p, q=q, r=r, airspeed=np.full_like(t, v),
                   lat_deg=lat, lon_deg=lon, alt_m=ORIGIN[2] - z)
@@ -537,8 +545,8 @@ class ManoeuvreBuilder:
         p = phid - psid * np.sin(theta)
         q = thd * np.cos(phi) + psid * np.sin(phi) * np.cos(theta)
         r = -thd * np.sin(phi) + psid * np.cos(phi) * np.cos(theta)
-        lat = ORIGIN[0] + np.degrees(x / R_EARTH)
-        lon = ORIGIN[1] + np.degrees(y / (R_EARTH * math.cos(math.radians(ORIGIN[0]))))
+        lat = ORIGIN[0] + x / m_per_deg(ORIGIN[0])[0]
+        lon = ORIGIN[1] + y / m_per_deg(ORIGIN[0])[1]
         wrapped_phi = (phi + math.pi) % (2 * math.pi) - math.pi
         return Flight(t=t, x=x, y=y, z=z, vn=vn, ve=ve, vd=vd, phi=wrapped_phi, theta=theta, psi=psi, p=p, q=q,
                       r=r, airspeed=speed.copy(), lat_deg=lat, lon_deg=lon, alt_m=ORIGIN[2] - z)

@@ -199,8 +199,10 @@ def test_content_wins_over_extension(logs, tmp_path):
 def test_common_math_known_answers():
     x, y, z, origin = geodetic_to_ned(np.array([47.0, 47.001]), np.array([8.0, 8.001]),
                                       np.array([500.0, 490.0]))
-    assert x[1] == pytest.approx(111.32, abs=0.01)
-    assert y[1] == pytest.approx(111.32 * math.cos(math.radians(47.0)), abs=0.01)
+    # WGS-84: one millidegree at 47 deg N is 111.171 m of latitude and 76.055 m of longitude
+    # (a sphere of the equatorial radius gives 111.32 and 75.92: 0.13 % and 0.18 % off)
+    assert x[1] == pytest.approx(111.171, abs=0.002)
+    assert y[1] == pytest.approx(76.055, abs=0.002)
     assert z[1] == pytest.approx(10.0)
     c, s = math.cos(0.3), math.sin(0.3)
     phi, theta, psi = quaternion_to_euler(np.array([c]), np.array([0.0]), np.array([0.0]), np.array([s]))

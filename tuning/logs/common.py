@@ -16,9 +16,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from planner.geodesy import GeoOrigin
 from tuning.record import FlightRecord, LogFormatError
 
-EARTH_RADIUS_M = 6378137.0
 MIN_SAMPLES = 10
 MAX_DEFAULT_RATE_HZ = 50.0
 
@@ -119,9 +119,9 @@ def unwrap_heading(psi_rad: np.ndarray) -> np.ndarray:
 def geodetic_to_ned(lat_deg: np.ndarray, lon_deg: np.ndarray, alt_m: np.ndarray,
                     origin: tuple[float, float, float] | None = None
                     ) -> tuple[np.ndarray, np.ndarray, np.ndarray, tuple[float, float, float]]:
-    """Flat-earth NED [m] about ``origin`` (lat_deg, lon_deg, alt_m; default: first fix).
-
-    Good to ~1e-3 relative over a few km, which is all a turn needs.
+    """Flat-earth NED [m] about ``origin`` (lat_deg, lon_deg, alt_m; default: first fix), with the
+    WGS-84 radii of :class:`planner.geodesy.GeoOrigin` (the projection the simulator and its MAVLink
+    adapter use, so a flown tlog reads back where it was flown).
     Returns ``(x_north, y_east, z_down, origin)``.
     """
     lat = np.asarray(lat_deg, dtype=float)
@@ -130,8 +130,7 @@ def geodetic_to_ned(lat_deg: np.ndarray, lon_deg: np.ndarray, alt_m: np.ndarray,
     if origin is None:
         origin = (float(lat[0]), float(lon[0]), float(alt[0]))
     lat0, lon0, alt0 = origin
-    x = np.radians(lat - lat0) * EARTH_RADIUS_M
-    y = wrap_pi(np.radians(lon - lon0)) * EARTH_RADIUS_M * math.cos(math.radians(lat0))
+    x, y = GeoOrigin(lat0, lon0, alt0).geodetic_to_ne_arrays(lat, lon)
     z = -(alt - alt0)
     return x, y, z, origin
 
