@@ -8,14 +8,17 @@ from .types import (
     KT_TO_MPS,
     Envelope,
     EnvelopeError,
+    PlannerConfigError,
     PlannerInfeasible,
     PlanResult,
     Trajectory,
     TurnRequest,
     Weights,
+    WeightsError,
 )
 
 __all__ = [
-    "DEFAULT_SMOOTHNESS", "SMOOTHNESS_TERMS", "FT_TO_M", "G_MPS2", "KT_TO_MPS", "Envelope", "EnvelopeError", "PlannerInfeasible", "PlanResult",
+    "DEFAULT_SMOOTHNESS", "SMOOTHNESS_TERMS", "FT_TO_M", "G_MPS2", "KT_TO_MPS", "Envelope", "EnvelopeError", "PlannerConfigError",
+    "PlannerInfeasible", "PlanResult", "WeightsError",
     "Trajectory", "TurnPlanner", "TurnRequest", "Weights", "get_planner", "load_envelope", "plan_turn",
 ]

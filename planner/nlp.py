@@ -58,7 +58,8 @@ from dataclasses import dataclass
 import casadi as ca
 import numpy as np
 
-from .types import FT_TO_M, G_MPS2, KT_TO_MPS, Envelope, EnvelopeError, PlannerInfeasible, PlanResult, Trajectory, TurnRequest, Weights
+from .types import (FT_TO_M, G_MPS2, KT_TO_MPS, Envelope, EnvelopeError, PlannerConfigError, PlannerInfeasible,
+                    PlanResult, Trajectory, TurnRequest, Weights, WeightsError)
 
 L_REF_M = 1.0
 S_REF = 3.0e-6  # reference of the default term, phi_ddot_sq (kept: Table 1 and the tests depend on it)
@@ -112,13 +113,13 @@ def smoothness_expr(name: str, phi_ddot: ca.SX, phi_dot: ca.SX, h: ca.SX) -> ca.
         return ca.sum2(h * (ca.sqrt(phi_dot**2 + ABS_EPS_RAD_S**2) - ABS_EPS_RAD_S))
     if name == "phi_dot_sq":
         return ca.sum2(h * phi_dot**2)
-    raise EnvelopeError(f"unknown smoothness term {name!r} (expected one of {', '.join(SMOOTHNESS_TERMS)})")
+    raise PlannerConfigError(f"unknown smoothness term {name!r} (expected one of {', '.join(SMOOTHNESS_TERMS)})")
 
 
 def check_smoothness(name: object) -> str:
-    """``name`` if it is a known smoothness term, else EnvelopeError naming the choices."""
+    """``name`` if it is a known smoothness term, else PlannerConfigError naming the choices."""
     if not isinstance(name, str) or name not in SMOOTHNESS_TERMS:
-        raise EnvelopeError(f"unknown smoothness term {name!r} (expected one of {', '.join(SMOOTHNESS_TERMS)})")
+        raise PlannerConfigError(f"unknown smoothness term {name!r} (expected one of {', '.join(SMOOTHNESS_TERMS)})")
     return name
 
 
@@ -252,7 +253,7 @@ class TurnPlanner:
                  smoothness: str = DEFAULT_SMOOTHNESS):
         self.smoothness = check_smoothness(smoothness)
         if not isinstance(nodes, int) or isinstance(nodes, bool) or nodes < 10 or nodes > 2000:
-            raise EnvelopeError(f"nodes must be an integer in [10, 2000], got {nodes!r}")
+            raise PlannerConfigError(f"nodes must be an integer in [10, 2000], got {nodes!r}")
         self.envelope = envelope
         self.nodes = nodes
         self.warm_start = warm_start
@@ -311,10 +312,11 @@ class TurnPlanner:
 
     # ------------------------------------------------------------------ solve
     def plan(self, request: TurnRequest, weights: Weights, *, warm: bool | None = None) -> PlanResult:
-        """Solve for one request and weight pair. Raises EnvelopeError or PlannerInfeasible."""
+        """Solve for one request and weight pair. Raises EnvelopeError (a request outside the envelope),
+        WeightsError or PlannerInfeasible."""
         request.validate(self.envelope)
         if not isinstance(weights, Weights):
-            raise EnvelopeError(f"weights must be a Weights, got {type(weights).__name__}")
+            raise WeightsError(f"weights must be a Weights, got {type(weights).__name__}")
         tx = self._transcription(request.speed_band_kt > 0)
         # the ratio is all that matters; normalising keeps IPOPT well conditioned
         wn = weights.normalized(1.0)

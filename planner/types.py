@@ -21,6 +21,14 @@ class EnvelopeError(ValueError):
     """A request or weight outside what the planner accepts; the message names the limit."""
 
 
+class WeightsError(ValueError):
+    """Cost weights the planner cannot use (negative, not finite, both zero)."""
+
+
+class PlannerConfigError(ValueError):
+    """A planner set-up that cannot be built (node count, smoothness term)."""
+
+
 class PlannerInfeasible(RuntimeError):
     """The NLP solver did not return a feasible optimum. ``status`` is the solver's own word."""
 
@@ -41,9 +49,9 @@ class Weights:
         for name in ("w_t", "w_s"):
             value = getattr(self, name)
             if not (isinstance(value, (int, float)) and math.isfinite(value)) or value < 0:
-                raise EnvelopeError(f"weight {name} must be a finite number >= 0, got {value!r}")
+                raise WeightsError(f"weight {name} must be a finite number >= 0, got {value!r}")
         if self.w_t == 0 and self.w_s == 0:
-            raise EnvelopeError("weights w_t and w_s are both 0: at least one must be positive")
+            raise WeightsError("weights w_t and w_s are both 0: at least one must be positive")
 
     @property
     def ratio(self) -> float:

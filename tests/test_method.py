@@ -8,7 +8,7 @@ import math
 import numpy as np
 import pytest
 
-from planner import SMOOTHNESS_TERMS, EnvelopeError, TurnPlanner, TurnRequest, Weights, load_envelope
+from planner import SMOOTHNESS_TERMS, PlannerConfigError, TurnPlanner, TurnRequest, Weights, load_envelope
 from tuning.demos import DemoSet, generate_self_set
 from tuning.method import bootstrap, fit_once, interval_report, learn, save
 from tuning.profile import ProfileSource, aligned, match_profile, mean_profile, profile_rms
@@ -45,7 +45,7 @@ def test_default_term_is_unchanged_and_the_others_differ(planners):
 
 
 def test_unknown_term_is_refused():
-    with pytest.raises(EnvelopeError, match=r"unknown smoothness term 'roll' \(expected one of phi_ddot_sq"):
+    with pytest.raises(PlannerConfigError, match=r"unknown smoothness term 'roll' \(expected one of phi_ddot_sq"):
         TurnPlanner(load_envelope(), 50, smoothness="roll")
 
 

@@ -7,9 +7,12 @@ import math
 import numpy as np
 import pytest
 
+from aircraft import ProfileError
 from planner import (
     G_MPS2,
     EnvelopeError,
+    PlannerConfigError,
+    WeightsError,
     PlannerInfeasible,
     TurnPlanner,
     TurnRequest,
@@ -162,9 +165,9 @@ def test_request_errors_name_the_limit(planner, req, match):
 
 
 def test_negative_weights_rejected():
-    with pytest.raises(EnvelopeError, match=r"weight w_t must be a finite number >= 0"):
+    with pytest.raises(WeightsError, match=r"weight w_t must be a finite number >= 0"):
         Weights(-1, 10)
-    with pytest.raises(EnvelopeError, match=r"both 0"):
+    with pytest.raises(WeightsError, match=r"both 0"):
         Weights(0, 0)
 
 
@@ -177,14 +180,14 @@ def test_solver_failure_raises_infeasible(env):
 
 
 def test_bad_nodes_rejected(env):
-    with pytest.raises(EnvelopeError, match=r"nodes must be an integer"):
+    with pytest.raises(PlannerConfigError, match=r"nodes must be an integer"):
         TurnPlanner(env, 3)
 
 
 def test_envelope_file_errors(tmp_path):
     bad = tmp_path / "x.toml"
     bad.write_text("[envelope]\nairspeed_min_kt = 40\n")
-    with pytest.raises(EnvelopeError, match=r"x.toml: missing key envelope\."):
+    with pytest.raises(ProfileError, match=r"x.toml: missing key envelope\."):
         load_envelope(str(bad))
     bad.write_text(
         "[envelope]\n" + "\n".join(f"{k} = 1.0" for k in (
@@ -192,7 +195,7 @@ def test_envelope_file_errors(tmp_path):
             "horizontal_accel_max_mps2", "horizontal_jerk_max_mps3", "longitudinal_accel_max_mps2",
             "duration_max_s")) + "\nbogus = 2\n"
     )
-    with pytest.raises(EnvelopeError, match=r"unknown key envelope.bogus"):
+    with pytest.raises(ProfileError, match=r"unknown key envelope.bogus"):
         load_envelope(str(bad))
     with pytest.raises(ValueError, match=r"unknown aircraft 'nope'"):
         load_envelope("nope")

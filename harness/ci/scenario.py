@@ -31,7 +31,7 @@ from typing import Any, Iterable
 
 import numpy as np
 
-from planner.types import EnvelopeError, TurnRequest, Weights
+from planner.types import TurnRequest, Weights, WeightsError
 
 from harness.sim.types import TURBULENCE_LEVELS as _TURBULENCE
 from harness.sim.types import ExitStatus
@@ -413,7 +413,7 @@ def _weights_inline(path: Path, t: _Table, file: Path | None = None) -> WeightsS
     ws = t.number("ws", lo=0.0, required=True)
     try:
         Weights(wt, ws)
-    except EnvelopeError as exc:
+    except WeightsError as exc:
         t.fail("wt", f"valid weights ({exc})", (wt, ws))
     return WeightsSpec(wt, ws, file)
 
