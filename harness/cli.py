@@ -21,6 +21,8 @@ import sys
 from pathlib import Path
 from typing import Any, Sequence
 
+from aircraft import DEFAULT_AIRCRAFT
+
 EXIT_OK = 0
 EXIT_FAIL = 1
 EXIT_USAGE = 2
@@ -511,7 +513,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--altitude-ft", type=float, default=1000.0)
     p.add_argument("--wt", type=float, required=True, help="length weight w_t")
     p.add_argument("--ws", type=float, required=True, help="smoothness weight w_s")
-    p.add_argument("--aircraft", default="ah1s", help="bundled profile name or TOML path")
+    p.add_argument("--aircraft", default=DEFAULT_AIRCRAFT, help="bundled profile name or TOML path")
     p.add_argument("--nodes", type=int, default=100, help="shooting intervals N")
     _add_smoothness_arg(p)
     p.add_argument("-o", "--output", metavar="plan.json", help="write trajectory arrays and metrics as JSON")
@@ -535,7 +537,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--wt", type=float)
     p.add_argument("--ws", type=float)
     p.add_argument("--weights", metavar="weights.toml", help="learned-weights file")
-    p.add_argument("--aircraft", default="ah1s")
+    p.add_argument("--aircraft", default=DEFAULT_AIRCRAFT, help="bundled profile name or TOML path (default %(default)s)")
     p.add_argument("--seed", type=int, default=1)
     p.add_argument("--control-hz", type=float, default=50.0)
     p.add_argument("--wind-kt", type=float, default=0.0)
@@ -575,7 +577,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--aircraft", metavar="PROFILE",
                    help="the demonstrating aircraft (bundled profile name or a TOML file with an [envelope] "
                         "table), recorded in the set so that tune plans in its envelope (default: none recorded; "
-                        "tune then uses ah1s)")
+                        f"tune then uses {DEFAULT_AIRCRAFT})")
     p.add_argument("-o", "--output", required=True, metavar="demos.json")
     p.add_argument("--json", action="store_true", help="print the whole report as one JSON object")
     _add_rerun_args(p)
@@ -600,7 +602,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--scenario", metavar="FILE", help="conditions to fly in (--source flown)")
     p.add_argument("--aircraft", metavar="PROFILE",
                    help="planning envelope: bundled profile name or TOML file (default: the aircraft the "
-                        "demonstration set was extracted for, else ah1s)")
+                        f"demonstration set was extracted for, else {DEFAULT_AIRCRAFT})")
     p.add_argument("-o", "--output", required=True, metavar="weights.toml")
     p.add_argument("--json", action="store_true")
     _add_rerun_args(p)

@@ -4,12 +4,12 @@ from __future__ import annotations
 
 import dataclasses
 
-from aircraft import ProfileError, profile_table
+from aircraft import DEFAULT_AIRCRAFT, ProfileError, profile_table
 
 from .types import Envelope, EnvelopeError
 
 
-def load_envelope(aircraft: str = "ah1s") -> Envelope:
+def load_envelope(aircraft: str = DEFAULT_AIRCRAFT) -> Envelope:
     """The planning envelope of a bundled profile name or a TOML path; a bad profile is an
     :class:`aircraft.ProfileError` naming the file and the key."""
     path, table = profile_table(aircraft, "envelope")

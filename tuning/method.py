@@ -17,6 +17,7 @@ from typing import Any, Callable, Sequence
 
 import numpy as np
 
+from aircraft import DEFAULT_AIRCRAFT
 from planner import DEFAULT_SMOOTHNESS, Trajectory, TurnPlanner, TurnRequest, Weights, load_envelope
 from planner.nlp import check_smoothness
 
@@ -103,7 +104,7 @@ def bootstrap(demos: Sequence[Trajectory], planner: TurnPlanner, request: TurnRe
 
 def learn(demos: DemoSet, *, method: str = "bracket", match: str = "upsilon", smoothness: str = DEFAULT_SMOOTHNESS,
           bootstrap_n: int = 0, seed: int = 0, source: TrajectorySource | None = None,
-          request: TurnRequest | None = None, aircraft: str = "ah1s", nodes: int = 100,
+          request: TurnRequest | None = None, aircraft: str = DEFAULT_AIRCRAFT, nodes: int = 100,
           source_name: str = "planned", on_iteration: Callable[[dict], None] | None = None,
           extra_provenance: dict[str, Any] | None = None) -> tuple[TuneResult, dict[str, Any]]:
     """Tune on ``demos``; returns the result and the learned-weights document sections (see the module docstring).

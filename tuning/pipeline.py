@@ -17,6 +17,7 @@ from typing import Any, Callable, Sequence
 
 import numpy as np
 
+from aircraft import DEFAULT_AIRCRAFT
 from planner import KT_TO_MPS, Trajectory, TurnPlanner, TurnRequest, load_envelope
 
 from .demos import DemoSet, heliturn_version, source_entry
@@ -178,7 +179,7 @@ def _aircraft_ref(aircraft: str) -> str:
     return str(Path(aircraft).resolve()) if aircraft.endswith(".toml") or os.sep in aircraft else aircraft
 
 
-def demo_aircraft(demos: DemoSet, default: str = "ah1s") -> str:
+def demo_aircraft(demos: DemoSet, default: str = DEFAULT_AIRCRAFT) -> str:
     """The demonstrating aircraft recorded in a set (see :func:`extract_demos`), else ``default``."""
     value = demos.extraction.get("aircraft")
     return value if isinstance(value, str) and value else default
@@ -197,7 +198,7 @@ def demo_request(demos: DemoSet, altitude_ft: float = 1000.0) -> TurnRequest:
 
 
 def learn_weights(demos: DemoSet, *, method: str = "bracket", source: TrajectorySource | None = None,
-                  request: TurnRequest | None = None, aircraft: str = "ah1s", nodes: int = 100,
+                  request: TurnRequest | None = None, aircraft: str = DEFAULT_AIRCRAFT, nodes: int = 100,
                   epsilon_sigmas: float = 1.0, cv_folds: int = 5, source_name: str = "planned",
                   on_iteration: Callable[[dict], None] | None = None,
                   extra_provenance: dict[str, Any] | None = None) -> tuple[TuneResult, dict[str, Any]]:

@@ -6,6 +6,7 @@ import math
 import time
 from typing import Any
 
+from aircraft import DEFAULT_AIRCRAFT
 from planner import DEFAULT_SMOOTHNESS, TurnPlanner, TurnRequest, load_envelope
 
 from .tuners import PlannerSource, tune
@@ -19,7 +20,7 @@ DEFINITION = (
 
 
 def run_table1(method: str = "bracket", airspeed_kt: float = 60.0, heading_change_deg: float = 90.0,
-               nodes: int = 100, envelope_name: str = "ah1s",
+               nodes: int = 100, envelope_name: str = DEFAULT_AIRCRAFT,
                smoothness: str = DEFAULT_SMOOTHNESS) -> dict[str, Any]:
     """Three sets of ten self-generated turns (Table 1's per-trajectory weights) -> learned weights.
 

@@ -31,6 +31,7 @@ from typing import Any, Iterable
 
 import numpy as np
 
+from aircraft import DEFAULT_AIRCRAFT
 from planner.types import TurnRequest, Weights, WeightsError
 
 from harness.sim.types import TURBULENCE_LEVELS as _TURBULENCE
@@ -487,7 +488,7 @@ def parse_scenario(path: Path, data: dict[str, Any], known_sensor_keys: set[str]
     top = _Table(path, "", data)
     name = top.string("name", required=True, pattern=_NAME_RE)
     description = top.string("description", required=True)
-    aircraft = top.string("aircraft", "ah1s", pattern=_NAME_RE)
+    aircraft = top.string("aircraft", DEFAULT_AIRCRAFT, pattern=_NAME_RE)
     seed = top.integer("seed", required=True, lo=0)
     control_hz = top.number("control_hz", 50.0, lo=0.0, hi=1000.0, lo_open=True)
     tags: tuple[str, ...] = ()
