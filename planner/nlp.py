@@ -51,13 +51,18 @@ solution when the step is small.
 
 from __future__ import annotations
 
+import contextlib
 import math
 import time
+import warnings
+from collections import OrderedDict
 from dataclasses import dataclass
+from pathlib import Path
 
 import casadi as ca
 import numpy as np
 
+from .codegen import CodegenFallback, compiled_nlp
 from .types import FT_TO_M, G_MPS2, KT_TO_MPS, Envelope, EnvelopeError, PlannerInfeasible, PlanResult, Trajectory, TurnRequest, Weights
 
 L_REF_M = 1.0
@@ -84,14 +89,15 @@ def smoothness_ref(name: str) -> float:
     """The fixed reference ``S_ref`` of a smoothness term (see the module docstring)."""
     return _S_REFS[check_smoothness(name)]
 WARM_START_MAX_DLOG10 = 0.3
+_BOUNDS_CACHE_SIZE = 16
 _SATURATION_FRACTION = 0.995
 
 
 @dataclass
 class _Solution:
-    x: np.ndarray
-    lam_x: np.ndarray
-    lam_g: np.ndarray
+    x: ca.DM  # kept as CasADi returned them: a warm start passes them back without conversion
+    lam_x: ca.DM
+    lam_g: ca.DM
     log10_ratio: float
     request_key: tuple[float, float, float]
 
@@ -122,12 +128,43 @@ def check_smoothness(name: object) -> str:
     return name
 
 
+def solver_options(max_iter: int) -> tuple[dict, dict]:
+    """nlpsol options of the (cold, warm) IPOPT solvers. The tolerances are the planner's accuracy: keep them."""
+    base = {
+        "print_time": False,
+        "record_time": True,  # t_wall_total in stats(): the profile in benchmarks/planner.py
+        "ipopt.print_level": 0,
+        "ipopt.sb": "yes",
+        "ipopt.max_iter": max_iter,
+        "ipopt.tol": 1e-8,
+        "ipopt.acceptable_tol": 1e-6,
+        "ipopt.mu_strategy": "adaptive",
+        "ipopt.linear_solver": "mumps",
+        # the problem is small and well scaled: MUMPS's own scaling passes cost ~10 % of a solve (measured)
+        "ipopt.mumps_scaling": 0,
+        "ipopt.mumps_permuting_scaling": 0,
+    }
+    warm = dict(base)
+    warm.update(
+        {
+            "ipopt.warm_start_init_point": "yes",
+            "ipopt.warm_start_bound_push": 1e-9,
+            "ipopt.warm_start_bound_frac": 1e-9,
+            "ipopt.warm_start_slack_bound_frac": 1e-9,
+            "ipopt.warm_start_slack_bound_push": 1e-9,
+            "ipopt.warm_start_mult_bound_push": 1e-9,
+            "ipopt.mu_init": 1e-6,
+        }
+    )
+    return base, warm
+
+
 class _Transcription:
     """One compiled NLP: constant airspeed (state psi, phi, phi_dot; v a parameter)
     or variable airspeed (state psi, v, phi, phi_dot; control a)."""
 
     def __init__(self, envelope: Envelope, N: int, variable_speed: bool, max_iter: int,
-                 smoothness: str = DEFAULT_SMOOTHNESS, s_ref: float = S_REF):
+                 smoothness: str = DEFAULT_SMOOTHNESS, s_ref: float = S_REF, codegen: bool = False):
         self.N = N
         self.variable_speed = variable_speed
         nx = 4 if variable_speed else 3
@@ -179,35 +216,29 @@ class _Transcription:
         nlp = {"x": z, "p": P, "f": cost, "g": ca.vertcat(*g_list)}
         self.lbg = np.array(lbg)
         self.ubg = np.array(ubg)
-        base = {
-            "print_time": False,
-            "ipopt.print_level": 0,
-            "ipopt.sb": "yes",
-            "ipopt.max_iter": max_iter,
-            "ipopt.tol": 1e-8,
-            "ipopt.acceptable_tol": 1e-6,
-            "ipopt.mu_strategy": "adaptive",
-            "ipopt.linear_solver": "mumps",
-            # the problem is small and well scaled: MUMPS's own scaling passes cost ~10 % of a solve (measured)
-            "ipopt.mumps_scaling": 0,
-            "ipopt.mumps_permuting_scaling": 0,
-        }
+        base, warm = solver_options(max_iter)
         self.cold = ca.nlpsol("turn_cold", "ipopt", nlp, dict(base))
-        warm = dict(base)
-        warm.update(
-            {
-                "ipopt.warm_start_init_point": "yes",
-                "ipopt.warm_start_bound_push": 1e-9,
-                "ipopt.warm_start_bound_frac": 1e-9,
-                "ipopt.warm_start_slack_bound_frac": 1e-9,
-                "ipopt.warm_start_slack_bound_push": 1e-9,
-                "ipopt.warm_start_mult_bound_push": 1e-9,
-                "ipopt.mu_init": 1e-6,
-            }
-        )
-        self.warm = ca.nlpsol("turn_warm", "ipopt", nlp, warm)
+        # the NLP functions IPOPT evaluates: CasADi's SX virtual machine, or a compiled library (codegen)
+        self.library: Path | None = None
+        source: dict | str = nlp
+        if codegen:
+            lib = compiled_nlp(self.cold, nlp)
+            if lib is not None:
+                try:
+                    self.cold = ca.nlpsol("turn_cold", "ipopt", str(lib), dict(base))
+                    source, self.library = str(lib), lib
+                except RuntimeError as exc:  # a library that does not load (damaged): evaluate in SX
+                    why = " ".join(str(exc).split())[:300]
+                    with contextlib.suppress(OSError):  # so that the next planner builds it again
+                        lib.unlink()
+                    warnings.warn(f"compiled NLP functions {lib} do not load ({why}); removed it, the planner "
+                                  "evaluates them in CasADi's SX virtual machine", CodegenFallback, stacklevel=4)
+        self.warm = ca.nlpsol("turn_warm", "ipopt", source, warm)
         self.nz = int(z.shape[0])
         self._nlp = nlp
+        # constant inputs converted once: numpy -> DM costs ~35 us per 400-vector (measured)
+        self.lbg_dm = ca.DM(self.lbg)
+        self.ubg_dm = ca.DM(self.ubg)
 
     def functions(self) -> dict[str, ca.Function]:
         """Cost, constraints and their derivatives as CasADi functions of (z, p), for other solvers."""
@@ -246,10 +277,17 @@ class TurnPlanner:
     warm_start : bool
         Warm-start from the previous solution when the request is the same and
         ``|d log10(w_t/w_s)| <= 0.3`` (larger steps solve cold: measured faster).
+    codegen : bool
+        Evaluate the NLP functions from C compiled once per machine and cached
+        (:mod:`planner.codegen`) instead of CasADi's SX virtual machine. The
+        same solutions; a first build takes seconds to tens of seconds per
+        problem shape. Without a compiler, or if the build fails, it warns
+        (``CodegenFallback``) and evaluates in SX; :attr:`codegen_library`
+        says which is in use.
     """
 
     def __init__(self, envelope: Envelope, nodes: int = 100, warm_start: bool = True, max_iter: int = 500,
-                 smoothness: str = DEFAULT_SMOOTHNESS):
+                 smoothness: str = DEFAULT_SMOOTHNESS, codegen: bool = False):
         self.smoothness = check_smoothness(smoothness)
         if not isinstance(nodes, int) or isinstance(nodes, bool) or nodes < 10 or nodes > 2000:
             raise EnvelopeError(f"nodes must be an integer in [10, 2000], got {nodes!r}")
@@ -257,16 +295,37 @@ class TurnPlanner:
         self.nodes = nodes
         self.warm_start = warm_start
         self.max_iter = max_iter
+        self.codegen = bool(codegen)
         self._last: _Solution | None = None
         self._tx: dict[bool, _Transcription] = {}
+        self._bounds_cache: OrderedDict[tuple, tuple[ca.DM, ca.DM]] = OrderedDict()
         self.solves = 0
         self._transcription(False)  # build the common (constant-speed) problem up front
 
     def _transcription(self, variable_speed: bool) -> _Transcription:
         if variable_speed not in self._tx:
             self._tx[variable_speed] = _Transcription(self.envelope, self.nodes, variable_speed, self.max_iter,
-                                                      self.smoothness, smoothness_ref(self.smoothness))
+                                                      self.smoothness, smoothness_ref(self.smoothness),
+                                                      codegen=self.codegen)
         return self._tx[variable_speed]
+
+    @property
+    def codegen_library(self) -> Path | None:
+        """The compiled library the constant-speed problem is evaluated from, or None (SX virtual machine)."""
+        return self._tx[False].library
+
+    def _bounds_dm(self, req: TurnRequest, tx: _Transcription, key: tuple) -> tuple[ca.DM, ca.DM]:
+        """:meth:`_bounds` as DMs, kept for the last few requests (a tuner re-solves one request many times)."""
+        ck = (tx.variable_speed, *key)
+        hit = self._bounds_cache.get(ck)
+        if hit is None:
+            lbx, ubx = self._bounds(req, tx)
+            hit = self._bounds_cache[ck] = (ca.DM(lbx), ca.DM(ubx))
+            if len(self._bounds_cache) > _BOUNDS_CACHE_SIZE:
+                self._bounds_cache.popitem(last=False)
+        else:
+            self._bounds_cache.move_to_end(ck)
+        return hit
 
     # ------------------------------------------------------------------ helpers
     def _bounds(self, req: TurnRequest, tx: _Transcription) -> tuple[np.ndarray, np.ndarray]:
@@ -318,9 +377,9 @@ class TurnPlanner:
         tx = self._transcription(request.speed_band_kt > 0)
         # the ratio is all that matters; normalising keeps IPOPT well conditioned
         wn = weights.normalized(1.0)
-        p = np.array([wn.w_t, wn.w_s, request.airspeed_mps])
-        lbx, ubx = self._bounds(request, tx)
+        p = ca.DM([wn.w_t, wn.w_s, request.airspeed_mps])
         key = (request.airspeed_kt, request.heading_change_deg, request.speed_band_kt)
+        lbx, ubx = self._bounds_dm(request, tx, key)
         lr_c = float(np.clip(weights.log10_ratio, -12, 12))
         use_warm = self.warm_start if warm is None else warm
         last = self._last
@@ -335,10 +394,11 @@ class TurnPlanner:
             assert last is not None
             solver = tx.warm
             sol = solver(x0=last.x, lam_x0=last.lam_x, lam_g0=last.lam_g, p=p, lbx=lbx, ubx=ubx,
-                         lbg=tx.lbg, ubg=tx.ubg)
+                         lbg=tx.lbg_dm, ubg=tx.ubg_dm)
         else:
             solver = tx.cold
-            sol = solver(x0=self._initial_guess(request, tx), p=p, lbx=lbx, ubx=ubx, lbg=tx.lbg, ubg=tx.ubg)
+            sol = solver(x0=self._initial_guess(request, tx), p=p, lbx=lbx, ubx=ubx, lbg=tx.lbg_dm,
+                         ubg=tx.ubg_dm)
         stats = solver.stats()
         dt = time.perf_counter() - t0
         self.solves += 1
@@ -355,7 +415,7 @@ class TurnPlanner:
                 iterations=iters,
             )
         z = np.asarray(sol["x"]).ravel()
-        self._last = _Solution(z, np.asarray(sol["lam_x"]).ravel(), np.asarray(sol["lam_g"]).ravel(), lr_c, key)
+        self._last = _Solution(sol["x"], sol["lam_x"], sol["lam_g"], lr_c, key)
         traj = self._trajectory(z, request, tx)
         return PlanResult(
             success=True,
@@ -395,14 +455,15 @@ class TurnPlanner:
         return None
 
 
-_PLANNERS: dict[tuple[str, int, str], TurnPlanner] = {}
+_PLANNERS: dict[tuple[str, int, str, bool], TurnPlanner] = {}
 
 
-def get_planner(envelope: Envelope, nodes: int = 100, smoothness: str = DEFAULT_SMOOTHNESS) -> TurnPlanner:
-    """A process-wide cached planner per (envelope, nodes, smoothness): building costs more than solving."""
-    key = (repr(envelope), nodes, check_smoothness(smoothness))
+def get_planner(envelope: Envelope, nodes: int = 100, smoothness: str = DEFAULT_SMOOTHNESS,
+                codegen: bool = False) -> TurnPlanner:
+    """A process-wide cached planner per (envelope, nodes, smoothness, codegen): building costs more than solving."""
+    key = (repr(envelope), nodes, check_smoothness(smoothness), bool(codegen))
     if key not in _PLANNERS:
-        _PLANNERS[key] = TurnPlanner(envelope, nodes, smoothness=smoothness)
+        _PLANNERS[key] = TurnPlanner(envelope, nodes, smoothness=smoothness, codegen=codegen)
     return _PLANNERS[key]
 
 

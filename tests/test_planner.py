@@ -16,6 +16,7 @@ from planner import (
     Weights,
     load_envelope,
 )
+from planner.codegen import CodegenFallback, cache_dir, find_compiler
 
 
 @pytest.fixture(scope="module")
@@ -196,3 +197,120 @@ def test_envelope_file_errors(tmp_path):
         load_envelope(str(bad))
     with pytest.raises(ValueError, match=r"unknown aircraft 'nope'"):
         load_envelope("nope")
+
+
+# ---------------------------------------------------------------- compiled NLP functions (planner.codegen)
+
+CODEGEN_N = 20  # small: a build takes ~1.5 s here
+CODEGEN_RATIOS = (-3.0, 0.0, 1.5, 3.0)
+
+
+def _metrics(res):
+    tr = res.trajectory
+    return np.array([tr.upsilon, tr.duration, tr.delta_psi, res.cost])
+
+
+@pytest.fixture()
+def cache(tmp_path, monkeypatch):
+    monkeypatch.setenv("HELITURN_CACHE_DIR", str(tmp_path / "cache"))
+    return tmp_path / "cache"
+
+
+@pytest.fixture(scope="module")
+def sx_reference(env):
+    p = TurnPlanner(env, CODEGEN_N, warm_start=False)
+    return {lr: _metrics(p.plan(TurnRequest(70, 90), Weights.from_log10_ratio(lr))) for lr in CODEGEN_RATIOS}
+
+
+def _same_as_sx(planner, sx_reference):
+    for lr in CODEGEN_RATIOS:
+        got = _metrics(planner.plan(TurnRequest(70, 90), Weights.from_log10_ratio(lr), warm=False))
+        assert np.allclose(got, sx_reference[lr], rtol=1e-9, atol=1e-12), (lr, got, sx_reference[lr])
+
+
+def test_default_planner_does_not_compile(env, cache):
+    assert TurnPlanner(env, CODEGEN_N).codegen_library is None
+    assert not cache.exists()
+
+
+@pytest.mark.skipif(find_compiler() is None, reason="no C compiler")
+def test_codegen_builds_once_and_solves_the_same(env, cache, sx_reference):
+    import warnings
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", CodegenFallback)
+        p = TurnPlanner(env, CODEGEN_N, codegen=True)
+    lib = p.codegen_library
+    assert lib is not None and lib.parent == cache and lib.is_file()
+    assert [f.name for f in cache.iterdir()] == [lib.name]  # no temporary file or build folder left behind
+    _same_as_sx(p, sx_reference)
+    # a second planner of the same problem loads the library, it does not rebuild it
+    stamp = lib.stat().st_mtime_ns
+    q = TurnPlanner(env, CODEGEN_N, codegen=True)
+    assert q.codegen_library == lib and lib.stat().st_mtime_ns == stamp
+    # warm starts go through the compiled functions too
+    q.plan(TurnRequest(70, 90), Weights.from_log10_ratio(1.0))
+    warm = q.plan(TurnRequest(70, 90), Weights.from_log10_ratio(1.2))
+    cold = TurnPlanner(env, CODEGEN_N, warm_start=False).plan(TurnRequest(70, 90), Weights.from_log10_ratio(1.2))
+    assert warm.cost == pytest.approx(cold.cost, rel=1e-9)
+
+
+@pytest.mark.skipif(find_compiler() is None, reason="no C compiler")
+def test_codegen_library_is_keyed_by_the_problem(env, cache):
+    a = TurnPlanner(env, CODEGEN_N, codegen=True).codegen_library
+    b = TurnPlanner(env, CODEGEN_N + 1, codegen=True).codegen_library
+    c = TurnPlanner(env, CODEGEN_N, codegen=True, smoothness="phi_dot_sq").codegen_library
+    assert len({a, b, c}) == 3
+
+
+def test_codegen_without_compiler_falls_back(env, cache, monkeypatch, sx_reference):
+    monkeypatch.setenv("CC", "no-such-compiler-heliturn")
+    assert find_compiler() is None
+    with pytest.warns(CodegenFallback, match=r"no C compiler found"):
+        p = TurnPlanner(env, CODEGEN_N, codegen=True)
+    assert p.codegen_library is None
+    _same_as_sx(p, sx_reference)
+
+
+def test_codegen_failed_build_falls_back(env, cache, monkeypatch, tmp_path, sx_reference):
+    bad = tmp_path / "badcc"
+    bad.write_text("#!/bin/sh\necho 'cc: internal error' >&2\nexit 3\n")
+    bad.chmod(0o755)
+    monkeypatch.setenv("CC", str(bad))
+    with pytest.warns(CodegenFallback, match=r"building compiled NLP functions .* failed .*exited with 3"):
+        p = TurnPlanner(env, CODEGEN_N, codegen=True)
+    assert p.codegen_library is None
+    assert not any(f.suffix == ".so" for f in cache.rglob("*"))  # nothing under a final name
+    _same_as_sx(p, sx_reference)
+
+
+@pytest.mark.skipif(find_compiler() is None, reason="no C compiler")
+def test_codegen_damaged_library_is_removed_and_rebuilt(env, cache, sx_reference):
+    lib = TurnPlanner(env, CODEGEN_N, codegen=True).codegen_library
+    assert lib is not None
+    lib.write_bytes(b"not a shared library")
+    with pytest.warns(CodegenFallback, match=r"do not load"):
+        p = TurnPlanner(env, CODEGEN_N, codegen=True)
+    assert p.codegen_library is None and not lib.exists()
+    _same_as_sx(p, sx_reference)
+    assert TurnPlanner(env, CODEGEN_N, codegen=True).codegen_library == lib and lib.is_file()
+
+
+def test_cache_dir_follows_the_environment(monkeypatch, tmp_path):
+    monkeypatch.delenv("HELITURN_CACHE_DIR", raising=False)
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "xdg"))
+    assert cache_dir() == tmp_path / "xdg" / "heliturn"
+    monkeypatch.delenv("XDG_CACHE_HOME")
+    monkeypatch.setenv("HOME", str(tmp_path / "home"))
+    assert cache_dir() == tmp_path / "home" / ".cache" / "heliturn"
+    monkeypatch.setenv("HELITURN_CACHE_DIR", str(tmp_path / "explicit"))
+    assert cache_dir() == tmp_path / "explicit"
+
+
+def test_bounds_stay_right_across_many_requests(env):
+    # the planner keeps the bounds of its last few requests as DMs: cycle through more than it keeps
+    p = TurnPlanner(env, 30)
+    headings = [30.0 + 7.0 * k for k in range(20)] + [30.0, 121.0, -45.0]
+    for dh in headings:
+        tr = p.plan(TurnRequest(70, dh), Weights(970, 30)).trajectory
+        assert math.degrees(tr.delta_psi) == pytest.approx(dh, abs=1e-6)
