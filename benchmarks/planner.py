@@ -1,15 +1,30 @@
-"""Planner benchmark: IPOPT cold and warm solves for N in 50/100/200, and SLSQP at N=50.
+"""Planner benchmark: IPOPT cold and warm solves for N in 50/100/200, where a solve's time goes, and SLSQP.
 
-Prints a table and writes JSON (default benchmarks/results/planner.json).
+Prints tables and writes JSON (default benchmarks/results/planner.json).
 
-    python benchmarks/planner.py [--repeats 20] [--out FILE]
+    python benchmarks/planner.py [--repeats 20] [--slsqp-repeats 3] [--slsqp-n100-repeats 1] [--out FILE]
 
 Cold: a fresh initial guess for each solve (the planner object, i.e. the
 compiled NLP, is reused: weights are parameters). Warm: a re-solve after a
 weight change of 0.1 decade, warm-started from the previous solution. SLSQP:
 scipy.optimize.minimize(method="SLSQP") on the same transcription with the
 same CasADi derivatives, variables scaled to O(1) (unscaled, it fails or
-stops at a wrong optimum), checked against IPOPT's optimum.
+stops at a wrong optimum), checked against IPOPT's optimum; at N=50 and N=100.
+
+Profile (per N, cold and warm, medians over the repeats), from the wall
+clock around ``TurnPlanner.plan`` and the solver's ``stats()``:
+
+* ``evals``: CasADi evaluations of the NLP functions IPOPT asks for
+  (``t_wall_nlp_f``, ``_g``, ``_grad_f``, ``_jac_g``, ``_hess_l``);
+* ``ipopt``: the rest of the solver's own time (``t_wall_total`` minus the
+  evaluations): IPOPT's iterations, MUMPS and its BLAS; ``setup`` is that
+  part at ``max_iter=0`` (problem structure, initial point, least-squares
+  multipliers, the first factorisation), paid once per solve, and
+  ``per iter`` the rest divided by the iterations;
+* ``call``: the solver call minus ``t_wall_total``: CasADi's argument and
+  result handling (the argument dict, conversion to DM);
+* ``python``: ``plan`` minus the solver call: validation, bounds and initial
+  guess, results to numpy, the Trajectory and the PlanResult.
 """
 
 from __future__ import annotations
@@ -20,17 +35,21 @@ import statistics
 import sys
 import time
 
+import casadi as ca
 import numpy as np
 
-from _common import write_result  # noqa: E402  (puts the repository on sys.path)
+from _common import table, write_result  # noqa: E402  (puts the repository on sys.path)
 
 from planner import TurnPlanner, TurnRequest, Weights, load_envelope  # noqa: E402
+from planner.nlp import solver_options  # noqa: E402
+
+EVALS = ("f", "g", "grad_f", "jac_g", "hess_l")
 
 REQ = TurnRequest(airspeed_kt=70, heading_change_deg=90)
 
 
-def bench_ipopt(N: int, repeats: int) -> dict:
-    p = TurnPlanner(load_envelope(), N)
+def bench_ipopt(N: int, repeats: int, codegen: bool = False) -> dict:
+    p = TurnPlanner(load_envelope(), N, codegen=codegen)
     cold, warm, iters_c, iters_w = [], [], [], []
     for i in range(repeats):
         lr = 1.0 + 0.05 * (i % 5)
@@ -50,6 +69,68 @@ def bench_ipopt(N: int, repeats: int) -> dict:
         "upsilon_deg_s": math.degrees(r2.trajectory.upsilon),
         "cost": r2.cost,
     }
+
+
+def profile(N: int, repeats: int, codegen: bool = False) -> dict:
+    """Where a cold and a warm solve's wall time goes (see the module docstring), medians in ms."""
+    p = TurnPlanner(load_envelope(), N, codegen=codegen)
+    tx = p._transcription(False)
+    out = {}
+    for mode in ("cold", "warm"):
+        solver = tx.cold if mode == "cold" else tx.warm
+        rows: dict[str, list[float]] = {k: [] for k in ("plan", "call", "total", "iters", *EVALS)}
+        for i in range(repeats):
+            lr = 1.0 + 0.05 * (i % 5)
+            if mode == "warm":
+                p.plan(REQ, Weights.from_log10_ratio(lr), warm=False)
+                lr += 0.1
+            t0 = time.perf_counter()
+            r = p.plan(REQ, Weights.from_log10_ratio(lr), warm=mode == "warm")
+            rows["plan"].append(time.perf_counter() - t0)
+            st = solver.stats()
+            rows["call"].append(r.solve_time_s)
+            rows["total"].append(st["t_wall_total"])
+            rows["iters"].append(st["iter_count"])
+            for k in EVALS:
+                rows[k].append(st.get(f"t_wall_nlp_{k}", 0.0))
+        med = {k: statistics.median(v) for k, v in rows.items()}
+        evals = {k: 1e3 * med[k] for k in EVALS}
+        ev = sum(evals.values())
+        ipopt = 1e3 * med["total"] - ev
+        out[mode] = {"plan_ms": 1e3 * med["plan"], "python_ms": 1e3 * (med["plan"] - med["call"]),
+                     "call_overhead_ms": 1e3 * (med["call"] - med["total"]), "solver_total_ms": 1e3 * med["total"],
+                     "evals_ms": ev, "evals_by_function_ms": evals, "ipopt_ms": ipopt, "iterations": med["iters"]}
+    # IPOPT's once-per-solve part: the same call stopped before the first iteration
+    base, _ = solver_options(0)
+    s0 = ca.nlpsol("setup", "ipopt", tx._nlp, base)
+    lbx, ubx = p._bounds(REQ, tx)
+    wn = Weights.from_log10_ratio(1.0).normalized(1.0)
+    setup = []
+    for _ in range(repeats):
+        s0(x0=p._initial_guess(REQ, tx), p=[wn.w_t, wn.w_s, REQ.airspeed_mps], lbx=lbx, ubx=ubx, lbg=tx.lbg,
+           ubg=tx.ubg)
+        st = s0.stats()
+        setup.append(st["t_wall_total"] - sum(st.get(f"t_wall_nlp_{k}", 0.0) for k in EVALS))
+    setup_ms = 1e3 * statistics.median(setup)
+    for mode in ("cold", "warm"):
+        o = out[mode]
+        o["ipopt_setup_ms"] = setup_ms
+        o["ipopt_per_iteration_ms"] = (o["ipopt_ms"] - setup_ms) / max(o["iterations"], 1)
+        o["evals_per_iteration_ms"] = o["evals_ms"] / max(o["iterations"], 1)
+    return {"N": N, "repeats": repeats, "codegen_library": str(p.codegen_library), **out}
+
+
+def profile_table(profs: list[dict]) -> str:
+    rows = []
+    for pr in profs:
+        for mode in ("cold", "warm"):
+            o = pr[mode]
+            e = o["evals_by_function_ms"]
+            rows.append([pr["N"], mode, o["plan_ms"], o["python_ms"], o["call_overhead_ms"], o["evals_ms"],
+                         " ".join(f"{e[k]:.2f}" for k in EVALS), o["ipopt_ms"], o["ipopt_setup_ms"],
+                         o["ipopt_per_iteration_ms"], o["evals_per_iteration_ms"], f"{o['iterations']:.0f}"])
+    return table(["N", "solve", "plan ms", "python", "call", "evals", "f g grad_f jac_g hess_l", "ipopt",
+                  "setup", "ipopt/iter", "evals/iter", "iters"], rows)
 
 
 def bench_slsqp(N: int, repeats: int) -> dict:
@@ -115,20 +196,33 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--repeats", type=int, default=20)
     ap.add_argument("--slsqp-repeats", type=int, default=3)
+    ap.add_argument("--slsqp-n100-repeats", type=int, default=1)
+    ap.add_argument("--codegen", action="store_true", help="IPOPT rows and profile with TurnPlanner(codegen=True)")
+    ap.add_argument("--no-slsqp", action="store_true")
     ap.add_argument("--out")
     args = ap.parse_args(argv)
-    rows = [bench_ipopt(N, args.repeats) for N in (50, 100, 200)]
-    sl = bench_slsqp(50, args.slsqp_repeats)
+    rows = [bench_ipopt(N, args.repeats, args.codegen) for N in (50, 100, 200)]
+    profs = [profile(N, args.repeats, args.codegen) for N in (50, 100, 200)]
+    sls = [] if args.no_slsqp else [bench_slsqp(50, args.slsqp_repeats), bench_slsqp(100, args.slsqp_n100_repeats)]
     print(f"{'solver':<8} {'N':>4} {'cold ms':>9} {'warm ms':>9} {'iters c/w':>10} {'upsilon deg/s':>14}")
     for r in rows:
         print(f"{'IPOPT':<8} {r['N']:>4} {r['cold_median_ms']:9.2f} {r['warm_median_ms']:9.2f} "
               f"{r['cold_iterations_median']:>4.0f}/{r['warm_iterations_median']:<5.0f} {r['upsilon_deg_s']:14.5f}")
-    print(f"{'SLSQP':<8} {sl['N']:>4} {sl['median_ms']:9.1f} {'-':>9} {sl['iterations']:>10} {sl['upsilon_deg_s']:14.5f}")
-    ratio = sl["median_ms"] / rows[0]["cold_median_ms"]
-    print(f"SLSQP/IPOPT at N=50 (cold): {ratio:.0f}x; SLSQP success={sl['success']}, "
-          f"cost rel. diff vs IPOPT {sl['cost_rel_diff']:.2e}, upsilon {sl['upsilon_deg_s']:.5f} vs "
-          f"{sl['ipopt_upsilon_deg_s']:.5f} deg/s")
-    write_result("planner", {"ipopt": rows, "slsqp": sl, "slsqp_over_ipopt_cold_n50": ratio}, args.out)
+    for sl in sls:
+        print(f"{'SLSQP':<8} {sl['N']:>4} {sl['median_ms']:9.1f} {'-':>9} {sl['iterations']:>10} "
+              f"{sl['upsilon_deg_s']:14.5f}")
+    ratios = {}
+    for sl in sls:
+        ipopt_cold = next(r["cold_median_ms"] for r in rows if r["N"] == sl["N"])
+        ratios[f"slsqp_over_ipopt_cold_n{sl['N']}"] = sl["median_ms"] / ipopt_cold
+        print(f"SLSQP/IPOPT at N={sl['N']} (cold, {sl['repeats']} SLSQP repeat(s)): "
+              f"{sl['median_ms'] / ipopt_cold:.0f}x; SLSQP success={sl['success']} ({sl['iterations']} iterations), "
+              f"cost rel. diff vs IPOPT {sl['cost_rel_diff']:.2e}, upsilon {sl['upsilon_deg_s']:.5f} vs "
+              f"{sl['ipopt_upsilon_deg_s']:.5f} deg/s")
+    print("\nwhere a solve's wall time goes (ms, medians; see the module docstring)")
+    print(profile_table(profs))
+    slsqp = {"slsqp": sls[0], "slsqp_n100": sls[1]} if sls else {}
+    write_result("planner", {"codegen": args.codegen, "ipopt": rows, "profile": profs, **slsqp, **ratios}, args.out)
     return 0
 
 
