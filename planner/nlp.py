@@ -53,6 +53,7 @@ from __future__ import annotations
 
 import contextlib
 import math
+import os
 import time
 import warnings
 from collections import OrderedDict
@@ -143,6 +144,9 @@ def solver_options(max_iter: int) -> tuple[dict, dict]:
         # the problem is small and well scaled: MUMPS's own scaling passes cost ~10 % of a solve (measured)
         "ipopt.mumps_scaling": 0,
         "ipopt.mumps_permuting_scaling": 0,
+        # QAMD ordering instead of MUMPS's automatic choice: 3-5 % off a cold solve, 5-9 % off a warm one at
+        # N = 100 and 200, the same iterates to ~1e-14, Table 1 unchanged (benchmarks/planner_options.py)
+        "ipopt.mumps_pivot_order": 6,
     }
     warm = dict(base)
     warm.update(
@@ -277,17 +281,19 @@ class TurnPlanner:
     warm_start : bool
         Warm-start from the previous solution when the request is the same and
         ``|d log10(w_t/w_s)| <= 0.3`` (larger steps solve cold: measured faster).
-    codegen : bool
+    codegen : bool or None
         Evaluate the NLP functions from C compiled once per machine and cached
         (:mod:`planner.codegen`) instead of CasADi's SX virtual machine. The
         same solutions; a first build takes seconds to tens of seconds per
         problem shape. Without a compiler, or if the build fails, it warns
         (``CodegenFallback``) and evaluates in SX; :attr:`codegen_library`
-        says which is in use.
+        says which is in use. None (the default): on when the environment
+        variable ``HELITURN_CODEGEN`` is ``1`` when the planner is built, so
+        that tuners and the CLI can use it unchanged; off otherwise.
     """
 
     def __init__(self, envelope: Envelope, nodes: int = 100, warm_start: bool = True, max_iter: int = 500,
-                 smoothness: str = DEFAULT_SMOOTHNESS, codegen: bool = False):
+                 smoothness: str = DEFAULT_SMOOTHNESS, codegen: bool | None = None):
         self.smoothness = check_smoothness(smoothness)
         if not isinstance(nodes, int) or isinstance(nodes, bool) or nodes < 10 or nodes > 2000:
             raise EnvelopeError(f"nodes must be an integer in [10, 2000], got {nodes!r}")
@@ -295,7 +301,7 @@ class TurnPlanner:
         self.nodes = nodes
         self.warm_start = warm_start
         self.max_iter = max_iter
-        self.codegen = bool(codegen)
+        self.codegen = os.environ.get("HELITURN_CODEGEN") == "1" if codegen is None else bool(codegen)
         self._last: _Solution | None = None
         self._tx: dict[bool, _Transcription] = {}
         self._bounds_cache: OrderedDict[tuple, tuple[ca.DM, ca.DM]] = OrderedDict()
@@ -459,8 +465,10 @@ _PLANNERS: dict[tuple[str, int, str, bool], TurnPlanner] = {}
 
 
 def get_planner(envelope: Envelope, nodes: int = 100, smoothness: str = DEFAULT_SMOOTHNESS,
-                codegen: bool = False) -> TurnPlanner:
+                codegen: bool | None = None) -> TurnPlanner:
     """A process-wide cached planner per (envelope, nodes, smoothness, codegen): building costs more than solving."""
+    if codegen is None:
+        codegen = os.environ.get("HELITURN_CODEGEN") == "1"
     key = (repr(envelope), nodes, check_smoothness(smoothness), bool(codegen))
     if key not in _PLANNERS:
         _PLANNERS[key] = TurnPlanner(envelope, nodes, smoothness=smoothness, codegen=codegen)

@@ -228,9 +228,20 @@ def _same_as_sx(planner, sx_reference):
         assert np.allclose(got, sx_reference[lr], rtol=1e-9, atol=1e-12), (lr, got, sx_reference[lr])
 
 
-def test_default_planner_does_not_compile(env, cache):
+def test_default_planner_does_not_compile(env, cache, monkeypatch):
+    monkeypatch.delenv("HELITURN_CODEGEN", raising=False)
+    assert TurnPlanner(env, CODEGEN_N).codegen_library is None
+    monkeypatch.setenv("HELITURN_CODEGEN", "0")
     assert TurnPlanner(env, CODEGEN_N).codegen_library is None
     assert not cache.exists()
+
+
+@pytest.mark.skipif(find_compiler() is None, reason="no C compiler")
+def test_codegen_switched_on_by_the_environment(env, cache, monkeypatch):
+    monkeypatch.setenv("HELITURN_CODEGEN", "1")
+    lib = TurnPlanner(env, CODEGEN_N).codegen_library
+    assert lib is not None and lib.parent == cache
+    assert TurnPlanner(env, CODEGEN_N, codegen=False).codegen_library is None  # an explicit argument wins
 
 
 @pytest.mark.skipif(find_compiler() is None, reason="no C compiler")
