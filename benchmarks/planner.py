@@ -9,7 +9,9 @@ compiled NLP, is reused: weights are parameters). Warm: a re-solve after a
 weight change of 0.1 decade, warm-started from the previous solution. SLSQP:
 scipy.optimize.minimize(method="SLSQP") on the same transcription with the
 same CasADi derivatives, variables scaled to O(1) (unscaled, it fails or
-stops at a wrong optimum), checked against IPOPT's optimum; at N=50 and N=100.
+stops at a wrong optimum), checked against IPOPT's optimum; at N=50 and N=100,
+timed against 20 IPOPT cold solves right before and 20 right after it (wall
+and process CPU time), since the load on a shared host changes by the minute.
 
 Profile (per N, cold and warm, medians over the repeats), from the wall
 clock around ``TurnPlanner.plan`` and the solver's ``stats()``:
@@ -29,14 +31,22 @@ clock around ``TurnPlanner.plan`` and the solver's ``stats()``:
 
 from __future__ import annotations
 
-import argparse
-import math
-import statistics
-import sys
-import time
+import os
 
-import casadi as ca
-import numpy as np
+# one BLAS thread (unless the caller says otherwise), set before numpy loads: with two OpenBLAS threads on a
+# shared 2-core host, SLSQP at N=50 took anywhere from 1.4 s to 42 s wall (and up to 3,500x IPOPT's CPU time)
+# as other processes came and went; IPOPT's time did not change with the setting (measured)
+for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ.setdefault(_var, "1")
+
+import argparse  # noqa: E402
+import math  # noqa: E402
+import statistics  # noqa: E402
+import sys  # noqa: E402
+import time  # noqa: E402
+
+import casadi as ca  # noqa: E402
+import numpy as np  # noqa: E402
 
 from _common import table, write_result  # noqa: E402  (puts the repository on sys.path)
 
@@ -165,13 +175,27 @@ def bench_slsqp(N: int, repeats: int) -> dict:
         {"type": "ineq", "fun": lambda s: np.concatenate([g(s)[~eq] - lbg[~eq], ubg[~eq] - g(s)[~eq]]),
          "jac": lambda s: np.vstack([jg(s)[~eq], -jg(s)[~eq]])},
     ]
-    times, results = [], []
+    def ipopt_cold(n=20):  # wall and CPU ms, medians: measured right beside SLSQP, so both see the same load
+        wall, cpu = [], []
+        for _ in range(n):
+            t0, c0 = time.perf_counter(), time.process_time()
+            p.plan(REQ, w, warm=False)
+            wall.append(time.perf_counter() - t0)
+            cpu.append(time.process_time() - c0)
+        return 1e3 * statistics.median(wall), 1e3 * statistics.median(cpu)
+
+    before = ipopt_cold()
+    times, cpus, results = [], [], []
     for _ in range(repeats):
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         res = minimize(f, np.clip(z0 / D, lbx / D, ubx / D), jac=df, bounds=bounds, constraints=cons,
                        method="SLSQP", options={"maxiter": 2000, "ftol": 1e-10})
         times.append(time.perf_counter() - t0)
+        cpus.append(time.process_time() - c0)
         results.append(res)
+    after = ipopt_cold()
+    ipopt_wall = (before[0] + after[0]) / 2
+    ipopt_cpu = (before[1] + after[1]) / 2
     res = results[-1]
     z = res.x * D
     X, _U, _T = tx.split(z, REQ.airspeed_mps)
@@ -189,6 +213,11 @@ def bench_slsqp(N: int, repeats: int) -> dict:
         "upsilon_deg_s": math.degrees(ups),
         "ipopt_upsilon_deg_s": math.degrees(ref.trajectory.upsilon),
         "ipopt_cold_ms": 1e3 * ref.solve_time_s,
+        "cpu_median_ms": 1e3 * statistics.median(cpus),
+        "ipopt_cold_beside_ms": {"wall_before": before[0], "wall_after": after[0], "cpu_before": before[1],
+                                 "cpu_after": after[1]},
+        "over_ipopt_wall": 1e3 * statistics.median(times) / ipopt_wall,
+        "over_ipopt_cpu": 1e3 * statistics.median(cpus) / ipopt_cpu,
     }
 
 
@@ -213,16 +242,19 @@ def main(argv=None) -> int:
               f"{sl['upsilon_deg_s']:14.5f}")
     ratios = {}
     for sl in sls:
-        ipopt_cold = next(r["cold_median_ms"] for r in rows if r["N"] == sl["N"])
-        ratios[f"slsqp_over_ipopt_cold_n{sl['N']}"] = sl["median_ms"] / ipopt_cold
-        print(f"SLSQP/IPOPT at N={sl['N']} (cold, {sl['repeats']} SLSQP repeat(s)): "
-              f"{sl['median_ms'] / ipopt_cold:.0f}x; SLSQP success={sl['success']} ({sl['iterations']} iterations), "
+        # against IPOPT cold solves timed just before and after SLSQP: the host's load varies by minutes
+        ratios[f"slsqp_over_ipopt_cold_n{sl['N']}"] = sl["over_ipopt_wall"]
+        b = sl["ipopt_cold_beside_ms"]
+        print(f"SLSQP/IPOPT at N={sl['N']} (cold, {sl['repeats']} SLSQP repeat(s)): {sl['over_ipopt_wall']:.0f}x "
+              f"wall, {sl['over_ipopt_cpu']:.0f}x CPU (IPOPT {b['wall_before']:.2f}/{b['wall_after']:.2f} ms wall "
+              f"before/after); SLSQP success={sl['success']} ({sl['iterations']} iterations), "
               f"cost rel. diff vs IPOPT {sl['cost_rel_diff']:.2e}, upsilon {sl['upsilon_deg_s']:.5f} vs "
               f"{sl['ipopt_upsilon_deg_s']:.5f} deg/s")
     print("\nwhere a solve's wall time goes (ms, medians; see the module docstring)")
     print(profile_table(profs))
     slsqp = {"slsqp": sls[0], "slsqp_n100": sls[1]} if sls else {}
-    write_result("planner", {"codegen": args.codegen, "ipopt": rows, "profile": profs, **slsqp, **ratios}, args.out)
+    blas = {v: os.environ.get(v) for v in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS")}
+    write_result("planner", {"codegen": args.codegen, "blas_threads": blas, "ipopt": rows, "profile": profs, **slsqp, **ratios}, args.out)
     return 0
 
 

@@ -4,13 +4,17 @@ IPOPT calls the cost, constraints and their derivatives (``nlp_f``, ``nlp_g``,
 ``nlp_grad_f``, ``nlp_jac_g``, ``nlp_hess_l``, ``nlp_grad``) a few dozen times
 per solve. By default CasADi evaluates them in its SX virtual machine; this
 module generates C for them, compiles it into a shared library and hands
-IPOPT the library instead. At N = 100 that halves the evaluation time of a
-solve (1.2 -> 0.7 ms of an ~8 ms cold solve, measured: ``benchmarks/
-planner_options.py``) and gives the same iterates to the last bit on the
-runs compared there.
+IPOPT the library instead. At N = 100 that cuts the evaluations of a cold
+solve from ~1.3 to ~0.8 ms (of ~9 ms): cold solves 6-8 % faster, warm ones
+11-13 % (paired, interleaved: ``benchmarks/planner_options.py``), with the
+same iterates to the last bit on the runs compared there. The rest of a
+solve is IPOPT's own (MUMPS, its vector operations): codegen cannot touch it.
 
 Building costs seconds to tens of seconds (gcc -O1: ~1.5 s at N = 20, ~10 s
-at N = 100, ~30 s at N = 200, measured here), so the library is kept in a
+at N = 100, ~30 s at N = 200, measured here): at ~0.6 ms saved per solve a
+build pays for itself after ~15,000 solves, which is why the planner does not
+compile unless asked (``TurnPlanner(codegen=True)`` or ``HELITURN_CODEGEN=1``).
+The library is kept in a
 user cache folder (``$HELITURN_CACHE_DIR``, else ``$XDG_CACHE_HOME/heliturn``,
 else ``~/.cache/heliturn``) under a name that is a hash of the generated C
 source, the compiler command and the CasADi version: a changed problem gets a
@@ -20,9 +24,10 @@ compiled to a temporary file in the cache folder and renamed into place
 library under the final name.
 
 Everything here is an optimisation with a fallback: without a compiler (none
-of ``$CC``, ``cc``, ``gcc``, ``clang`` on PATH), or when a build or a load
-fails, :func:`compiled_nlp` warns (:class:`CodegenFallback`) and returns
-None, and the planner evaluates in the SX virtual machine as before.
+of ``$CC``, ``cc``, ``gcc``, ``clang`` on PATH), or when a build fails,
+:func:`compiled_nlp` warns (:class:`CodegenFallback`) and returns None; a
+cached library that does not load is removed, with the same warning, by the
+planner. Either way the planner evaluates in the SX virtual machine as before.
 """
 
 from __future__ import annotations
