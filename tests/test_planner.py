@@ -325,3 +325,15 @@ def test_bounds_stay_right_across_many_requests(env):
     for dh in headings:
         tr = p.plan(TurnRequest(70, dh), Weights(970, 30)).trajectory
         assert math.degrees(tr.delta_psi) == pytest.approx(dh, abs=1e-6)
+
+
+@pytest.mark.skipif(find_compiler() is None, reason="no C compiler")
+def test_codegen_variable_speed_problem_solves_the_same(env, cache):
+    req = TurnRequest(70, 90, speed_band_kt=5.0)
+    w = Weights.from_log10_ratio(1.0)
+    sx = TurnPlanner(env, CODEGEN_N).plan(req, w)
+    p = TurnPlanner(env, CODEGEN_N, codegen=True)
+    got = p.plan(req, w)
+    assert p._tx[True].library is not None and p._tx[True].library != p.codegen_library
+    assert np.allclose(_metrics(got), _metrics(sx), rtol=1e-9, atol=1e-12)
+    assert np.allclose(got.trajectory.v, sx.trajectory.v, rtol=1e-9)
