@@ -155,6 +155,15 @@ def cmd_fly(args: argparse.Namespace) -> int:
     result = run_flight(cfg)
     write_recording(result, args.save, args.connect, name="fly")
     out = result_to_json(result)
+    planned = result.metrics.get("upsilon_planned_deg_s")
+    floor_note = None
+    if planned is not None and math.isfinite(planned):
+        from harness.sim.airframe import flight_floor_note, load_flight_floor
+
+        out["flight_floor_deg_s"] = load_flight_floor(cfg.aircraft).get(
+            "calm" if cfg.turbulence == "none" else cfg.turbulence)
+        floor_note = flight_floor_note(cfg.aircraft, cfg.turbulence, planned)
+        out["flight_floor_note"] = floor_note
     if not result.ok:  # the run ended early: say why on stderr, in one line; its files are kept
         kept = ", ".join(result.files.values())
         print(f"heliturn fly: run ended {result.status.value}: {result.message}"
@@ -184,6 +193,10 @@ def cmd_fly(args: argparse.Namespace) -> int:
                                ("real-time factor", "real_time_factor", "x")):
             if k in m and m[k] is not None:
                 print(f"  {label:<30} {m[k]:7.2f} {unit}")
+        if out.get("flight_floor_deg_s") is not None:
+            print(f"  {'flight floor (this condition)':<30} {out['flight_floor_deg_s']:7.2f} deg/s planned")
+        if floor_note:
+            print(f"  note: {floor_note}")
         for k, v in result.files.items():
             print(f"  {k} written to {v}")
     return EXIT_OK if result.ok else EXIT_FAIL
@@ -306,13 +319,21 @@ def _tune_one(args: argparse.Namespace, demos, label: str = ""):
               + (f"  profile RMS {rms:.5f}" if rms is not None else ""), flush=True)
 
     try:
-        return learn(demos, method=args.method, match=args.match, smoothness=args.smoothness,
-                     bootstrap_n=args.bootstrap, seed=args.bootstrap_seed, source=source, request=request,
-                     source_name=args.source, on_iteration=progress, extra_provenance=extra,
-                     aircraft=args.aircraft or demo_aircraft(demos))
+        res, sections = learn(demos, method=args.method, match=args.match, smoothness=args.smoothness,
+                              bootstrap_n=args.bootstrap, seed=args.bootstrap_seed, source=source, request=request,
+                              source_name=args.source, on_iteration=progress, extra_provenance=extra,
+                              aircraft=args.aircraft or demo_aircraft(demos))
     finally:
         if source is not None:
             source.close()
+    if source is not None:
+        from harness.sim.airframe import flight_floor_note
+
+        note = flight_floor_note(source.base.aircraft, source.base.turbulence, math.degrees(res.upsilon_target))
+        if note:
+            sections["result"]["flight_floor_note"] = note
+            print(f"heliturn tune: {label}{note}", file=sys.stderr)
+    return res, sections
 
 
 def _default_smoothness() -> str:
@@ -372,6 +393,7 @@ def cmd_tune(args: argparse.Namespace) -> int:
     _record_history(args, [("tuning", res)])
     boot = sections.get("bootstrap")
     summary = res.summary() | {"source": args.source, "output": str(target), "smoothness": args.smoothness,
+                               "flight_floor_note": sections["result"].get("flight_floor_note"),
                                "criterion_accepted": sections["criterion"]["accepted"], "bootstrap": boot}
     if args.json:
         _emit(summary)

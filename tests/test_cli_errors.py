@@ -57,3 +57,17 @@ def test_a_value_error_heliturn_raises_on_purpose_stays_a_user_error(capsys, mon
     rc, _, err = run_cli(FLY, capsys)
     assert rc == 2 and err.strip() == "heliturn fly: error: --workers must be >= 1, got 0"
     assert not cli._is_user_error(ValueError("raised outside heliturn"))  # no traceback from heliturn: not ours
+
+
+@pytest.mark.slow
+def test_fly_states_the_flight_floor_of_its_condition(capsys):
+    """A plan gentler than what flight resolves is said to be so (issue 14, section 4)."""
+    import json
+
+    rc, out, err = run_cli(FLY + ["--wt", "10", "--ws", "990", "--json"], capsys)
+    res = json.loads(out)
+    assert rc == 0 and res["flight_floor_deg_s"] > res["upsilon_planned_deg_s"]
+    assert "below the flight floor of ah1s in calm air" in res["flight_floor_note"]
+    rc, out, err = run_cli(FLY + ["--wt", "900", "--ws", "100", "--json"], capsys)
+    res = json.loads(out)
+    assert rc == 0 and res["flight_floor_note"] is None

@@ -174,3 +174,29 @@ def test_same_inputs_give_identical_truth():
 def test_from_profile_reads_airstart_table():
     v = JsbsimVehicle.from_profile("ah1s", seed=3)
     assert v.rate_hz == 150.0 and v.spinup_s == 5.0 and v.seed == 3
+
+
+def test_flight_floor_from_the_profile_and_the_note(tmp_path):
+    from aircraft import ProfileError
+    from harness.sim.airframe import flight_floor_note, load_flight_floor
+
+    floors = load_flight_floor("ah1s")
+    assert floors["calm"] > 0 and floors["light"] > floors["calm"]
+    assert flight_floor_note("ah1s", "none", 100.0) is None
+    note = flight_floor_note("ah1s", "none", 0.5 * floors["calm"])
+    assert note and "below the flight floor of ah1s in calm air" in note
+    assert "not measured" in flight_floor_note("ah1s", "severe", 50.0)
+    bad = tmp_path / "bad.toml"
+    bad.write_text("[flight_floor]\nwindy = 3.0\n")
+    with pytest.raises(ProfileError, match="unknown key flight_floor.windy"):
+        load_flight_floor(bad)
+    bad.write_text("[flight_floor]\ncalm_deg_s = -1.0\n")
+    with pytest.raises(ProfileError, match="flight_floor.calm_deg_s must be a positive number"):
+        load_flight_floor(bad)
+    assert load_flight_floor(_no_floor(tmp_path)) == {}
+
+
+def _no_floor(tmp_path):
+    p = tmp_path / "nofloor.toml"
+    p.write_text("[envelope]\n")
+    return p

@@ -129,3 +129,35 @@ def load_airstart(aircraft: str | Path = DEFAULT_AIRCRAFT) -> AirstartRecipe:
         engage_properties=_properties(path, "airstart.engage_properties", a["engage_properties"]),
         limits=DivergenceLimits(**{k: _number(path, f"airstart.limits.{k}", lim[k]) for k in sorted(_LIMIT_KEYS)}),
     )
+
+
+def load_flight_floor(aircraft: str | Path = DEFAULT_AIRCRAFT) -> dict[str, float]:
+    """``[flight_floor]`` of a profile: per turbulence level, the planned upsilon [deg/s] below which a
+    flown turn does not track the plan (measured by ``benchmarks/flight_floor.py``). Empty when the
+    profile has none (not measured for that aircraft)."""
+    path, table = profile_table(aircraft, "flight_floor", required=False)
+    out = {}
+    for key, value in table.items():
+        if key == "measured":
+            continue
+        if not key.endswith("_deg_s"):
+            raise ProfileError(f"{path}: unknown key flight_floor.{key} (expected LEVEL_deg_s, e.g. calm_deg_s)")
+        out[key[: -len("_deg_s")]] = _number(path, f"flight_floor.{key}", value, positive=True)
+    return out
+
+
+def flight_floor_note(aircraft: str | Path, turbulence: str, upsilon_deg_s: float) -> str | None:
+    """A warning when ``upsilon_deg_s`` (a target or a demonstration mean) lies below what flight can
+    resolve for ``aircraft`` in ``turbulence`` (``"none"`` is calm air); None when it is above, and a
+    note that the floor is unknown when the profile has no measurement for that condition."""
+    floors = load_flight_floor(aircraft)
+    level = "calm" if turbulence == "none" else turbulence
+    floor = floors.get(level)
+    if floor is None:
+        return (f"the flight floor of {Path(str(aircraft)).stem} in {level} air is not measured "
+                "(benchmarks/flight_floor.py): whether flight resolves this upsilon is unknown")
+    if upsilon_deg_s < floor:
+        return (f"upsilon {upsilon_deg_s:.3g} deg/s lies below the flight floor of {Path(str(aircraft)).stem} in "
+                f"{level} air ({floor:.3g} deg/s planned): flown turns do not track plans this gentle, so a "
+                "flown result here rests on the closed loop's own roll activity")
+    return None
