@@ -68,3 +68,13 @@ def profile_table(name_or_path: str | Path, table: str, *, required: bool = True
     if not isinstance(got, dict):
         raise ProfileError(f"{path}: missing [{table}] table")
     return path, got
+
+
+def check_keys(path: Path, table: str, got: dict[str, Any], known: set[str]) -> None:
+    """ProfileError naming the first unknown, then the first missing key of ``[table]``."""
+    unknown = sorted(set(got) - known)
+    if unknown:
+        raise ProfileError(f"{path}: unknown key {table}.{unknown[0]} (expected one of {', '.join(sorted(known))})")
+    missing = sorted(known - set(got))
+    if missing:
+        raise ProfileError(f"{path}: missing key {table}.{missing[0]}")

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 
-from aircraft import DEFAULT_AIRCRAFT, ProfileError, profile_table
+from aircraft import DEFAULT_AIRCRAFT, ProfileError, check_keys, profile_table
 
 from .types import Envelope, EnvelopeError
 
@@ -13,13 +13,7 @@ def load_envelope(aircraft: str = DEFAULT_AIRCRAFT) -> Envelope:
     """The planning envelope of a bundled profile name or a TOML path; a bad profile is an
     :class:`aircraft.ProfileError` naming the file and the key."""
     path, table = profile_table(aircraft, "envelope")
-    fields = {f.name for f in dataclasses.fields(Envelope)} - {"name"}
-    unknown = sorted(set(table) - fields)
-    if unknown:
-        raise ProfileError(f"{path}: unknown key envelope.{unknown[0]} (expected one of {', '.join(sorted(fields))})")
-    missing = sorted(fields - set(table))
-    if missing:
-        raise ProfileError(f"{path}: missing key envelope.{missing[0]}")
+    check_keys(path, "envelope", table, {f.name for f in dataclasses.fields(Envelope)} - {"name"})
     for k, v in table.items():
         if isinstance(v, bool) or not isinstance(v, (int, float)):
             raise ProfileError(f"{path}: envelope.{k} must be a number, got {v!r}")

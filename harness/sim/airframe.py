@@ -12,7 +12,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from aircraft import DEFAULT_AIRCRAFT, ProfileError, profile_table
+from aircraft import DEFAULT_AIRCRAFT, ProfileError, check_keys, profile_table
 
 #: names a recipe value may use instead of a number (filled in at the air start)
 RUN_VALUES = ("pitch_rate_gain", "heading_rad")
@@ -85,13 +85,6 @@ def _properties(path: Path, key: str, v: Any) -> tuple[tuple[str, float | str], 
     return tuple(out)
 
 
-def _check_keys(path: Path, table: str, got: dict, known: set[str]) -> None:
-    unknown = sorted(set(got) - known)
-    if unknown:
-        raise ProfileError(f"{path}: unknown key {table}.{unknown[0]} (expected one of {', '.join(sorted(known))})")
-    missing = sorted(known - set(got))
-    if missing:
-        raise ProfileError(f"{path}: missing key {table}.{missing[0]}")
 
 
 _AIRSTART_KEYS = {"rate_hz", "spinup_s", "pitch_rate_gain", "airspeed_min_kt", "airspeed_max_kt", "altitude_min_ft",
@@ -113,11 +106,11 @@ def load_airstart(aircraft: str | Path = DEFAULT_AIRCRAFT) -> AirstartRecipe:
         aircraft_dir = (path.parent / _string(path, "jsbsim.aircraft_dir", js["aircraft_dir"])).resolve()
         if not (aircraft_dir / model / f"{model}.xml").is_file():
             raise ProfileError(f"{path}: jsbsim.aircraft_dir: no {model}/{model}.xml in {aircraft_dir}")
-    _check_keys(path, "airstart", a, _AIRSTART_KEYS)
+    check_keys(path, "airstart", a, _AIRSTART_KEYS)
     lim = a["limits"]
     if not isinstance(lim, dict):
         raise ProfileError(f"{path}: airstart.limits must be a table, got {lim!r}")
-    _check_keys(path, "airstart.limits", lim, _LIMIT_KEYS)
+    check_keys(path, "airstart.limits", lim, _LIMIT_KEYS)
     num = {k: _number(path, f"airstart.{k}", a[k], positive=True)
            for k in ("rate_hz", "spinup_s", "pitch_rate_gain", "airspeed_min_kt", "airspeed_max_kt", "altitude_min_ft")}
     return AirstartRecipe(
