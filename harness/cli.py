@@ -18,6 +18,7 @@ import errno
 import json
 import math
 import sys
+import time
 from pathlib import Path
 from typing import Any, Sequence
 
@@ -25,23 +26,66 @@ EXIT_OK = 0
 EXIT_FAIL = 1
 EXIT_USAGE = 2
 EXIT_INTERNAL = 3
+DEFAULT_FLY_LOG10_RATIO = 1.0  # the weights fly flies when none are given
 
 
 class UsageError(ValueError):
     """A bad combination of arguments."""
 
 
+# option-name suffix -> unit shown in --help (the unit is in every such option's name already)
+_UNIT_SUFFIXES = (("_deg_s", "deg/s"), ("_deg", "deg"), ("_kt", "kt"), ("_ft", "ft"), ("_hz", "Hz"), ("_ms", "ms"),
+                  ("_pct", "%"), ("_s", "s"))
+
+
+class _HelpFormatter(argparse.HelpFormatter):
+    """Every option's help ends with its unit (from its name: ``--airspeed-kt`` -> [kt]) and its default."""
+
+    def _get_help_string(self, action: argparse.Action) -> str:
+        text = action.help or ""
+        if action.help is argparse.SUPPRESS or not action.option_strings:
+            return text
+        unit = next((u for suffix, u in _UNIT_SUFFIXES if action.dest.endswith(suffix)), None)
+        if unit is not None and f"[{unit}]" not in text:
+            text += f" [{unit}]".replace("%", "%%")  # the help is a %-format string
+        if "default" in text or isinstance(action, (argparse._HelpAction, argparse._VersionAction)):
+            return text
+        if action.required:
+            return text + " (required)"
+        if isinstance(action, argparse._StoreTrueAction):
+            return text + " (default: off)"
+        if action.default is None:
+            return text + " (default: not set)"
+        return text + " (default: %(default)s)"
+
+
 class _Parser(argparse.ArgumentParser):
     """argparse with a one-line error (no usage dump) and exit code 2."""
+
+    def __init__(self, *args: Any, **kwargs: Any) -> None:
+        kwargs.setdefault("formatter_class", _HelpFormatter)
+        super().__init__(*args, **kwargs)
+
+    def add_argument(self, *args: Any, **kwargs: Any) -> argparse.Action:
+        action = super().add_argument(*args, **kwargs)
+        if action.option_strings and not action.help:  # argparse shows nothing for an option without help
+            name = action.dest
+            for suffix, _ in _UNIT_SUFFIXES:
+                if name.endswith(suffix):
+                    name = name[: -len(suffix)]
+                    break
+            action.help = name.replace("_", " ")
+        return action
 
     def error(self, message: str) -> None:  # type: ignore[override]
         self.exit(EXIT_USAGE, f"{self.prog}: error: {message}\n")
 
 
 def _add_rerun_args(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--save", metavar="FILE.rrd", help="write a Rerun recording to this file")
+    p.add_argument("--save", metavar="FILE.rrd", help="write a Rerun recording to this file (default: none)")
     p.add_argument("--connect", nargs="?", const=True, default=False, metavar="URL",
-                   help="stream to a running Rerun viewer (default address if no URL)")
+                   help="stream to a running Rerun viewer, which must be listening (default: off; without URL: "
+                        "rerun+http://127.0.0.1:9876/proxy)")
 
 
 def _add_smoothness_arg(p: argparse.ArgumentParser) -> None:
@@ -135,8 +179,17 @@ def _weights_from_args(args: argparse.Namespace):
     if (args.wt is None) != (args.ws is None):
         raise UsageError("--wt and --ws go together")
     if args.wt is None:
-        return Weights.from_log10_ratio(1.0)
+        return Weights.from_log10_ratio(DEFAULT_FLY_LOG10_RATIO)
     return Weights(args.wt, args.ws)
+
+
+def _weights_source(args: argparse.Namespace) -> str:
+    """Where fly's weights came from, in words (printed with the result)."""
+    if args.weights:
+        return str(args.weights)
+    if args.wt is not None:
+        return "--wt/--ws"
+    return "the default (no --weights or --wt/--ws given)"
 
 
 def cmd_fly(args: argparse.Namespace) -> int:
@@ -148,11 +201,13 @@ def cmd_fly(args: argparse.Namespace) -> int:
         control_hz=args.control_hz, seed=args.seed, wind_kt=args.wind_kt, wind_from_deg=args.wind_from_deg,
         turbulence=args.turbulence, link_loss_pct=args.link_loss_pct, link_latency_ms=args.link_latency_ms,
         signing_key_file=args.signing_key, gcs_url=args.gcs, tlog_path=args.tlog, watchdog_s=args.watchdog_s,
-        fc_process=args.fc_process,
+        fc_process=args.fc_process, realtime_factor=args.realtime,
     )
     result = run_flight(cfg)
     write_recording(result, args.save, args.connect, name="fly")
     out = result_to_json(result)
+    w = cfg.weights
+    out["weights"] = {"w_t": w.w_t, "w_s": w.w_s, "log10_ratio": w.log10_ratio, "source": _weights_source(args)}
     if not result.ok:  # the run ended early: say why on stderr, in one line; its files are kept
         kept = ", ".join(result.files.values())
         print(f"heliturn fly: run ended {result.status.value}: {result.message}"
@@ -163,6 +218,8 @@ def cmd_fly(args: argparse.Namespace) -> int:
         m = result.metrics
         print(f"flew {cfg.heading_change_deg:+g} deg at {cfg.airspeed_kt:g} kt, {cfg.altitude_ft:g} ft "
               f"(seed {cfg.seed}): {result.status.value}" + ("" if result.ok else f" - {result.message}"))
+        print(f"  weights: w_t={w.w_t:.6g}, w_s={w.w_s:.6g} (log10(w_t/w_s) = {w.log10_ratio:.4f}), from "
+              f"{_weights_source(args)}")
         if cfg.fc_process:
             print(f"  flight-control node in its own process: commands apply one step "
                   f"({1000.0 / cfg.control_hz:g} ms) after their sample")
@@ -426,6 +483,7 @@ def cmd_regress(args: argparse.Namespace) -> int:
     scen = load_scenarios(paths, args.filter)
     baseline = reporting.load_baseline(args.baseline) if args.baseline else reporting.Baseline()
     record_dir = args.record_dir or "heliturn-runs"
+    started, t0 = time.time(), time.perf_counter()
     outcomes = run_suite(scen, record_dir=record_dir, keep_passing=bool(args.record_dir), workers=args.workers,
                          executor=args.executor, ray_address=args.ray_address, progress=not args.quiet,
                          connect=args.connect, save=args.save)
@@ -434,7 +492,7 @@ def cmd_regress(args: argparse.Namespace) -> int:
     if args.update_baseline:
         reporting.write_json(reporting.updated_baseline(outcomes, baseline), args.baseline)
     if args.junit:
-        reporting.write_junit(outcomes, args.junit)
+        reporting.write_junit(outcomes, args.junit, started_unix_s=started, wall_s=time.perf_counter() - t0)
     if args.json:
         reporting.write_json(reporting.summary_dict(outcomes), args.json)
     reporting.print_table(outcomes)
@@ -498,12 +556,56 @@ def _finite_float(text: str) -> float:
     return value
 
 
+def _positive_float(text: str) -> float:
+    """argparse type: a finite number > 0."""
+    value = _finite_float(text)
+    if value <= 0:
+        raise argparse.ArgumentTypeError(f"expected a number > 0, got {text!r}")
+    return value
+
+
+def _version() -> str:
+    from importlib.metadata import PackageNotFoundError, version
+
+    try:
+        return version("heliturn")
+    except PackageNotFoundError:  # run from a checkout that was never installed
+        return "unknown (not installed)"
+
+
+def cmd_list(args: argparse.Namespace) -> int:
+    """What can be flown: the shipped scenarios (with their folders) or the bundled aircraft profiles."""
+    import tomllib
+
+    if args.what == "aircraft":
+        import aircraft
+
+        for name in aircraft.available():
+            print(f"{name:<12} {aircraft.profile_path(name)}")
+        return EXIT_OK
+    root = _shipped_scenarios()
+    print(f"# shipped scenarios in {root}")
+    for path in sorted(root.rglob("*.toml")):
+        try:
+            doc = tomllib.loads(path.read_text())
+        except (OSError, tomllib.TOMLDecodeError) as exc:
+            print(f"{path.relative_to(root)}  (unreadable: {exc})")
+            continue
+        print(f"{str(path.relative_to(root)):<44} {doc.get('description', '')}")
+    return EXIT_OK
+
+
 def build_parser() -> argparse.ArgumentParser:
     from harness.sim.types import TURBULENCE_LEVELS
 
     ap = _Parser(prog="heliturn", description="Learn, plan and fly coordinated helicopter turns.")
+    ap.add_argument("--version", action="version", version=f"heliturn {_version()}")
     sub = ap.add_subparsers(dest="command", parser_class=_Parser, metavar="COMMAND")
     sub.required = True
+
+    p = sub.add_parser("list", help="list the shipped scenarios or the bundled aircraft profiles")
+    p.add_argument("what", choices=["scenarios", "aircraft"])
+    p.set_defaults(func=cmd_list)
 
     p = sub.add_parser("plan", help="plan one coordinated turn with given weights")
     p.add_argument("--heading-change-deg", type=float, required=True, help="signed: + right, - left; (-180, 180]")
@@ -532,9 +634,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--airspeed-kt", type=float, required=True)
     p.add_argument("--altitude-ft", type=float, default=1000.0)
     p.add_argument("--heading-deg", type=float, default=0.0, help="initial heading")
-    p.add_argument("--wt", type=float)
-    p.add_argument("--ws", type=float)
-    p.add_argument("--weights", metavar="weights.toml", help="learned-weights file")
+    p.add_argument("--wt", type=float, help="length weight w_t (with --ws; default: log10(w_t/w_s) = "
+                   f"{DEFAULT_FLY_LOG10_RATIO:g}, said on stderr)")
+    p.add_argument("--ws", type=float, help="smoothness weight w_s (with --wt)")
+    p.add_argument("--weights", metavar="weights.toml", help="learned-weights file (default: --wt/--ws, else "
+                   f"log10(w_t/w_s) = {DEFAULT_FLY_LOG10_RATIO:g})")
     p.add_argument("--aircraft", default="ah1s")
     p.add_argument("--seed", type=int, default=1)
     p.add_argument("--control-hz", type=float, default=50.0)
@@ -546,10 +650,15 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--signing-key", metavar="FILE", help="MAVLink 2 signing key (32 bytes raw or 64 hex digits)")
     p.add_argument("--watchdog-s", type=float, default=2.0, help="link watchdog")
     p.add_argument("--fc-process", action="store_true",
-                   help="run the flight-control node in its own process, in parallel with the sim (1.4-1.7x faster on "
-                        "2+ cores; each command then takes effect one control step after the sample it answers)")
-    p.add_argument("--gcs", metavar="URL", help="ground-station telemetry, e.g. udpout:127.0.0.1:14550")
-    p.add_argument("--tlog", metavar="run.tlog", help="write every MAVLink message to this telemetry log")
+                   help="run the flight-control node in its own process, in parallel with the sim (faster only when "
+                        "a core is free; each command then takes effect one control step after the sample it answers)")
+    p.add_argument("--gcs", metavar="URL", help="ground-station telemetry, e.g. udpout:127.0.0.1:14550 (default: none)")
+    p.add_argument("--realtime", nargs="?", type=_positive_float, const=1.0, default=None, metavar="FACTOR",
+                   help="pace the loop to the wall clock, FACTOR sim seconds per second, so that a person can "
+                        "watch in MAVProxy or QGroundControl (1.0 if no FACTOR; default: unpaced, as fast as it runs)")
+    p.add_argument("--tlog", metavar="run.tlog", help="write every MAVLink message and the ground-station set "
+                   "(HEARTBEAT, SYS_STATUS, ATTITUDE, GLOBAL_POSITION_INT, VFR_HUD, GPS_RAW_INT) to this telemetry "
+                   "log (default: none)")
     p.add_argument("--json", action="store_true")
     _add_rerun_args(p)
     p.set_defaults(func=cmd_fly)
@@ -724,6 +833,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = parser.parse_args(argv)
     try:
         check_output_files(args)
+        if getattr(args, "connect", False):  # fail in seconds, not after a whole run, when no viewer listens
+            from harness.recording import check_viewer
+
+            check_viewer(args.connect)
         return int(args.func(args))
     except KeyboardInterrupt:
         print("heliturn: interrupted; files written so far are kept", file=sys.stderr)

@@ -822,6 +822,35 @@ def blueprint_for(entity_paths: Iterable[str]) -> Any | None:
     return rrb.Blueprint(root, rrb.TimePanel(state="collapsed", timeline=first_timeline), collapse_panels=True)
 
 
+def check_viewer(connect: bool | str, timeout_s: float = 2.0) -> None:
+    """Fail fast when no viewer listens at ``--connect``'s address (True: :data:`DEFAULT_GRPC_URL`).
+
+    rerun itself retries a missing viewer in the background and logs from Rust,
+    so a run with nobody watching would end "successfully" after ~16 s; a
+    command that was asked to stream checks first, with one TCP connect.
+    Raises :class:`ViewerUnavailable` naming the address.
+    """
+    if not connect:
+        return
+    import urllib.parse
+
+    url = connect if isinstance(connect, str) else DEFAULT_GRPC_URL
+    parts = urllib.parse.urlsplit(url.removeprefix("rerun+"))
+    try:
+        host, port = parts.hostname, parts.port or 9876
+    except ValueError:  # a port that is not a number
+        host = None
+    if parts.scheme not in ("http", "https") or not host:
+        raise ViewerUnavailable(f"--connect {url!r}: expected a Rerun gRPC URL like {DEFAULT_GRPC_URL}")
+    try:
+        with socket.create_connection((host, port), timeout=timeout_s):
+            pass
+    except OSError as exc:
+        why = exc.strerror or type(exc).__name__
+        raise ViewerUnavailable(f"no Rerun viewer at {url} ({why}): start one with `rerun`, "
+                                "or write a file with --save and open it later") from None
+
+
 def _spawn_viewer(url: str | None) -> None:
     """Start a detached native viewer listening on ``url``'s port, with analytics off (CI=1).
 

@@ -8,7 +8,6 @@ from __future__ import annotations
 
 import json
 import math
-import xml.etree.ElementTree as ET
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any, Sequence
@@ -56,33 +55,109 @@ class Outcome:
         return asdict(self)
 
 
-def write_junit(outcomes: Sequence[Outcome], path: str | Path, suite_name: str = "heliturn.regress") -> Path:
-    """One <testcase> per outcome (scenario, or Monte Carlo sample); failures name the violated expectation."""
-    failures = sum(1 for o in outcomes if not o.passed)
-    total_t = sum(float(o.wall_s) for o in outcomes)
-    suite = ET.Element("testsuite", name=suite_name, tests=str(len(outcomes)), failures=str(failures),
-                       errors="0", time=f"{total_t:.3f}")
+def _junit_time(seconds: float) -> float:
+    """A time as JUnit readers take it: seconds, at most three decimals, never negative (the xsd's SUREFIRE_TIME)."""
+    return round(max(0.0, float(seconds)), 3)
+
+
+def _case_report(o: Outcome) -> str:
+    """Every check of one run, with its value, limit and margin, then its metrics (the test case's system-out)."""
+    lines = [f"seed {o.seed}, exit status {o.status}"]
+    for c in o.checks:
+        margin = check_margin(c)
+        lines.append(f"{'PASS' if c['passed'] else 'FAIL'} {c['name']}: {c['message']}"
+                     + (f" (margin {margin:+.3f} {c['unit']})" if margin is not None else ""))
+    lines += list(o.regressions)
+    lines += [f"{k} = {v:.6g}" for k, v in sorted(o.metrics.items())
+              if isinstance(v, (int, float)) and not isinstance(v, bool)]
+    lines += [f"file.{k} = {v}" for k, v in sorted(o.files.items())]
+    return "\n".join(lines)
+
+
+def check_margin(check: dict[str, Any]) -> float | None:
+    """How far a numeric check's value is inside its limit (``bound - value``; negative: by how much it failed)."""
+    v, b = check.get("value"), check.get("bound")
+    if isinstance(v, bool) or isinstance(b, bool) or not isinstance(v, (int, float)) or not isinstance(b, (int, float)):
+        return None
+    if not (math.isfinite(v) and math.isfinite(b)):
+        return None
+    return float(b) - float(v)
+
+
+def write_junit(outcomes: Sequence[Outcome], path: str | Path, suite_name: str = "heliturn.regress", *,
+                started_unix_s: float | None = None, wall_s: float | None = None,
+                properties: dict[str, Any] | None = None, extra_cases: Sequence[dict[str, Any]] = ()) -> Path:
+    """JUnit XML (junitparser) that Jenkins' xunit plugin reads (its ``junit-10.xsd``).
+
+    One ``<testcase>`` per outcome (scenario, or Monte Carlo sample). A failed
+    expectation is a ``<failure>`` whose ``type`` is the check that failed
+    (``sideslip_max_deg``; ``baseline:METRIC`` for a regression), one per
+    failed check; a run that could not be made is an ``<error>``. Each case's
+    ``<system-out>`` lists every check with its limit and margin, and the
+    run's metrics. Suite-level ``<properties>`` (the schema allows them only
+    there) hold ``properties``. ``time`` of the suite is ``wall_s`` (the wall
+    time of the whole run, not the sum of the cases, which overlap on several
+    workers); ``timestamp`` is ``started_unix_s`` in UTC; ``hostname`` this
+    machine. ``extra_cases``: further cases as dicts ``name``, ``classname``,
+    ``passed``, ``type``, ``message`` (validate's go / no-go criteria).
+    """
+    import datetime
+    import io
+    import socket
+
+    from junitparser import Error, Failure, JUnitXml, TestCase, TestSuite
+
+    from planner.atomic import write_bytes
+
+    suite = TestSuite(suite_name)
+    for k, v in (properties or {}).items():  # before the cases: properties come first in every reader's view
+        suite.add_property(str(k), str(v))
     for o in outcomes:
-        case = ET.SubElement(suite, "testcase", classname=Path(o.scenario).stem,
-                             name=o.name, time=f"{float(o.wall_s):.3f}")
-        if not o.passed:
-            msgs = list(o.failures) + list(o.regressions)
-            f = ET.SubElement(case, "failure", message=(msgs[0] if msgs else o.status),
-                              type=o.status)
-            f.text = "\n".join(msgs)
-        props = ET.SubElement(case, "properties")
-        for k, v in sorted(o.metrics.items()):
-            if isinstance(v, (int, float)) and not isinstance(v, bool):
-                ET.SubElement(props, "property", name=k, value=f"{v:.6g}")
-        for k, v in sorted(o.files.items()):
-            ET.SubElement(props, "property", name=f"file.{k}", value=str(v))
-    tree = ET.ElementTree(ET.Element("testsuites"))
-    tree.getroot().append(suite)
-    ET.indent(tree)
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tree.write(path, encoding="utf-8", xml_declaration=True)
-    return path
+        case = TestCase(name=o.name, classname=Path(o.scenario).stem, time=_junit_time(o.wall_s))
+        results: list[Any] = []
+        if o.status == "error" and not o.checks:  # the run could not be made (bad input, a crash)
+            msgs = list(o.failures) or ["the run could not be made"]
+            results.append(Error(msgs[0], "error"))
+        else:
+            failed = [c for c in o.checks if not c["passed"]]
+            for c in failed:
+                f = Failure(c["message"], c["name"])
+                margin = check_margin(c)
+                f.text = c["message"] + (f" (margin {margin:+.3f} {c['unit']})" if margin is not None else "")
+                results.append(f)
+            if not failed and o.failures:  # failures without a check record (older outcomes)
+                results.append(Failure(o.failures[0], o.status))
+            for r in o.regressions:
+                key = r.split(":", 1)[1].split()[0] if ":" in r else "baseline"
+                results.append(Failure(r, f"baseline:{key}"))
+        if results:
+            case.result = results
+        case.system_out = _case_report(o)
+        suite.add_testcase(case)
+    for c in extra_cases:
+        case = TestCase(name=c["name"], classname=c.get("classname", suite_name), time=0.0)
+        if not c["passed"]:
+            case.result = [Failure(c["message"], c["type"])]
+        case.system_out = c["message"]
+        suite.add_testcase(case)
+    xml = JUnitXml(suite_name)
+    xml.add_testsuite(suite)
+    # junitparser counts <failure> elements and sums the cases' times; a reader wants failed cases and wall time
+    cases = list(suite)
+    n_err = sum(any(isinstance(r, Error) for r in c.result) for c in cases)
+    n_fail = sum(bool(c.result) and not any(isinstance(r, Error) for r in c.result) for c in cases)
+    for el in (suite, xml):
+        el.tests, el.failures, el.errors = len(cases), n_fail, n_err
+    wall = wall_s if wall_s is not None else sum(float(o.wall_s) for o in outcomes)
+    suite.time = xml.time = _junit_time(wall)
+    started = started_unix_s if started_unix_s is not None else datetime.datetime.now().timestamp() - wall
+    suite.timestamp = datetime.datetime.fromtimestamp(started, datetime.timezone.utc).strftime("%Y-%m-%dT%H:%M:%S")
+    suite.hostname = socket.gethostname()
+    # junit-10.xsd has no 'skipped' on <testsuites> (only on <testsuite>); junitparser writes one there
+    xml._elem.attrib.pop("skipped", None)
+    buf = io.BytesIO()
+    xml.write(buf, pretty=True)
+    return write_bytes(path, buf.getvalue())
 
 
 def summary_dict(outcomes: Sequence[Outcome]) -> dict[str, Any]:

@@ -10,6 +10,7 @@ then judges the run.
 from __future__ import annotations
 
 import math
+import time
 from collections.abc import Callable
 from dataclasses import dataclass, field, replace
 from pathlib import Path
@@ -63,6 +64,8 @@ class FlightConfig:
     gcs_url: str | None = None
     tlog_path: str | None = None
     fc_process: bool = False  # FC node in its own process, in parallel (commands apply one step later)
+    realtime_factor: float | None = None  # pace to the wall clock (sim s per wall s); None: unpaced
+    tlog_wall_clock: bool = True  # tlog record times from the run's wall-clock start (content stays seeded)
     name: str = "run"
 
     def turn_request(self) -> TurnRequest:
@@ -99,7 +102,7 @@ def run_flight(cfg: FlightConfig, plan: Trajectory | None = None, planner: TurnP
     from .mavlink_adapter import load_signing_key
     from .gcs import GcsTelemetry
     from .mavlink_link import Impairment, LinkConfig, make_link_pair
-    from .tlog import TlogWriter
+    from .tlog import GroundStationLog, TlogWriter
 
     if plan is None:
         plan = plan_for(cfg, planner).trajectory
@@ -123,7 +126,9 @@ def run_flight(cfg: FlightConfig, plan: Trajectory | None = None, planner: TurnP
                               trim_ay_mps2=vehicle.trim_ay_mps2, air_mass_epoch_s=truth0.t_s)
 
     duration = cfg.lead_in_s + plan.duration + cfg.lead_out_s
-    tlog = TlogWriter(cfg.tlog_path) if cfg.tlog_path else None
+    epoch_unix_s = LinkConfig.epoch_unix_s  # packet content: fixed epoch + sim time (reproducible bytes)
+    tlog = (TlogWriter(cfg.tlog_path, start_unix_s=time.time() if cfg.tlog_wall_clock else None,
+                       epoch_unix_s=epoch_unix_s) if cfg.tlog_path else None)
     gcs = None
     sim_link = fc_link = None
     try:
@@ -142,11 +147,15 @@ def run_flight(cfg: FlightConfig, plan: Trajectory | None = None, planner: TurnP
                 gcs = GcsTelemetry(cfg.gcs_url, origin=lc.origin, tlog=None)
         else:
             raise ValueError(f"unknown transport {transport!r} (expected 'mavlink' or 'direct')")
+        telemetry = gcs
+        if tlog is not None:  # the ground-station set in the tlog, so that mavlogdump and MAVExplorer show the flight
+            gs_log = GroundStationLog(tlog, vehicle.geodetic_origin, epoch_unix_s=epoch_unix_s)
+            telemetry = gs_log if gcs is None else _Telemetries(gcs, gs_log)
         flown = fly(vehicle=vehicle, sensors=sensors, link=LinkPair(sim_link, fc_link),
                     computer=FlightComputer(estimator, make_controller, cfg.engage_s),
                     air_start=AirStart(cfg.airspeed_kt, cfg.altitude_ft, cfg.heading_deg), control_hz=cfg.control_hz,
-                    duration_s=duration, telemetry=gcs, progress=progress, fc_process=cfg.fc_process,
-                    watchdog_s=cfg.watchdog_s)
+                    duration_s=duration, telemetry=telemetry, progress=progress, fc_process=cfg.fc_process,
+                    watchdog_s=cfg.watchdog_s, realtime_factor=cfg.realtime_factor)
         result = evaluate(flown, plan, sensor_cfg)
     finally:
         for obj in {id(o): o for o in (sim_link, fc_link, gcs, tlog) if o is not None}.values():
@@ -155,6 +164,21 @@ def run_flight(cfg: FlightConfig, plan: Trajectory | None = None, planner: TurnP
     if cfg.tlog_path:
         result.files["tlog"] = str(cfg.tlog_path)
     return result
+
+
+class _Telemetries:
+    """The live ground-station stream and the tlog's ground-station set, fed the same truth."""
+
+    def __init__(self, gcs: Any, log: Any) -> None:
+        self.gcs, self.log = gcs, log
+        self.stats = gcs.stats  # the link statistics report the live stream's counters
+
+    def update(self, t_s: float, state: TruthState) -> None:
+        self.gcs.update(t_s, state)
+        self.log.update(t_s, state)
+
+    def close(self) -> None:
+        self.gcs.close()
 
 
 def result_to_json(result: RunResult) -> dict[str, Any]:

@@ -292,6 +292,7 @@ def fly(
     progress: Callable[[float], None] | None = None,
     fc_process: bool = False,
     watchdog_s: float = 2.0,
+    realtime_factor: float | None = None,
 ) -> FlownRun:
     """Air-start ``vehicle`` and fly ``duration_s`` of closed loop at ``control_hz``; nothing is evaluated.
 
@@ -299,6 +300,9 @@ def fly(
     parallel with the sim (each command then takes effect one control step
     after the tick it answers; see :mod:`harness.sim.fc_node`). Needs a MAVLink
     link pair; ``watchdog_s`` bounds the wait for the child's records.
+    ``realtime_factor``: pace the loop to the wall clock, ``factor`` sim
+    seconds per wall second (1.0 = real time, so that a person can watch in a
+    ground station); None flies as fast as it can.
 
     Never raises for a run that ends badly: divergence, ground contact, rotor
     rpm, a lost link or a diverged estimator end the run with their
@@ -307,6 +311,8 @@ def fly(
     sim_link, fc_link = link.sim, link.fc
     initial = (air_start.airspeed_kt, air_start.altitude_ft, air_start.heading_deg)
     engage_s = computer.engage_s
+    if realtime_factor is not None and not (realtime_factor > 0 and math.isfinite(realtime_factor)):
+        raise ValueError(f"realtime_factor: expected a finite number > 0, got {realtime_factor!r}")
     if fc_process and isinstance(sim_link, DirectLink):
         raise ValueError("fc_process: the flight-control process needs the MAVLink transport, not 'direct'")
     dt = 1.0 / control_hz
@@ -318,6 +324,7 @@ def fly(
     truth = vehicle.reset(*initial)
     wall0 = time.perf_counter()  # the loop's clock starts after the air start (as the pure-JSBSim benchmark's does)
     controller = computer.make_controller(truth)
+    t_first = truth.t_s
     hold = vehicle.trim_command()
     node = FcNode(fc_link, computer.estimator, controller, hold, truth.t_s + engage_s)
     trim_bank_deg = math.degrees(vehicle.trim_bank_rad)
@@ -346,6 +353,10 @@ def fly(
                 applied = sim_link.wait_actuators(k - 1)
             if telemetry is not None:
                 telemetry.update(t, truth)
+            if realtime_factor is not None:  # sleep until the wall clock catches up with sim time
+                ahead_s = (t - t_first) / realtime_factor - (time.perf_counter() - wall0)
+                if ahead_s > 0.0:
+                    time.sleep(ahead_s)
             # -- record step k (truth at t, the command applied over [t, t + dt], the sample sent at t)
             x_t, y_t, z_t, phi, theta, psi, p_b, q_b, r_b = _truth_xyz_euler_pqr(truth)
             phi_dot_true = euler_roll_rate(p_b, q_b, r_b, phi, theta)

@@ -362,6 +362,25 @@ def encode_heartbeat(mav: mavlink2.MAVLink) -> mavlink2.MAVLink_heartbeat_messag
     )
 
 
+def encode_sys_status(mav: mavlink2.MAVLink) -> mavlink2.MAVLink_sys_status_message:
+    """SYS_STATUS of a simulated aircraft: sensors present and healthy, no battery model (unknown values)."""
+    sensors = (mavlink2.MAV_SYS_STATUS_SENSOR_3D_GYRO | mavlink2.MAV_SYS_STATUS_SENSOR_3D_ACCEL
+               | mavlink2.MAV_SYS_STATUS_SENSOR_ABSOLUTE_PRESSURE | mavlink2.MAV_SYS_STATUS_SENSOR_DIFFERENTIAL_PRESSURE
+               | mavlink2.MAV_SYS_STATUS_SENSOR_GPS)
+    # voltage UINT16_MAX, current and remaining -1: "not sent" in the MAVLink definition
+    return mav.sys_status_encode(sensors, sensors, sensors, 0, 0xFFFF, -1, -1, 0, 0, 0, 0, 0, 0)
+
+
+def encode_gps_raw_int(mav: mavlink2.MAVLink, t_s: float, state: TruthState, origin: GeoOrigin) -> Any:
+    """GPS_RAW_INT (3D fix) from a state at ``t_s`` [s]: what mavsummarize measures a flight's distance on."""
+    lat, lon, alt = origin.ned_to_geodetic(state.p_ned_m)
+    v = state.v_ned_mps
+    cog_cdeg = int(round(math.degrees(math.atan2(float(v[1]), float(v[0]))) % 360.0 * 100.0)) % 36000
+    return mav.gps_raw_int_encode(t_to_usec(t_s), mavlink2.GPS_FIX_TYPE_3D_FIX, int(round(lat * 1e7)),
+                                  int(round(lon * 1e7)), int(round(alt * 1000.0)), 100, 150,
+                                  int(round(math.hypot(float(v[0]), float(v[1])) * 100.0)), cog_cdeg, 12)
+
+
 def encode_gcs_state(mav: mavlink2.MAVLink, t_s: float, truth: TruthState, origin: GeoOrigin, throttle_pct: int = 0) -> list[Any]:
     """ATTITUDE, GLOBAL_POSITION_INT and VFR_HUD for a ground station from a state at ``t_s`` [s].
 

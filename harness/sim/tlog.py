@@ -2,13 +2,26 @@
 
 (Moved from ``harness/mavlink_link.py``.) Each record is an 8-byte big-endian
 unix time in microseconds followed by one MAVLink packet.
+
+Two clocks: the packets' content (``time_boot_ms``, ``time_usec``, signing
+timestamps) is stamped from a fixed epoch plus sim time, so that the same
+seed gives the same message bytes; the 8-byte record times can be shifted
+(``start_unix_s``) to the wall-clock start of the run, so that mavlogdump and
+mavsummarize show the date the run was flown. :class:`GroundStationLog`
+writes the ground-station message set (HEARTBEAT at 1 Hz, SYS_STATUS,
+ATTITUDE, GLOBAL_POSITION_INT, VFR_HUD, GPS_RAW_INT) into a tlog, so that the standard
+tools show the flight and not only the ``HIL_*`` traffic.
 """
 
 from __future__ import annotations
 
 import time
 from pathlib import Path
-from typing import BinaryIO
+from typing import TYPE_CHECKING, Any, BinaryIO
+
+if TYPE_CHECKING:
+    from .mavlink_adapter import GeoOrigin
+    from .types import TruthState
 
 
 class TlogWriter:
@@ -16,17 +29,25 @@ class TlogWriter:
 
     Flushed every ``flush_interval_s`` of wall time (and on close), so a run
     that dies leaves a readable file (at most the last interval is lost).
+
+    ``start_unix_s`` with ``epoch_unix_s``: record times are written shifted
+    by ``start_unix_s - epoch_unix_s``, i.e. a packet stamped ``epoch + t``
+    by its sender is logged at ``start + t`` (the run's wall-clock date; the
+    packet bytes are untouched). Without ``start_unix_s`` times are written
+    as given (byte-identical files, as ``make-demos`` needs).
     """
 
-    def __init__(self, path: str | Path, flush_interval_s: float = 0.5) -> None:
+    def __init__(self, path: str | Path, flush_interval_s: float = 0.5, *, start_unix_s: float | None = None,
+                 epoch_unix_s: float = 0.0) -> None:
         self.path = Path(path)
+        self.shift_us = 0 if start_unix_s is None else int(round((start_unix_s - epoch_unix_s) * 1e6))
         self._fh: BinaryIO = open(self.path, "wb")
         self._flush_interval_s = flush_interval_s
         self._next_flush = time.monotonic() + flush_interval_s
         self.packets = 0
 
     def write(self, time_unix_us: int, packet: bytes) -> None:
-        self._fh.write(time_unix_us.to_bytes(8, "big") + packet)
+        self._fh.write((time_unix_us + self.shift_us).to_bytes(8, "big") + packet)
         self.packets += 1
         now = time.monotonic()
         if now >= self._next_flush:
@@ -42,3 +63,58 @@ class TlogWriter:
 
     def __exit__(self, *exc: object) -> None:
         self.close()
+
+
+class GroundStationLog:
+    """The ground-station message set, written into a tlog (the :class:`~harness.sim.types.Telemetry` role).
+
+    At sim time ``t_s``: HEARTBEAT (``MAV_TYPE_HELICOPTER``) and SYS_STATUS at
+    ``heartbeat_hz``, ATTITUDE, GLOBAL_POSITION_INT, VFR_HUD and GPS_RAW_INT at
+    ``stream_hz`` (the rates of the live stream, :class:`harness.sim.gcs.GcsTelemetry`).
+    Packets are stamped ``epoch_unix_s + t_s`` (the tlog writer may shift the
+    record time, never the content). Sent as the flight controller (system 1,
+    component 1) with its own MAVLink sequence, as a telemetry radio would see it.
+    """
+
+    def __init__(self, tlog: TlogWriter, origin: "GeoOrigin", *, epoch_unix_s: float, heartbeat_hz: float = 1.0,
+                 stream_hz: float = 10.0, system_id: int = 1, component_id: int = 1) -> None:
+        from . import mavlink_adapter as ad
+
+        if heartbeat_hz <= 0.0 or stream_hz <= 0.0:
+            raise ValueError(f"GroundStationLog: heartbeat_hz and stream_hz must be > 0, got {heartbeat_hz}, {stream_hz}")
+        self._ad = ad
+        self.tlog = tlog
+        self.origin = origin
+        self._epoch_us = int(round(epoch_unix_s * 1e6))
+        self._packets: list[bytes] = []
+        self.mav = ad.MAV.MAVLink(self, system_id, component_id)
+        self._hb_period_s, self._stream_period_s = 1.0 / heartbeat_hz, 1.0 / stream_hz
+        self._next_hb_s = self._next_stream_s = -float("inf")
+        self.sent_msgs_by_type: dict[str, int] = {}
+
+    def write(self, buf: bytes) -> None:  # pymavlink's output file: collect each packet
+        self._packets.append(bytes(buf))
+
+    @staticmethod
+    def _next_due(prev_s: float, period_s: float, t_s: float) -> float:
+        nxt = prev_s + period_s
+        return nxt if nxt > t_s else t_s + period_s
+
+    def update(self, t_s: float, state: "TruthState") -> None:
+        ad = self._ad
+        msgs: list[Any] = []
+        if t_s >= self._next_hb_s:
+            msgs += [ad.encode_heartbeat(self.mav), ad.encode_sys_status(self.mav)]
+            self._next_hb_s = self._next_due(self._next_hb_s, self._hb_period_s, t_s)
+        if t_s >= self._next_stream_s:
+            msgs += ad.encode_gcs_state(self.mav, t_s, state, self.origin)
+            msgs.append(ad.encode_gps_raw_int(self.mav, t_s, state, self.origin))
+            self._next_stream_s = self._next_due(self._next_stream_s, self._stream_period_s, t_s)
+        t_us = self._epoch_us + ad.t_to_usec(t_s)
+        for msg in msgs:
+            self.mav.send(msg)
+            self.tlog.write(t_us, self._packets.pop())
+            self.sent_msgs_by_type[msg.msgname] = self.sent_msgs_by_type.get(msg.msgname, 0) + 1
+
+    def close(self) -> None:
+        """Nothing of its own to close: the tlog belongs to the run."""
