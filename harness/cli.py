@@ -27,6 +27,7 @@ EXIT_FAIL = 1
 EXIT_USAGE = 2
 EXIT_INTERNAL = 3
 DEFAULT_FLY_LOG10_RATIO = 1.0  # the weights fly flies when none are given
+VALIDATE_MONTE_CARLO = 5  # = harness.ci.validate.DEFAULT_MONTE_CARLO (importing it here would load JSBSim)
 
 
 class UsageError(ValueError):
@@ -282,7 +283,6 @@ def cmd_extract(args: argparse.Namespace) -> int:
 
 
 def _print_extraction(ex: Any, args: argparse.Namespace) -> None:
-    from rich.console import Console
     from rich.markup import escape
     from rich.table import Table
 
@@ -297,8 +297,9 @@ def _print_extraction(ex: Any, args: argparse.Namespace) -> None:
                   f"{r['flight_path_angle_deg']:+.1f}", "-" if ratio is None else f"{ratio:.2f}",
                   "-" if r["upsilon_deg_s"] is None else f"{r['upsilon_deg_s']:.2f}",
                   "[green]yes[/green]" if r["kept"] else "[red]no[/red]", escape(r["reason"]))
-    # In a pipe or a CI log, print whole rows rather than cutting them to 80 columns.
-    con = Console(width=None if sys.stdout.isatty() else 240)
+    from harness.ci.reporting import output_console
+
+    con = output_console()  # in a pipe or a CI log: whole rows, not cut to 80 columns
     con.print(t)
     ds = ex.demo_set
     if ds is None:
@@ -514,15 +515,38 @@ def _shipped_scenarios() -> Path:
 def cmd_validate(args: argparse.Namespace) -> int:
     from harness.ci.validate import validate
 
+    started = time.perf_counter()
     out = validate(args.weights_file, demos_path=args.demos, suite=args.suite, monte_carlo=args.monte_carlo,
                    report_dir=args.report, workers=args.workers, executor=args.executor,
-                   ray_address=args.ray_address, progress=not args.quiet, connect=args.connect, save=args.save)
-    print(f"{'GO' if out.go else 'NO-GO'}: {len(out.outcomes)} runs, "
-          f"{sum(o.passed for o in out.outcomes)} passed")
+                   ray_address=args.ray_address, progress=not args.quiet, connect=args.connect, save=args.save,
+                   junit=args.junit)
+    basis = ("a nominal check, not a GO: --monte-carlo 0 flies each scenario once, undispersed" if out.nominal
+             else f"{out.monte_carlo} dispersed runs per scenario")
+    print(f"{out.verdict}: {len(out.outcomes)} runs, {sum(o.passed for o in out.outcomes)} passed ({basis})")
     for r in out.reasons:
         print(f"  - {r}")
+    from harness.ci.report import NEAR_LIMIT_FRACTION, close_calls
+
+    near = close_calls(out.outcomes)
+    if near:
+        print(f"  {len(near)} checks passed within {100 * NEAR_LIMIT_FRACTION:g} % of their limit, closest: {near[0]}")
+    if out.criterion is not None and out.epsilon_deg_s is not None:
+        c = out.criterion
+        print(f"  criterion: mean reconstructed-and-smoothed upsilon within {c.epsilon_sigmas:g} sigma of the "
+              f"demonstrations' mean (epsilon {out.epsilon_deg_s:.3f} deg/s; sigmas from {c.epsilon_sigmas_from})")
+    if out.agreement is not None:
+        a = out.agreement
+        print(f"  upsilon: |{a.flown_mean_deg_s:.3f} - {a.demos_mean_deg_s:.3f}| = {a.difference_deg_s:.3f} deg/s, "
+              f"margin {a.epsilon_deg_s - a.difference_deg_s:+.3f} deg/s")
     if out.interval:
         print(f"  {out.interval['line']}")
+    if args.json:
+        from harness.ci import reporting
+
+        reporting.write_json(out.to_dict() | {"wall_s": time.perf_counter() - started}, args.json)
+        print(f"json: {args.json}")
+    if args.junit:
+        print(f"junit: {args.junit}")
     print(f"report: {out.report}")
     return EXIT_OK if out.go else EXIT_FAIL
 
@@ -531,7 +555,8 @@ def cmd_validate(args: argparse.Namespace) -> int:
 def cmd_demo(args: argparse.Namespace) -> int:
     from harness.demo import run_demo
 
-    out = run_demo(args.out, quick=args.quick, seeds=args.seeds, workers=args.workers, connect=args.connect)
+    out = run_demo(args.out, quick=args.quick, seeds=args.seeds, workers=args.workers, connect=args.connect,
+                   monte_carlo=args.monte_carlo, save=args.save)
     return EXIT_OK if out["ok"] else EXIT_FAIL
 
 
@@ -541,6 +566,19 @@ def cmd_make_demos(args: argparse.Namespace) -> int:
     files = generate_demo_logs(args.out, seed=args.seed, n_flights=args.flights, turns_per_flight=args.turns)
     for f in files:
         print(f)
+    if args.save or args.connect:  # the flights as extract --save shows them: each log whole, every candidate turn
+        from harness.recording import Recorder
+        from tuning.pipeline import NoUsableTurns, extract_demos
+
+        try:
+            ex = extract_demos(files, heading_change_deg=90.0, tolerance_deg=15.0)
+        except NoUsableTurns as exc:
+            ex = exc.extraction
+        if ex is not None:
+            with Recorder.open(save_path=args.save, connect=args.connect) as rec:
+                rec.log_extraction(ex.records, ex.rows)
+            if args.save:
+                print(f"recording written to {args.save}")
     return EXIT_OK
 
 
@@ -732,8 +770,15 @@ def build_parser() -> argparse.ArgumentParser:
             p.add_argument("weights_file", metavar="weights.toml")
             p.add_argument("--demos", metavar="demos.json")
             p.add_argument("--suite", nargs="+", metavar="PATH", help="default: the shipped validation suite")
-            p.add_argument("--monte-carlo", type=int, default=0, metavar="N", help="dispersed runs per scenario")
-            p.add_argument("--report", metavar="DIR", default="heliturn-validation")
+            # the default is harness.ci.validate.DEFAULT_MONTE_CARLO (a test holds the two equal)
+            p.add_argument("--monte-carlo", type=int, default=VALIDATE_MONTE_CARLO, metavar="N",
+                           help="dispersed runs per scenario behind a GO; 0 flies each scenario once, undispersed: "
+                                "a nominal check, never a GO")
+            p.add_argument("--report", metavar="DIR", default="heliturn-validation",
+                           help="report folder: report.md, plots, every run's .tlog and .rrd")
+            p.add_argument("--json", metavar="result.json",
+                           help="write the verdict, criterion, seeds and every run's checks with margins as JSON")
+            p.add_argument("--junit", metavar="report.xml", help="write JUnit XML (one case per run and criterion)")
             p.set_defaults(func=cmd_validate)
         p.add_argument("--workers", type=int, default=None, help="parallel runs (default: cores)")
         p.add_argument("--executor", choices=["local", "ray"], default="local")
@@ -746,8 +791,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seeds", type=int, default=2, help="flown runs averaged per tuning iteration")
     p.add_argument("--workers", type=int, default=None)
     p.add_argument("--quick", action="store_true", help="reduced mode (fewer runs), for tests")
-    p.add_argument("--connect", nargs="?", const=True, default=False, metavar="URL",
-                   help="also stream to a running Rerun viewer")
+    p.add_argument("--monte-carlo", type=int, default=None, metavar="N",
+                   help=f"dispersed validation runs per scenario (default: {VALIDATE_MONTE_CARLO}, 2 with --quick)")
+    _add_rerun_args(p)  # --save: a copy of DIR/heliturn.rrd
     p.set_defaults(func=cmd_demo)
 
     p = sub.add_parser("make-demos", help="regenerate the bundled pilot demonstration logs from a seed")
@@ -755,6 +801,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=int, default=7, help="the bundled set uses 7")
     p.add_argument("--flights", type=int, default=3)
     p.add_argument("--turns", type=int, default=6, help="complete turns per flight (each flight then ends mid-turn)")
+    _add_rerun_args(p)  # the generated logs, as extract --save records them
     p.set_defaults(func=cmd_make_demos)
 
     return ap

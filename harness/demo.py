@@ -6,7 +6,9 @@
 3. tune again on turns *flown* closed-loop (JSBSim AH-1S, MAVLink, noisy
    sensors, Kalman filter; the reconstructed upsilon, averaged over seeds),
    starting from the planned answer;
-4. validate the flown-tuned weights across the validation suite;
+4. validate the flown-tuned weights across the validation suite, with
+   dispersed runs (``monte_carlo`` per scenario; the verdict is honest: a
+   NO-GO under dispersion is reported as NO-GO);
 5. write ``weights.toml``, ``demos.json``, the validation report and one Rerun
    recording (``heliturn.rrd``: demonstrations, both tuning histories, every
    validation run; one recording id) into the output folder.
@@ -23,6 +25,8 @@ from typing import Any
 
 from rich.console import Console
 
+from harness.ci.reporting import output_console
+
 from tuning.pipeline import criterion_section, demo_request, extract_demos, learn_weights, save_learned
 
 from .flown import FlownSource
@@ -37,12 +41,20 @@ def bundled_demo_logs() -> list[Path]:
     return logs
 
 
-def run_demo(out_dir: str | Path = "heliturn-demo", *, quick: bool = False, seeds: int = 2,
-             workers: int | None = None, connect: Any = False, console: Console | None = None) -> dict[str, Any]:
-    from .recording import Recorder
-    from harness.ci.validate import validate
+QUICK_MONTE_CARLO = 2  # --quick: dispersed runs per scenario (one scenario)
 
-    con = console or Console()
+
+def run_demo(out_dir: str | Path = "heliturn-demo", *, quick: bool = False, seeds: int = 2,
+             workers: int | None = None, connect: Any = False, console: Console | None = None,
+             monte_carlo: int | None = None, save: str | Path | None = None) -> dict[str, Any]:
+    """``monte_carlo``: dispersed validation runs per scenario (default: validate's, or
+    :data:`QUICK_MONTE_CARLO` with ``quick``). ``save``: also copy ``heliturn.rrd`` there."""
+    from .recording import Recorder
+    from harness.ci.validate import DEFAULT_MONTE_CARLO, validate
+
+    mc = monte_carlo if monte_carlo is not None else (QUICK_MONTE_CARLO if quick else DEFAULT_MONTE_CARLO)
+
+    con = console or output_console()
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     t_start = time.perf_counter()
@@ -108,14 +120,24 @@ def run_demo(out_dir: str | Path = "heliturn-demo", *, quick: bool = False, seed
         # the runs fly in worker processes and write their own .rrd files (same recording id); copied in
         # here, they get a tab each in heliturn.rrd's layout
         val = validate(weights_path, demos_path=demos_path, suite=suite, report_dir=out / "report",
-                       workers=workers, progress=True, recording_id=rec_id)
+                       workers=workers, progress=True, recording_id=rec_id, monte_carlo=mc)
         rec.include_rrd(o.files["rrd"] for o in val.outcomes if o.files.get("rrd"))
     elapsed = time.perf_counter() - t_start
     ok = res_p.converged and res_f.identifiable
     con.rule("[bold]done")
-    con.print(f"{'GO' if val.go else 'NO-GO'} for {weights_path} ({elapsed:.0f} s)")
+    if save:
+        import shutil
+
+        shutil.copyfile(rrd, save)
+    basis = "nominal runs only" if val.nominal else f"{val.monte_carlo} dispersed runs per scenario"
+    con.print(f"{val.verdict} for {weights_path}: {len(val.outcomes)} validation runs ({basis}), "
+              f"{sum(o.passed for o in val.outcomes)} passed ({elapsed:.0f} s)")
     for r in val.reasons:
         con.print(f"  - {r}")
+    from harness.ci.report import NEAR_LIMIT_FRACTION, close_calls
+
+    for line in close_calls(val.outcomes)[:3]:
+        con.print(f"  close call (within {100 * NEAR_LIMIT_FRACTION:g} % of the limit): {line}")
     con.print(f"learned weights      {weights_path}")
     con.print(f"planned-only weights {out / 'weights_planned.toml'}")
     con.print(f"demonstrations       {demos_path}")
@@ -123,6 +145,6 @@ def run_demo(out_dir: str | Path = "heliturn-demo", *, quick: bool = False, seed
     con.print(f"Rerun recording      {rrd}")
     con.print(f"flown runs           {out / 'report' / 'runs'}/*.rrd (also in {rrd.name}, one tab each)")
     con.print(f"open it:             rerun {rrd}")
-    summary.update(ok=ok, go=val.go, weights=str(weights_path), report=str(val.report), rrd=str(rrd),
+    summary.update(ok=ok, go=val.go, verdict=val.verdict, monte_carlo=val.monte_carlo, weights=str(weights_path), report=str(val.report), rrd=str(rrd),
                    demos=str(demos_path), elapsed_s=elapsed, planned=res_p.summary(), flown=res_f.summary())
     return summary

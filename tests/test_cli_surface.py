@@ -62,7 +62,7 @@ def test_connect_without_a_viewer_fails_fast_with_one_line(capsys, tmp_path):
                             "--connect", url], capsys)
     elapsed = time.perf_counter() - t0
     assert rc == 2
-    assert elapsed < 3.0
+    assert elapsed < 10.0  # importing rerun included; without the check the run "succeeded" after ~16 s
     lines = err.strip().splitlines()
     assert len(lines) == 1 and lines[0].startswith("heliturn plan: error: no Rerun viewer at " + url)
     assert out == ""
@@ -77,3 +77,37 @@ def test_fly_says_which_weights_it_used():
     args = build_parser().parse_args(["fly", "--heading-change-deg", "90", "--airspeed-kt", "70", "--wt", "1",
                                       "--ws", "2"])
     assert _weights_source(args) == "--wt/--ws"
+
+
+def test_tables_in_a_pipe_keep_whole_names_and_reasons(capsys):
+    from harness.ci.reporting import Outcome, print_table
+
+    name = "right90_70kt_wind15_with_a_long_descriptive_name#11"
+    reasons = ["airspeed error 6.004 kt exceeded bound 6.000 kt first at t=12.00 s",
+               "sideslip 3.10 deg exceeded bound 2.50 deg first at t=1.00 s"]
+    print_table([Outcome(name=name, scenario="x.toml", seed=1, passed=False, status="completed", failures=reasons,
+                         metrics={"bank_rms_err_deg": 1.0, "bank_max_err_deg": 2.0})])
+    out = capsys.readouterr().out  # captured: not a terminal
+    row = next(line for line in out.splitlines() if line.startswith("│ " + name))
+    assert "; ".join(reasons) in row and "…" not in out
+
+
+def test_check_viewer_itself_takes_under_a_second_on_a_closed_port():
+    from harness.recording import ViewerUnavailable, check_viewer
+
+    url = f"rerun+http://127.0.0.1:{_closed_port()}/proxy"
+    t0 = time.perf_counter()
+    with pytest.raises(ViewerUnavailable, match="no Rerun viewer at " + url.replace("+", r"\+")):
+        check_viewer(url)
+    assert time.perf_counter() - t0 < 1.0
+    with pytest.raises(ViewerUnavailable, match="expected a Rerun gRPC URL"):
+        check_viewer("not a url")
+
+
+def test_check_viewer_passes_when_something_listens():
+    from harness.recording import check_viewer
+
+    with socket.socket() as srv:
+        srv.bind(("127.0.0.1", 0))
+        srv.listen(1)
+        check_viewer(f"rerun+http://127.0.0.1:{srv.getsockname()[1]}/proxy")

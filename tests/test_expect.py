@@ -81,8 +81,8 @@ def test_sideslip_spike_fails_with_value_bound_and_first_time():
     [c] = v.failures
     assert c.name == "sideslip_max_deg" and c.value == pytest.approx(3.1) and c.bound == 2.5
     assert c.first_violation_t_s == pytest.approx(12.34)
-    assert c.message == "sideslip 3.1 deg exceeded bound 2.5 deg first at t=12.34 s"
-    assert v.summary() == "FAIL: sideslip 3.1 deg exceeded bound 2.5 deg first at t=12.34 s"
+    assert c.message == "sideslip 3.10 deg exceeded bound 2.50 deg first at t=12.34 s"
+    assert v.summary() == "FAIL: sideslip 3.10 deg exceeded bound 2.50 deg first at t=12.34 s"
 
 
 def test_nan_inside_turn_is_a_violation():
@@ -137,7 +137,7 @@ def test_rms_bound_exceeded():
     r = synthetic()
     r.metrics["bank_rms_err_deg"] = 1.7
     c = by_name(evaluate(FULL, r), "bank_error_rms_deg")
-    assert not c.passed and c.message == "bank error RMS 1.7 deg exceeded bound 1 deg"
+    assert not c.passed and c.message == "bank error RMS 1.70 deg exceeded bound 1.00 deg"
     r.metrics["final_heading_error_deg"] = float("nan")
     assert "not a finite number" in by_name(evaluate(FULL, r), "final_heading_error_max_deg").message
 
@@ -148,7 +148,7 @@ def test_upsilon_against_demos_deg_s_and_sigmas():
     c = by_name(evaluate(Expectations(upsilon_epsilon_deg_s=0.5), r, demos), "upsilon_epsilon_deg_s")
     assert c.passed and c.value == pytest.approx(0.3) and c.bound == 0.5
     c = by_name(evaluate(Expectations(upsilon_epsilon_deg_s=0.2), r, demos), "upsilon_epsilon_deg_s")
-    assert not c.passed and "exceeded epsilon 0.2 deg/s" in c.message
+    assert not c.passed and "exceeded epsilon 0.20 deg/s" in c.message
     c = by_name(evaluate(Expectations(upsilon_epsilon_sigmas=0.5), r, demos), "upsilon_epsilon_sigmas")
     assert c.bound == pytest.approx(0.5 * np.std(demos, ddof=1)) and not c.passed  # 0.3 > 0.208
     c = by_name(evaluate(Expectations(upsilon_epsilon_sigmas=1.0), r, demos), "upsilon_epsilon_sigmas")
@@ -205,3 +205,17 @@ def test_shipped_failing_scenario_fails_and_calm_one_passes_clean_run():
     assert by_name(v, "sideslip_max_deg").first_violation_t_s == pytest.approx(TURN_S[0])  # turn entry: |beta| = 0.39 deg there
     calm = load_scenario(shipped_dir() / "right90_70kt_calm.toml")
     assert evaluate(calm, synthetic()).passed
+
+
+@pytest.mark.parametrize("value, bound, shown", [
+    (5.96, 6.0, "5.96 kt within bound 6.00 kt"),
+    (6.004, 6.0, "6.004 kt exceeded bound 6.000 kt"),
+    (5.99996, 6.0, "5.99996 kt within bound 6.00000 kt"),
+    (6.0, 6.0, "6.00 kt within bound 6.00 kt"),
+])
+def test_close_verdicts_show_enough_digits(value, bound, shown):
+    r = synthetic()
+    r.truth["airspeed_error_kt"] = np.where(r.truth["in_turn"], value, 0.0)
+    c = by_name(evaluate(Expectations(airspeed_error_max_kt=bound), r), "airspeed_error_max_kt")
+    assert shown in c.message
+    assert c.passed == (value <= bound)

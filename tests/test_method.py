@@ -202,13 +202,15 @@ def test_interval_report_flags_an_interval_wider_than_the_demos():
 
 def test_validation_report_shows_the_interval(tmp_path):
     from harness.ci.report import write_validation_report
+    from harness.ci.validate import VERDICT_GO, ValidationResult
 
     boot = {"n": 50, "confidence": 0.95, "log10_ratio_lo": 0.8, "log10_ratio_hi": 1.2, "upsilon_lo_deg_s": 6.0,
             "upsilon_hi_deg_s": 8.0, "identifiable": True, "saturated_end": None}
     interval = interval_report(boot, [6.5, 7.0, 7.5])
-    md = write_validation_report(tmp_path, go=True, reasons=[], weights=Weights(900, 100),
-                                 weights_file=tmp_path / "w.toml", outcomes=[], demo_upsilons_deg_s=None, demos=None,
-                                 epsilon_deg_s=None, agreement=None, demos_path=None, interval=interval)
+    res = ValidationResult(go=True, reasons=[], outcomes=[], agreement=None, report=tmp_path / "report.md",
+                           interval=interval, verdict=VERDICT_GO)
+    md = write_validation_report(tmp_path, res, weights=Weights(900, 100), weights_file=tmp_path / "w.toml",
+                                 demo_upsilons_deg_s=None, demos=None, demos_path=None)
     text = md.read_text()
     assert "# Weights validation: GO" in text
     assert "## Uncertainty of the weights" in text and "log10(w_t/w_s) [0.8000, 1.2000]" in text

@@ -26,22 +26,36 @@ def demos_file(tmp_path_factory):
     return ds.save(tmp_path_factory.mktemp("demos") / "demos.json")
 
 
-def _validate(tmp_path, weights, demos, capsys):
+def _validate(tmp_path, weights, demos, capsys, *extra):
     wf = write_weights(tmp_path / "w.toml", weights)
     try:
         rc = main(["validate", str(wf), "--demos", str(demos), "--suite", VAL, "--report", str(tmp_path / "rep"),
-                   "--workers", "1", "--quiet"])
+                   "--workers", "2", "--quiet", *extra])
     except SystemExit as exc:
         rc = exc.code
     return rc, capsys.readouterr().out
 
 
 def test_validate_go_for_the_generating_weights(tmp_path, demos_file, capsys):
-    rc, out = _validate(tmp_path, TRUE, demos_file, capsys)
+    import json
+
+    import xmlschema
+
+    junit, js = tmp_path / "v.xml", tmp_path / "v.json"
+    rc, out = _validate(tmp_path, TRUE, demos_file, capsys, "--monte-carlo", "2", "--junit", str(junit),
+                        "--json", str(js))
     assert rc == 0, out
-    assert out.startswith("GO")
+    assert out.startswith("GO: 2 runs, 2 passed (2 dispersed runs per scenario)")
     md = (tmp_path / "rep" / "report.md").read_text()
-    assert "GO" in md and "val_right90_70kt_calm" in md
+    assert md.startswith("# Weights validation: GO") and "val_right90_70kt_calm#1" in md
+    doc = json.loads(js.read_text())
+    assert doc["verdict"] == "GO" and doc["monte_carlo_per_scenario"] == 2
+    assert len(doc["seeds"]["val_right90_70kt_calm"]) == 2
+    assert all(c["margin"] > 0 for r in doc["runs"] for c in r["checks"] if c["margin"] is not None)
+    from pathlib import Path
+
+    xmlschema.XMLSchema(str(Path(__file__).parent / "data" / "junit10_structure.xsd")).validate(str(junit))
+    assert (tmp_path / "rep" / "margins.png").stat().st_size > 20000
     assert (tmp_path / "rep" / "upsilon_distribution.png").stat().st_size > 5000
     assert (tmp_path / "rep" / "profiles.png").stat().st_size > 5000
     rrds = list((tmp_path / "rep" / "runs").glob("*.rrd"))
@@ -49,10 +63,18 @@ def test_validate_go_for_the_generating_weights(tmp_path, demos_file, capsys):
 
 
 def test_validate_no_go_when_flown_turns_disagree(tmp_path, demos_file, capsys):
-    rc, out = _validate(tmp_path, Weights.from_log10_ratio(2.5), demos_file, capsys)
+    rc, out = _validate(tmp_path, Weights.from_log10_ratio(2.5), demos_file, capsys, "--monte-carlo", "1")
     assert rc == 1
     assert out.startswith("NO-GO")
     assert "upsilon" in out
+
+
+def test_validate_monte_carlo_0_is_a_nominal_check_never_a_go(tmp_path, demos_file, capsys):
+    rc, out = _validate(tmp_path, TRUE, demos_file, capsys, "--monte-carlo", "0")
+    assert rc == 1, out  # the exit code is 0 for a GO only
+    assert out.startswith("NOMINAL CHECK PASSED: 1 runs, 1 passed (a nominal check, not a GO")
+    assert (tmp_path / "rep" / "report.md").read_text().startswith(
+        "# Weights validation: NOMINAL CHECK PASSED (not a GO")
 
 
 def test_flown_tuner_converges_and_beats_planned_tuning():

@@ -129,6 +129,22 @@ def _fmt(x: float) -> str:
     return f"{x:.3g}" if abs(x) < 100 else f"{x:.1f}"
 
 
+def format_value_and_limit(value: float, bound: float) -> tuple[str, str]:
+    """``value`` and ``bound`` with the same decimals, at least two and as many as it takes (up to six) to
+    tell them apart: 5.96 vs 6.00, 6.004 vs 6.000 (a rounded "6 exceeded 6" hides how close it was)."""
+    for d in range(2, 7):
+        a, b = f"{value:.{d}f}", f"{bound:.{d}f}"
+        if a != b or value == bound:
+            return a, b
+    return a, b
+
+
+def _vs(value: float, bound: float, unit: str, verb: str) -> str:
+    """``"6.004 kt exceeded bound 6.000 kt"`` / ``"5.96 kt within bound 6.00 kt"``."""
+    a, b = format_value_and_limit(value, bound)
+    return f"{a} {unit} {verb} bound {b} {unit}"
+
+
 def _corridor(name: str, bound: float, truth: dict[str, np.ndarray]) -> Check:
     key, qty, unit = CORRIDORS[name]
     missing = [k for k in ("t_s", "in_turn", key) if k not in truth]
@@ -150,10 +166,10 @@ def _corridor(name: str, bound: float, truth: dict[str, np.ndarray]) -> Check:
     value = float(np.max(a)) if np.all(np.isfinite(a)) else math.nan
     if bad.any():
         t0 = float(tt[np.argmax(bad)])
-        return Check(name, False, value, bound, unit, t0,
-                     f"{qty} {_fmt(value)} {unit} exceeded bound {_fmt(bound)} {unit} first at t={t0:.2f} s")
-    return Check(name, True, value, bound, unit, None,
-                 f"{qty} max {_fmt(value)} {unit} within bound {_fmt(bound)} {unit}")
+        shown = f"{_vs(value, bound, unit, 'exceeded')}" if math.isfinite(value) else \
+            f"{value} {unit} exceeded bound {_fmt(bound)} {unit}"
+        return Check(name, False, value, bound, unit, t0, f"{qty} {shown} first at t={t0:.2f} s")
+    return Check(name, True, value, bound, unit, None, f"{qty} max {_vs(value, bound, unit, 'within')}")
 
 
 def _metric(metrics: dict[str, Any], key: str, qty: str, name: str, bound: Any, unit: str) -> tuple[float | None, Check | None]:
@@ -173,7 +189,7 @@ def _metric_bound(name: str, bound: float, metrics: dict[str, Any]) -> Check:
     a = abs(v)
     ok = a <= bound
     verb = "within" if ok else "exceeded"
-    return Check(name, ok, a, bound, unit, None, f"{qty} {_fmt(a)} {unit} {verb} bound {_fmt(bound)} {unit}")
+    return Check(name, ok, a, bound, unit, None, f"{qty} {_vs(a, bound, unit, verb)}")
 
 
 def _upsilon_demos(exp: Expectations, metrics: dict[str, Any], demos: Sequence[float] | None) -> Check:
@@ -197,9 +213,10 @@ def _upsilon_demos(exp: Expectations, metrics: dict[str, Any], demos: Sequence[f
     mean = float(np.mean(d))
     err = abs(flown - mean)
     ok = err <= eps
+    e_s, eps_s = format_value_and_limit(err, eps)
     return Check(name, ok, err, eps, "deg/s", None,
-                 f"{qty} = |{_fmt(flown)} - {_fmt(mean)}| = {_fmt(err)} deg/s "
-                 f"{'within' if ok else 'exceeded'} epsilon {_fmt(eps)} deg/s{how} over {d.size} demos")
+                 f"{qty} = |{flown:.3f} - {mean:.3f}| = {e_s} deg/s "
+                 f"{'within' if ok else 'exceeded'} epsilon {eps_s} deg/s{how} over {d.size} demos")
 
 
 def _upsilon_planned(bound_pct: float, metrics: dict[str, Any]) -> Check:
@@ -214,9 +231,10 @@ def _upsilon_planned(bound_pct: float, metrics: dict[str, Any]) -> Check:
         return Check(name, False, None, bound_pct, "%", None, f"{qty}: cannot check, upsilon_planned_deg_s is {planned:g}")
     pct = 100.0 * abs(flown - planned) / planned
     ok = pct <= bound_pct
+    p_s, b_s = format_value_and_limit(pct, bound_pct)
     return Check(name, ok, pct, bound_pct, "%", None,
-                 f"{qty} differ by {_fmt(pct)} % ({_fmt(flown)} vs {_fmt(planned)} deg/s), "
-                 f"{'within' if ok else 'exceeded'} bound {_fmt(bound_pct)} %")
+                 f"{qty} differ by {p_s} % ({flown:.3f} vs {planned:.3f} deg/s), "
+                 f"{'within' if ok else 'exceeded'} bound {b_s} %")
 
 
 def evaluate(scenario_or_expectations: Scenario | Expectations, result: RunResult,

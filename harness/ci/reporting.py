@@ -269,11 +269,22 @@ def updated_baseline(outcomes: Sequence[Outcome], old: Baseline) -> dict[str, An
             "scenarios": dict(sorted(scen.items()))}
 
 
-def print_table(outcomes: Sequence[Outcome], console=None) -> None:
+def output_console(file: Any = None):
+    """A rich Console for stdout (or ``file``): the terminal's width in a terminal; in a pipe or a CI log no
+    width limit, so that tables keep whole scenario names and reasons (rich's default there is 80 columns)."""
+    import sys
+
     from rich.console import Console
+
+    stream = file or sys.stdout
+    tty = hasattr(stream, "isatty") and stream.isatty()
+    return Console(file=file, width=None if tty else 100_000, soft_wrap=not tty)
+
+
+def print_table(outcomes: Sequence[Outcome], console=None) -> None:
     from rich.table import Table
 
-    console = console or Console()
+    console = console or output_console()
     t = Table(title="heliturn scenarios")
     for col in ("scenario", "result", "bank rms/max deg", "sideslip rms/max deg", "alt dev ft", "hdg err deg",
                 "upsilon flown deg/s", "reason"):
@@ -294,7 +305,7 @@ def print_table(outcomes: Sequence[Outcome], console=None) -> None:
             f("altitude_max_dev_ft", ".1f"),
             f("heading_change_error_deg"),
             f("upsilon_flown_deg_s"),
-            reasons[0] if reasons else "",
+            "; ".join(reasons),
         )
     console.print(t)
     for o in outcomes:

@@ -1,14 +1,26 @@
 """Weights validation before a flight test: fly the weights across a suite, say go or no-go.
 
+A GO rests on dispersed runs: every scenario is flown ``monte_carlo`` times
+(default :data:`DEFAULT_MONTE_CARLO`) with its dispersions (or heliturn's
+defaults: wind, sensor noise, airspeed, turbulence seed), and the report
+lists every run's seed. ``monte_carlo=0`` flies each scenario once,
+undispersed: that is a *nominal check*, reported as such and never as GO.
+
 Go needs both:
 
-* every run of every scenario (and Monte Carlo sample) held every expectation
+* every run of every scenario (each Monte Carlo sample) held every expectation
   of its scenario (safety corridors, end conditions, exit status); and
 * the flown turns meet the paper's criterion against the demonstrations:
-  ``|mean(upsilon_flown) - mean(upsilon_demos)| <= epsilon`` with
-  ``epsilon = epsilon_sigmas * std(upsilon_demos)`` (default 2 sigma, floored
-  at 5 % of the demos' mean so a near-identical demo set still has a
-  tolerance), taken over the runs whose heading change matches the demos'.
+  ``|mean(upsilon_flown) - mean(upsilon_demos)| <= epsilon``, where
+  ``upsilon_flown`` is each run's *reconstructed and smoothed* upsilon (the
+  Kalman smoother's roll rate from the sensor data the flight computer
+  received, post-processed like the demonstrations; not the planned and not
+  the true one), the mean taken over the runs whose heading change matches
+  the demos'; ``epsilon = epsilon_sigmas * std(upsilon_demos)`` (sample
+  standard deviation), ``epsilon_sigmas`` being the weights file's own
+  (``[criterion] epsilon_sigmas``, what the tuner accepted the weights with;
+  :data:`DEFAULT_EPSILON_SIGMAS` when the file has none), floored at 5 % of the
+  demos' mean so that a near-identical demo set still has a tolerance.
 """
 
 from __future__ import annotations
@@ -31,6 +43,13 @@ from .scenario import Scenario
 
 EPSILON_FLOOR_FRACTION = 0.05
 HEADING_MATCH_TOLERANCE_DEG = 15.0
+DEFAULT_MONTE_CARLO = 5  # dispersed runs per scenario behind a GO (20 runs on the shipped suite)
+DEFAULT_EPSILON_SIGMAS = 1.0  # as tuning.pipeline.criterion_section writes it when a file does not say
+UPSILON_COMPARED = ("reconstructed and smoothed: the Kalman smoother's roll rate from the sensor data the flight "
+                    "computer received, post-processed like the demonstrations (section 3.3)")
+
+VERDICT_GO, VERDICT_NO_GO = "GO", "NO-GO"
+VERDICT_NOMINAL_PASSED, VERDICT_NOMINAL_FAILED = "NOMINAL CHECK PASSED", "NOMINAL CHECK FAILED"
 
 
 @dataclass(frozen=True)
@@ -50,9 +69,27 @@ class Agreement:
 
 
 @dataclass(frozen=True)
+class Criterion:
+    """The go / no-go criterion on upsilon, as applied (and as the report states it)."""
+
+    rule: str
+    upsilon_compared: str
+    epsilon_sigmas: float
+    epsilon_sigmas_from: str  # where epsilon_sigmas came from: the weights file, or the default
+    epsilon_floor_fraction: float
+    heading_match_tolerance_deg: float
+
+    def to_dict(self) -> dict[str, Any]:
+        return dataclasses.asdict(self)
+
+
+@dataclass(frozen=True)
 class ValidationResult:
-    """Go / no-go for a weights file: why not (``reasons``), every run's outcome, the upsilon agreement
-    (None without demonstrations or matching runs) and the report written."""
+    """Go / no-go for a weights file: the verdict, why not (``reasons``), every run's outcome, the upsilon
+    agreement (None without demonstrations or matching runs), what the verdict rests on and the report.
+
+    ``go`` is True only for :data:`VERDICT_GO`: a passed nominal check (``monte_carlo == 0``) is not a GO.
+    """
 
     go: bool
     reasons: list[str]
@@ -60,6 +97,35 @@ class ValidationResult:
     agreement: Agreement | None
     report: Path
     interval: dict[str, Any] | None = None  # the weights file's bootstrap interval (tuning.method.interval_report)
+    verdict: str = VERDICT_NO_GO
+    monte_carlo: int = DEFAULT_MONTE_CARLO
+    seeds: dict[str, list[int]] = dataclasses.field(default_factory=dict)  # scenario -> its runs' seeds
+    criterion: Criterion | None = None
+    epsilon_deg_s: float | None = None
+    wall_s: float = 0.0
+
+    @property
+    def nominal(self) -> bool:
+        return self.monte_carlo == 0
+
+    def to_dict(self) -> dict[str, Any]:
+        """What ``validate --json`` writes: verdict, basis, criterion, agreement, every run with its checks."""
+        from .reporting import check_margin
+
+        runs = []
+        for o in self.outcomes:
+            checks = [dict(c) | {"margin": check_margin(c)} for c in o.checks]
+            runs.append({"name": o.name, "scenario": Path(o.scenario).name, "seed": o.seed, "passed": o.passed,
+                         "status": o.status, "failures": list(o.failures), "checks": checks,
+                         "metrics": dict(o.metrics), "files": dict(o.files)})
+        return {"verdict": self.verdict, "go": self.go, "nominal_check": self.nominal,
+                "monte_carlo_per_scenario": self.monte_carlo, "seeds": self.seeds, "reasons": list(self.reasons),
+                "criterion": self.criterion.to_dict() if self.criterion else None,
+                "epsilon_deg_s": self.epsilon_deg_s,
+                "agreement": self.agreement.to_dict() if self.agreement else None,
+                "interval": self.interval, "report": str(self.report),
+                "runs_total": len(self.outcomes), "runs_passed": sum(o.passed for o in self.outcomes),
+                "runs": runs}
 
 
 def _shipped_validation_suite() -> Path:
@@ -68,14 +134,41 @@ def _shipped_validation_suite() -> Path:
     return shipped_dir() / "validation"
 
 
+def _epsilon_sigmas(weights_file: Path, override: float | None) -> tuple[float, str]:
+    """epsilon in demo sigmas: given, else the weights file's ``[criterion] epsilon_sigmas``, else the default."""
+    from tuning.weights_file import read_weights_file
+
+    if override is not None:
+        return float(override), "given to validate"
+    crit = read_weights_file(weights_file).get("criterion")
+    v = crit.get("epsilon_sigmas") if isinstance(crit, dict) else None
+    if isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) and v > 0:
+        return float(v), f"{weights_file.name} [criterion] epsilon_sigmas"
+    return DEFAULT_EPSILON_SIGMAS, f"default ({weights_file.name} has no [criterion] epsilon_sigmas)"
+
+
 def validate(weights_file: str | Path, *, demos_path: str | Path | None = None,
-             suite: Sequence[str | Path] | None = None, monte_carlo: int = 0,
+             suite: Sequence[str | Path] | None = None, monte_carlo: int = DEFAULT_MONTE_CARLO,
              report_dir: str | Path = "heliturn-validation", workers: int | None = None, executor: str = "local",
-             ray_address: str | None = None, epsilon_sigmas: float = 2.0, progress: bool = True,
+             ray_address: str | None = None, epsilon_sigmas: float | None = None, progress: bool = True,
              recording_id: str | None = None, connect: Any = False,
-             save: str | Path | None = None) -> ValidationResult:
+             save: str | Path | None = None, junit: str | Path | None = None) -> ValidationResult:
+    """Fly ``weights_file`` across ``suite`` (default: the shipped validation suite), ``monte_carlo``
+    dispersed runs per scenario (0: one nominal run each, a nominal check that is never a GO); write the
+    report into ``report_dir`` and, with ``junit``, a JUnit XML file."""
+    import time
+
+    if monte_carlo < 0:
+        raise ValueError(f"--monte-carlo: expected a count >= 0, got {monte_carlo}")
+    t0, started = time.perf_counter(), time.time()
     weights_file = Path(weights_file)
     weights = load_weights(weights_file)
+    sigmas, sigmas_from = _epsilon_sigmas(weights_file, epsilon_sigmas)
+    criterion = Criterion(rule="|mean(upsilon flown) - mean(upsilon demos)| <= epsilon, epsilon = "
+                               "max(epsilon_sigmas * std(upsilon demos), epsilon_floor_fraction * mean(upsilon demos))",
+                          upsilon_compared=UPSILON_COMPARED, epsilon_sigmas=sigmas, epsilon_sigmas_from=sigmas_from,
+                          epsilon_floor_fraction=EPSILON_FLOOR_FRACTION,
+                          heading_match_tolerance_deg=HEADING_MATCH_TOLERANCE_DEG)
     check_smoothness(weights_file)  # the validation flights plan with the default smoothness term
     demos = DemoSet.load(demos_path) if demos_path else None
     demo_ups = [math.degrees(u) for u in demos.upsilons()] if demos is not None else None
@@ -101,7 +194,7 @@ def validate(weights_file: str | Path, *, demos_path: str | Path | None = None,
         flown = np.array([o.metrics.get("upsilon_flown_deg_s", math.nan) for o in matching], dtype=float)
         flown = flown[np.isfinite(flown)]
         mu, sd = float(np.mean(demo_ups)), float(np.std(demo_ups, ddof=1)) if len(demo_ups) > 1 else 0.0
-        eps = max(epsilon_sigmas * sd, EPSILON_FLOOR_FRACTION * mu)
+        eps = max(sigmas * sd, EPSILON_FLOOR_FRACTION * mu)
         if flown.size == 0:
             reasons.append(f"no flown turn matches the demonstrations' heading change ({dpsi_demo:.0f} deg)")
         else:
@@ -109,21 +202,71 @@ def validate(weights_file: str | Path, *, demos_path: str | Path | None = None,
             agreement = Agreement(flown_mean_deg_s=float(flown.mean()), flown_n=int(flown.size), demos_mean_deg_s=mu,
                                   demos_std_deg_s=sd, epsilon_deg_s=eps, difference_deg_s=diff, accepted=diff <= eps)
             if diff > eps:
-                reasons.append(f"flown upsilon {flown.mean():.3f} deg/s differs from the demonstrations' "
-                               f"{mu:.3f} deg/s by {diff:.3f} > epsilon {eps:.3f} deg/s")
+                reasons.append(f"mean flown upsilon {flown.mean():.3f} deg/s differs from the demonstrations' "
+                               f"{mu:.3f} deg/s by {diff:.3f} > epsilon {eps:.3f} deg/s ({sigmas:g} sigma)")
     else:
         reasons.append("no demonstrations given (--demos): the flown turns cannot be compared with the pilot's")
-    go = not reasons
+    passed = not reasons
+    if monte_carlo == 0:
+        verdict = VERDICT_NOMINAL_PASSED if passed else VERDICT_NOMINAL_FAILED
+    else:
+        verdict = VERDICT_GO if passed else VERDICT_NO_GO
+    seeds: dict[str, list[int]] = {}
+    for o in outcomes:
+        seeds.setdefault(o.name.split("#")[0], []).append(int(o.seed))
     interval = interval_report(bootstrap_section(weights_file), demo_ups)
+    result = ValidationResult(go=verdict == VERDICT_GO, reasons=reasons, outcomes=outcomes, agreement=agreement,
+                              report=report_dir / "report.md", interval=interval, verdict=verdict,
+                              monte_carlo=monte_carlo, seeds=seeds, criterion=criterion, epsilon_deg_s=eps,
+                              wall_s=time.perf_counter() - t0)
     from .report import write_validation_report
 
-    md = write_validation_report(report_dir, go=go, reasons=reasons, weights=weights, weights_file=weights_file,
-                                 outcomes=outcomes, demo_upsilons_deg_s=demo_ups,
-                                 demos=list(demos.demonstrations) if demos is not None else None,
-                                 epsilon_deg_s=eps, agreement=agreement,
-                                 demos_path=Path(demos_path) if demos_path else None, interval=interval)
-    return ValidationResult(go=go, reasons=reasons, outcomes=outcomes, agreement=agreement, report=Path(md),
-                            interval=interval)
+    write_validation_report(report_dir, result, weights=weights, weights_file=weights_file,
+                            demo_upsilons_deg_s=demo_ups,
+                            demos=list(demos.demonstrations) if demos is not None else None,
+                            demos_path=Path(demos_path) if demos_path else None)
+    if junit:
+        from .reporting import write_junit
+
+        write_junit(outcomes, junit, suite_name="heliturn.validate", started_unix_s=started,
+                    wall_s=time.perf_counter() - t0, properties=_junit_properties(result, weights_file),
+                    extra_cases=_criterion_cases(result))
+    return result
+
+
+def _junit_properties(res: ValidationResult, weights_file: Path) -> dict[str, Any]:
+    props: dict[str, Any] = {"verdict": res.verdict, "weights_file": str(weights_file),
+                             "monte_carlo_per_scenario": res.monte_carlo}
+    if res.criterion is not None:
+        props |= {"criterion.rule": res.criterion.rule, "criterion.upsilon_compared": res.criterion.upsilon_compared,
+                  "criterion.epsilon_sigmas": f"{res.criterion.epsilon_sigmas:g}",
+                  "criterion.epsilon_sigmas_from": res.criterion.epsilon_sigmas_from}
+    if res.epsilon_deg_s is not None:
+        props["criterion.epsilon_deg_s"] = f"{res.epsilon_deg_s:.4f}"
+    for name, seeds in res.seeds.items():
+        props[f"seeds.{name}"] = " ".join(map(str, seeds))
+    return props
+
+
+def _criterion_cases(res: ValidationResult) -> list[dict[str, Any]]:
+    """The verdict's own criteria as test cases: the upsilon agreement and what the verdict rests on."""
+    cases = []
+    a = res.agreement
+    if a is not None:
+        cases.append({"name": "upsilon agreement with the demonstrations", "classname": "heliturn.validate.criterion",
+                      "passed": a.accepted, "type": "upsilon_agreement",
+                      "message": f"|{a.flown_mean_deg_s:.3f} - {a.demos_mean_deg_s:.3f}| = {a.difference_deg_s:.3f} "
+                                 f"deg/s {'<=' if a.accepted else '>'} epsilon {a.epsilon_deg_s:.3f} deg/s "
+                                 f"(margin {a.epsilon_deg_s - a.difference_deg_s:+.3f} deg/s, over {a.flown_n} runs)"})
+    else:
+        why = next((r for r in res.reasons if "demonstrations" in r or "heading change" in r), "not compared")
+        cases.append({"name": "upsilon agreement with the demonstrations", "classname": "heliturn.validate.criterion",
+                      "passed": False, "type": "upsilon_agreement", "message": why})
+    cases.append({"name": "dispersed runs", "classname": "heliturn.validate.criterion", "passed": not res.nominal,
+                  "type": "nominal_check_only",
+                  "message": (f"{res.monte_carlo} dispersed runs per scenario" if not res.nominal else
+                              "--monte-carlo 0: a nominal check, not a GO")})
+    return cases
 
 
 def _heading_change(outcome: Outcome, scenarios: Sequence[Scenario]) -> float:
