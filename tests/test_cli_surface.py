@@ -111,3 +111,20 @@ def test_check_viewer_passes_when_something_listens():
         srv.bind(("127.0.0.1", 0))
         srv.listen(1)
         check_viewer(f"rerun+http://127.0.0.1:{srv.getsockname()[1]}/proxy")
+
+
+def test_make_demos_takes_save(tmp_path, capsys):
+    from harness.recording import verify_rrd
+
+    rrd = tmp_path / "demos.rrd"
+    rc, out, err = run_cli(["make-demos", "--out", str(tmp_path / "logs"), "--flights", "1", "--turns", "1",
+                            "--save", str(rrd)], capsys)
+    assert rc == 0, err
+    assert f"recording written to {rrd}" in out
+    ok, msg = verify_rrd(rrd)
+    assert ok, msg
+
+
+def test_demo_takes_save_and_monte_carlo():
+    args = build_parser().parse_args(["demo", "--save", "d.rrd", "--monte-carlo", "3"])
+    assert args.save == "d.rrd" and args.monte_carlo == 3 and args.connect is False

@@ -21,8 +21,9 @@ One control step ``k`` (lockstep, one thread, deterministic):
 
 With ``fc_process=True`` (``heliturn fly --fc-process``) the FC node runs in
 its own process and steps 3-4 for tick ``k`` overlap the vehicle's step ``k``,
-which flies the answer to tick ``k - 1``: a one-step actuator delay, about
-1.4-1.7x faster on two cores (:mod:`harness.sim.fc_node`).
+which flies the answer to tick ``k - 1``: a one-step actuator delay
+(:mod:`harness.sim.fc_node`). It is faster only with a core to spare: on a
+busy 2-core machine (load 4) it was 7-12x slower than in one process.
 
 A sensor packet lost on the link reaches the FC as a tick without data: the
 filter then coasts on the last IMU sample it had (as a real FC holds its last
