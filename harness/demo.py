@@ -17,6 +17,7 @@
 from __future__ import annotations
 
 import math
+import sys
 import time
 import uuid
 from importlib import resources
@@ -24,8 +25,6 @@ from pathlib import Path
 from typing import Any
 
 from rich.console import Console
-
-from harness.ci.reporting import output_console
 
 from tuning.pipeline import criterion_section, demo_request, extract_demos, learn_weights, save_learned
 
@@ -54,7 +53,8 @@ def run_demo(out_dir: str | Path = "heliturn-demo", *, quick: bool = False, seed
 
     mc = monte_carlo if monte_carlo is not None else (QUICK_MONTE_CARLO if quick else DEFAULT_MONTE_CARLO)
 
-    con = console or output_console()
+    # in a pipe or a CI log: long lines unwrapped (rules and progress keep rich's 80 columns)
+    con = console or Console(soft_wrap=not sys.stdout.isatty())
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     t_start = time.perf_counter()
@@ -133,11 +133,11 @@ def run_demo(out_dir: str | Path = "heliturn-demo", *, quick: bool = False, seed
     con.print(f"{val.verdict} for {weights_path}: {len(val.outcomes)} validation runs ({basis}), "
               f"{sum(o.passed for o in val.outcomes)} passed ({elapsed:.0f} s)")
     for r in val.reasons:
-        con.print(f"  - {r}")
+        con.print(f"  - {r}", markup=False)
     from harness.ci.report import NEAR_LIMIT_FRACTION, close_calls
 
     for line in close_calls(val.outcomes)[:3]:
-        con.print(f"  close call (within {100 * NEAR_LIMIT_FRACTION:g} % of the limit): {line}")
+        con.print(f"  close call (within {100 * NEAR_LIMIT_FRACTION:g} % of the limit): {line}", markup=False)
     con.print(f"learned weights      {weights_path}")
     con.print(f"planned-only weights {out / 'weights_planned.toml'}")
     con.print(f"demonstrations       {demos_path}")

@@ -212,6 +212,7 @@ def test_shipped_failing_scenario_fails_and_calm_one_passes_clean_run():
     (6.004, 6.0, "6.004 kt exceeded bound 6.000 kt"),
     (5.99996, 6.0, "5.99996 kt within bound 6.00000 kt"),
     (6.0, 6.0, "6.00 kt within bound 6.00 kt"),
+    (0.443, 0.001, "0.4430 kt exceeded bound 0.0010 kt"),  # a tiny limit keeps its digits
 ])
 def test_close_verdicts_show_enough_digits(value, bound, shown):
     r = synthetic()

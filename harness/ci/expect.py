@@ -130,9 +130,14 @@ def _fmt(x: float) -> str:
 
 
 def format_value_and_limit(value: float, bound: float) -> tuple[str, str]:
-    """``value`` and ``bound`` with the same decimals, at least two and as many as it takes (up to six) to
-    tell them apart: 5.96 vs 6.00, 6.004 vs 6.000 (a rounded "6 exceeded 6" hides how close it was)."""
-    for d in range(2, 7):
+    """``value`` and ``bound`` with the same decimals: at least two, at least enough to show each one's first
+    two significant digits (a 0.001 deg limit is not "0.00"), and as many as it takes (up to six) to tell
+    them apart: 5.96 vs 6.00, 6.004 vs 6.000 (a rounded "6 exceeded 6" hides how close it was)."""
+    d0 = 2
+    for x in (value, bound):
+        if x != 0 and math.isfinite(x) and abs(x) < 1:
+            d0 = max(d0, min(6, 1 - math.floor(math.log10(abs(x)))))
+    for d in range(d0, 7):
         a, b = f"{value:.{d}f}", f"{bound:.{d}f}"
         if a != b or value == bound:
             return a, b
