@@ -69,6 +69,20 @@ def test_validate_no_go_when_flown_turns_disagree(tmp_path, demos_file, capsys):
     assert "upsilon" in out
 
 
+def test_validate_says_when_flight_cannot_resolve_the_criterion(tmp_path, capsys):
+    """Demonstrations gentler than the calm-air flight floor (issue 14, section 4): neither met nor
+    failed on the closed loop's own roll activity, and no GO rests on it."""
+    gentle = Weights.from_log10_ratio(-2.0)  # planned upsilon ~0.8 deg/s, floor 2.51 in calm air
+    planner = TurnPlanner(load_envelope(), 100)
+    ds = generate_self_set(gentle, TurnRequest(70.0, 90.0), planner, spread=0.05, count=4, seed=3)
+    demos = ds.save(tmp_path / "gentle.json")
+    rc, out = _validate(tmp_path, gentle, demos, capsys, "--monte-carlo", "1")
+    assert rc == 1 and out.startswith("NO-GO"), out
+    assert "cannot be resolved in flight" in out and "below the flight floor of ah1s in calm air" in out
+    md = (tmp_path / "rep" / "report.md").read_text()
+    assert "not judged:" in md and "cannot be resolved in flight" in md
+
+
 def test_validate_monte_carlo_0_is_a_nominal_check_never_a_go(tmp_path, demos_file, capsys):
     rc, out = _validate(tmp_path, TRUE, demos_file, capsys, "--monte-carlo", "0")
     assert rc == 1, out  # the exit code is 0 for a GO only

@@ -267,7 +267,10 @@ def write_validation_report(report_dir: Path, result: ValidationResult, *, weigh
                   f"{a.demos_mean_deg_s:.3f} ± {a.demos_std_deg_s:.3f} deg/s",
                   f"- |difference| {a.difference_deg_s:.3f} deg/s vs epsilon {a.epsilon_deg_s:.3f} deg/s "
                   f"(margin {a.epsilon_deg_s - a.difference_deg_s:+.3f} deg/s): "
-                  f"{'met' if a.accepted else 'NOT met'}", ""]
+                  + ("cannot be resolved in flight" if a.unresolved_in_flight else
+                     ("met" if a.accepted else "NOT met")), ""]
+        if a.unresolved_in_flight:
+            lines[-1:-1] = [f"- not judged: {a.unresolved_in_flight}"]
     checks = _numeric_checks(outcomes)
     lines += ["## Runs", "",
               "Each checked metric as `value / limit (margin)`, margin = limit - value (negative: failed by that much).",

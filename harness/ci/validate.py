@@ -63,6 +63,7 @@ class Agreement:
     epsilon_deg_s: float
     difference_deg_s: float
     accepted: bool
+    unresolved_in_flight: str | None = None  # why flight cannot resolve the criterion (below the flight floor)
 
     def to_dict(self) -> dict[str, Any]:
         return dataclasses.asdict(self)
@@ -199,9 +200,14 @@ def validate(weights_file: str | Path, *, demos_path: str | Path | None = None,
             reasons.append(f"no flown turn matches the demonstrations' heading change ({dpsi_demo:.0f} deg)")
         else:
             diff = abs(float(flown.mean()) - mu)
+            unresolved = _unresolvable_in_flight(matching, scenarios, mu)
             agreement = Agreement(flown_mean_deg_s=float(flown.mean()), flown_n=int(flown.size), demos_mean_deg_s=mu,
-                                  demos_std_deg_s=sd, epsilon_deg_s=eps, difference_deg_s=diff, accepted=diff <= eps)
-            if diff > eps:
+                                  demos_std_deg_s=sd, epsilon_deg_s=eps, difference_deg_s=diff,
+                                  accepted=diff <= eps and not unresolved, unresolved_in_flight=unresolved)
+            if unresolved:
+                # neither passed nor failed on the closed loop's own roll activity: no GO can rest on it
+                reasons.append(f"the upsilon criterion cannot be resolved in flight: {unresolved}")
+            elif diff > eps:
                 reasons.append(f"mean flown upsilon {flown.mean():.3f} deg/s differs from the demonstrations' "
                                f"{mu:.3f} deg/s by {diff:.3f} > epsilon {eps:.3f} deg/s ({sigmas:g} sigma)")
     else:
@@ -254,8 +260,10 @@ def _criterion_cases(res: ValidationResult) -> list[dict[str, Any]]:
     a = res.agreement
     if a is not None:
         cases.append({"name": "upsilon agreement with the demonstrations", "classname": "heliturn.validate.criterion",
-                      "passed": a.accepted, "type": "upsilon_agreement",
-                      "message": f"|{a.flown_mean_deg_s:.3f} - {a.demos_mean_deg_s:.3f}| = {a.difference_deg_s:.3f} "
+                      "passed": a.accepted, "type": "upsilon_unresolved" if a.unresolved_in_flight else
+                      "upsilon_agreement",
+                      "message": (f"not judged: {a.unresolved_in_flight}; " if a.unresolved_in_flight else "")
+                      + f"|{a.flown_mean_deg_s:.3f} - {a.demos_mean_deg_s:.3f}| = {a.difference_deg_s:.3f} "
                                  f"deg/s {'<=' if a.accepted else '>'} epsilon {a.epsilon_deg_s:.3f} deg/s "
                                  f"(margin {a.epsilon_deg_s - a.difference_deg_s:+.3f} deg/s, over {a.flown_n} runs)"})
     else:
@@ -267,6 +275,25 @@ def _criterion_cases(res: ValidationResult) -> list[dict[str, Any]]:
                   "message": (f"{res.monte_carlo} dispersed runs per scenario" if not res.nominal else
                               "--monte-carlo 0: a nominal check, not a GO")})
     return cases
+
+
+def _unresolvable_in_flight(matching: Sequence[Outcome], scenarios: Sequence[Scenario], demos_mean_deg_s: float
+                            ) -> str | None:
+    """Why the demonstrations' mean upsilon lies below the flight floor of a condition the matching runs
+    fly in (the profile's ``[flight_floor]``), or None when every such condition resolves it."""
+    from harness.sim.airframe import flight_floor_note
+
+    by_name = {sc.name: sc for sc in scenarios}
+    seen: set[tuple[str, str]] = set()
+    for o in matching:
+        sc = by_name.get(o.name.split("#")[0])
+        if sc is None or (sc.aircraft, sc.environment.turbulence) in seen:
+            continue
+        seen.add((sc.aircraft, sc.environment.turbulence))
+        note = flight_floor_note(sc.aircraft, sc.environment.turbulence, demos_mean_deg_s)
+        if note and "below the flight floor" in note:
+            return f"{sc.name}: the demonstrations' {note}"
+    return None
 
 
 def _heading_change(outcome: Outcome, scenarios: Sequence[Scenario]) -> float:
