@@ -581,7 +581,8 @@ def cmd_demo(args: argparse.Namespace) -> int:
 
     out = run_demo(args.out, quick=args.quick, seeds=args.seeds, workers=args.workers, connect=args.connect,
                    monte_carlo=args.monte_carlo, save=args.save)
-    return EXIT_OK if out["ok"] else EXIT_FAIL
+    # like validate: 0 only when the tuning worked and the learned weights are GO
+    return EXIT_OK if out.ok and out.go else EXIT_FAIL
 
 
 def cmd_make_demos(args: argparse.Namespace) -> int:

@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import math
 import sys
+from dataclasses import dataclass
 import time
 import uuid
 from importlib import resources
@@ -43,9 +44,27 @@ def bundled_demo_logs() -> list[Path]:
 QUICK_MONTE_CARLO = 2  # --quick: dispersed runs per scenario (one scenario)
 
 
+@dataclass(frozen=True)
+class DemoResult:
+    """What the main job produced: whether tuning worked (``ok``), the validation verdict, and the files."""
+
+    ok: bool  # planned tuning converged and the flown tuning is identifiable
+    go: bool  # the validation verdict is GO
+    verdict: str
+    monte_carlo: int  # dispersed validation runs per scenario
+    out: Path
+    weights: Path
+    demos: Path
+    report: Path
+    rrd: Path
+    elapsed_s: float
+    planned: dict[str, Any]  # TuneResult.summary() of the planned-only (paper) tuning
+    flown: dict[str, Any]  # TuneResult.summary() of the flown tuning
+
+
 def run_demo(out_dir: str | Path = "heliturn-demo", *, quick: bool = False, seeds: int = 2,
              workers: int | None = None, connect: Any = False, console: Console | None = None,
-             monte_carlo: int | None = None, save: str | Path | None = None) -> dict[str, Any]:
+             monte_carlo: int | None = None, save: str | Path | None = None) -> DemoResult:
     """``monte_carlo``: dispersed validation runs per scenario (default: validate's, or
     :data:`QUICK_MONTE_CARLO` with ``quick``). ``save``: also copy ``heliturn.rrd`` there."""
     from .recording import Recorder
@@ -60,7 +79,6 @@ def run_demo(out_dir: str | Path = "heliturn-demo", *, quick: bool = False, seed
     t_start = time.perf_counter()
     rec_id = str(uuid.uuid4())
     rrd = out / "heliturn.rrd"
-    summary: dict[str, Any] = {"out": str(out)}
     with Recorder.open(recording_id=rec_id, save_path=rrd, connect=connect) as rec:
         con.rule("[bold]1/4 demonstrations")
         logs = bundled_demo_logs()
@@ -145,6 +163,6 @@ def run_demo(out_dir: str | Path = "heliturn-demo", *, quick: bool = False, seed
     con.print(f"Rerun recording      {rrd}")
     con.print(f"flown runs           {out / 'report' / 'runs'}/*.rrd (also in {rrd.name}, one tab each)")
     con.print(f"open it:             rerun {rrd}")
-    summary.update(ok=ok, go=val.go, verdict=val.verdict, monte_carlo=val.monte_carlo, weights=str(weights_path), report=str(val.report), rrd=str(rrd),
-                   demos=str(demos_path), elapsed_s=elapsed, planned=res_p.summary(), flown=res_f.summary())
-    return summary
+    return DemoResult(ok=ok, go=val.go, verdict=val.verdict, monte_carlo=val.monte_carlo, out=out,
+                      weights=Path(weights_path), demos=Path(demos_path), report=Path(val.report), rrd=rrd,
+                      elapsed_s=elapsed, planned=res_p.summary(), flown=res_f.summary())
