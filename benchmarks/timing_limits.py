@@ -28,6 +28,7 @@ def watchdog_elapsed_s() -> float:
     config = LinkConfig(watchdog_s=WATCHDOG_S)
     fc = FcLink(config)
     sim = SimLink(config, fc.address)
+    fc.connect_peer(sim.address)
     frame = SensorFrame(t_s=0.0, gyro_rps=np.zeros(3), accel_mps2=np.array([0.0, 0.0, -9.8]))
 
     def fc_node() -> None:

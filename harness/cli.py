@@ -44,6 +44,25 @@ def _add_rerun_args(p: argparse.ArgumentParser) -> None:
                    help="stream to a running Rerun viewer (default address if no URL)")
 
 
+def _add_signing_args(p: argparse.ArgumentParser) -> None:
+    g = p.add_mutually_exclusive_group()
+    g.add_argument("--signing-key", metavar="FILE",
+                   help="sign the MAVLink link with this fixed key (32 bytes raw or 64 hex digits), for an external "
+                        "peer; by default every run is signed with a fresh random key")
+    g.add_argument("--no-signing", action="store_true",
+                   help="fly an unsigned link (debugging only: any local process could then steer a run)")
+
+
+def _signing(args: argparse.Namespace) -> dict[str, Any]:
+    """FlightConfig's signing fields from the flags; a bad key file is an error before any work."""
+    key_file = getattr(args, "signing_key", None)
+    if key_file:
+        from harness.sim.mavlink_adapter import load_signing_key
+
+        load_signing_key(key_file)
+    return {"signing_key_file": key_file, "signing": not getattr(args, "no_signing", False)}
+
+
 def _add_smoothness_arg(p: argparse.ArgumentParser) -> None:
     from planner import DEFAULT_SMOOTHNESS, SMOOTHNESS_TERMS
 
@@ -147,8 +166,8 @@ def cmd_fly(args: argparse.Namespace) -> int:
         heading_change_deg=args.heading_change_deg, weights=_weights_from_args(args), aircraft=args.aircraft,
         control_hz=args.control_hz, seed=args.seed, wind_kt=args.wind_kt, wind_from_deg=args.wind_from_deg,
         turbulence=args.turbulence, link_loss_pct=args.link_loss_pct, link_latency_ms=args.link_latency_ms,
-        signing_key_file=args.signing_key, gcs_url=args.gcs, tlog_path=args.tlog, watchdog_s=args.watchdog_s,
-        fc_process=args.fc_process,
+        gcs_url=args.gcs, tlog_path=args.tlog, watchdog_s=args.watchdog_s, fc_process=args.fc_process,
+        **_signing(args),
     )
     result = run_flight(cfg)
     write_recording(result, args.save, args.connect, name="fly")
@@ -266,6 +285,7 @@ def _flown_source(args: argparse.Namespace, request):
         smp = load_scenarios([args.scenario])[0].nominal()
         base = sample_config(smp, weights=smp.weights or _placeholder_weights())
         base = replace(base, name=smp.name)
+    base = replace(base, **_signing(args))
     return FlownSource(request, base, seeds=args.seeds, workers=min(args.seeds, 2))
 
 
@@ -325,6 +345,7 @@ def cmd_tune(args: argparse.Namespace) -> int:
     from tuning.tuners import heading_class
     from tuning.weights_file import write_weights
 
+    _signing(args)  # a bad key file is an input error before any work
     sets = [DemoSet.load(p) for p in args.demos]
     demos = sets[0] if len(sets) == 1 else DemoSet(
         demonstrations=tuple(d for s in sets for d in s.demonstrations), kind=sets[0].kind,
@@ -428,7 +449,7 @@ def cmd_regress(args: argparse.Namespace) -> int:
     record_dir = args.record_dir or "heliturn-runs"
     outcomes = run_suite(scen, record_dir=record_dir, keep_passing=bool(args.record_dir), workers=args.workers,
                          executor=args.executor, ray_address=args.ray_address, progress=not args.quiet,
-                         connect=args.connect, save=args.save)
+                         connect=args.connect, save=args.save, **_signing(args))
     if baseline and not args.update_baseline:
         reporting.compare_baseline(outcomes, baseline)
     if args.update_baseline:
@@ -458,7 +479,8 @@ def cmd_validate(args: argparse.Namespace) -> int:
 
     out = validate(args.weights_file, demos_path=args.demos, suite=args.suite, monte_carlo=args.monte_carlo,
                    report_dir=args.report, workers=args.workers, executor=args.executor,
-                   ray_address=args.ray_address, progress=not args.quiet, connect=args.connect, save=args.save)
+                   ray_address=args.ray_address, progress=not args.quiet, connect=args.connect, save=args.save,
+                   **_signing(args))
     print(f"{'GO' if out.go else 'NO-GO'}: {len(out.outcomes)} runs, "
           f"{sum(o.passed for o in out.outcomes)} passed")
     for r in out.reasons:
@@ -473,7 +495,8 @@ def cmd_validate(args: argparse.Namespace) -> int:
 def cmd_demo(args: argparse.Namespace) -> int:
     from harness.demo import run_demo
 
-    out = run_demo(args.out, quick=args.quick, seeds=args.seeds, workers=args.workers, connect=args.connect)
+    out = run_demo(args.out, quick=args.quick, seeds=args.seeds, workers=args.workers, connect=args.connect,
+                   **_signing(args))
     return EXIT_OK if out["ok"] else EXIT_FAIL
 
 
@@ -543,7 +566,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--turbulence", choices=list(TURBULENCE_LEVELS), default="none")
     p.add_argument("--link-loss-pct", type=float, default=0.0)
     p.add_argument("--link-latency-ms", type=float, default=0.0)
-    p.add_argument("--signing-key", metavar="FILE", help="MAVLink 2 signing key (32 bytes raw or 64 hex digits)")
+    _add_signing_args(p)
     p.add_argument("--watchdog-s", type=float, default=2.0, help="link watchdog")
     p.add_argument("--fc-process", action="store_true",
                    help="run the flight-control node in its own process, in parallel with the sim (1.4-1.7x faster on "
@@ -598,6 +621,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="match planned turns (the paper) or turns flown closed-loop")
     p.add_argument("--seeds", type=int, default=2, help="flown runs averaged per iteration (--source flown)")
     p.add_argument("--scenario", metavar="FILE", help="conditions to fly in (--source flown)")
+    _add_signing_args(p)
     p.add_argument("--aircraft", metavar="PROFILE",
                    help="planning envelope: bundled profile name or TOML file (default: the aircraft the "
                         "demonstration set was extracted for, else ah1s)")
@@ -630,6 +654,7 @@ def build_parser() -> argparse.ArgumentParser:
         p.add_argument("--executor", choices=["local", "ray"], default="local")
         p.add_argument("--ray-address", metavar="ADDR", help="Ray cluster address (with --executor ray)")
         p.add_argument("--quiet", action="store_true", help="no progress bar")
+        _add_signing_args(p)
         _add_rerun_args(p)
 
     p = sub.add_parser("demo", help="the main job on the bundled demonstrations: extract, tune, validate")
@@ -639,6 +664,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--quick", action="store_true", help="reduced mode (fewer runs), for tests")
     p.add_argument("--connect", nargs="?", const=True, default=False, metavar="URL",
                    help="also stream to a running Rerun viewer")
+    _add_signing_args(p)
     p.set_defaults(func=cmd_demo)
 
     p = sub.add_parser("make-demos", help="regenerate the bundled pilot demonstration logs from a seed")

@@ -38,7 +38,8 @@ def bundled_demo_logs() -> list[Path]:
 
 
 def run_demo(out_dir: str | Path = "heliturn-demo", *, quick: bool = False, seeds: int = 2,
-             workers: int | None = None, connect: Any = False, console: Console | None = None) -> dict[str, Any]:
+             workers: int | None = None, connect: Any = False, console: Console | None = None,
+             signing_key_file: str | None = None, signing: bool = True) -> dict[str, Any]:
     from .recording import Recorder
     from harness.ci.validate import validate
 
@@ -74,7 +75,8 @@ def run_demo(out_dir: str | Path = "heliturn-demo", *, quick: bool = False, seed
 
         con.rule("[bold]3/4 tune on flown turns (closed loop, Kalman-filter reconstruction)")
         k = 1 if quick else seeds
-        base = FlightConfig(airspeed_kt=request.airspeed_kt, heading_change_deg=request.heading_change_deg)
+        base = FlightConfig(airspeed_kt=request.airspeed_kt, heading_change_deg=request.heading_change_deg,
+                            signing_key_file=signing_key_file, signing=signing)
         t0 = time.perf_counter()
         with FlownSource(request, base, seeds=k, workers=min(k, workers or 2)) as src:
             def show(row: dict) -> None:
@@ -108,7 +110,8 @@ def run_demo(out_dir: str | Path = "heliturn-demo", *, quick: bool = False, seed
         # the runs fly in worker processes and write their own .rrd files (same recording id); copied in
         # here, they get a tab each in heliturn.rrd's layout
         val = validate(weights_path, demos_path=demos_path, suite=suite, report_dir=out / "report",
-                       workers=workers, progress=True, recording_id=rec_id)
+                       workers=workers, progress=True, recording_id=rec_id, signing_key_file=signing_key_file,
+                       signing=signing)
         rec.include_rrd(o.files["rrd"] for o in val.outcomes if o.files.get("rrd"))
     elapsed = time.perf_counter() - t_start
     ok = res_p.converged and res_f.identifiable

@@ -149,6 +149,7 @@ def test_wrong_signing_key_is_rejected(tmp_path, monkeypatch):
     def pair(config, rng=None, tlog=None, hold_cmd=None):
         fc = FcLink(LinkConfig(**{**config.__dict__, "signing_key": bytes([0x22]) * 32}))
         sim = SimLink(config, fc.address, rng=rng, tlog=tlog, hold_cmd=hold_cmd)
+        fc.connect_peer(sim.address)
         return sim, fc
 
     monkeypatch.setattr(ml, "make_link_pair", pair)

@@ -270,6 +270,7 @@ def test_watchdog_raises_link_timeout_when_fc_thread_stops_answering():
     config = LinkConfig(watchdog_s=0.3)
     fc = FcLink(config)
     sim = SimLink(config, fc.address)
+    fc.connect_peer(sim.address)
 
     def fc_node(n_answers: int) -> None:
         for _ in range(n_answers):
@@ -313,6 +314,7 @@ def test_wrong_key_packets_rejected_counted_then_timeout():
     config = LinkConfig(signing_key=KEY, watchdog_s=0.2)
     fc = FcLink(dataclasses.replace(config, signing_key=bytes(32)))
     sim = SimLink(config, fc.address)
+    fc.connect_peer(sim.address)
     with sim, fc:
         sim.send_step(0, 0.0, frame_at(0.0), truth_at(0.0))
         with pytest.raises(LinkTimeout, match=r"bad signature=2"):  # HIL_SENSOR + HIL_GPS (truth is not decoded)
@@ -325,6 +327,7 @@ def test_unsigned_answers_rejected_when_signing_is_on():
     config = LinkConfig(signing_key=KEY, watchdog_s=0.2)
     fc = FcLink(dataclasses.replace(config, signing_key=None))  # an unkeyed FC still parses signed ticks
     sim = SimLink(config, fc.address)
+    fc.connect_peer(sim.address)
     with sim, fc:
         sim.send_step(0, 0.0, frame_at(0.0), None)
         i, t, frame = fc.recv_step()

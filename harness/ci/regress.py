@@ -38,6 +38,8 @@ class Job:
     demos_upsilon_deg_s: tuple[float, ...] | None = None
     recording_id: str | None = None
     connect: Any = False  # stream each run to a live Rerun viewer too
+    signing_key_file: str | None = None  # the link's signing (FlightConfig): a fixed key, else a fresh one per run
+    signing: bool = True
 
 
 def _safe(name: str) -> str:
@@ -73,7 +75,7 @@ def run_job(job: Job) -> Outcome:
         rec_dir.mkdir(parents=True, exist_ok=True)
         tlog = str(rec_dir / f"{_safe(s.name)}.tlog")
     try:
-        cfg = sample_config(s, tlog)
+        cfg = replace(sample_config(s, tlog), signing_key_file=job.signing_key_file, signing=job.signing)
         result = run_flight(cfg)
     except (PlannerInfeasible, ValueError) as exc:
         out.passed, out.status = False, "error"
@@ -129,14 +131,16 @@ def run_suite(scenarios: Sequence[Scenario], *, record_dir: str | None = None, k
               workers: int | None = None, executor: str = "local", ray_address: str | None = None,
               demos_upsilon_deg_s: Sequence[float] | None = None, progress: bool = True,
               label: str = "scenarios", recording_id: str | None = None, connect: Any = False,
-              save: str | Path | None = None) -> list[Outcome]:
-    """Fly every sample of every scenario. ``save``: also merge all runs' recordings into that one .rrd."""
+              save: str | Path | None = None, signing_key_file: str | None = None,
+              signing: bool = True) -> list[Outcome]:
+    """Fly every sample of every scenario. ``save``: also merge all runs' recordings into that one .rrd.
+    ``signing_key_file``/``signing``: the link's signing (every run signed with a fresh key by default)."""
     demo_u = tuple(demos_upsilon_deg_s) if demos_upsilon_deg_s else None
     if save and record_dir is None:
         raise ValueError("--save needs a record directory for the per-run recordings")
     keep_passing = keep_passing or bool(save)
     recording_id = recording_id or (str(uuid.uuid4()) if (save or connect) else None)
-    jobs = [Job(sc, smp, record_dir, keep_passing, demo_u, recording_id, connect)
+    jobs = [Job(sc, smp, record_dir, keep_passing, demo_u, recording_id, connect, signing_key_file, signing)
             for sc in scenarios for smp in sc.samples()]
     made_dir = record_dir is not None and not Path(record_dir).exists()
     results = run_jobs(run_job, jobs, executor=executor, workers=workers, ray_address=ray_address,

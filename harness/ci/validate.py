@@ -73,7 +73,8 @@ def validate(weights_file: str | Path, *, demos_path: str | Path | None = None,
              report_dir: str | Path = "heliturn-validation", workers: int | None = None, executor: str = "local",
              ray_address: str | None = None, epsilon_sigmas: float = 2.0, progress: bool = True,
              recording_id: str | None = None, connect: Any = False,
-             save: str | Path | None = None) -> ValidationResult:
+             save: str | Path | None = None, signing_key_file: str | None = None,
+             signing: bool = True) -> ValidationResult:
     weights_file = Path(weights_file)
     weights = load_weights(weights_file)
     check_smoothness(weights_file)  # the validation flights plan with the default smoothness term
@@ -87,7 +88,7 @@ def validate(weights_file: str | Path, *, demos_path: str | Path | None = None,
     outcomes = run_suite(scenarios, record_dir=str(report_dir / "runs"), keep_passing=True, workers=workers,
                          executor=executor, ray_address=ray_address, demos_upsilon_deg_s=demo_ups,
                          progress=progress, label="validation runs", recording_id=recording_id,
-                         connect=connect, save=save)
+                         connect=connect, save=save, signing_key_file=signing_key_file, signing=signing)
     reasons: list[str] = []
     for o in outcomes:
         if not o.passed:

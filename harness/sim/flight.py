@@ -58,7 +58,8 @@ class FlightConfig:
     link_loss_pct: float = 0.0
     link_latency_ms: float = 0.0
     link_jitter_ms: float = 0.0
-    signing_key_file: str | None = None
+    signing_key_file: str | None = None  # a fixed key (for an external peer); else a fresh random one per run
+    signing: bool = True  # False: an unsigned link (for debugging only: anyone on the machine could steer it)
     watchdog_s: float = 2.0
     gcs_url: str | None = None
     tlog_path: str | None = None
@@ -98,7 +99,7 @@ def run_flight(cfg: FlightConfig, plan: Trajectory | None = None, planner: TurnP
     ``cfg.tlog_path``."""
     from .mavlink_adapter import load_signing_key
     from .gcs import GcsTelemetry
-    from .mavlink_link import Impairment, LinkConfig, make_link_pair
+    from .mavlink_link import Impairment, LinkConfig, make_link_pair, new_signing_key
     from .tlog import TlogWriter
 
     if plan is None:
@@ -132,7 +133,9 @@ def run_flight(cfg: FlightConfig, plan: Trajectory | None = None, planner: TurnP
         elif transport == "mavlink":
             imp = Impairment(loss_prob=cfg.link_loss_pct / 100.0, latency_ms=cfg.link_latency_ms,
                              jitter_ms=cfg.link_jitter_ms)
-            key = load_signing_key(cfg.signing_key_file) if cfg.signing_key_file else None
+            key = None
+            if cfg.signing:  # every run is signed, by default with a key nobody outside this process knows
+                key = load_signing_key(cfg.signing_key_file) if cfg.signing_key_file else new_signing_key()
             lc = LinkConfig(watchdog_s=cfg.watchdog_s, control_rate_hz=cfg.control_hz, signing_key=key,
                             truth_every_n_steps=max(1, int(round(cfg.control_hz / TLOG_TRUTH_RATE_HZ))),
                             sensor_impairment=imp, actuator_impairment=imp,

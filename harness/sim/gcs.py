@@ -16,6 +16,9 @@ from .tlog import TlogWriter
 from .types import EstimateState, TruthState
 
 
+MAX_DATAGRAMS_PER_POLL = 4  # per control step: 200/s at 50 Hz, far above what MAVProxy or QGC send
+
+
 def _next_due(prev_s: float, period_s: float, t_s: float) -> float:
     """Next send time on a fixed grid; restart the grid at ``t_s`` if we fell behind (no bursts)."""
     nxt = prev_s + period_s
@@ -26,15 +29,21 @@ class GcsTelemetry:
     """Ground-station telemetry stream on its own UDP socket (unsigned, non-blocking).
 
     ``url`` is ``udpout:HOST:PORT`` (send to a listening GCS, e.g. MAVProxy
-    ``--master=udpin:HOST:PORT``) or ``udpin:HOST:PORT`` (bind there, answer
-    whoever sends first). Rates are in SIM time: HEARTBEAT
+    ``--master=udpin:HOST:PORT``; the socket is connected to it, so the
+    kernel picks the local address that reaches HOST and only the GCS's
+    datagrams come back) or ``udpin:HOST:PORT`` (bind there, answer whoever
+    sends first; later datagrams from anyone else are dropped and counted in
+    ``rejected_wrong_peer``). Rates are in SIM time: HEARTBEAT
     (``MAV_TYPE_HELICOPTER``) at ``heartbeat_hz``, ATTITUDE,
     GLOBAL_POSITION_INT and VFR_HUD at ``stream_hz``. Incoming traffic is
-    drained on every :meth:`update` without blocking: COMMAND_LONG is answered
-    with COMMAND_ACK ``MAV_RESULT_UNSUPPORTED``; everything else
-    (PARAM_REQUEST_LIST, REQUEST_DATA_STREAM, FILE_TRANSFER_PROTOCOL,
-    HEARTBEAT, ...) is counted in ``stats.recv_msgs_by_type`` and ignored.
-    Send/receive errors are counted, never raised.
+    read on every :meth:`update` without blocking, at most
+    :data:`MAX_DATAGRAMS_PER_POLL` datagrams (a flood on the port costs the
+    run a bounded amount per step; the rest waits in, or overflows, the
+    socket buffer): COMMAND_LONG is answered with COMMAND_ACK
+    ``MAV_RESULT_UNSUPPORTED``; everything else (PARAM_REQUEST_LIST,
+    REQUEST_DATA_STREAM, FILE_TRANSFER_PROTOCOL, HEARTBEAT, ...) is counted
+    in ``stats.recv_msgs_by_type`` and ignored. Send/receive errors are
+    counted, never raised.
     """
 
     def __init__(self, url: str = "udpout:127.0.0.1:14550", origin: GeoOrigin | None = None,
@@ -57,9 +66,9 @@ class GcsTelemetry:
         if kind == "udpin":
             self.sock.bind((host, int(port_s)))
             self.peer: tuple[str, int] | None = None
-        else:
-            self.sock.bind((host, 0))
-            self.peer = (host, int(port_s))
+        else:  # connect, not bind to HOST: binding to a remote destination host fails
+            self.sock.connect((host, int(port_s)))
+            self.peer = self.sock.getpeername()
         self.sock.setblocking(False)
         self._hb_period_s, self._stream_period_s = 1.0 / heartbeat_hz, 1.0 / stream_hz
         self._next_hb_s = self._next_stream_s = -math.inf
@@ -83,10 +92,10 @@ class GcsTelemetry:
             self._send(msgs)
         self.poll()
 
-    def poll(self) -> int:
-        """Read and handle every pending incoming datagram; return how many messages were handled."""
+    def poll(self, max_datagrams: int = MAX_DATAGRAMS_PER_POLL) -> int:
+        """Read and handle up to ``max_datagrams`` pending datagrams; return how many messages were handled."""
         handled = 0
-        while True:
+        for _ in range(max_datagrams):
             try:
                 data, addr = self.sock.recvfrom(_MAX_DATAGRAM)
             except (BlockingIOError, ConnectionRefusedError):
@@ -94,15 +103,19 @@ class GcsTelemetry:
             except OSError:
                 self.stats.parse_errors += 1
                 return handled
-            self.stats.datagrams_received += 1
             if self.peer is None:
                 self.peer = addr
+            elif addr != self.peer:
+                self.stats.rejected_wrong_peer += 1
+                continue
+            self.stats.datagrams_received += 1
             self.mav.buf, self.mav.buf_index = bytearray(), 0
             msg = self.mav.parse_char(data)
             while msg is not None:
                 handled += 1
                 self._handle(msg)
                 msg = self.mav.parse_char(b"")
+        return handled
 
     def _handle(self, msg: Any) -> None:
         name = msg.get_type()
@@ -133,7 +146,7 @@ class GcsTelemetry:
         if self.peer is None:
             return
         try:
-            self.sock.sendto(b"".join(packets), self.peer)
+            self.sock.sendto(b"".join(packets), self.peer)  # (a connected socket accepts its own peer here)
             self.stats.datagrams_sent += 1
         except OSError:  # no GCS listening (ICMP port unreachable) must not disturb a run
             self.stats.send_errors += 1

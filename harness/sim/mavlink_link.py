@@ -30,11 +30,23 @@ they are deterministic:
 The FC's ``step_index`` is its own count of ticks (0, 1, ...); the binding
 identity between the two nodes is ``time_usec``.
 
-Signing: give both ends the same 32-byte key (:func:`load_signing_key`).
+Peers: each end knows its peer from setup, before the first tick -- its
+address and port (the UDP socket is ``connect``-ed to it, so the kernel does
+not even queue datagrams from anyone else: a flood from another address
+cannot fill the socket buffer and push a tick out) and its system and
+component ids. A packet from another address (counted ``rejected_wrong_peer``,
+where the kernel lets one through), with another system or component id
+(``rejected_wrong_system``), or a tick not newer than the last one
+(``rejected_stale``) is dropped. Drops never extend the watchdog: a stream of
+rejected traffic ends the wait at ``watchdog_s`` like silence does.
+
+Signing: give both ends the same 32-byte key (:func:`load_signing_key`;
+production runs get a fresh random one per run, :func:`new_signing_key`).
 Outgoing packets are signed; incoming unsigned or wrongly signed packets are
 dropped and counted (``rejected_unsigned``, ``rejected_bad_signature``), so a
-wrong key ends in ``LinkTimeout``. Signing timestamps start at
-``epoch_unix_s`` so that signed byte streams are reproducible.
+wrong key ends in ``LinkTimeout``. Replayed packets (a signing timestamp not
+newer than the last of its stream) count as bad signatures. Signing
+timestamps start at ``epoch_unix_s``.
 
 The tlog (:class:`TlogWriter`) is written by the sim node: every packet it
 sends and every accepted packet it receives, stamped ``epoch_unix_s + t_s``.
@@ -46,6 +58,7 @@ watchdog; the tlog writer is :mod:`.tlog`, the ground-station stream :mod:`.gcs`
 from __future__ import annotations
 
 import math
+import secrets
 import select
 import socket
 import time
@@ -62,6 +75,11 @@ from .types import ActuatorCommand, LinkTimeout, SensorFrame, TruthState
 SIM_SYSTEM_ID, SIM_COMPONENT_ID = 1, 200
 FC_SYSTEM_ID, FC_COMPONENT_ID = 1, 1  # the flight controller is the "autopilot"
 _MAX_DATAGRAM = 65535
+
+
+def new_signing_key() -> bytes:
+    """A fresh random 32-byte MAVLink 2 signing key (one per run; both ends of the run share it in-process)."""
+    return secrets.token_bytes(32)
 
 
 @dataclass(frozen=True)
@@ -127,6 +145,9 @@ class LinkStats:
     datagrams_received: int = 0
     rejected_unsigned: int = 0
     rejected_bad_signature: int = 0
+    rejected_wrong_peer: int = 0  # datagrams from an address that is not the peer's
+    rejected_wrong_system: int = 0  # packets with a system/component id that is not the peer's
+    rejected_stale: int = 0  # ticks not newer than the last one accepted
     parse_errors: int = 0
     send_errors: int = 0
     dropped_by_impairment: dict[str, int] = field(default_factory=lambda: {"sensor": 0, "actuator": 0})
@@ -157,8 +178,10 @@ class _PacketSink:
 class _Endpoint:
     """One UDP socket + a raw pymavlink ``MAVLink`` object (no mavutil)."""
 
-    def __init__(self, config: LinkConfig, port: int, system_id: int, component_id: int) -> None:
+    def __init__(self, config: LinkConfig, port: int, system_id: int, component_id: int,
+                 peer_ids: tuple[int, int]) -> None:
         self.config = config
+        self.peer_ids = peer_ids  # (system id, component id) every accepted packet must carry
         self.stats = LinkStats()
         ts0 = int((config.epoch_unix_s - ad.SIGNING_EPOCH_UNIX_S) * 1e5)
         self.codec = ad.FastCodec(system_id, component_id, config.signing_key, config.signing_link_id, ts0)
@@ -173,6 +196,11 @@ class _Endpoint:
     @property
     def address(self) -> tuple[str, int]:
         return self.sock.getsockname()
+
+    def connect_peer(self, address: tuple[str, int]) -> None:
+        """Fix the peer's (host, port): only its datagrams are received from now on (``connect``)."""
+        self.sock.connect(address)
+        self.peer = self.sock.getpeername()
 
     def close(self) -> None:
         self.sock.close()
@@ -193,9 +221,9 @@ class _Endpoint:
 
     def _send_datagram(self, packets: list[bytes]) -> None:
         if self.peer is None:
-            raise RuntimeError("mavlink_link: no peer address yet (nothing received from the sim node)")
+            raise RuntimeError("mavlink_link: no peer set up (connect_peer)")
         try:
-            self.sock.sendto(b"".join(packets), self.peer)
+            self.sock.send(b"".join(packets))
         except OSError:  # ICMP port unreachable from a dead peer: the watchdog reports it
             self.stats.send_errors += 1
             return
@@ -210,6 +238,8 @@ class _Endpoint:
         also watches ``abort_fds``: one becoming readable raises
         :class:`PeerStopped`.
         """
+        if self.peer is None:
+            raise RuntimeError("mavlink_link: no peer set up (connect_peer) before the first tick")
         spin_until = None
         while True:
             try:
@@ -223,27 +253,47 @@ class _Endpoint:
                         continue
                 remaining = deadline - time.monotonic()
                 if remaining <= 0.0:
-                    st = self.stats
-                    raise LinkTimeout(
-                        f"mavlink_link: no {waiting_for} within watchdog_s={self.config.watchdog_s} s "
-                        f"(rejected unsigned={st.rejected_unsigned}, bad signature={st.rejected_bad_signature}, "
-                        f"parse errors={st.parse_errors})"
-                    ) from None
+                    self._timeout(waiting_for)
                 ready = select.select([self.sock, *self.abort_fds], [], [], remaining)[0]
                 if ready and self.sock not in ready:  # only an abort fd woke us
                     raise PeerStopped(f"mavlink_link: the peer node stopped while this end waited for "
                                       f"{waiting_for}") from None
                 continue
-            if self.peer is None:
-                self.peer = addr
+            if addr != self.peer:  # the connected socket filters these; kept for sockets it cannot
+                self.stats.rejected_wrong_peer += 1
+                self.check_deadline(deadline, waiting_for)
+                continue
             self.stats.datagrams_received += 1
             return data
+
+    def check_deadline(self, deadline: float, waiting_for: str) -> None:
+        """LinkTimeout if ``deadline`` has passed: rejected traffic must not keep a wait alive."""
+        if time.monotonic() > deadline:
+            self._timeout(waiting_for)
+
+    def _timeout(self, waiting_for: str) -> None:
+        st = self.stats
+        raise LinkTimeout(
+            f"mavlink_link: no {waiting_for} within watchdog_s={self.config.watchdog_s} s "
+            f"(rejected unsigned={st.rejected_unsigned}, bad signature={st.rejected_bad_signature}, "
+            f"wrong peer={st.rejected_wrong_peer}, wrong system={st.rejected_wrong_system}, "
+            f"stale={st.rejected_stale}, parse errors={st.parse_errors})"
+        ) from None
+
+    def _from_peer(self, pkt: bytes) -> bool:
+        """True if the packet's header carries the peer's system and component id (else counted)."""
+        if (pkt[5], pkt[6]) == self.peer_ids:
+            return True
+        self.stats.rejected_wrong_system += 1
+        return False
 
     def _decode(self, msgid: int, pkt: bytes) -> tuple | None:
         """Wire-order fields of one packet; None (and counted) if rejected by signing or malformed."""
         st = self.stats
         if msgid < 0:
             st.parse_errors += 1
+            return None
+        if not self._from_peer(pkt):
             return None
         try:
             _, fields = self.codec.unpack(pkt)
@@ -279,10 +329,10 @@ class SimLink(_Endpoint):
 
     def __init__(self, config: LinkConfig, fc_address: tuple[str, int], rng: np.random.Generator | None = None,
                  tlog: "TlogWriter | None" = None, hold_cmd: ActuatorCommand | None = None) -> None:
-        super().__init__(config, config.sim_port, SIM_SYSTEM_ID, SIM_COMPONENT_ID)
+        super().__init__(config, config.sim_port, SIM_SYSTEM_ID, SIM_COMPONENT_ID, (FC_SYSTEM_ID, FC_COMPONENT_ID))
         if (config.sensor_impairment.active or config.actuator_impairment.active) and rng is None:
             raise ValueError("SimLink: rng (numpy.random.Generator) is required when an impairment is active")
-        self.peer = fc_address
+        self.connect_peer(fc_address)
         self.rng = rng
         self.tlog = tlog
         self.hold_cmd = hold_cmd
@@ -337,6 +387,7 @@ class SimLink(_Endpoint):
                     continue
                 if fields[0] != want_us:
                     self.stats.late["actuator"] += 1  # answer to an earlier tick (or garbage time)
+                    self.check_deadline(deadline, f"HIL_ACTUATOR_CONTROLS for step {step_index}")
                     continue
                 del self._pending[step_index]
                 return self._impair_actuator(step_index, ad.command_from_fields(fields))
@@ -393,13 +444,18 @@ class SimLink(_Endpoint):
 class FcLink(_Endpoint):
     """The flight-control node's end: receives ticks, answers with actuator commands.
 
-    Replies go to the address the ticks come from, so the FC needs only its
-    own port (``config.fc_port``; 0 = any free port, read ``.address``).
+    Binds ``config.fc_port`` (0 = any free port, read ``.address``); the sim
+    node's address is given at setup (``sim_address``, or :meth:`connect_peer`
+    once the SimLink exists, as :func:`make_link_pair` does) and only its
+    ticks are taken.
     """
 
-    def __init__(self, config: LinkConfig) -> None:
-        super().__init__(config, config.fc_port, FC_SYSTEM_ID, FC_COMPONENT_ID)
+    def __init__(self, config: LinkConfig, sim_address: tuple[str, int] | None = None) -> None:
+        super().__init__(config, config.fc_port, FC_SYSTEM_ID, FC_COMPONENT_ID, (SIM_SYSTEM_ID, SIM_COMPONENT_ID))
         self._ticks = 0
+        self._last_tick_us = -1
+        if sim_address is not None:
+            self.connect_peer(sim_address)
 
     def recv_step(self, timeout_s: float | None = None) -> tuple[int, float, SensorFrame | None]:
         """Wait for the next tick; return (step_index, t_s [s], frame or None).
@@ -412,7 +468,8 @@ class FcLink(_Endpoint):
             sensor = gps = None
             for msgid, pkt in ad.split_packets(data):
                 if msgid == ad.MSG_ID_HIL_STATE_QUATERNION:
-                    self._count_recv(msgid, pkt)  # truth is for the record: not decoded here
+                    if self._from_peer(pkt):
+                        self._count_recv(msgid, pkt)  # truth is for the record: not decoded here
                     continue
                 msg = self._decode(msgid, pkt)
                 if msgid == ad.MSG_ID_HIL_SENSOR:
@@ -420,7 +477,13 @@ class FcLink(_Endpoint):
                 elif msgid == ad.MSG_ID_HIL_GPS:
                     gps = msg
             if sensor is None:
+                self.check_deadline(deadline, "HIL_SENSOR tick from the sim node")
                 continue
+            if sensor[0] <= self._last_tick_us:  # tick times only grow (k * dt): an old tick is a replay
+                self.stats.rejected_stale += 1
+                self.check_deadline(deadline, "HIL_SENSOR tick from the sim node")
+                continue
+            self._last_tick_us = sensor[0]
             step = self._ticks
             self._ticks += 1
             return step, sensor[0] * 1e-6, ad.sensor_frame_from_fields(sensor, gps, self.config.origin)
@@ -432,7 +495,8 @@ class FcLink(_Endpoint):
 
 def make_link_pair(config: LinkConfig | None = None, rng: np.random.Generator | None = None,
                    tlog: "TlogWriter | None" = None, hold_cmd: ActuatorCommand | None = None) -> tuple[SimLink, FcLink]:
-    """A connected (SimLink, FcLink) on loopback, usable alternately from one thread."""
+    """A connected (SimLink, FcLink) on loopback, usable alternately from one thread; each end knows the
+    other's address before the first tick."""
     config = config or LinkConfig()
     fc = FcLink(config)
     try:
@@ -440,4 +504,5 @@ def make_link_pair(config: LinkConfig | None = None, rng: np.random.Generator | 
     except Exception:
         fc.close()
         raise
+    fc.connect_peer(sim.address)
     return sim, fc
