@@ -25,6 +25,7 @@ EXIT_OK = 0
 EXIT_FAIL = 1
 EXIT_USAGE = 2
 EXIT_INTERNAL = 3
+EXIT_INTERRUPTED = 130  # 128 + SIGINT, as a shell reports it
 
 
 class UsageError(ValueError):
@@ -441,15 +442,30 @@ def cmd_regress(args: argparse.Namespace) -> int:
     from harness.ci import reporting
     from harness.ci.regress import load_scenarios, run_suite
 
+    from harness.ci.regress import SuiteInterrupted
+
     if args.update_baseline and not args.baseline:
         raise UsageError("--update-baseline needs --baseline FILE")
     paths = args.paths or [str(_shipped_scenarios())]
     scen = load_scenarios(paths, args.filter)
     baseline = reporting.load_baseline(args.baseline) if args.baseline else reporting.Baseline()
     record_dir = args.record_dir or "heliturn-runs"
-    outcomes = run_suite(scen, record_dir=record_dir, keep_passing=bool(args.record_dir), workers=args.workers,
-                         executor=args.executor, ray_address=args.ray_address, progress=not args.quiet,
-                         connect=args.connect, save=args.save, **_signing(args))
+    for stale in (args.junit, args.json):  # an earlier run's reports must never pass for this run's
+        if stale:
+            Path(stale).unlink(missing_ok=True)
+    try:
+        outcomes = run_suite(scen, record_dir=record_dir, keep_passing=bool(args.record_dir), workers=args.workers,
+                             executor=args.executor, ray_address=args.ray_address, progress=not args.quiet,
+                             connect=args.connect, save=args.save, **_signing(args))
+    except SuiteInterrupted as exc:  # keep what finished, marked incomplete; the baseline is not updated
+        if args.junit:
+            reporting.write_junit(exc.outcomes, args.junit, suite_name="heliturn.regress.incomplete")
+        if args.json:
+            reporting.write_json(reporting.summary_dict(exc.outcomes) | {"incomplete": True, "planned": exc.total},
+                                 args.json)
+        reporting.print_table(exc.outcomes)
+        print(f"heliturn regress: {exc}; reports marked incomplete", file=sys.stderr)
+        return EXIT_INTERRUPTED
     if baseline and not args.update_baseline:
         reporting.compare_baseline(outcomes, baseline)
     if args.update_baseline:
@@ -475,12 +491,23 @@ def _shipped_scenarios() -> Path:
 
 # ---------------------------------------------------------------------------- validate
 def cmd_validate(args: argparse.Namespace) -> int:
+    from harness.ci import reporting
+    from harness.ci.regress import SuiteInterrupted
     from harness.ci.validate import validate
 
-    out = validate(args.weights_file, demos_path=args.demos, suite=args.suite, monte_carlo=args.monte_carlo,
-                   report_dir=args.report, workers=args.workers, executor=args.executor,
-                   ray_address=args.ray_address, progress=not args.quiet, connect=args.connect, save=args.save,
-                   **_signing(args))
+    report_dir = Path(args.report)
+    for stale in ("report.md", "incomplete.json"):  # an earlier run's go/no-go must never pass for this run's
+        (report_dir / stale).unlink(missing_ok=True)
+    try:
+        out = validate(args.weights_file, demos_path=args.demos, suite=args.suite, monte_carlo=args.monte_carlo,
+                       report_dir=args.report, workers=args.workers, executor=args.executor,
+                       ray_address=args.ray_address, progress=not args.quiet, connect=args.connect, save=args.save,
+                       **_signing(args))
+    except SuiteInterrupted as exc:  # no go/no-go from part of a suite; what finished is kept, marked incomplete
+        path = reporting.write_json(reporting.summary_dict(exc.outcomes) | {"incomplete": True, "planned": exc.total},
+                                    report_dir / "incomplete.json")
+        print(f"heliturn validate: {exc}; no go/no-go given; finished runs in {path}", file=sys.stderr)
+        return EXIT_INTERRUPTED
     print(f"{'GO' if out.go else 'NO-GO'}: {len(out.outcomes)} runs, "
           f"{sum(o.passed for o in out.outcomes)} passed")
     for r in out.reasons:
@@ -745,15 +772,25 @@ def _is_user_error(exc: BaseException) -> bool:
     return False
 
 
+def _sigterm_as_interrupt(signum: int, frame: Any) -> None:
+    raise KeyboardInterrupt(f"signal {signum}")
+
+
 def main(argv: Sequence[str] | None = None) -> int:
+    import signal
+    import threading
+
     parser = build_parser()
     args = parser.parse_args(argv)
+    previous = None
+    if threading.current_thread() is threading.main_thread():  # SIGTERM (timeout, systemd, CI) stops as Ctrl-C
+        previous = signal.signal(signal.SIGTERM, _sigterm_as_interrupt)
     try:
         check_output_files(args)
         return int(args.func(args))
     except KeyboardInterrupt:
         print("heliturn: interrupted; files written so far are kept", file=sys.stderr)
-        return 130
+        return EXIT_INTERRUPTED
     except Exception as exc:
         if not _is_user_error(exc):
             import traceback
@@ -765,6 +802,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         msg = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
         print(f"heliturn {args.command}: error: {msg}", file=sys.stderr)
         return int(getattr(exc, "exit_code", EXIT_USAGE))
+    finally:
+        if previous is not None:
+            signal.signal(signal.SIGTERM, previous)
 
 
 if __name__ == "__main__":  # pragma: no cover

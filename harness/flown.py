@@ -14,6 +14,7 @@ noise does not move the objective between iterations.
 from __future__ import annotations
 
 import math
+import os
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import replace
 from typing import Any
@@ -25,6 +26,7 @@ from planner import TurnPlanner, TurnRequest, Weights, load_envelope
 from tuning.tuners import SourceSample
 
 from harness.sim.flight import FlightConfig, run_flight
+from harness.sim.procs import kill_pool, worker_init
 
 
 class FlownEvaluationFailed(RuntimeError):
@@ -85,8 +87,14 @@ class FlownSource:
         jobs = [(c, plan) for c in self._configs(weights)]
         if self.workers > 1 and len(jobs) > 1:
             if self._pool is None:
-                self._pool = ProcessPoolExecutor(max_workers=min(self.workers, len(jobs)))
-            outs = list(self._pool.map(_fly_one, jobs))
+                self._pool = ProcessPoolExecutor(max_workers=min(self.workers, len(jobs)), initializer=worker_init,
+                                                 initargs=(os.getpid(),))
+            try:
+                outs = list(self._pool.map(_fly_one, jobs))
+            except BaseException:  # Ctrl-C: do not wait for the flights under way
+                kill_pool(self._pool)
+                self._pool = None
+                raise
         else:
             outs = [_fly_one(j) for j in jobs]
         self.flights += len(outs)

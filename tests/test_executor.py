@@ -34,3 +34,19 @@ def test_ray_matches_local():
     remote = run_jobs(square_or_fail, list(range(6)), executor="ray", workers=2, progress=False)
     assert [r if not isinstance(r, JobError) else r.message for r in remote] == \
         [r if not isinstance(r, JobError) else r.message for r in local]
+
+
+def _interrupted_at_two(job: int) -> int:
+    if job == 2:
+        raise KeyboardInterrupt
+    return job * 10
+
+
+def test_an_interrupt_stops_the_jobs_and_keeps_what_finished():
+    """Ctrl-C is not a failed job that the next one follows: the work stops, the finished results come out."""
+    from harness.ci.executor import JobsInterrupted
+
+    with pytest.raises(JobsInterrupted) as info:
+        run_jobs(_interrupted_at_two, list(range(6)), workers=1, progress=False)
+    assert info.value.results == [0, 10, None, None, None, None]
+    assert isinstance(info.value, KeyboardInterrupt)  # whoever does not handle it still stops

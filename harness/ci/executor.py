@@ -6,6 +6,12 @@ number of workers. ``fn`` must be a module-level function (picklable) that
 takes one job and returns a picklable result; it should catch its own
 expected failures and return them as data, so one bad job does not take the
 others down. Unexpected exceptions are returned as :class:`JobError`.
+
+Ctrl-C (and SIGTERM, which the CLI turns into it) stops the work within
+about a second: the pool's workers ignore SIGINT and are killed by the
+parent, jobs not started are dropped, and :class:`JobsInterrupted` carries
+the results that had come in. Workers die with the parent on any signal,
+SIGKILL included (:mod:`harness.sim.procs`).
 """
 
 from __future__ import annotations
@@ -13,6 +19,8 @@ from __future__ import annotations
 import os
 import traceback
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+
+from harness.sim.procs import kill_pool, worker_init
 from dataclasses import dataclass
 from typing import Any, Callable, Sequence
 
@@ -24,6 +32,14 @@ class JobError:
     index: int
     message: str
     traceback: str
+
+
+class JobsInterrupted(KeyboardInterrupt):
+    """The work was interrupted; ``results`` is in job order, None where a job had not finished."""
+
+    def __init__(self, results: list[Any]) -> None:
+        super().__init__(f"interrupted after {sum(r is not None for r in results)} of {len(results)} jobs")
+        self.results = results
 
 
 def default_workers() -> int:
@@ -85,16 +101,28 @@ def run_jobs(
             for i, job in enumerate(jobs):
                 done(*_call(fn, i, job))
         else:
-            with ProcessPoolExecutor(max_workers=min(workers, n)) as pool:
-                pending = {pool.submit(_call, fn, i, job) for i, job in enumerate(jobs)}
-                while pending:
-                    finished, pending = wait(pending, return_when=FIRST_COMPLETED)
-                    for fut in finished:
-                        done(*fut.result())
+            _run_pool(fn, jobs, min(workers, n), done)
+    except KeyboardInterrupt:
+        raise JobsInterrupted(results) from None
     finally:
         if bar:
             bar[0].stop()
     return results
+
+
+def _run_pool(fn: Callable[[Any], Any], jobs: Sequence[Any], workers: int,
+              done: Callable[[int, Any], None]) -> None:
+    pool = ProcessPoolExecutor(max_workers=workers, initializer=worker_init, initargs=(os.getpid(),))
+    try:
+        pending = {pool.submit(_call, fn, i, job) for i, job in enumerate(jobs)}
+        while pending:
+            finished, pending = wait(pending, return_when=FIRST_COMPLETED)
+            for fut in finished:
+                done(*fut.result())
+    except BaseException:
+        kill_pool(pool)
+        raise
+    pool.shutdown()
 
 
 def _run_ray(fn: Callable[[Any], Any], jobs: Sequence[Any], address: str | None, workers: int,
@@ -116,10 +144,15 @@ def _run_ray(fn: Callable[[Any], Any], jobs: Sequence[Any], address: str | None,
         remote = ray.remote(num_cpus=1)(_call)
         refs = {remote.remote(fn, i, job): i for i, job in enumerate(jobs)}
         pending = list(refs)
-        while pending:
-            ready, pending = ray.wait(pending, num_returns=1)
-            for ref in ready:
-                done(*ray.get(ref))
+        try:
+            while pending:
+                ready, pending = ray.wait(pending, num_returns=1)
+                for ref in ready:
+                    done(*ray.get(ref))
+        except BaseException:
+            for ref in pending:
+                ray.cancel(ref, force=True)
+            raise
     finally:
         if started_here:
             ray.shutdown()

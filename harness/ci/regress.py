@@ -22,7 +22,7 @@ import numpy as np
 
 from planner import PlannerInfeasible, Weights
 
-from .executor import JobError, run_jobs
+from .executor import JobError, JobsInterrupted, run_jobs
 from .expect import evaluate
 from harness.sim.flight import FlightConfig, run_flight, write_recording
 from .reporting import Outcome
@@ -40,6 +40,14 @@ class Job:
     connect: Any = False  # stream each run to a live Rerun viewer too
     signing_key_file: str | None = None  # the link's signing (FlightConfig): a fixed key, else a fresh one per run
     signing: bool = True
+
+
+class SuiteInterrupted(KeyboardInterrupt):
+    """Ctrl-C or SIGTERM during a suite: ``outcomes`` of the runs that finished, of ``total``."""
+
+    def __init__(self, outcomes: list[Outcome], total: int) -> None:
+        super().__init__(f"interrupted: {len(outcomes)} of {total} runs finished")
+        self.outcomes, self.total = outcomes, total
 
 
 def _safe(name: str) -> str:
@@ -143,8 +151,13 @@ def run_suite(scenarios: Sequence[Scenario], *, record_dir: str | None = None, k
     jobs = [Job(sc, smp, record_dir, keep_passing, demo_u, recording_id, connect, signing_key_file, signing)
             for sc in scenarios for smp in sc.samples()]
     made_dir = record_dir is not None and not Path(record_dir).exists()
-    results = run_jobs(run_job, jobs, executor=executor, workers=workers, ray_address=ray_address,
-                       progress=progress, label=label)
+    try:
+        results = run_jobs(run_job, jobs, executor=executor, workers=workers, ray_address=ray_address,
+                           progress=progress, label=label)
+    except JobsInterrupted as exc:
+        done = [(_job_error_outcome(j, r) if isinstance(r, JobError) else r)
+                for j, r in zip(jobs, exc.results) if r is not None]
+        raise SuiteInterrupted(done, len(jobs)) from None
     if made_dir and Path(record_dir).is_dir() and not any(Path(record_dir).iterdir()):
         Path(record_dir).rmdir()  # every run passed and kept nothing: leave no empty folder behind
     outcomes = [(_job_error_outcome(j, r) if isinstance(r, JobError) else r) for j, r in zip(jobs, results)]

@@ -32,6 +32,7 @@ import signal
 from typing import TYPE_CHECKING, Any
 
 from .mavlink_link import PeerStopped, SimLink
+from .procs import die_with_parent
 from .types import ExitStatus, LinkTimeout, SimulationDiverged
 
 if TYPE_CHECKING:
@@ -50,9 +51,11 @@ def spin_s() -> float:
     return SPIN_S if cpus >= 2 else 0.0
 
 
-def _child_main(conn: Any, node: FcNode, n_steps: int, spin: float) -> None:
+def _child_main(conn: Any, parent_conn: Any, parent_pid: int, node: FcNode, n_steps: int, spin: float) -> None:
     """Run ``node.step(k)`` for every tick, then send ``node.payload(...)`` to the parent."""
     status = message = error = None
+    die_with_parent(parent_pid)  # a SIGKILLed parent runs no cleanup: the kernel ends this process
+    parent_conn.close()  # the fork copied the parent's end: without this the child never sees it close
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the parent's to handle; it stops the child
     node.link.spin_s = spin
     node.link.abort_fds = (conn,)
@@ -87,7 +90,8 @@ class FcProcess:
         self.node, self.n_steps, self.watchdog_s = node, n_steps, watchdog_s
         ctx = multiprocessing.get_context("fork")
         self._conn, child_conn = ctx.Pipe(duplex=True)
-        self._proc = ctx.Process(target=_child_main, args=(child_conn, node, n_steps, self.spin_s),
+        self._proc = ctx.Process(target=_child_main,
+                                 args=(child_conn, self._conn, os.getpid(), node, n_steps, self.spin_s),
                                  name="heliturn-fc", daemon=True)
         self._child_conn = child_conn
 

@@ -1,0 +1,55 @@
+"""Child processes that die with their parent, on any signal (Linux: ``PR_SET_PDEATHSIG``).
+
+A SIGKILL of the parent (what ``timeout -s KILL``, systemd and CI
+cancellation end with) runs no handler in it, so the parent cannot clean up:
+the kernel has to. :func:`die_with_parent` asks it to send the calling
+process SIGKILL when its parent ends, and exits at once if the parent ended
+before the request was made (the race between ``fork`` and ``prctl``).
+
+The death signal fires when the *thread* that forked the child ends; every
+heliturn child is forked from its parent's main thread.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import os
+import signal
+import sys
+from concurrent.futures import ProcessPoolExecutor
+
+PR_SET_PDEATHSIG = 1  # <linux/prctl.h>
+
+
+def die_with_parent(parent_pid: int) -> bool:
+    """Have the kernel SIGKILL this process when its parent ends; True if that was arranged.
+
+    ``parent_pid`` is the parent's pid as the parent saw it before forking:
+    if ``os.getppid()`` differs, the parent has already gone and this process
+    exits now. Off Linux nothing is arranged (False).
+    """
+    if not sys.platform.startswith("linux"):
+        return False
+    libc = ctypes.CDLL(None, use_errno=True)
+    if libc.prctl(PR_SET_PDEATHSIG, signal.SIGKILL, 0, 0, 0) != 0:
+        return False
+    if os.getppid() != parent_pid:
+        os._exit(1)
+    return True
+
+
+def worker_init(parent_pid: int) -> None:
+    """Initializer of a pool worker: die with the parent; leave Ctrl-C to the parent, which stops the pool
+    (a worker that took SIGINT would turn it into a failed job and take the next one)."""
+    die_with_parent(parent_pid)
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+
+
+def kill_pool(pool: ProcessPoolExecutor) -> None:
+    """Stop a pool now: drop the jobs not started, kill the workers (a running job is not waited for)."""
+    procs = list((getattr(pool, "_processes", None) or {}).values())  # no public handle on the workers
+    pool.shutdown(wait=False, cancel_futures=True)
+    for p in procs:
+        p.kill()
+    for p in procs:
+        p.join(timeout=5.0)
