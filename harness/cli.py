@@ -170,7 +170,17 @@ def cmd_fly(args: argparse.Namespace) -> int:
         gcs_url=args.gcs, tlog_path=args.tlog, watchdog_s=args.watchdog_s, fc_process=args.fc_process,
         **_signing(args),
     )
-    result = run_flight(cfg)
+    from harness.sim.types import RunInterrupted
+
+    try:
+        result = run_flight(cfg)
+    except RunInterrupted as exc:  # keep what was flown: the tlog (closed by run_flight) and a recording of it
+        if exc.result is not None:
+            write_recording(exc.result, args.save, args.connect, name="fly")
+        kept = ", ".join(exc.result.files.values()) if exc.result is not None else (args.tlog or "")
+        print("heliturn fly: interrupted" + (f"; the run so far is kept in {kept}" if kept else ""),
+              file=sys.stderr)
+        return EXIT_INTERRUPTED
     write_recording(result, args.save, args.connect, name="fly")
     out = result_to_json(result)
     if not result.ok:  # the run ended early: say why on stderr, in one line; its files are kept

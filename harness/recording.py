@@ -62,6 +62,7 @@ import shutil
 import socket
 import subprocess
 import sys
+import tempfile
 import uuid
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -72,6 +73,7 @@ import rerun as rr
 import rerun.blueprint as rrb
 from rerun.chunk import RrdReader
 
+from planner.atomic import check_output_path
 from planner.types import KT_TO_MPS
 
 PLAN_TIME = "plan_time"
@@ -245,6 +247,7 @@ class Recorder:
         self.grpc_url = grpc_url
         self._entities: dict[str, None] = {}  # every entity path logged, in order, for the blueprint sent on close
         self._blueprint_stale = False
+        self._tmp_path: Path | None = None  # the file sink writes here; close() renames it to save_path
 
     # -- lifecycle -------------------------------------------------------------
     @classmethod
@@ -257,7 +260,8 @@ class Recorder:
         app_id, recording_id
             Recorders with equal app_id and recording_id form one recording. ``None`` -> a new uuid4.
         save_path
-            ``.rrd`` file to write (overwritten), incrementally.
+            ``.rrd`` file to write, incrementally, to ``.NAME.*.tmp`` beside it; :meth:`close` renames it
+            over ``save_path`` (a kill never destroys a previous recording).
         connect
             True: stream to a viewer at ``rerun+http://127.0.0.1:9876/proxy``; a string: that gRPC URL.
         spawn
@@ -279,13 +283,18 @@ class Recorder:
             _spawn_viewer(url)
         stream = rr.RecordingStream(app_id, recording_id=rid)
         sinks: list[Any] = []
+        tmp = None
         if path is not None:
-            path.parent.mkdir(parents=True, exist_ok=True)
-            sinks.append(rr.FileSink(str(path)))
+            check_output_path(path, what="recording")
+            fd, tmp_name = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+            os.close(fd)
+            tmp = Path(tmp_name)
+            sinks.append(rr.FileSink(str(tmp)))
         if url is not None:
             sinks.append(rr.GrpcSink(url))
         stream.set_sinks(*sinks)
         rec = cls(stream, rid, app_id, path, url)
+        rec._tmp_path = tmp
         stream.log("/", rr.ViewCoordinates.FRD, static=True)
         rec.flush()
         return rec
@@ -320,6 +329,16 @@ class Recorder:
         except RuntimeError:
             pass
         rec.disconnect()
+        tmp, self._tmp_path = self._tmp_path, None
+        if tmp is not None and self.save_path is not None:
+            try:
+                with open(tmp, "rb+") as fh:
+                    os.fsync(fh.fileno())
+                os.chmod(tmp, 0o644)
+                os.replace(tmp, self.save_path)
+            except BaseException:
+                tmp.unlink(missing_ok=True)
+                raise
 
     def __enter__(self) -> "Recorder":
         return self

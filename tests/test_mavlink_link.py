@@ -5,6 +5,7 @@ from __future__ import annotations
 import dataclasses
 import threading
 import time
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -436,9 +437,11 @@ def test_tlog_is_readable_before_close(tmp_path):
     sim, fc = make_link_pair(LinkConfig(), tlog=tlog)
     with sim, fc:
         run_loop(sim, fc, 5)
-    log = mavutil.mavlink_connection(str(path))  # writer still open: the "run died" case
+    assert not path.exists()  # renamed into place on close
+    log = mavutil.mavlink_connection(str(tlog.tmp_path))  # writer still open: the "run died" case
     assert log.recv_match(type="HIL_ACTUATOR_CONTROLS") is not None
     tlog.close()
+    assert path.exists() and not Path(tlog.tmp_path).exists()
 
 
 # ---------------------------------------------------------------- ground station

@@ -301,10 +301,12 @@ def test_partial_file_of_killed_writer_is_readable(tmp_path):
         proc.kill()
         proc.wait()
     assert proc.returncode == -9
-    ok, out = verify_rrd(path)
+    assert not path.exists()  # renamed into place only on close: a previous recording would have survived
+    (partial,) = tmp_path.glob(".killed.rrd.*.tmp")  # what the killed writer logged is beside it
+    ok, out = verify_rrd(partial)
     assert not ok and "footer" in out.lower()  # never closed: no footer ...
-    _assert_verifies(path, check_footers=False)  # ... but everything logged is there and decodes
-    ents = set(iter_entity_paths(path))
+    _assert_verifies(partial, check_footers=False)  # ... but everything logged is there and decodes
+    ents = set(iter_entity_paths(partial))
     assert {"/plan/path", "/plan/summary", "/tuning/upsilon_deg_s/target"} <= ents
 
 

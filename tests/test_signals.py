@@ -112,14 +112,24 @@ def _kill_and_check(proc: subprocess.Popen, sig: int, settle_s: float = 5.0) -> 
 def test_fly_fc_process_leaves_nothing_behind(sig, tmp_path):
     # a long loop (400 Hz, a 180 deg turn) so that the flight-control child is caught alive; a watchdog
     # longer than the wait below, so that only dying with the parent can end the child in time
+    tlog, rrd = tmp_path / "run.tlog", tmp_path / "run.rrd"
+    tlog.write_bytes(b"an earlier run's tlog")
+    rrd.write_bytes(b"an earlier run's recording")
     proc = _spawn(["fly", "--heading-change-deg", "180", "--airspeed-kt", "60", "--control-hz", "400",
-                   "--fc-process", "--watchdog-s", "30", "--tlog", str(tmp_path / "run.tlog")], tmp_path)
+                   "--fc-process", "--watchdog-s", "30", "--tlog", str(tlog), "--save", str(rrd)], tmp_path)
     _wait_children(proc, 1)
     rc, err, _ = _kill_and_check(proc, sig)
-    if sig == signal.SIGKILL:
+    if sig == signal.SIGKILL:  # nothing could be renamed into place: the earlier files are whole
         assert rc == -signal.SIGKILL
-    else:
-        assert rc == 130 and "interrupted" in err
+        assert tlog.read_bytes() == b"an earlier run's tlog" and rrd.read_bytes() == b"an earlier run's recording"
+        return
+    assert rc == 130 and "interrupted" in err and str(tlog) in err
+    from harness.recording import verify_rrd
+
+    data = tlog.read_bytes()  # what was flown (8-byte time, then a MAVLink 2 packet), replacing the earlier run's
+    assert len(data) > 100 and data[8] == 0xFD
+    ok, out = verify_rrd(rrd)
+    assert ok, out
 
 
 @pytest.mark.slow

@@ -13,6 +13,8 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any, Sequence
 
+from planner.atomic import atomic_write, write_text
+
 # metric -> (absolute tolerance, relative tolerance); a move beyond BOTH is a regression
 BASELINE_TOLERANCES: dict[str, tuple[float, float]] = {
     "bank_rms_err_deg": (0.15, 0.25),
@@ -80,8 +82,8 @@ def write_junit(outcomes: Sequence[Outcome], path: str | Path, suite_name: str =
     tree.getroot().append(suite)
     ET.indent(tree)
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tree.write(path, encoding="utf-8", xml_declaration=True)
+    with atomic_write(path, "wb") as fh:  # a kill or a full disk never leaves half a report
+        tree.write(fh, encoding="utf-8", xml_declaration=True)
     return path
 
 
@@ -113,10 +115,8 @@ def _machine_dependent(key: str) -> bool:
 
 
 def write_json(obj: Any, path: str | Path) -> Path:
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_text(json.dumps(obj, indent=2, default=str))
-    return path
+    """``obj`` as JSON in ``path``, replaced atomically (a baseline update, a summary)."""
+    return write_text(path, json.dumps(obj, indent=2, default=str))
 
 
 @dataclass(frozen=True)

@@ -27,7 +27,7 @@ from .evaluation import evaluate
 from .jsbsim_vehicle import JsbsimVehicle
 from .loop import AirStart, DirectLink, FlightComputer, LinkPair, fly
 from .sensors import SensorConfig, SensorModel, load_sensor_config
-from .types import RunResult, TruthState
+from .types import RunInterrupted, RunResult, TruthState
 
 SIM_BASE_RATE_HZ = 150.0
 TLOG_TRUTH_RATE_HZ = 10.0  # HIL_STATE_QUATERNION (truth, for the record): the RunResult keeps every step
@@ -127,6 +127,7 @@ def run_flight(cfg: FlightConfig, plan: Trajectory | None = None, planner: TurnP
     tlog = TlogWriter(cfg.tlog_path) if cfg.tlog_path else None
     gcs = None
     sim_link = fc_link = None
+    interrupted: RunInterrupted | None = None
     try:
         if transport == "direct":
             sim_link = fc_link = DirectLink()
@@ -145,18 +146,29 @@ def run_flight(cfg: FlightConfig, plan: Trajectory | None = None, planner: TurnP
                 gcs = GcsTelemetry(cfg.gcs_url, origin=lc.origin, tlog=None)
         else:
             raise ValueError(f"unknown transport {transport!r} (expected 'mavlink' or 'direct')")
-        flown = fly(vehicle=vehicle, sensors=sensors, link=LinkPair(sim_link, fc_link),
-                    computer=FlightComputer(estimator, make_controller, cfg.engage_s),
-                    air_start=AirStart(cfg.airspeed_kt, cfg.altitude_ft, cfg.heading_deg), control_hz=cfg.control_hz,
-                    duration_s=duration, telemetry=gcs, progress=progress, fc_process=cfg.fc_process,
-                    watchdog_s=cfg.watchdog_s)
-        result = evaluate(flown, plan, sensor_cfg)
+        try:
+            flown = fly(vehicle=vehicle, sensors=sensors, link=LinkPair(sim_link, fc_link),
+                        computer=FlightComputer(estimator, make_controller, cfg.engage_s),
+                        air_start=AirStart(cfg.airspeed_kt, cfg.altitude_ft, cfg.heading_deg),
+                        control_hz=cfg.control_hz, duration_s=duration, telemetry=gcs, progress=progress,
+                        fc_process=cfg.fc_process, watchdog_s=cfg.watchdog_s)
+        except RunInterrupted as exc:
+            interrupted, flown = exc, exc.flown
+        try:
+            result = evaluate(flown, plan, sensor_cfg)
+        except Exception:
+            if interrupted is None:
+                raise
+            raise interrupted from None  # too little was flown to evaluate: the tlog is still kept
     finally:
         for obj in {id(o): o for o in (sim_link, fc_link, gcs, tlog) if o is not None}.values():
             obj.close()
     result.seed = cfg.seed
     if cfg.tlog_path:
         result.files["tlog"] = str(cfg.tlog_path)
+    if interrupted is not None:
+        interrupted.result = result
+        raise interrupted
     return result
 
 

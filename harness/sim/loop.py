@@ -52,6 +52,7 @@ from .types import (
     ExitStatus,
     FcLinkEnd,
     LinkTimeout,
+    RunInterrupted,
     SensorFrame,
     Sensors,
     SimLinkEnd,
@@ -302,7 +303,10 @@ def fly(
 
     Never raises for a run that ends badly: divergence, ground contact, rotor
     rpm, a lost link or a diverged estimator end the run with their
-    :class:`ExitStatus` and the series recorded so far.
+    :class:`ExitStatus` and the series recorded so far. Ctrl-C (or SIGTERM,
+    which the CLI turns into it) raises :class:`RunInterrupted` holding the
+    run so far, status ``interrupted`` (a forked FC node is killed at once:
+    its columns are NaN).
     """
     sim_link, fc_link = link.sim, link.fc
     initial = (air_start.airspeed_kt, air_start.altitude_ft, air_start.heading_deg)
@@ -329,6 +333,7 @@ def fly(
     applied = hold  # pipelined: the answer to the previous tick
     gc_was_enabled = gc.isenabled()
     gc.disable()  # the loop makes no reference cycles; the collector's passes over a large heap cost ~1-2 %
+    interrupted = False
     try:
         if child is not None:
             child.start(sim_link)
@@ -369,7 +374,13 @@ def fly(
         status, message = exc.status, str(exc)
     except LinkTimeout as exc:  # includes PeerStopped (the FC process ended early: it says why below)
         status, message = ExitStatus.LINK_LOST, str(exc)
-    except BaseException:  # Ctrl-C or a bug: do not leave the FC process behind
+    except KeyboardInterrupt:  # stop within the step, keep the run so far
+        interrupted = True
+        status, message = ExitStatus.INTERRUPTED, "interrupted (Ctrl-C or SIGTERM); the run so far is kept"
+        if child is not None:
+            child.kill()
+            node.pad(len(tr.rows))
+    except BaseException:  # a bug: do not leave the FC process behind
         if child is not None:
             child.kill()
         raise
@@ -377,7 +388,7 @@ def fly(
         if gc_was_enabled:
             gc.enable()
     wall = time.perf_counter() - wall0
-    if child is not None:
+    if child is not None and not interrupted:
         fc_status, fc_message = child.finish()
         if fc_status is not None and status in (ExitStatus.COMPLETED, ExitStatus.LINK_LOST):
             status, message = ExitStatus(fc_status), fc_message or ""
@@ -385,12 +396,15 @@ def fly(
     n_rows = min(len(tr.rows), len(node.ref.rows))
     sensors_s = se.out(n_rows)
     sensors_s["received"] = np.array(node.received[:n_rows], dtype=float)
-    return FlownRun(status=status, message=message, truth={**tr.out(n_rows), **node.ref.out(n_rows)},
-                    estimate=node.est.out(n_rows), sensors=sensors_s, frames=node.frames,
-                    link_stats=_link_stats(sim_link, node, telemetry), air_start=air_start,
-                    trim_bank_deg=trim_bank_deg, turn_start_s=controller.turn_start_s, dt_s=dt,
-                    airstart_wall_s=wall0 - wall_reset, loop_wall_s=wall, fc_process=fc_process,
-                    controller=controller)
+    flown = FlownRun(status=status, message=message, truth={**tr.out(n_rows), **node.ref.out(n_rows)},
+                     estimate=node.est.out(n_rows), sensors=sensors_s, frames=node.frames,
+                     link_stats=_link_stats(sim_link, node, telemetry), air_start=air_start,
+                     trim_bank_deg=trim_bank_deg, turn_start_s=controller.turn_start_s, dt_s=dt,
+                     airstart_wall_s=wall0 - wall_reset, loop_wall_s=wall, fc_process=fc_process,
+                     controller=controller)
+    if interrupted:
+        raise RunInterrupted(flown)
+    return flown
 
 
 def _link_stats(sim_link: SimLinkEnd, node: FcNode, gcs: Telemetry | None) -> dict[str, Any]:

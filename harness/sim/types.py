@@ -56,6 +56,17 @@ class ExitStatus(str, enum.Enum):
     ROTOR_RPM = "rotor_rpm_out_of_range"
     LINK_LOST = "link_lost"
     ESTIMATOR_DIVERGED = "estimator_diverged"
+    INTERRUPTED = "interrupted"  # Ctrl-C or SIGTERM: the run so far is kept (RunInterrupted)
+
+
+class RunInterrupted(KeyboardInterrupt):
+    """Ctrl-C or SIGTERM stopped a run; ``flown`` is what was flown so far (a ``FlownRun``) and ``result`` its
+    evaluation where one could be made. Anything that does not handle it stops as on Ctrl-C."""
+
+    def __init__(self, flown: object) -> None:
+        super().__init__("interrupted")
+        self.flown = flown
+        self.result: object | None = None
 
 
 class LinkTimeout(TimeoutError):
