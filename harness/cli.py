@@ -458,6 +458,8 @@ def cmd_regress(args: argparse.Namespace) -> int:
         raise UsageError("--update-baseline needs --baseline FILE")
     paths = args.paths or [str(_shipped_scenarios())]
     scen = load_scenarios(paths, args.filter)
+    if args.baseline and not args.update_baseline and not Path(args.baseline).is_file():
+        raise UsageError(f"{args.baseline}: no such baseline (give --update-baseline to create it)")
     baseline = reporting.load_baseline(args.baseline) if args.baseline else reporting.Baseline()
     record_dir = args.record_dir or "heliturn-runs"
     for stale in (args.junit, args.json):  # an earlier run's reports must never pass for this run's
@@ -558,6 +560,26 @@ def _finite_float(text: str) -> float:
     return value
 
 
+def _bounded(key: str):
+    """argparse type for the input ``key`` of :data:`harness.sim.limits.BOUNDS` (the scenario schema's bound):
+    the error names the flag, the bound and the value given (NaN and infinity included)."""
+    from harness.sim.limits import BOUNDS
+
+    bound = BOUNDS[key]
+
+    def parse(text: str) -> float | int:
+        try:
+            value: float | int = int(text) if bound.integer else float(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected {bound.describe()}, got {text!r}") from None
+        if not bound.holds(value):
+            raise argparse.ArgumentTypeError(f"expected {bound.describe()}, got {text!r}")
+        return value
+
+    parse.__name__ = key
+    return parse
+
+
 def build_parser() -> argparse.ArgumentParser:
     from harness.sim.types import TURBULENCE_LEVELS
 
@@ -588,23 +610,23 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=cmd_table1)
 
     p = sub.add_parser("fly", help="plan a turn and fly it closed-loop in JSBSim over MAVLink")
-    p.add_argument("--heading-change-deg", type=float, required=True)
-    p.add_argument("--airspeed-kt", type=float, required=True)
-    p.add_argument("--altitude-ft", type=float, default=1000.0)
-    p.add_argument("--heading-deg", type=float, default=0.0, help="initial heading")
-    p.add_argument("--wt", type=float)
-    p.add_argument("--ws", type=float)
+    p.add_argument("--heading-change-deg", type=_bounded("heading_change_deg"), required=True)
+    p.add_argument("--airspeed-kt", type=_bounded("airspeed_kt"), required=True)
+    p.add_argument("--altitude-ft", type=_bounded("altitude_ft"), default=1000.0)
+    p.add_argument("--heading-deg", type=_bounded("heading_deg"), default=0.0, help="initial heading")
+    p.add_argument("--wt", type=_finite_float)
+    p.add_argument("--ws", type=_finite_float)
     p.add_argument("--weights", metavar="weights.toml", help="learned-weights file")
     p.add_argument("--aircraft", default="ah1s")
-    p.add_argument("--seed", type=int, default=1)
-    p.add_argument("--control-hz", type=float, default=50.0)
-    p.add_argument("--wind-kt", type=float, default=0.0)
-    p.add_argument("--wind-from-deg", type=float, default=0.0)
+    p.add_argument("--seed", type=_bounded("seed"), default=1)
+    p.add_argument("--control-hz", type=_bounded("control_hz"), default=50.0)
+    p.add_argument("--wind-kt", type=_bounded("wind_kt"), default=0.0)
+    p.add_argument("--wind-from-deg", type=_bounded("wind_from_deg"), default=0.0)
     p.add_argument("--turbulence", choices=list(TURBULENCE_LEVELS), default="none")
-    p.add_argument("--link-loss-pct", type=float, default=0.0)
-    p.add_argument("--link-latency-ms", type=float, default=0.0)
+    p.add_argument("--link-loss-pct", type=_bounded("loss_pct"), default=0.0)
+    p.add_argument("--link-latency-ms", type=_bounded("latency_ms"), default=0.0)
     _add_signing_args(p)
-    p.add_argument("--watchdog-s", type=float, default=2.0, help="link watchdog")
+    p.add_argument("--watchdog-s", type=_bounded("watchdog_s"), default=2.0, help="link watchdog")
     p.add_argument("--fc-process", action="store_true",
                    help="run the flight-control node in its own process, in parallel with the sim (1.4-1.7x faster on "
                         "2+ cores; each command then takes effect one control step after the sample it answers)")
@@ -624,13 +646,13 @@ def build_parser() -> argparse.ArgumentParser:
                    help="log files (.tlog, .bin, .log, .ulg, heliturn .csv) or folders of them; mavlogdump CSV "
                         "files of one flight (NAME_att.csv, NAME_gps.csv, ...), given one by one or as their "
                         "folder, are read together as one flight")
-    p.add_argument("--heading-change-deg", type=_finite_float, default=90.0,
+    p.add_argument("--heading-change-deg", type=_bounded("heading_change_deg"), default=90.0,
                    help="requested heading change [deg] (default 90; its magnitude is matched)")
-    p.add_argument("--tolerance-deg", type=_finite_float, default=15.0,
+    p.add_argument("--tolerance-deg", type=_bounded("tolerance_deg"), default=15.0,
                    help="accepted |measured - requested| heading change [deg] (default 15)")
     p.add_argument("--direction", choices=["any", "right", "left"], default="any")
     # the default is SegmentConfig's (a test holds the two equal; importing it here would load CasADi)
-    p.add_argument("--max-climb-deg", type=_finite_float, default=None, metavar="DEG",
+    p.add_argument("--max-climb-deg", type=_bounded("max_climb_deg"), default=None, metavar="DEG",
                    help="climbing and descending turns are kept up to this |flight-path angle| [deg] (default 30)")
     p.add_argument("--aircraft", metavar="PROFILE",
                    help="the demonstrating aircraft (bundled profile name or a TOML file with an [envelope] "
@@ -651,12 +673,12 @@ def build_parser() -> argparse.ArgumentParser:
                    help="match the demos' mean upsilon (the paper) or their mean time-aligned bank and roll-rate "
                         "profile")
     _add_smoothness_arg(p)
-    p.add_argument("--bootstrap", type=int, default=0, metavar="N",
+    p.add_argument("--bootstrap", type=_bounded("bootstrap"), default=0, metavar="N",
                    help="resample the demonstrations N times: confidence interval of log10(w_t/w_s) and upsilon")
-    p.add_argument("--bootstrap-seed", type=int, default=0, metavar="SEED", help="seed of the bootstrap resampling")
+    p.add_argument("--bootstrap-seed", type=_bounded("seed"), default=0, metavar="SEED", help="seed of the bootstrap resampling")
     p.add_argument("--source", choices=["planned", "flown"], default="planned",
                    help="match planned turns (the paper) or turns flown closed-loop")
-    p.add_argument("--seeds", type=int, default=2, help="flown runs averaged per iteration (--source flown)")
+    p.add_argument("--seeds", type=_bounded("seeds"), default=2, help="flown runs averaged per iteration (--source flown)")
     p.add_argument("--scenario", metavar="FILE", help="conditions to fly in (--source flown)")
     _add_signing_args(p)
     p.add_argument("--aircraft", metavar="PROFILE",
@@ -684,10 +706,10 @@ def build_parser() -> argparse.ArgumentParser:
             p.add_argument("weights_file", metavar="weights.toml")
             p.add_argument("--demos", metavar="demos.json")
             p.add_argument("--suite", nargs="+", metavar="PATH", help="default: the shipped validation suite")
-            p.add_argument("--monte-carlo", type=int, default=0, metavar="N", help="dispersed runs per scenario")
+            p.add_argument("--monte-carlo", type=_bounded("monte_carlo"), default=0, metavar="N", help="dispersed runs per scenario")
             p.add_argument("--report", metavar="DIR", default="heliturn-validation")
             p.set_defaults(func=cmd_validate)
-        p.add_argument("--workers", type=int, default=None, help="parallel runs (default: cores)")
+        p.add_argument("--workers", type=_bounded("workers"), default=None, help="parallel runs (default: cores)")
         p.add_argument("--executor", choices=["local", "ray"], default="local")
         p.add_argument("--ray-address", metavar="ADDR", help="Ray cluster address (with --executor ray)")
         p.add_argument("--quiet", action="store_true", help="no progress bar")
@@ -696,8 +718,8 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("demo", help="the main job on the bundled demonstrations: extract, tune, validate")
     p.add_argument("--out", default="heliturn-demo", metavar="DIR")
-    p.add_argument("--seeds", type=int, default=2, help="flown runs averaged per tuning iteration")
-    p.add_argument("--workers", type=int, default=None)
+    p.add_argument("--seeds", type=_bounded("seeds"), default=2, help="flown runs averaged per tuning iteration")
+    p.add_argument("--workers", type=_bounded("workers"), default=None)
     p.add_argument("--quick", action="store_true", help="reduced mode (fewer runs), for tests")
     p.add_argument("--connect", nargs="?", const=True, default=False, metavar="URL",
                    help="also stream to a running Rerun viewer")
@@ -706,9 +728,9 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("make-demos", help="regenerate the bundled pilot demonstration logs from a seed")
     p.add_argument("--out", required=True, metavar="DIR")
-    p.add_argument("--seed", type=int, default=7, help="the bundled set uses 7")
-    p.add_argument("--flights", type=int, default=3)
-    p.add_argument("--turns", type=int, default=6, help="complete turns per flight (each flight then ends mid-turn)")
+    p.add_argument("--seed", type=_bounded("seed"), default=7, help="the bundled set uses 7")
+    p.add_argument("--flights", type=_bounded("flights"), default=3)
+    p.add_argument("--turns", type=_bounded("turns"), default=6, help="complete turns per flight (each flight then ends mid-turn)")
     p.set_defaults(func=cmd_make_demos)
 
     return ap

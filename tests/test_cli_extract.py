@@ -75,7 +75,7 @@ def test_unreadable_log_stays_exit_2(tmp_path, capsys):
     rc, out, err = run_cli(["extract", str(bad), "-o", str(tmp_path / "d.json")], capsys)
     assert rc == 2 and "bad.tlog" in err and "Traceback" not in err
     rc, _, err = run_cli(["extract", str(bad), "--heading-change-deg", "nan", "-o", "x.json"], capsys)
-    assert rc == 2 and "finite" in err
+    assert rc == 2 and "--heading-change-deg" in err and "nan" in err and err.count("\n") == 1
 
 
 def test_demonstrations_of_a_slow_aircraft_tune_in_its_own_envelope(tmp_path, capsys):

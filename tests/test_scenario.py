@@ -156,7 +156,7 @@ def test_malformed_top_and_core_sections(tmp_path, old, new, match):
         ('[sensors]\ngps_pos_sigma_m = -1.0', r"sensors\.gps_pos_sigma_m: expected a number in \[0, inf\]"),
         ('[sensors]\ngps_pos_sigma_m = "big"', r"sensors\.gps_pos_sigma_m: expected a number"),
         ('[monte_carlo]\nwind_kt = {dist = "uniform", low = 0.0, high = 5.0}', r"monte_carlo\.count: expected an integer \(missing"),
-        ('[monte_carlo]\ncount = 0', r"monte_carlo\.count: expected an integer in \[1, 1000000\]"),
+        ('[monte_carlo]\ncount = 0', r"monte_carlo\.count: expected an integer in \[1, 10000\]"),
         ('[monte_carlo]\ncount = 3\nmass_kg = {dist = "uniform", low = 0.0, high = 5.0}', r"monte_carlo\.mass_kg: unknown key"),
         ('[monte_carlo]\ncount = 3\nwind_kt = {dist = "cauchy"}', r"monte_carlo\.wind_kt\.dist: expected one of 'uniform', 'normal'"),
         ('[monte_carlo]\ncount = 3\nwind_kt = {dist = "uniform", low = 5.0, high = 1.0}', r"monte_carlo\.wind_kt\.high: expected a number above low=5"),

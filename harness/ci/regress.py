@@ -151,6 +151,8 @@ def run_suite(scenarios: Sequence[Scenario], *, record_dir: str | None = None, k
     jobs = [Job(sc, smp, record_dir, keep_passing, demo_u, recording_id, connect, signing_key_file, signing)
             for sc in scenarios for smp in sc.samples()]
     made_dir = record_dir is not None and not Path(record_dir).exists()
+    if progress:
+        _state_cost(len(jobs), workers, record_dir if keep_passing else None)
     try:
         results = run_jobs(run_job, jobs, executor=executor, workers=workers, ray_address=ray_address,
                            progress=progress, label=label)
@@ -168,6 +170,21 @@ def run_suite(scenarios: Sequence[Scenario], *, record_dir: str | None = None, k
         if rrds:
             merge_rrd(rrds, save)
     return outcomes
+
+
+RUN_CPU_S = 3.0  # plan + air start + loop + evaluation of one run, on one core here (measured: 2-4 s)
+RUN_DISK_MB = 3.5  # a kept run's .rrd (~2.5 MB) and .tlog (~1 MB)
+
+
+def _state_cost(n_runs: int, workers: int | None, kept_in: str | None) -> None:
+    """Say, before the work starts, how long it will take and how much disk it will fill."""
+    import os
+    import sys
+
+    w = max(1, min(workers or os.cpu_count() or 1, n_runs))
+    minutes = n_runs * RUN_CPU_S / w / 60.0
+    disk = f", about {n_runs * RUN_DISK_MB / 1024:.1f} GB of recordings in {kept_in}" if kept_in else ""
+    print(f"heliturn: {n_runs} runs on {w} worker(s): about {minutes:.0f} min{disk}", file=sys.stderr)
 
 
 DEFAULT_DISPERSIONS = {

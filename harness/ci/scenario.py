@@ -33,6 +33,7 @@ import numpy as np
 
 from planner.types import EnvelopeError, TurnRequest, Weights
 
+from harness.sim.limits import BOUNDS
 from harness.sim.types import TURBULENCE_LEVELS as _TURBULENCE
 from harness.sim.types import ExitStatus
 
@@ -442,7 +443,7 @@ def _distribution(t: _Table, qname: str) -> Distribution:
 
 
 def _monte_carlo(t: _Table) -> MonteCarlo:
-    count = t.integer("count", required=True, lo=1, hi=1_000_000)
+    count = t.integer("count", required=True, **BOUNDS["monte_carlo_count"].schema())
     disp: dict[str, Distribution] = {}
     for qname in DISPERSIONS:
         sub = t.table(qname)
@@ -488,8 +489,8 @@ def parse_scenario(path: Path, data: dict[str, Any], known_sensor_keys: set[str]
     name = top.string("name", required=True, pattern=_NAME_RE)
     description = top.string("description", required=True)
     aircraft = top.string("aircraft", "ah1s", pattern=_NAME_RE)
-    seed = top.integer("seed", required=True, lo=0)
-    control_hz = top.number("control_hz", 50.0, lo=0.0, hi=1000.0, lo_open=True)
+    seed = top.integer("seed", required=True, **BOUNDS["seed"].schema())
+    control_hz = top.number("control_hz", 50.0, **BOUNDS["control_hz"].schema())
     tags: tuple[str, ...] = ()
     if top.has("tags"):
         raw = top.raw("tags")
@@ -499,14 +500,14 @@ def parse_scenario(path: Path, data: dict[str, Any], known_sensor_keys: set[str]
 
     ini = top.table("initial", required=True)
     initial = InitialConditions(
-        airspeed_kt=ini.number("airspeed_kt", required=True, lo=0.0, hi=250.0, lo_open=True),
-        altitude_ft=ini.number("altitude_ft", required=True, lo=0.0, hi=30000.0, lo_open=True),
-        heading_deg=ini.number("heading_deg", 0.0, lo=0.0, hi=360.0, hi_open=True),
+        airspeed_kt=ini.number("airspeed_kt", required=True, **BOUNDS["airspeed_kt"].schema()),
+        altitude_ft=ini.number("altitude_ft", required=True, **BOUNDS["altitude_ft"].schema()),
+        heading_deg=ini.number("heading_deg", 0.0, **BOUNDS["heading_deg"].schema()),
     )
     ini.finish(("airspeed_kt", "altitude_ft", "heading_deg"))
 
     tt = top.table("turn", required=True)
-    dpsi = tt.number("heading_change_deg", required=True, lo=-180.0, hi=180.0, lo_open=True)
+    dpsi = tt.number("heading_change_deg", required=True, **BOUNDS["heading_change_deg"].schema())
     if dpsi == 0:
         tt.fail("heading_change_deg", "a number in (-180, 180] other than 0", dpsi)
     tt.finish(("heading_change_deg",))
@@ -518,8 +519,8 @@ def parse_scenario(path: Path, data: dict[str, Any], known_sensor_keys: set[str]
     env = Environment()
     if et is not None:
         env = Environment(
-            wind_kt=et.number("wind_kt", 0.0, lo=0.0, hi=60.0),
-            wind_from_deg=et.number("wind_from_deg", 0.0, lo=0.0, hi=360.0, hi_open=True),
+            wind_kt=et.number("wind_kt", 0.0, **BOUNDS["wind_kt"].schema()),
+            wind_from_deg=et.number("wind_from_deg", 0.0, **BOUNDS["wind_from_deg"].schema()),
             turbulence=et.string("turbulence", "none", choices=TURBULENCE_LEVELS),
         )
         et.finish(("wind_kt", "wind_from_deg", "turbulence"))
@@ -531,9 +532,9 @@ def parse_scenario(path: Path, data: dict[str, Any], known_sensor_keys: set[str]
     link = LinkConditions()
     if lt is not None:
         link = LinkConditions(
-            loss_pct=lt.number("loss_pct", 0.0, lo=0.0, hi=99.0),
-            latency_ms=lt.number("latency_ms", 0.0, lo=0.0, hi=5000.0),
-            jitter_ms=lt.number("jitter_ms", 0.0, lo=0.0, hi=5000.0),
+            loss_pct=lt.number("loss_pct", 0.0, **BOUNDS["loss_pct"].schema()),
+            latency_ms=lt.number("latency_ms", 0.0, **BOUNDS["latency_ms"].schema()),
+            jitter_ms=lt.number("jitter_ms", 0.0, **BOUNDS["jitter_ms"].schema()),
         )
         lt.finish(("loss_pct", "latency_ms", "jitter_ms"))
 

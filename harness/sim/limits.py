@@ -71,7 +71,6 @@ BOUNDS: dict[str, Bound] = {
     "bootstrap": Bound(0, 10_000, "resamples", integer=True),
     "workers": Bound(1, 256, "processes", integer=True),
     "nodes": Bound(10, 1000, "intervals", integer=True),
-    "weight": Bound(0.0, 1e12, lo_open=True),
     "tolerance_deg": Bound(0.0, 180.0, "deg"),
     "max_climb_deg": Bound(0.0, 90.0, "deg"),
     "flights": Bound(1, 100, integer=True),

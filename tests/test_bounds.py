@@ -1,0 +1,89 @@
+"""Every numeric input has one bound, the same in the CLI and the scenario schema (issue 15, classes 4 and 5)."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+
+from harness.ci.scenario import ScenarioError, parse_scenario
+from harness.sim.limits import BOUNDS, MAX_RUNS
+from tests.clihelp import run_cli
+
+FLY = ["fly", "--heading-change-deg", "90", "--airspeed-kt", "70"]
+
+# the cases of the issue: each one exhausted the machine, hung, gave a traceback or was accepted silently
+CASES = [
+    (["tune", "d.json", "-o", "w.toml", "--source", "flown", "--seeds", "1000000000"], "--seeds"),
+    (["validate", "w.toml", "--monte-carlo", "100000000"], "--monte-carlo"),
+    (["validate", "w.toml", "--monte-carlo", "-1"], "--monte-carlo"),
+    ([*FLY, "--control-hz", "1e9"], "--control-hz"),
+    ([*FLY, "--control-hz", "0"], "--control-hz"),
+    ([*FLY, "--altitude-ft", "1e6"], "--altitude-ft"),
+    ([*FLY, "--link-latency-ms", "nan"], "--link-latency-ms"),
+    ([*FLY, "--watchdog-s", "nan"], "--watchdog-s"),
+    ([*FLY, "--seed", "-1"], "--seed"),
+    ([*FLY, "--seed", "nan"], "--seed"),
+    (["extract", "x.tlog", "-o", "d.json", "--heading-change-deg", "nan"], "--heading-change-deg"),
+    (["regress", "--workers", "0"], "--workers"),
+    (["make-demos", "--out", "d", "--flights", "1000000"], "--flights"),
+]
+
+
+@pytest.mark.parametrize("argv, flag", CASES, ids=[" ".join(c[0][-2:]) for c in CASES])
+def test_out_of_bound_flags_are_one_line_naming_the_flag(argv, flag, capsys):
+    rc, out, err = run_cli(argv, capsys)
+    assert rc == 2 and out == ""
+    assert err.count("\n") == 1 and flag in err and "expected" in err
+
+
+def _scenario(**over) -> dict:
+    doc = {"name": "s", "description": "d", "seed": 1, "initial": {"airspeed_kt": 70.0, "altitude_ft": 1000.0},
+           "turn": {"heading_change_deg": 90.0}}
+    for key, value in over.items():
+        table, _, k = key.rpartition(".")
+        (doc.setdefault(table, {}) if table else doc)[k] = value
+    return doc
+
+
+# scenario key -> BOUNDS key
+SCHEMA_KEYS = {"control_hz": "control_hz", "initial.airspeed_kt": "airspeed_kt", "initial.altitude_ft": "altitude_ft",
+               "initial.heading_deg": "heading_deg", "turn.heading_change_deg": "heading_change_deg",
+               "environment.wind_kt": "wind_kt", "environment.wind_from_deg": "wind_from_deg",
+               "link.loss_pct": "loss_pct", "link.latency_ms": "latency_ms", "link.jitter_ms": "jitter_ms",
+               "monte_carlo.count": "monte_carlo_count", "seed": "seed"}
+
+
+@pytest.mark.parametrize("key", list(SCHEMA_KEYS))
+def test_the_schema_uses_the_same_bounds_as_the_cli(key, tmp_path):
+    b = BOUNDS[SCHEMA_KEYS[key]]
+    lo, hi = (int(b.lo), int(b.hi)) if b.integer else (b.lo, b.hi)
+    inside = [v for v in (lo, hi) if b.holds(v)]
+    outside = [v for v in (lo - 1, hi + 1) if not b.holds(v)]
+    if b.lo_open:
+        outside.append(lo)
+    if b.hi_open:
+        outside.append(hi)
+    for v in inside:
+        if key == "turn.heading_change_deg" and v == 0:
+            continue
+        parse_scenario(tmp_path / "s.toml", _scenario(**{key: v}))
+    for v in outside:
+        with pytest.raises(ScenarioError, match=key.replace(".", r"\.") + ": expected " + b.describe()[:10]):
+            parse_scenario(tmp_path / "s.toml", _scenario(**{key: v}))
+
+
+def test_a_monte_carlo_count_of_a_million_is_refused_with_the_bound(tmp_path):
+    with pytest.raises(ScenarioError, match=rf"monte_carlo\.count: expected an integer in \[1, {MAX_RUNS}\]"):
+        parse_scenario(tmp_path / "s.toml", _scenario(**{"monte_carlo.count": 1_000_000}))
+
+
+def test_every_bound_is_finite_and_stated_in_words():
+    for key, b in BOUNDS.items():
+        assert math.isfinite(b.lo) and math.isfinite(b.hi) and b.lo < b.hi, key
+        assert b.describe().startswith(("a number in", "an integer in")), key
+
+
+def test_a_missing_baseline_is_an_error_unless_it_is_being_made(tmp_path, capsys):
+    rc, out, err = run_cli(["regress", "--baseline", str(tmp_path / "none.json")], capsys)
+    assert rc == 2 and "none.json" in err and "--update-baseline" in err and err.count("\n") == 1
