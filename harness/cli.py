@@ -148,9 +148,11 @@ def _weights_from_args(args: argparse.Namespace):
     if args.weights and (args.wt is not None or args.ws is not None):
         raise UsageError("give either --weights FILE or --wt/--ws, not both")
     if args.weights:
-        from tuning.weights_file import check_smoothness, load_weights
+        from tuning.weights_file import check_aircraft, check_smoothness, load_weights
 
         check_smoothness(args.weights)  # fly plans with the default smoothness term
+        if not args.allow_aircraft_mismatch:
+            check_aircraft(args.weights, args.aircraft)
         return load_weights(args.weights, heading_change_deg=getattr(args, "heading_change_deg", None))
     if (args.wt is None) != (args.ws is None):
         raise UsageError("--wt and --ws go together")
@@ -514,7 +516,7 @@ def cmd_validate(args: argparse.Namespace) -> int:
         out = validate(args.weights_file, demos_path=args.demos, suite=args.suite, monte_carlo=args.monte_carlo,
                        report_dir=args.report, workers=args.workers, executor=args.executor,
                        ray_address=args.ray_address, progress=not args.quiet, connect=args.connect, save=args.save,
-                       **_signing(args))
+                       allow_aircraft_mismatch=args.allow_aircraft_mismatch, **_signing(args))
     except SuiteInterrupted as exc:  # no go/no-go from part of a suite; what finished is kept, marked incomplete
         path = reporting.write_json(reporting.summary_dict(exc.outcomes) | {"incomplete": True, "planned": exc.total},
                                     report_dir / "incomplete.json")
@@ -617,6 +619,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--wt", type=_finite_float)
     p.add_argument("--ws", type=_finite_float)
     p.add_argument("--weights", metavar="weights.toml", help="learned-weights file")
+    p.add_argument("--allow-aircraft-mismatch", action="store_true",
+                   help="fly --weights learned for another aircraft than --aircraft")
     p.add_argument("--aircraft", default="ah1s")
     p.add_argument("--seed", type=_bounded("seed"), default=1)
     p.add_argument("--control-hz", type=_bounded("control_hz"), default=50.0)
@@ -708,6 +712,8 @@ def build_parser() -> argparse.ArgumentParser:
             p.add_argument("--suite", nargs="+", metavar="PATH", help="default: the shipped validation suite")
             p.add_argument("--monte-carlo", type=_bounded("monte_carlo"), default=0, metavar="N", help="dispersed runs per scenario")
             p.add_argument("--report", metavar="DIR", default="heliturn-validation")
+            p.add_argument("--allow-aircraft-mismatch", action="store_true",
+                           help="validate weights learned for another aircraft than the suite's")
             p.set_defaults(func=cmd_validate)
         p.add_argument("--workers", type=_bounded("workers"), default=None, help="parallel runs (default: cores)")
         p.add_argument("--executor", choices=["local", "ray"], default="local")

@@ -87,3 +87,25 @@ def test_every_bound_is_finite_and_stated_in_words():
 def test_a_missing_baseline_is_an_error_unless_it_is_being_made(tmp_path, capsys):
     rc, out, err = run_cli(["regress", "--baseline", str(tmp_path / "none.json")], capsys)
     assert rc == 2 and "none.json" in err and "--update-baseline" in err and err.count("\n") == 1
+
+
+def _weights_for(tmp_path, aircraft: str):
+    path = tmp_path / "w.toml"
+    path.write_text(f'[weights]\nwt = 10.0\nws = 1.0\n\n[provenance]\naircraft = "{aircraft}"\n')
+    return path
+
+
+def test_weights_for_another_aircraft_are_refused_in_one_line(tmp_path, capsys):
+    """validate and fly --weights read the aircraft in the weights' provenance (no GO for another aircraft)."""
+    w = _weights_for(tmp_path, "bo105")
+    rc, out, err = run_cli(["validate", str(w), "--report", str(tmp_path / "r")], capsys)
+    assert rc == 2 and "bo105" in err and "--allow-aircraft-mismatch" in err and err.count("\n") == 1
+    rc, out, err = run_cli([*FLY, "--weights", str(w)], capsys)
+    assert rc == 2 and "bo105" in err and "'ah1s'" in err and err.count("\n") == 1
+
+
+def test_weights_for_the_same_aircraft_or_a_profile_path_are_taken(tmp_path):
+    from tuning.weights_file import check_aircraft
+
+    check_aircraft(_weights_for(tmp_path, "ah1s"), "ah1s")
+    check_aircraft(_weights_for(tmp_path, "aircraft/ah1s.toml"), "ah1s")

@@ -131,6 +131,25 @@ def load_weights(path: str | Path, heading_change_deg: float | None = None) -> W
         raise ValueError(f"{path}: {exc}") from None
 
 
+class AircraftMismatch(ValueError):
+    """A weights file learned for another aircraft than the one that would fly it."""
+
+
+def _aircraft_name(profile: str) -> str:
+    """A bundled profile name, or a profile TOML path's stem (``aircraft/ah1s.toml`` is ``ah1s``)."""
+    return Path(profile).stem if profile.endswith(".toml") else profile
+
+
+def check_aircraft(path: str | Path, aircraft: str) -> None:
+    """Raise :class:`AircraftMismatch` if the weights in ``path`` were learned for another aircraft
+    (``provenance.aircraft``; a file without one is taken as it is)."""
+    prov = read_weights_file(path).get("provenance")
+    learned = prov.get("aircraft") if isinstance(prov, dict) else None
+    if isinstance(learned, str) and _aircraft_name(learned) != _aircraft_name(aircraft):
+        raise AircraftMismatch(f"{path}: weights learned for aircraft {learned!r}, this run flies {aircraft!r} "
+                               f"(give --allow-aircraft-mismatch to fly them anyway)")
+
+
 class SmoothnessMismatch(ValueError):
     """A weights file learned under another smoothness term than the planner that would use it."""
 

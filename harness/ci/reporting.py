@@ -135,17 +135,32 @@ class Baseline:
         return bool(self.scenarios)
 
 
+def _one_line(message: str, limit: int = 300) -> str:
+    message = message.replace("\n", " ").replace("\r", " ")
+    return message if len(message) <= limit else message[: limit - 3] + "..."
+
+
 def load_baseline(path: str | Path) -> Baseline:
     """The baseline in ``path`` (an empty one if the file does not exist yet); errors name the file and key."""
     path = Path(path)
     if not path.exists():
         return Baseline()
     try:
-        doc = json.loads(path.read_text())
+        doc = json.loads(path.read_text(encoding="utf-8"))
+    except UnicodeDecodeError as exc:
+        raise ValueError(f"{path}: baseline is not UTF-8 text (byte {exc.start})") from None
     except json.JSONDecodeError as exc:
         raise ValueError(f"{path}: baseline is not valid JSON: {exc}") from None
+    except RecursionError:
+        raise ValueError(f"{path}: baseline is nested too deeply to be a heliturn baseline") from None
     if not isinstance(doc, dict) or doc.get("format") != BASELINE_FORMAT or not isinstance(doc.get("scenarios"), dict):
         raise ValueError(f"{path}: not a heliturn baseline (expected format={BASELINE_FORMAT!r} and a 'scenarios' table)")
+    for name, metrics in doc["scenarios"].items():  # checked here, not after a suite has flown
+        if not isinstance(metrics, dict):
+            raise ValueError(_one_line(f"{path}: scenarios.{name}: expected a table of metric -> number, got {metrics!r}"))
+        for key, v in metrics.items():
+            if v is not None and (isinstance(v, bool) or not isinstance(v, (int, float))):
+                raise ValueError(_one_line(f"{path}: scenarios.{name}.{key}: expected a number or null, got {v!r}"))
     table = doc.get("tolerances", BASELINE_TOLERANCES)
     if not isinstance(table, dict):
         raise ValueError(f"{path}: tolerances must be a table of metric -> [absolute, relative], got {table!r}")

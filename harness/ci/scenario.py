@@ -379,6 +379,10 @@ def _read_toml(path: Path, referenced_by: str = "") -> dict[str, Any]:
         raise ScenarioError(f"{referenced_by or path}: expected an existing file, got {str(path)!r} (not found)") from None
     except tomllib.TOMLDecodeError as exc:
         raise ScenarioError(f"{path}: (TOML syntax): expected valid TOML, got {exc}".replace("\n", " ")) from None
+    except UnicodeDecodeError as exc:
+        raise ScenarioError(f"{path}: expected UTF-8 text, got byte {exc.object[exc.start]:#04x} at {exc.start}") from None
+    except RecursionError:
+        raise ScenarioError(f"{path}: (TOML syntax): expected valid TOML, got nesting too deep to read") from None
     except OSError as exc:
         raise ScenarioError(f"{referenced_by or path}: expected a readable file, got {exc}") from None
 

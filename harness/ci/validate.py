@@ -23,7 +23,7 @@ import numpy as np
 
 from tuning.demos import DemoSet
 from tuning.method import interval_report
-from tuning.weights_file import bootstrap_section, check_smoothness, load_weights
+from tuning.weights_file import bootstrap_section, check_aircraft, check_smoothness, load_weights
 
 from .regress import run_suite, validation_suite
 from .reporting import Outcome
@@ -74,7 +74,7 @@ def validate(weights_file: str | Path, *, demos_path: str | Path | None = None,
              ray_address: str | None = None, epsilon_sigmas: float = 2.0, progress: bool = True,
              recording_id: str | None = None, connect: Any = False,
              save: str | Path | None = None, signing_key_file: str | None = None,
-             signing: bool = True) -> ValidationResult:
+             signing: bool = True, allow_aircraft_mismatch: bool = False) -> ValidationResult:
     weights_file = Path(weights_file)
     weights = load_weights(weights_file)
     check_smoothness(weights_file)  # the validation flights plan with the default smoothness term
@@ -84,6 +84,9 @@ def validate(weights_file: str | Path, *, demos_path: str | Path | None = None,
         raise ValueError(f"{demos_path}: the demonstration set is empty")
     suite = list(suite) if suite else [_shipped_validation_suite()]
     scenarios = validation_suite(suite, weights, weights_file, monte_carlo)
+    if not allow_aircraft_mismatch:  # weights for another aircraft would otherwise get a GO
+        for sc in scenarios:
+            check_aircraft(weights_file, sc.aircraft)
     report_dir = Path(report_dir)
     outcomes = run_suite(scenarios, record_dir=str(report_dir / "runs"), keep_passing=True, workers=workers,
                          executor=executor, ray_address=ray_address, demos_upsilon_deg_s=demo_ups,
