@@ -452,7 +452,7 @@ def _record_history(args: argparse.Namespace, results: list) -> None:
 # ---------------------------------------------------------------------------- regress
 def cmd_regress(args: argparse.Namespace) -> int:
     from harness.ci import reporting
-    from harness.ci.regress import load_scenarios, run_suite
+    from harness.ci.regress import load_scenarios, preflight, run_suite
 
     from harness.ci.regress import SuiteInterrupted
 
@@ -460,6 +460,9 @@ def cmd_regress(args: argparse.Namespace) -> int:
         raise UsageError("--update-baseline needs --baseline FILE")
     paths = args.paths or [str(_shipped_scenarios())]
     scen = load_scenarios(paths, args.filter)
+    preflight(scen)  # input errors are exit 2 naming the file, not failed runs
+    if args.record_dir and Path(args.record_dir).exists() and not Path(args.record_dir).is_dir():
+        raise UsageError(f"{args.record_dir}: --record-dir is a file, not a folder")
     if args.baseline and not args.update_baseline and not Path(args.baseline).is_file():
         raise UsageError(f"{args.baseline}: no such baseline (give --update-baseline to create it)")
     baseline = reporting.load_baseline(args.baseline) if args.baseline else reporting.Baseline()

@@ -109,3 +109,49 @@ def test_weights_for_the_same_aircraft_or_a_profile_path_are_taken(tmp_path):
 
     check_aircraft(_weights_for(tmp_path, "ah1s"), "ah1s")
     check_aircraft(_weights_for(tmp_path, "aircraft/ah1s.toml"), "ah1s")
+
+
+_BASE_TOML = ('name = "s"\ndescription = "d"\nseed = 1\n{top}\n[initial]\nairspeed_kt = {kt}\naltitude_ft = 1000.0\n'
+              '[turn]\nheading_change_deg = 90.0\n{weights}{extra}')
+
+
+@pytest.mark.parametrize("what, top, kt, weights, extra, named", [
+    ("a missing aircraft", 'aircraft = "nosuch"', 70.0, "[weights]\nwt = 10.0\nws = 1.0\n", "", "nosuch"),
+    ("an unknown sensor key", "", 70.0, "[weights]\nwt = 10.0\nws = 1.0\n", "[sensors]\nradar_sigma_m = 1.0\n",
+     "radar_sigma_m"),
+    ("airspeed outside the envelope", "", 200.0, "[weights]\nwt = 10.0\nws = 1.0\n", "", "airspeed"),
+    ("GPS rate above the control rate", "control_hz = 20.0", 70.0, "[weights]\nwt = 10.0\nws = 1.0\n",
+     "[sensors]\ngps_rate_hz = 40.0\n", "gps_rate_hz"),
+    ("a sigma of 1e300", "", 70.0, "[weights]\nwt = 10.0\nws = 1.0\n", "[sensors]\ngps_pos_sigma_m = 1e300\n",
+     "gps_pos_sigma_m"),
+    ("no weights", "", 70.0, "", "", "weights"),
+])
+def test_input_errors_are_exit_2_at_load_not_failed_runs(what, top, kt, weights, extra, named, tmp_path, capsys):
+    path = tmp_path / "bad.toml"
+    path.write_text(_BASE_TOML.format(top=top, kt=kt, weights=weights, extra=extra))
+    rc, out, err = run_cli(["regress", str(path), "--quiet"], capsys)
+    assert rc == 2, (what, out, err)
+    assert err.count("\n") == 1 and "bad.toml" in err and named in err, (what, err)
+
+
+def test_a_record_dir_that_is_a_file_is_exit_2(tmp_path, capsys):
+    f = tmp_path / "runs"
+    f.write_text("")
+    from scenarios import shipped_dir
+
+    one = sorted(shipped_dir().glob("*.toml"))[0]
+    rc, out, err = run_cli(["regress", str(one), "--record-dir", str(f), "--quiet"], capsys)
+    assert rc == 2 and "--record-dir" in err and err.count("\n") == 1
+
+
+def test_failure_messages_are_printed_as_text_not_markup():
+    import io
+
+    from rich.console import Console
+
+    from harness.ci.reporting import Outcome, print_table
+
+    buf = io.StringIO()
+    o = Outcome(name="[bold]x[/bold]", scenario="x.toml", seed=1, failures=["give [weights] or use heliturn validate"])
+    print_table([o], console=Console(file=buf, width=300))
+    assert "give [weights] or use" in buf.getvalue() and "[bold]x[/bold]" in buf.getvalue()

@@ -26,13 +26,18 @@ json_value = st.recursive(st.none() | st.booleans() | st.integers() | st.floats(
 
 GOOD_SCENARIO = {"name": "s", "description": "d", "seed": 1, "control_hz": 50.0,
                  "initial": {"airspeed_kt": 70.0, "altitude_ft": 1000.0, "heading_deg": 0.0},
-                 "turn": {"heading_change_deg": 90.0}, "weights": {"log10_ratio": 1.0},
+                 "turn": {"heading_change_deg": 90.0}, "weights": {"wt": 10.0, "ws": 1.0},
                  "environment": {"wind_kt": 5.0, "wind_from_deg": 10.0, "turbulence": "none"},
                  "link": {"loss_pct": 1.0, "latency_ms": 5.0, "jitter_ms": 1.0},
                  "monte_carlo": {"count": 2, "wind_kt": {"dist": "uniform", "low": 0.0, "high": 5.0}},
                  "expect": {"bank_error_max_deg": 5.0}}
 KEYS = [(t, k) for t, v in GOOD_SCENARIO.items() if isinstance(v, dict) for k in v] + \
        [(None, k) for k, v in GOOD_SCENARIO.items() if not isinstance(v, dict)]
+
+
+def test_the_document_the_fuzzers_start_from_is_valid(tmp_path):
+    """Else every replaced field would fail for the same reason and the fuzzing would prove nothing."""
+    assert parse_scenario(tmp_path / "s.toml", json.loads(json.dumps(GOOD_SCENARIO))).samples()
 
 
 def _one_line_error(exc: BaseException, name: str) -> None:

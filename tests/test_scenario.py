@@ -153,7 +153,7 @@ def test_malformed_top_and_core_sections(tmp_path, old, new, match):
         ('[environment]\ngusts_kt = 3', r"environment\.gusts_kt: unknown key"),
         ('[link]\nloss_pct = 150', r"link\.loss_pct: expected a number in \[0, 99\]"),
         ('[link]\nlatency_ms = "slow"', r"link\.latency_ms: expected a number"),
-        ('[sensors]\ngps_pos_sigma_m = -1.0', r"sensors\.gps_pos_sigma_m: expected a number in \[0, inf\]"),
+        ('[sensors]\ngps_pos_sigma_m = -1.0', r"sensors\.gps_pos_sigma_m: expected a number in \[0, 1e\+06\]"),
         ('[sensors]\ngps_pos_sigma_m = "big"', r"sensors\.gps_pos_sigma_m: expected a number"),
         ('[monte_carlo]\nwind_kt = {dist = "uniform", low = 0.0, high = 5.0}', r"monte_carlo\.count: expected an integer \(missing"),
         ('[monte_carlo]\ncount = 0', r"monte_carlo\.count: expected an integer in \[1, 10000\]"),

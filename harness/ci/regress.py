@@ -26,7 +26,7 @@ from .executor import JobError, JobsInterrupted, run_jobs
 from .expect import evaluate
 from harness.sim.flight import FlightConfig, run_flight, write_recording
 from .reporting import Outcome
-from .scenario import Distribution, MonteCarlo, Scenario, ScenarioSample, load_suite
+from .scenario import Distribution, MonteCarlo, Scenario, ScenarioError, ScenarioSample, load_suite
 
 
 @dataclass(frozen=True)
@@ -205,6 +205,25 @@ def with_monte_carlo(sc: Scenario, count: int) -> Scenario:
     return replace(sc, monte_carlo=MonteCarlo(count=count, dispersions=disp))
 
 
+def preflight(scenarios: Sequence[Scenario]) -> None:
+    """Every input error a run would meet, found at load: a ScenarioError naming the file (and the key where
+    the error says it), before any run flies. Checked on each scenario's nominal sample: weights to fly, the
+    aircraft profile, the turn inside its envelope, the sensor overrides against the control rate."""
+    from planner import load_envelope
+
+    from harness.sim.flight import scaled_sensor_config
+    from harness.sim.sensors import SensorModel
+
+    for sc in scenarios:
+        try:
+            cfg = sample_config(sc.nominal())
+            cfg.turn_request().validate(load_envelope(cfg.aircraft))
+            sensor_cfg = scaled_sensor_config(cfg.aircraft, cfg.sensor_overrides, cfg.sensor_noise_scale)
+            SensorModel(sensor_cfg, np.random.default_rng(0), cfg.control_hz)
+        except ValueError as exc:  # ProfileError, EnvelopeError, SensorConfigError, no weights
+            raise ScenarioError(f"{sc.path}: {str(exc).splitlines()[0]}") from None
+
+
 def load_scenarios(paths: Sequence[str | Path], filter_pattern: str | None = None) -> list[Scenario]:
     scen = load_suite(list(paths), filter_pattern)
     if not scen:
@@ -224,5 +243,6 @@ def upsilon_stats(outcomes: Sequence[Outcome]) -> dict[str, float]:
 
 def validation_suite(suite: Sequence[str | Path], weights: Weights, weights_file: Path | None,
                      monte_carlo: int) -> list[Scenario]:
-    scen = load_scenarios(suite)
-    return [with_monte_carlo(sc.with_weights(weights, weights_file), monte_carlo) for sc in scen]
+    scen = [with_monte_carlo(sc.with_weights(weights, weights_file), monte_carlo) for sc in load_scenarios(suite)]
+    preflight(scen)
+    return scen

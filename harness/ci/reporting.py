@@ -211,6 +211,7 @@ def updated_baseline(outcomes: Sequence[Outcome], old: Baseline) -> dict[str, An
 
 def print_table(outcomes: Sequence[Outcome], console=None) -> None:
     from rich.console import Console
+    from rich.markup import escape
     from rich.table import Table
 
     console = console or Console()
@@ -226,19 +227,19 @@ def print_table(outcomes: Sequence[Outcome], console=None) -> None:
             return "-" if v is None else format(v, fmt)
 
         reasons = list(o.failures) + list(o.regressions)
-        t.add_row(
-            o.name,
+        t.add_row(  # names and messages are text, not markup ("give [weights] or ...")
+            escape(o.name),
             "[green]PASS[/green]" if o.passed else "[red]FAIL[/red]",
             f"{f('bank_rms_err_deg')}/{f('bank_max_err_deg')}",
             f"{f('sideslip_rms_deg')}/{f('sideslip_max_deg')}",
             f("altitude_max_dev_ft", ".1f"),
             f("heading_change_error_deg"),
             f("upsilon_flown_deg_s"),
-            reasons[0] if reasons else "",
+            escape(reasons[0]) if reasons else "",
         )
     console.print(t)
     for o in outcomes:
         for msg in list(o.failures) + list(o.regressions):
-            console.print(f"FAIL {o.name}: {msg}", soft_wrap=True, highlight=False)
+            console.print(f"FAIL {o.name}: {msg}", soft_wrap=True, highlight=False, markup=False)
     n_fail = sum(not o.passed for o in outcomes)
     console.print(f"{len(outcomes) - n_fail} passed, {n_fail} failed")

@@ -483,7 +483,7 @@ def _sensors(t: _Table, known: set[str] | frozenset[str] | None) -> dict[str, fl
             raise ScenarioError(f"{t.path}: {t.key(k)}: unknown sensor key (known: {', '.join(sorted(known))})")
         if not _SENSOR_KEY_RE.match(k):
             t.fail(k, "a lower_snake_case sensor key", k)
-        out[k] = t.number(k, lo=0.0)
+        out[k] = t.number(k, **BOUNDS["sensor_value"].schema())
     return out
 
 

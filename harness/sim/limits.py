@@ -73,6 +73,7 @@ BOUNDS: dict[str, Bound] = {
     "nodes": Bound(10, 1000, "intervals", integer=True),
     "tolerance_deg": Bound(0.0, 180.0, "deg"),
     "max_climb_deg": Bound(0.0, 90.0, "deg"),
+    "sensor_value": Bound(0.0, 1e6),  # a sensor override (rates in Hz, sigmas, latencies): 1e300 squares to inf
     "flights": Bound(1, 100, integer=True),
     "turns": Bound(1, 100, integer=True),
 }
