@@ -151,3 +151,53 @@ def test_regress_workers_stop_on_every_signal_and_stale_reports_go(sig, tmp_path
     got = json.loads(summary.read_text())
     assert got["incomplete"] is True and got["planned"] > got["total"]
     assert "incomplete" in junit.read_text()
+
+
+def _weights(tmp_path: Path) -> Path:
+    w = tmp_path / "w.toml"
+    w.write_text('[weights]\nwt = 10.0\nws = 1.0\n\n[provenance]\naircraft = "ah1s"\n')
+    return w
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("sig", SIGNALS, ids=lambda s: signal.Signals(s).name)
+def test_validate_workers_stop_on_every_signal(sig, tmp_path):
+    report = tmp_path / "report"
+    report.mkdir()
+    (report / "report.md").write_text("GO (an earlier run)")
+    proc = _spawn(["validate", str(_weights(tmp_path)), "--workers", "2", "--quiet", "--report", str(report)],
+                  tmp_path)
+    _wait_children(proc, 2)
+    rc, err, elapsed = _kill_and_check(proc, sig)
+    assert not (report / "report.md").exists()  # an earlier go/no-go never stays as this run's
+    if sig == signal.SIGKILL:
+        assert rc == -signal.SIGKILL
+        return
+    assert rc == 130 and elapsed < 5.0, err
+    assert json.loads((report / "incomplete.json").read_text())["incomplete"] is True
+
+
+@pytest.fixture(scope="module")
+def demos(tmp_path_factory) -> Path:
+    from planner import TurnPlanner, TurnRequest, Weights, load_envelope
+    from tuning.demos import generate_self_set
+
+    planner = TurnPlanner(load_envelope("ah1s"), 60)
+    ds = generate_self_set([Weights.from_log10_ratio(r) for r in (0.8, 1.0, 1.2)], TurnRequest(70, 90), planner,
+                           name="signals")
+    return ds.save(tmp_path_factory.mktemp("demos") / "demos.json")
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("sig", SIGNALS, ids=lambda s: signal.Signals(s).name)
+def test_tune_flown_workers_stop_on_every_signal(sig, tmp_path, demos):
+    good = tmp_path / "weights.toml"
+    good.write_bytes(b"# the good learned weights\n")
+    proc = _spawn(["tune", str(demos), "--source", "flown", "--seeds", "2", "-o", str(good)], tmp_path)
+    _wait_children(proc, 2)
+    rc, err, elapsed = _kill_and_check(proc, sig)
+    assert good.read_bytes() == b"# the good learned weights\n"
+    if sig == signal.SIGKILL:
+        assert rc == -signal.SIGKILL
+        return
+    assert rc == 130 and "interrupted" in err and elapsed < 5.0, err
