@@ -366,6 +366,9 @@ def cmd_tune(args: argparse.Namespace) -> int:
         postprocess=sets[0].postprocess)
     if args.piecewise and args.bootstrap:
         raise UsageError("--bootstrap does not combine with --piecewise")
+    if len(demos) == 1:
+        print("heliturn tune: warning: one demonstration has no spread: the acceptance criterion cannot be "
+              "applied (epsilon 0), 'accepted' only means that the tuner converged", file=sys.stderr)
     if args.piecewise:
         groups: dict[float, list] = {}
         for d in demos.demonstrations:
@@ -525,6 +528,9 @@ def cmd_validate(args: argparse.Namespace) -> int:
                                     report_dir / "incomplete.json")
         print(f"heliturn validate: {exc}; no go/no-go given; finished runs in {path}", file=sys.stderr)
         return EXIT_INTERRUPTED
+    if out.agreement is not None and out.agreement.demos_std_deg_s == 0.0:
+        print(f"heliturn validate: warning: the demonstrations have no spread (one demonstration?): epsilon is "
+              f"the floor, {out.agreement.epsilon_deg_s:.3f} deg/s", file=sys.stderr)
     print(f"{'GO' if out.go else 'NO-GO'}: {len(out.outcomes)} runs, "
           f"{sum(o.passed for o in out.outcomes)} passed")
     for r in out.reasons:

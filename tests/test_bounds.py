@@ -155,3 +155,14 @@ def test_failure_messages_are_printed_as_text_not_markup():
     o = Outcome(name="[bold]x[/bold]", scenario="x.toml", seed=1, failures=["give [weights] or use heliturn validate"])
     print_table([o], console=Console(file=buf, width=300))
     assert "give [weights] or use" in buf.getvalue() and "[bold]x[/bold]" in buf.getvalue()
+
+
+def test_a_one_demonstration_set_is_warned_about(tmp_path, capsys):
+    from planner import TurnPlanner, TurnRequest, Weights, load_envelope
+    from tuning.demos import generate_self_set
+
+    planner = TurnPlanner(load_envelope("ah1s"), 40)
+    ds = generate_self_set([Weights.from_log10_ratio(1.0)], TurnRequest(70, 90), planner, name="one")
+    demos = ds.save(tmp_path / "one.json")
+    rc, out, err = run_cli(["tune", str(demos), "-o", str(tmp_path / "w.toml")], capsys)
+    assert "warning: one demonstration has no spread" in err
