@@ -8,6 +8,8 @@ from typing import TYPE_CHECKING, Any, Sequence
 
 import numpy as np
 
+from planner.atomic import atomic_write, write_text
+
 if TYPE_CHECKING:
     from .reporting import Outcome
     from .validate import Agreement
@@ -49,7 +51,8 @@ def plot_upsilon_distribution(outcomes: Sequence[Outcome], demo_upsilons_deg_s: 
     ax.set_title("Flown turns vs demonstrations")
     ax.grid(alpha=0.3)
     fig.tight_layout()
-    fig.savefig(path, dpi=90)
+    with atomic_write(path, "wb") as fh:  # replaced whole, never half a picture
+        fig.savefig(fh, dpi=90, format="png")
     plt.close(fig)
     return path
 
@@ -84,7 +87,8 @@ def plot_profiles(outcomes: Sequence[Outcome], demos: Sequence[Any] | None, path
     for a in axes:
         a.grid(alpha=0.3)
     fig.tight_layout()
-    fig.savefig(path, dpi=90)
+    with atomic_write(path, "wb") as fh:  # replaced whole, never half a picture
+        fig.savefig(fh, dpi=90, format="png")
     plt.close(fig)
     return path
 
@@ -135,5 +139,5 @@ def write_validation_report(report_dir: Path, *, go: bool, reasons: list[str], w
     lines += ["", "## Plots", "", f"![upsilon distribution]({p1.name})", "", f"![profiles]({p2.name})", "",
               "Open a run's recording with `rerun <file>.rrd`.", ""]
     md = report_dir / "report.md"
-    md.write_text("\n".join(lines))
+    write_text(md, "\n".join(lines))
     return md
