@@ -28,6 +28,7 @@ EXIT_OK = 0
 EXIT_FAIL = 1
 EXIT_USAGE = 2
 EXIT_INTERNAL = 3
+EXIT_INTERRUPTED = 130  # 128 + SIGINT, as a shell reports it
 DEFAULT_FLY_LOG10_RATIO = 1.0  # the weights fly flies when none are given
 VALIDATE_MONTE_CARLO = 5  # = harness.ci.validate.DEFAULT_MONTE_CARLO (importing it here would load JSBSim)
 
@@ -89,6 +90,25 @@ def _add_rerun_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--connect", nargs="?", const=True, default=False, metavar="URL",
                    help="stream to a running Rerun viewer, which must be listening (default: off; without URL: "
                         "rerun+http://127.0.0.1:9876/proxy)")
+
+
+def _add_signing_args(p: argparse.ArgumentParser) -> None:
+    g = p.add_mutually_exclusive_group()
+    g.add_argument("--signing-key", metavar="FILE",
+                   help="sign the MAVLink link with this fixed key (32 bytes raw or 64 hex digits), for an external "
+                        "peer; by default every run is signed with a fresh random key")
+    g.add_argument("--no-signing", action="store_true",
+                   help="fly an unsigned link (debugging only: any local process could then steer a run)")
+
+
+def _signing(args: argparse.Namespace) -> dict[str, Any]:
+    """FlightConfig's signing fields from the flags; a bad key file is an error before any work."""
+    key_file = getattr(args, "signing_key", None)
+    if key_file:
+        from harness.sim.mavlink_adapter import load_signing_key
+
+        load_signing_key(key_file)
+    return {"signing_key_file": key_file, "signing": not getattr(args, "no_signing", False)}
 
 
 def _add_smoothness_arg(p: argparse.ArgumentParser) -> None:
@@ -175,9 +195,11 @@ def _weights_from_args(args: argparse.Namespace):
     if args.weights and (args.wt is not None or args.ws is not None):
         raise UsageError("give either --weights FILE or --wt/--ws, not both")
     if args.weights:
-        from tuning.weights_file import check_smoothness, load_weights
+        from tuning.weights_file import check_aircraft, check_smoothness, load_weights
 
         check_smoothness(args.weights)  # fly plans with the default smoothness term
+        if not args.allow_aircraft_mismatch:
+            check_aircraft(args.weights, args.aircraft)
         return load_weights(args.weights, heading_change_deg=getattr(args, "heading_change_deg", None))
     if (args.wt is None) != (args.ws is None):
         raise UsageError("--wt and --ws go together")
@@ -203,10 +225,20 @@ def cmd_fly(args: argparse.Namespace) -> int:
         heading_change_deg=args.heading_change_deg, weights=_weights_from_args(args), aircraft=args.aircraft,
         control_hz=args.control_hz, seed=args.seed, wind_kt=args.wind_kt, wind_from_deg=args.wind_from_deg,
         turbulence=args.turbulence, link_loss_pct=args.link_loss_pct, link_latency_ms=args.link_latency_ms,
-        signing_key_file=args.signing_key, gcs_url=args.gcs, tlog_path=args.tlog, watchdog_s=args.watchdog_s,
-        fc_process=args.fc_process, realtime_factor=args.realtime,
+        gcs_url=args.gcs, tlog_path=args.tlog, watchdog_s=args.watchdog_s, fc_process=args.fc_process,
+        realtime_factor=args.realtime, **_signing(args),
     )
-    result = run_flight(cfg)
+    from harness.sim.types import RunInterrupted
+
+    try:
+        result = run_flight(cfg)
+    except RunInterrupted as exc:  # keep what was flown: the tlog (closed by run_flight) and a recording of it
+        if exc.result is not None:
+            write_recording(exc.result, args.save, args.connect, name="fly")
+        kept = ", ".join(exc.result.files.values()) if exc.result is not None else (args.tlog or "")
+        print("heliturn fly: interrupted" + (f"; the run so far is kept in {kept}" if kept else ""),
+              file=sys.stderr)
+        return EXIT_INTERRUPTED
     write_recording(result, args.save, args.connect, name="fly")
     out = result_to_json(result)
     w = cfg.weights
@@ -339,6 +371,7 @@ def _flown_source(args: argparse.Namespace, request):
         smp = load_scenarios([args.scenario])[0].nominal()
         base = sample_config(smp, weights=smp.weights or _placeholder_weights())
         base = replace(base, name=smp.name)
+    base = replace(base, **_signing(args))
     return FlownSource(request, base, seeds=args.seeds, workers=min(args.seeds, 2))
 
 
@@ -406,6 +439,7 @@ def cmd_tune(args: argparse.Namespace) -> int:
     from tuning.tuners import heading_class
     from tuning.weights_file import write_weights
 
+    _signing(args)  # a bad key file is an input error before any work
     sets = [DemoSet.load(p) for p in args.demos]
     demos = sets[0] if len(sets) == 1 else DemoSet(
         demonstrations=tuple(d for s in sets for d in s.demonstrations), kind=sets[0].kind,
@@ -413,6 +447,9 @@ def cmd_tune(args: argparse.Namespace) -> int:
         postprocess=sets[0].postprocess)
     if args.piecewise and args.bootstrap:
         raise UsageError("--bootstrap does not combine with --piecewise")
+    if len(demos) == 1:
+        print("heliturn tune: warning: one demonstration has no spread: the acceptance criterion cannot be "
+              "applied (epsilon 0), 'accepted' only means that the tuner converged", file=sys.stderr)
     if args.piecewise:
         groups: dict[float, list] = {}
         for d in demos.demonstrations:
@@ -500,18 +537,39 @@ def _record_history(args: argparse.Namespace, results: list) -> None:
 # ---------------------------------------------------------------------------- regress
 def cmd_regress(args: argparse.Namespace) -> int:
     from harness.ci import reporting
-    from harness.ci.regress import load_scenarios, run_suite
+    from harness.ci.regress import load_scenarios, preflight, run_suite
+
+    from harness.ci.regress import SuiteInterrupted
 
     if args.update_baseline and not args.baseline:
         raise UsageError("--update-baseline needs --baseline FILE")
     paths = args.paths or [str(_shipped_scenarios())]
     scen = load_scenarios(paths, args.filter)
+    preflight(scen)  # input errors are exit 2 naming the file, not failed runs
+    if args.record_dir and Path(args.record_dir).exists() and not Path(args.record_dir).is_dir():
+        raise UsageError(f"{args.record_dir}: --record-dir is a file, not a folder")
+    if args.baseline and not args.update_baseline and not Path(args.baseline).is_file():
+        raise UsageError(f"{args.baseline}: no such baseline (give --update-baseline to create it)")
     baseline = reporting.load_baseline(args.baseline) if args.baseline else reporting.Baseline()
     record_dir = args.record_dir or "heliturn-runs"
+    for stale in (args.junit, args.json):  # an earlier run's reports must never pass for this run's
+        if stale:
+            Path(stale).unlink(missing_ok=True)
     started, t0 = time.time(), time.perf_counter()
-    outcomes = run_suite(scen, record_dir=record_dir, keep_passing=bool(args.record_dir), workers=args.workers,
-                         executor=args.executor, ray_address=args.ray_address, progress=not args.quiet,
-                         connect=args.connect, save=args.save)
+    try:
+        outcomes = run_suite(scen, record_dir=record_dir, keep_passing=bool(args.record_dir), workers=args.workers,
+                             executor=args.executor, ray_address=args.ray_address, progress=not args.quiet,
+                             connect=args.connect, save=args.save, **_signing(args))
+    except SuiteInterrupted as exc:  # keep what finished, marked incomplete; the baseline is not updated
+        if args.junit:
+            reporting.write_junit(exc.outcomes, args.junit, suite_name="heliturn.regress.incomplete",
+                                  wall_s=time.perf_counter() - t0, started_unix_s=started)
+        if args.json:
+            reporting.write_json(reporting.summary_dict(exc.outcomes) | {"incomplete": True, "planned": exc.total},
+                                 args.json)
+        reporting.print_table(exc.outcomes)
+        print(f"heliturn regress: {exc}; reports marked incomplete", file=sys.stderr)
+        return EXIT_INTERRUPTED
     if baseline and not args.update_baseline:
         reporting.compare_baseline(outcomes, baseline)
     if args.update_baseline:
@@ -537,13 +595,30 @@ def _shipped_scenarios() -> Path:
 
 # ---------------------------------------------------------------------------- validate
 def cmd_validate(args: argparse.Namespace) -> int:
+    from harness.ci import reporting
+    from harness.ci.regress import SuiteInterrupted
     from harness.ci.validate import validate
 
+    report_dir = Path(args.report)
+    for stale in ("report.md", "incomplete.json"):  # an earlier run's go/no-go must never pass for this run's
+        (report_dir / stale).unlink(missing_ok=True)
+    for stale in (args.junit, args.json):
+        if stale:
+            Path(stale).unlink(missing_ok=True)
     started = time.perf_counter()
-    out = validate(args.weights_file, demos_path=args.demos, suite=args.suite, monte_carlo=args.monte_carlo,
-                   report_dir=args.report, workers=args.workers, executor=args.executor,
-                   ray_address=args.ray_address, progress=not args.quiet, connect=args.connect, save=args.save,
-                   junit=args.junit)
+    try:
+        out = validate(args.weights_file, demos_path=args.demos, suite=args.suite, monte_carlo=args.monte_carlo,
+                       report_dir=args.report, workers=args.workers, executor=args.executor,
+                       ray_address=args.ray_address, progress=not args.quiet, connect=args.connect, save=args.save,
+                       junit=args.junit, allow_aircraft_mismatch=args.allow_aircraft_mismatch, **_signing(args))
+    except SuiteInterrupted as exc:  # no go/no-go from part of a suite; what finished is kept, marked incomplete
+        path = reporting.write_json(reporting.summary_dict(exc.outcomes) | {"incomplete": True, "planned": exc.total},
+                                    report_dir / "incomplete.json")
+        print(f"heliturn validate: {exc}; no go/no-go given; finished runs in {path}", file=sys.stderr)
+        return EXIT_INTERRUPTED
+    if out.agreement is not None and out.agreement.demos_std_deg_s == 0.0:
+        print(f"heliturn validate: warning: the demonstrations have no spread (one demonstration?): epsilon is "
+              f"the floor, {out.agreement.epsilon_deg_s:.3f} deg/s", file=sys.stderr)
     basis = ("a nominal check, not a GO: --monte-carlo 0 flies each scenario once, undispersed" if out.nominal
              else f"{out.monte_carlo} dispersed runs per scenario")
     print(f"{out.verdict}: {len(out.outcomes)} runs, {sum(o.passed for o in out.outcomes)} passed ({basis})")
@@ -580,7 +655,7 @@ def cmd_demo(args: argparse.Namespace) -> int:
     from harness.demo import run_demo
 
     out = run_demo(args.out, quick=args.quick, seeds=args.seeds, workers=args.workers, connect=args.connect,
-                   monte_carlo=args.monte_carlo, save=args.save)
+                   monte_carlo=args.monte_carlo, save=args.save, **_signing(args))
     # like validate: 0 only when the tuning worked and the learned weights are GO
     return EXIT_OK if out.ok and out.go else EXIT_FAIL
 
@@ -658,6 +733,26 @@ def cmd_list(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
+def _bounded(key: str):
+    """argparse type for the input ``key`` of :data:`harness.sim.limits.BOUNDS` (the scenario schema's bound):
+    the error names the flag, the bound and the value given (NaN and infinity included)."""
+    from harness.sim.limits import BOUNDS
+
+    bound = BOUNDS[key]
+
+    def parse(text: str) -> float | int:
+        try:
+            value: float | int = int(text) if bound.integer else float(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected {bound.describe()}, got {text!r}") from None
+        if not bound.holds(value):
+            raise argparse.ArgumentTypeError(f"expected {bound.describe()}, got {text!r}")
+        return value
+
+    parse.__name__ = key
+    return parse
+
+
 def build_parser() -> argparse.ArgumentParser:
     from harness.sim.types import TURBULENCE_LEVELS
 
@@ -693,25 +788,27 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=cmd_table1)
 
     p = sub.add_parser("fly", help="plan a turn and fly it closed-loop in JSBSim over MAVLink")
-    p.add_argument("--heading-change-deg", type=float, required=True)
-    p.add_argument("--airspeed-kt", type=float, required=True)
-    p.add_argument("--altitude-ft", type=float, default=1000.0)
-    p.add_argument("--heading-deg", type=float, default=0.0, help="initial heading")
-    p.add_argument("--wt", type=float, help="length weight w_t (with --ws; default: log10(w_t/w_s) = "
+    p.add_argument("--heading-change-deg", type=_bounded("heading_change_deg"), required=True)
+    p.add_argument("--airspeed-kt", type=_bounded("airspeed_kt"), required=True)
+    p.add_argument("--altitude-ft", type=_bounded("altitude_ft"), default=1000.0)
+    p.add_argument("--heading-deg", type=_bounded("heading_deg"), default=0.0, help="initial heading")
+    p.add_argument("--wt", type=_finite_float, help="length weight w_t (with --ws; default: log10(w_t/w_s) = "
                    f"{DEFAULT_FLY_LOG10_RATIO:g}, said on stderr)")
-    p.add_argument("--ws", type=float, help="smoothness weight w_s (with --wt)")
+    p.add_argument("--ws", type=_finite_float, help="smoothness weight w_s (with --wt)")
     p.add_argument("--weights", metavar="weights.toml", help="learned-weights file (default: --wt/--ws, else "
                    f"log10(w_t/w_s) = {DEFAULT_FLY_LOG10_RATIO:g})")
+    p.add_argument("--allow-aircraft-mismatch", action="store_true",
+                   help="fly --weights learned for another aircraft than --aircraft")
     p.add_argument("--aircraft", default=DEFAULT_AIRCRAFT, help="bundled profile name or TOML path")
-    p.add_argument("--seed", type=int, default=1)
-    p.add_argument("--control-hz", type=float, default=50.0)
-    p.add_argument("--wind-kt", type=float, default=0.0)
-    p.add_argument("--wind-from-deg", type=float, default=0.0)
+    p.add_argument("--seed", type=_bounded("seed"), default=1)
+    p.add_argument("--control-hz", type=_bounded("control_hz"), default=50.0)
+    p.add_argument("--wind-kt", type=_bounded("wind_kt"), default=0.0)
+    p.add_argument("--wind-from-deg", type=_bounded("wind_from_deg"), default=0.0)
     p.add_argument("--turbulence", choices=list(TURBULENCE_LEVELS), default="none")
-    p.add_argument("--link-loss-pct", type=float, default=0.0)
-    p.add_argument("--link-latency-ms", type=float, default=0.0)
-    p.add_argument("--signing-key", metavar="FILE", help="MAVLink 2 signing key (32 bytes raw or 64 hex digits)")
-    p.add_argument("--watchdog-s", type=float, default=2.0, help="link watchdog")
+    p.add_argument("--link-loss-pct", type=_bounded("loss_pct"), default=0.0)
+    p.add_argument("--link-latency-ms", type=_bounded("latency_ms"), default=0.0)
+    _add_signing_args(p)
+    p.add_argument("--watchdog-s", type=_bounded("watchdog_s"), default=2.0, help="link watchdog")
     p.add_argument("--fc-process", action="store_true",
                    help="run the flight-control node in its own process, in parallel with the sim (faster only when "
                         "a core is free; each command then takes effect one control step after the sample it answers)")
@@ -736,13 +833,13 @@ def build_parser() -> argparse.ArgumentParser:
                    help="log files (.tlog, .bin, .log, .ulg, heliturn .csv) or folders of them; mavlogdump CSV "
                         "files of one flight (NAME_att.csv, NAME_gps.csv, ...), given one by one or as their "
                         "folder, are read together as one flight")
-    p.add_argument("--heading-change-deg", type=_finite_float, default=90.0,
+    p.add_argument("--heading-change-deg", type=_bounded("heading_change_deg"), default=90.0,
                    help="requested heading change [deg] (default 90; its magnitude is matched)")
-    p.add_argument("--tolerance-deg", type=_finite_float, default=15.0,
+    p.add_argument("--tolerance-deg", type=_bounded("tolerance_deg"), default=15.0,
                    help="accepted |measured - requested| heading change [deg] (default 15)")
     p.add_argument("--direction", choices=["any", "right", "left"], default="any")
     # the default is SegmentConfig's (a test holds the two equal; importing it here would load CasADi)
-    p.add_argument("--max-climb-deg", type=_finite_float, default=None, metavar="DEG",
+    p.add_argument("--max-climb-deg", type=_bounded("max_climb_deg"), default=None, metavar="DEG",
                    help="climbing and descending turns are kept up to this |flight-path angle| [deg] (default 30)")
     p.add_argument("--aircraft", metavar="PROFILE",
                    help="the demonstrating aircraft (bundled profile name or a TOML file with an [envelope] "
@@ -763,13 +860,14 @@ def build_parser() -> argparse.ArgumentParser:
                    help="match the demos' mean upsilon (the paper) or their mean time-aligned bank and roll-rate "
                         "profile")
     _add_smoothness_arg(p)
-    p.add_argument("--bootstrap", type=int, default=0, metavar="N",
+    p.add_argument("--bootstrap", type=_bounded("bootstrap"), default=0, metavar="N",
                    help="resample the demonstrations N times: confidence interval of log10(w_t/w_s) and upsilon")
-    p.add_argument("--bootstrap-seed", type=int, default=0, metavar="SEED", help="seed of the bootstrap resampling")
+    p.add_argument("--bootstrap-seed", type=_bounded("seed"), default=0, metavar="SEED", help="seed of the bootstrap resampling")
     p.add_argument("--source", choices=["planned", "flown"], default="planned",
                    help="match planned turns (the paper) or turns flown closed-loop")
-    p.add_argument("--seeds", type=int, default=2, help="flown runs averaged per iteration (--source flown)")
+    p.add_argument("--seeds", type=_bounded("seeds"), default=2, help="flown runs averaged per iteration (--source flown)")
     p.add_argument("--scenario", metavar="FILE", help="conditions to fly in (--source flown)")
+    _add_signing_args(p)
     p.add_argument("--aircraft", metavar="PROFILE",
                    help="planning envelope: bundled profile name or TOML file (default: the aircraft the "
                         f"demonstration set was extracted for, else {DEFAULT_AIRCRAFT})")
@@ -796,7 +894,7 @@ def build_parser() -> argparse.ArgumentParser:
             p.add_argument("--demos", metavar="demos.json")
             p.add_argument("--suite", nargs="+", metavar="PATH", help="default: the shipped validation suite")
             # the default is harness.ci.validate.DEFAULT_MONTE_CARLO (a test holds the two equal)
-            p.add_argument("--monte-carlo", type=int, default=VALIDATE_MONTE_CARLO, metavar="N",
+            p.add_argument("--monte-carlo", type=_bounded("monte_carlo"), default=VALIDATE_MONTE_CARLO, metavar="N",
                            help="dispersed runs per scenario behind a GO; 0 flies each scenario once, undispersed: "
                                 "a nominal check, never a GO")
             p.add_argument("--report", metavar="DIR", default="heliturn-validation",
@@ -804,28 +902,32 @@ def build_parser() -> argparse.ArgumentParser:
             p.add_argument("--json", metavar="result.json",
                            help="write the verdict, criterion, seeds and every run's checks with margins as JSON")
             p.add_argument("--junit", metavar="report.xml", help="write JUnit XML (one case per run and criterion)")
+            p.add_argument("--allow-aircraft-mismatch", action="store_true",
+                           help="validate weights learned for another aircraft than the suite's")
             p.set_defaults(func=cmd_validate)
-        p.add_argument("--workers", type=int, default=None, help="parallel runs (default: cores)")
+        p.add_argument("--workers", type=_bounded("workers"), default=None, help="parallel runs (default: cores)")
         p.add_argument("--executor", choices=["local", "ray"], default="local")
         p.add_argument("--ray-address", metavar="ADDR", help="Ray cluster address (with --executor ray)")
         p.add_argument("--quiet", action="store_true", help="no progress bar")
+        _add_signing_args(p)
         _add_rerun_args(p)
 
     p = sub.add_parser("demo", help="the main job on the bundled demonstrations: extract, tune, validate")
     p.add_argument("--out", default="heliturn-demo", metavar="DIR")
-    p.add_argument("--seeds", type=int, default=2, help="flown runs averaged per tuning iteration")
-    p.add_argument("--workers", type=int, default=None)
+    p.add_argument("--seeds", type=_bounded("seeds"), default=2, help="flown runs averaged per tuning iteration")
+    p.add_argument("--workers", type=_bounded("workers"), default=None)
     p.add_argument("--quick", action="store_true", help="reduced mode (fewer runs), for tests")
-    p.add_argument("--monte-carlo", type=int, default=None, metavar="N",
+    p.add_argument("--monte-carlo", type=_bounded("monte_carlo"), default=None, metavar="N",
                    help=f"dispersed validation runs per scenario (default: {VALIDATE_MONTE_CARLO}, 2 with --quick)")
     _add_rerun_args(p)  # --save: a copy of DIR/heliturn.rrd
+    _add_signing_args(p)
     p.set_defaults(func=cmd_demo)
 
     p = sub.add_parser("make-demos", help="regenerate the bundled pilot demonstration logs from a seed")
     p.add_argument("--out", required=True, metavar="DIR")
-    p.add_argument("--seed", type=int, default=7, help="the bundled set uses 7")
-    p.add_argument("--flights", type=int, default=3)
-    p.add_argument("--turns", type=int, default=6, help="complete turns per flight (each flight then ends mid-turn)")
+    p.add_argument("--seed", type=_bounded("seed"), default=7, help="the bundled set uses 7")
+    p.add_argument("--flights", type=_bounded("flights"), default=3)
+    p.add_argument("--turns", type=_bounded("turns"), default=6, help="complete turns per flight (each flight then ends mid-turn)")
     _add_rerun_args(p)  # the generated logs, as extract --save records them
     p.set_defaults(func=cmd_make_demos)
 
@@ -900,9 +1002,19 @@ def _is_user_error(exc: BaseException) -> bool:
     return False
 
 
+def _sigterm_as_interrupt(signum: int, frame: Any) -> None:
+    raise KeyboardInterrupt(f"signal {signum}")
+
+
 def main(argv: Sequence[str] | None = None) -> int:
+    import signal
+    import threading
+
     parser = build_parser()
     args = parser.parse_args(argv)
+    previous = None
+    if threading.current_thread() is threading.main_thread():  # SIGTERM (timeout, systemd, CI) stops as Ctrl-C
+        previous = signal.signal(signal.SIGTERM, _sigterm_as_interrupt)
     try:
         check_output_files(args)
         if getattr(args, "connect", False):  # fail in seconds, not after a whole run, when no viewer listens
@@ -912,7 +1024,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         return int(args.func(args))
     except KeyboardInterrupt:
         print("heliturn: interrupted; files written so far are kept", file=sys.stderr)
-        return 130
+        return EXIT_INTERRUPTED
     except Exception as exc:
         if not _is_user_error(exc):
             import traceback
@@ -924,6 +1036,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         msg = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
         print(f"heliturn {args.command}: error: {msg}", file=sys.stderr)
         return int(getattr(exc, "exit_code", EXIT_USAGE))
+    finally:
+        if previous is not None:
+            signal.signal(signal.SIGTERM, previous)
 
 
 if __name__ == "__main__":  # pragma: no cover

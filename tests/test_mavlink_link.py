@@ -5,6 +5,7 @@ from __future__ import annotations
 import dataclasses
 import threading
 import time
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -270,6 +271,7 @@ def test_watchdog_raises_link_timeout_when_fc_thread_stops_answering():
     config = LinkConfig(watchdog_s=0.3)
     fc = FcLink(config)
     sim = SimLink(config, fc.address)
+    fc.connect_peer(sim.address)
 
     def fc_node(n_answers: int) -> None:
         for _ in range(n_answers):
@@ -313,6 +315,7 @@ def test_wrong_key_packets_rejected_counted_then_timeout():
     config = LinkConfig(signing_key=KEY, watchdog_s=0.2)
     fc = FcLink(dataclasses.replace(config, signing_key=bytes(32)))
     sim = SimLink(config, fc.address)
+    fc.connect_peer(sim.address)
     with sim, fc:
         sim.send_step(0, 0.0, frame_at(0.0), truth_at(0.0))
         with pytest.raises(LinkTimeout, match=r"bad signature=2"):  # HIL_SENSOR + HIL_GPS (truth is not decoded)
@@ -325,6 +328,7 @@ def test_unsigned_answers_rejected_when_signing_is_on():
     config = LinkConfig(signing_key=KEY, watchdog_s=0.2)
     fc = FcLink(dataclasses.replace(config, signing_key=None))  # an unkeyed FC still parses signed ticks
     sim = SimLink(config, fc.address)
+    fc.connect_peer(sim.address)
     with sim, fc:
         sim.send_step(0, 0.0, frame_at(0.0), None)
         i, t, frame = fc.recv_step()
@@ -433,9 +437,11 @@ def test_tlog_is_readable_before_close(tmp_path):
     sim, fc = make_link_pair(LinkConfig(), tlog=tlog)
     with sim, fc:
         run_loop(sim, fc, 5)
-    log = mavutil.mavlink_connection(str(path))  # writer still open: the "run died" case
+    assert not path.exists()  # renamed into place on close
+    log = mavutil.mavlink_connection(str(tlog.tmp_path))  # writer still open: the "run died" case
     assert log.recv_match(type="HIL_ACTUATOR_CONTROLS") is not None
     tlog.close()
+    assert path.exists() and not Path(tlog.tmp_path).exists()
 
 
 # ---------------------------------------------------------------- ground station

@@ -29,10 +29,13 @@ def _records(path: Path) -> list[tuple[float, str, bytes]]:
 @pytest.fixture(scope="module")
 def two_tlogs(tmp_path_factory):
     d = tmp_path_factory.mktemp("tlogs")
+    # every run is signed with a fresh random key unless one is given: a fixed key makes the bytes reproducible
+    key = d / "key.bin"
+    key.write_bytes(bytes(range(32)))
     paths, starts = [], []
     for name in ("a", "b"):
         starts.append(time.time())
-        res = run_flight(replace(SHORT, tlog_path=str(d / f"{name}.tlog")))
+        res = run_flight(replace(SHORT, tlog_path=str(d / f"{name}.tlog"), signing_key_file=str(key)))
         assert res.ok, res.message
         paths.append(d / f"{name}.tlog")
         time.sleep(1.1)  # the second run starts on another wall-clock second

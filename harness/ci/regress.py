@@ -22,11 +22,11 @@ import numpy as np
 
 from planner import PlannerInfeasible, Weights
 
-from .executor import JobError, run_jobs
+from .executor import JobError, JobsInterrupted, run_jobs
 from .expect import evaluate
 from harness.sim.flight import FlightConfig, run_flight, write_recording
 from .reporting import Outcome
-from .scenario import Distribution, MonteCarlo, Scenario, ScenarioSample, load_suite
+from .scenario import Distribution, MonteCarlo, Scenario, ScenarioError, ScenarioSample, load_suite
 
 
 @dataclass(frozen=True)
@@ -38,6 +38,16 @@ class Job:
     demos_upsilon_deg_s: tuple[float, ...] | None = None
     recording_id: str | None = None
     connect: Any = False  # stream each run to a live Rerun viewer too
+    signing_key_file: str | None = None  # the link's signing (FlightConfig): a fixed key, else a fresh one per run
+    signing: bool = True
+
+
+class SuiteInterrupted(KeyboardInterrupt):
+    """Ctrl-C or SIGTERM during a suite: ``outcomes`` of the runs that finished, of ``total``."""
+
+    def __init__(self, outcomes: list[Outcome], total: int) -> None:
+        super().__init__(f"interrupted: {len(outcomes)} of {total} runs finished")
+        self.outcomes, self.total = outcomes, total
 
 
 def _safe(name: str) -> str:
@@ -73,7 +83,7 @@ def run_job(job: Job) -> Outcome:
         rec_dir.mkdir(parents=True, exist_ok=True)
         tlog = str(rec_dir / f"{_safe(s.name)}.tlog")
     try:
-        cfg = sample_config(s, tlog)
+        cfg = replace(sample_config(s, tlog), signing_key_file=job.signing_key_file, signing=job.signing)
         result = run_flight(cfg)
     except (PlannerInfeasible, ValueError) as exc:
         out.passed, out.status = False, "error"
@@ -129,18 +139,27 @@ def run_suite(scenarios: Sequence[Scenario], *, record_dir: str | None = None, k
               workers: int | None = None, executor: str = "local", ray_address: str | None = None,
               demos_upsilon_deg_s: Sequence[float] | None = None, progress: bool = True,
               label: str = "scenarios", recording_id: str | None = None, connect: Any = False,
-              save: str | Path | None = None) -> list[Outcome]:
-    """Fly every sample of every scenario. ``save``: also merge all runs' recordings into that one .rrd."""
+              save: str | Path | None = None, signing_key_file: str | None = None,
+              signing: bool = True) -> list[Outcome]:
+    """Fly every sample of every scenario. ``save``: also merge all runs' recordings into that one .rrd.
+    ``signing_key_file``/``signing``: the link's signing (every run signed with a fresh key by default)."""
     demo_u = tuple(demos_upsilon_deg_s) if demos_upsilon_deg_s else None
     if save and record_dir is None:
         raise ValueError("--save needs a record directory for the per-run recordings")
     keep_passing = keep_passing or bool(save)
     recording_id = recording_id or (str(uuid.uuid4()) if (save or connect) else None)
-    jobs = [Job(sc, smp, record_dir, keep_passing, demo_u, recording_id, connect)
+    jobs = [Job(sc, smp, record_dir, keep_passing, demo_u, recording_id, connect, signing_key_file, signing)
             for sc in scenarios for smp in sc.samples()]
     made_dir = record_dir is not None and not Path(record_dir).exists()
-    results = run_jobs(run_job, jobs, executor=executor, workers=workers, ray_address=ray_address,
-                       progress=progress, label=label)
+    if progress:
+        _state_cost(len(jobs), workers, record_dir if keep_passing else None)
+    try:
+        results = run_jobs(run_job, jobs, executor=executor, workers=workers, ray_address=ray_address,
+                           progress=progress, label=label)
+    except JobsInterrupted as exc:
+        done = [(_job_error_outcome(j, r) if isinstance(r, JobError) else r)
+                for j, r in zip(jobs, exc.results) if r is not None]
+        raise SuiteInterrupted(done, len(jobs)) from None
     if made_dir and Path(record_dir).is_dir() and not any(Path(record_dir).iterdir()):
         Path(record_dir).rmdir()  # every run passed and kept nothing: leave no empty folder behind
     outcomes = [(_job_error_outcome(j, r) if isinstance(r, JobError) else r) for j, r in zip(jobs, results)]
@@ -151,6 +170,21 @@ def run_suite(scenarios: Sequence[Scenario], *, record_dir: str | None = None, k
         if rrds:
             merge_rrd(rrds, save)
     return outcomes
+
+
+RUN_CPU_S = 3.0  # plan + air start + loop + evaluation of one run, on one core here (measured: 2-4 s)
+RUN_DISK_MB = 3.5  # a kept run's .rrd (~2.5 MB) and .tlog (~1 MB)
+
+
+def _state_cost(n_runs: int, workers: int | None, kept_in: str | None) -> None:
+    """Say, before the work starts, how long it will take and how much disk it will fill."""
+    import os
+    import sys
+
+    w = max(1, min(workers or os.cpu_count() or 1, n_runs))
+    minutes = n_runs * RUN_CPU_S / w / 60.0
+    disk = f", about {n_runs * RUN_DISK_MB / 1024:.1f} GB of recordings in {kept_in}" if kept_in else ""
+    print(f"heliturn: {n_runs} runs on {w} worker(s): about {minutes:.0f} min{disk}", file=sys.stderr)
 
 
 DEFAULT_DISPERSIONS = {
@@ -169,6 +203,25 @@ def with_monte_carlo(sc: Scenario, count: int) -> Scenario:
     disp = sc.monte_carlo.dispersions if sc.monte_carlo is not None and sc.monte_carlo.dispersions \
         else dict(DEFAULT_DISPERSIONS)
     return replace(sc, monte_carlo=MonteCarlo(count=count, dispersions=disp))
+
+
+def preflight(scenarios: Sequence[Scenario]) -> None:
+    """Every input error a run would meet, found at load: a ScenarioError naming the file (and the key where
+    the error says it), before any run flies. Checked on each scenario's nominal sample: weights to fly, the
+    aircraft profile, the turn inside its envelope, the sensor overrides against the control rate."""
+    from planner import load_envelope
+
+    from harness.sim.flight import scaled_sensor_config
+    from harness.sim.sensors import SensorModel
+
+    for sc in scenarios:
+        try:
+            cfg = sample_config(sc.nominal())
+            cfg.turn_request().validate(load_envelope(cfg.aircraft))
+            sensor_cfg = scaled_sensor_config(cfg.aircraft, cfg.sensor_overrides, cfg.sensor_noise_scale)
+            SensorModel(sensor_cfg, np.random.default_rng(0), cfg.control_hz)
+        except ValueError as exc:  # ProfileError, EnvelopeError, SensorConfigError, no weights
+            raise ScenarioError(f"{sc.path}: {str(exc).splitlines()[0]}") from None
 
 
 def load_scenarios(paths: Sequence[str | Path], filter_pattern: str | None = None) -> list[Scenario]:
@@ -190,5 +243,6 @@ def upsilon_stats(outcomes: Sequence[Outcome]) -> dict[str, float]:
 
 def validation_suite(suite: Sequence[str | Path], weights: Weights, weights_file: Path | None,
                      monte_carlo: int) -> list[Scenario]:
-    scen = load_scenarios(suite)
-    return [with_monte_carlo(sc.with_weights(weights, weights_file), monte_carlo) for sc in scen]
+    scen = [with_monte_carlo(sc.with_weights(weights, weights_file), monte_carlo) for sc in load_scenarios(suite)]
+    preflight(scen)
+    return scen

@@ -8,6 +8,8 @@ from typing import TYPE_CHECKING, Any, Sequence
 
 import numpy as np
 
+from planner.atomic import atomic_write, write_text
+
 if TYPE_CHECKING:
     from .reporting import Outcome
     from .validate import ValidationResult
@@ -57,7 +59,8 @@ def plot_upsilon_distribution(outcomes: Sequence[Outcome], demo_upsilons_deg_s: 
     ax.set_title("Flown turns (upsilon reconstructed and smoothed) vs demonstrations")
     ax.grid(alpha=0.3)
     fig.tight_layout()
-    fig.savefig(path, dpi=FIG_DPI)
+    with atomic_write(path, "wb") as fh:  # replaced whole, never half a picture
+        fig.savefig(fh, dpi=FIG_DPI, format="png")
     plt.close(fig)
     return path
 
@@ -92,7 +95,8 @@ def plot_profiles(outcomes: Sequence[Outcome], demos: Sequence[Any] | None, path
     for a in axes:
         a.grid(alpha=0.3)
     fig.tight_layout()
-    fig.savefig(path, dpi=FIG_DPI)
+    with atomic_write(path, "wb") as fh:  # replaced whole, never half a picture
+        fig.savefig(fh, dpi=FIG_DPI, format="png")
     plt.close(fig)
     return path
 
@@ -159,7 +163,8 @@ def plot_margins(outcomes: Sequence[Outcome], path: Path) -> Path | None:
         axes[k // ncol][k % ncol].set_visible(False)
     fig.suptitle("Every checked metric of every run against its limit (margin = limit - value)", fontsize=13)
     fig.tight_layout()
-    fig.savefig(path, dpi=FIG_DPI)
+    with atomic_write(path, "wb") as fh:  # replaced whole, never half a picture
+        fig.savefig(fh, dpi=FIG_DPI, format="png")
     plt.close(fig)
     return path
 
@@ -208,8 +213,6 @@ def close_calls(outcomes: Sequence[Outcome], fraction: float = NEAR_LIMIT_FRACTI
 def write_validation_report(report_dir: Path, result: ValidationResult, *, weights: Any, weights_file: Path,
                             demo_upsilons_deg_s: Sequence[float] | None, demos: Sequence[Any] | None,
                             demos_path: Path | None) -> Path:
-    from planner.atomic import write_text
-
     outcomes = result.outcomes
     report_dir.mkdir(parents=True, exist_ok=True)
     p1 = plot_upsilon_distribution(outcomes, demo_upsilons_deg_s, report_dir / "upsilon_distribution.png",

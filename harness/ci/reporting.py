@@ -12,6 +12,8 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any, Sequence
 
+from planner.atomic import atomic_write, write_text
+
 # metric -> (absolute tolerance, relative tolerance); a move beyond BOTH is a regression
 BASELINE_TOLERANCES: dict[str, tuple[float, float]] = {
     "bank_rms_err_deg": (0.15, 0.25),
@@ -188,10 +190,8 @@ def _machine_dependent(key: str) -> bool:
 
 
 def write_json(obj: Any, path: str | Path) -> Path:
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_text(json.dumps(obj, indent=2, default=str))
-    return path
+    """``obj`` as JSON in ``path``, replaced atomically (a baseline update, a summary)."""
+    return write_text(path, json.dumps(obj, indent=2, default=str))
 
 
 @dataclass(frozen=True)
@@ -210,17 +210,32 @@ class Baseline:
         return bool(self.scenarios)
 
 
+def _one_line(message: str, limit: int = 300) -> str:
+    message = message.replace("\n", " ").replace("\r", " ")
+    return message if len(message) <= limit else message[: limit - 3] + "..."
+
+
 def load_baseline(path: str | Path) -> Baseline:
     """The baseline in ``path`` (an empty one if the file does not exist yet); errors name the file and key."""
     path = Path(path)
     if not path.exists():
         return Baseline()
     try:
-        doc = json.loads(path.read_text())
+        doc = json.loads(path.read_text(encoding="utf-8"))
+    except UnicodeDecodeError as exc:
+        raise ValueError(f"{path}: baseline is not UTF-8 text (byte {exc.start})") from None
     except json.JSONDecodeError as exc:
         raise ValueError(f"{path}: baseline is not valid JSON: {exc}") from None
+    except RecursionError:
+        raise ValueError(f"{path}: baseline is nested too deeply to be a heliturn baseline") from None
     if not isinstance(doc, dict) or doc.get("format") != BASELINE_FORMAT or not isinstance(doc.get("scenarios"), dict):
         raise ValueError(f"{path}: not a heliturn baseline (expected format={BASELINE_FORMAT!r} and a 'scenarios' table)")
+    for name, metrics in doc["scenarios"].items():  # checked here, not after a suite has flown
+        if not isinstance(metrics, dict):
+            raise ValueError(_one_line(f"{path}: scenarios.{name}: expected a table of metric -> number, got {metrics!r}"))
+        for key, v in metrics.items():
+            if v is not None and (isinstance(v, bool) or not isinstance(v, (int, float))):
+                raise ValueError(_one_line(f"{path}: scenarios.{name}.{key}: expected a number or null, got {v!r}"))
     table = doc.get("tolerances", BASELINE_TOLERANCES)
     if not isinstance(table, dict):
         raise ValueError(f"{path}: tolerances must be a table of metric -> [absolute, relative], got {table!r}")
@@ -282,6 +297,7 @@ def output_console(file: Any = None):
 
 
 def print_table(outcomes: Sequence[Outcome], console=None) -> None:
+    from rich.markup import escape
     from rich.table import Table
 
     console = console or output_console()
@@ -297,19 +313,19 @@ def print_table(outcomes: Sequence[Outcome], console=None) -> None:
             return "-" if v is None else format(v, fmt)
 
         reasons = list(o.failures) + list(o.regressions)
-        t.add_row(
-            o.name,
+        t.add_row(  # names and messages are text, not markup ("give [weights] or ...")
+            escape(o.name),
             "[green]PASS[/green]" if o.passed else "[red]FAIL[/red]",
             f"{f('bank_rms_err_deg')}/{f('bank_max_err_deg')}",
             f"{f('sideslip_rms_deg')}/{f('sideslip_max_deg')}",
             f("altitude_max_dev_ft", ".1f"),
             f("heading_change_error_deg"),
             f("upsilon_flown_deg_s"),
-            "; ".join(reasons),
+            escape("; ".join(reasons)),
         )
     console.print(t)
     for o in outcomes:
         for msg in list(o.failures) + list(o.regressions):
-            console.print(f"FAIL {o.name}: {msg}", soft_wrap=True, highlight=False)
+            console.print(f"FAIL {o.name}: {msg}", soft_wrap=True, highlight=False, markup=False)
     n_fail = sum(not o.passed for o in outcomes)
     console.print(f"{len(outcomes) - n_fail} passed, {n_fail} failed")

@@ -35,7 +35,7 @@ import numpy as np
 
 from tuning.demos import DemoSet
 from tuning.method import interval_report
-from tuning.weights_file import bootstrap_section, check_smoothness, load_weights
+from tuning.weights_file import bootstrap_section, check_aircraft, check_smoothness, load_weights
 
 from .regress import run_suite, validation_suite
 from .reporting import Outcome
@@ -153,7 +153,9 @@ def validate(weights_file: str | Path, *, demos_path: str | Path | None = None,
              report_dir: str | Path = "heliturn-validation", workers: int | None = None, executor: str = "local",
              ray_address: str | None = None, epsilon_sigmas: float | None = None, progress: bool = True,
              recording_id: str | None = None, connect: Any = False,
-             save: str | Path | None = None, junit: str | Path | None = None) -> ValidationResult:
+             save: str | Path | None = None, junit: str | Path | None = None,
+             signing_key_file: str | None = None, signing: bool = True,
+             allow_aircraft_mismatch: bool = False) -> ValidationResult:
     """Fly ``weights_file`` across ``suite`` (default: the shipped validation suite), ``monte_carlo``
     dispersed runs per scenario (0: one nominal run each, a nominal check that is never a GO); write the
     report into ``report_dir`` and, with ``junit``, a JUnit XML file."""
@@ -177,11 +179,14 @@ def validate(weights_file: str | Path, *, demos_path: str | Path | None = None,
         raise ValueError(f"{demos_path}: the demonstration set is empty")
     suite = list(suite) if suite else [_shipped_validation_suite()]
     scenarios = validation_suite(suite, weights, weights_file, monte_carlo)
+    if not allow_aircraft_mismatch:  # weights for another aircraft would otherwise get a GO
+        for sc in scenarios:
+            check_aircraft(weights_file, sc.aircraft)
     report_dir = Path(report_dir)
     outcomes = run_suite(scenarios, record_dir=str(report_dir / "runs"), keep_passing=True, workers=workers,
                          executor=executor, ray_address=ray_address, demos_upsilon_deg_s=demo_ups,
                          progress=progress, label="validation runs", recording_id=recording_id,
-                         connect=connect, save=save)
+                         connect=connect, save=save, signing_key_file=signing_key_file, signing=signing)
     reasons: list[str] = []
     for o in outcomes:
         if not o.passed:

@@ -28,7 +28,7 @@ from .evaluation import evaluate
 from .jsbsim_vehicle import JsbsimVehicle
 from .loop import AirStart, DirectLink, FlightComputer, LinkPair, fly
 from .sensors import SensorConfig, SensorModel, load_sensor_config
-from .types import RunResult, TruthState
+from .types import RunInterrupted, RunResult, TruthState
 
 SIM_BASE_RATE_HZ = 150.0
 TLOG_TRUTH_RATE_HZ = 10.0  # HIL_STATE_QUATERNION (truth, for the record): the RunResult keeps every step
@@ -59,7 +59,8 @@ class FlightConfig:
     link_loss_pct: float = 0.0
     link_latency_ms: float = 0.0
     link_jitter_ms: float = 0.0
-    signing_key_file: str | None = None
+    signing_key_file: str | None = None  # a fixed key (for an external peer); else a fresh random one per run
+    signing: bool = True  # False: an unsigned link (for debugging only: anyone on the machine could steer it)
     watchdog_s: float = 2.0
     gcs_url: str | None = None
     tlog_path: str | None = None
@@ -101,7 +102,7 @@ def run_flight(cfg: FlightConfig, plan: Trajectory | None = None, planner: TurnP
     ``cfg.tlog_path``."""
     from .mavlink_adapter import load_signing_key
     from .gcs import GcsTelemetry
-    from .mavlink_link import Impairment, LinkConfig, make_link_pair
+    from .mavlink_link import Impairment, LinkConfig, make_link_pair, new_signing_key
     from .tlog import GroundStationLog, TlogWriter
 
     if plan is None:
@@ -131,13 +132,16 @@ def run_flight(cfg: FlightConfig, plan: Trajectory | None = None, planner: TurnP
                        epoch_unix_s=epoch_unix_s) if cfg.tlog_path else None)
     gcs = None
     sim_link = fc_link = None
+    interrupted: RunInterrupted | None = None
     try:
         if transport == "direct":
             sim_link = fc_link = DirectLink()
         elif transport == "mavlink":
             imp = Impairment(loss_prob=cfg.link_loss_pct / 100.0, latency_ms=cfg.link_latency_ms,
                              jitter_ms=cfg.link_jitter_ms)
-            key = load_signing_key(cfg.signing_key_file) if cfg.signing_key_file else None
+            key = None
+            if cfg.signing:  # every run is signed, by default with a key nobody outside this process knows
+                key = load_signing_key(cfg.signing_key_file) if cfg.signing_key_file else new_signing_key()
             lc = LinkConfig(watchdog_s=cfg.watchdog_s, control_rate_hz=cfg.control_hz, signing_key=key,
                             truth_every_n_steps=max(1, int(round(cfg.control_hz / TLOG_TRUTH_RATE_HZ))),
                             sensor_impairment=imp, actuator_impairment=imp,
@@ -151,18 +155,29 @@ def run_flight(cfg: FlightConfig, plan: Trajectory | None = None, planner: TurnP
         if tlog is not None:  # the ground-station set in the tlog, so that mavlogdump and MAVExplorer show the flight
             gs_log = GroundStationLog(tlog, vehicle.geodetic_origin, epoch_unix_s=epoch_unix_s)
             telemetry = gs_log if gcs is None else _Telemetries(gcs, gs_log)
-        flown = fly(vehicle=vehicle, sensors=sensors, link=LinkPair(sim_link, fc_link),
-                    computer=FlightComputer(estimator, make_controller, cfg.engage_s),
-                    air_start=AirStart(cfg.airspeed_kt, cfg.altitude_ft, cfg.heading_deg), control_hz=cfg.control_hz,
-                    duration_s=duration, telemetry=telemetry, progress=progress, fc_process=cfg.fc_process,
-                    watchdog_s=cfg.watchdog_s, realtime_factor=cfg.realtime_factor)
-        result = evaluate(flown, plan, sensor_cfg)
+        try:
+            flown = fly(vehicle=vehicle, sensors=sensors, link=LinkPair(sim_link, fc_link),
+                        computer=FlightComputer(estimator, make_controller, cfg.engage_s),
+                        air_start=AirStart(cfg.airspeed_kt, cfg.altitude_ft, cfg.heading_deg),
+                        control_hz=cfg.control_hz, duration_s=duration, telemetry=telemetry, progress=progress,
+                        fc_process=cfg.fc_process, watchdog_s=cfg.watchdog_s, realtime_factor=cfg.realtime_factor)
+        except RunInterrupted as exc:
+            interrupted, flown = exc, exc.flown
+        try:
+            result = evaluate(flown, plan, sensor_cfg)
+        except Exception:
+            if interrupted is None:
+                raise
+            raise interrupted from None  # too little was flown to evaluate: the tlog is still kept
     finally:
         for obj in {id(o): o for o in (sim_link, fc_link, gcs, tlog) if o is not None}.values():
             obj.close()
     result.seed = cfg.seed
     if cfg.tlog_path:
         result.files["tlog"] = str(cfg.tlog_path)
+    if interrupted is not None:
+        interrupted.result = result
+        raise interrupted
     return result
 
 

@@ -15,6 +15,8 @@ tools show the flight and not only the ``HIL_*`` traffic.
 
 from __future__ import annotations
 
+import os
+import tempfile
 import time
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, BinaryIO
@@ -23,12 +25,17 @@ if TYPE_CHECKING:
     from .mavlink_adapter import GeoOrigin
     from .types import TruthState
 
+from planner.atomic import check_output_path
+
 
 class TlogWriter:
     """A MAVLink ``.tlog``: per packet an 8-byte big-endian Unix time [us] then the raw packet.
 
-    Flushed every ``flush_interval_s`` of wall time (and on close), so a run
-    that dies leaves a readable file (at most the last interval is lost).
+    Written to ``.NAME.*.tmp`` beside ``path`` and renamed over it by
+    :meth:`close` (fsynced first): a run that is killed never destroys the
+    previous tlog, and its own is in the temporary file. Flushed every
+    ``flush_interval_s`` of wall time, so that file is readable while the
+    run flies (at most the last interval is missing).
 
     ``start_unix_s`` with ``epoch_unix_s``: record times are written shifted
     by ``start_unix_s - epoch_unix_s``, i.e. a packet stamped ``epoch + t``
@@ -39,9 +46,11 @@ class TlogWriter:
 
     def __init__(self, path: str | Path, flush_interval_s: float = 0.5, *, start_unix_s: float | None = None,
                  epoch_unix_s: float = 0.0) -> None:
-        self.path = Path(path)
+        self.path = check_output_path(path, what="tlog")
         self.shift_us = 0 if start_unix_s is None else int(round((start_unix_s - epoch_unix_s) * 1e6))
-        self._fh: BinaryIO = open(self.path, "wb")
+        fd, self.tmp_path = tempfile.mkstemp(prefix=f".{self.path.name}.", suffix=".tmp", dir=self.path.parent)
+        os.chmod(self.tmp_path, 0o644)
+        self._fh: BinaryIO = os.fdopen(fd, "wb")
         self._flush_interval_s = flush_interval_s
         self._next_flush = time.monotonic() + flush_interval_s
         self.packets = 0
@@ -55,8 +64,18 @@ class TlogWriter:
             self._next_flush = now + self._flush_interval_s
 
     def close(self) -> None:
-        if not self._fh.closed:
+        """Flush, fsync and rename the file into place (idempotent)."""
+        if self._fh.closed:
+            return
+        try:
+            self._fh.flush()
+            os.fsync(self._fh.fileno())
+        except BaseException:
             self._fh.close()
+            Path(self.tmp_path).unlink(missing_ok=True)
+            raise
+        self._fh.close()
+        os.replace(self.tmp_path, self.path)
 
     def __enter__(self) -> "TlogWriter":
         return self
