@@ -399,7 +399,10 @@ def _tune_one(args: argparse.Namespace, demos, label: str = ""):
     if source is not None:
         extra.update({"seeds": source.seeds, "scenario": args.scenario})
 
+    done: list[dict] = []  # every finished iteration, written out if the run is interrupted
+
     def progress(row: dict) -> None:
+        done.append(dict(row))
         if args.json:
             return
         flown = row.get("upsilon_flown_deg_s")
@@ -414,6 +417,19 @@ def _tune_one(args: argparse.Namespace, demos, label: str = ""):
                               bootstrap_n=args.bootstrap, seed=args.bootstrap_seed, source=source, request=request,
                               source_name=args.source, on_iteration=progress, extra_provenance=extra,
                               aircraft=args.aircraft or demo_aircraft(demos))
+    except KeyboardInterrupt:
+        # what finished is kept, marked incomplete, beside the weights file (which is left as it was)
+        if done:
+            from harness.ci import reporting
+
+            out = Path(args.output)
+            path = reporting.write_json({"incomplete": True, "iterations": done, "source": args.source,
+                                         "method": args.method, "demonstrations": len(demos)},
+                                        out.with_name(f"{out.stem}.{label.strip().replace(' ', '') or 'tune'}"
+                                                      ".incomplete.json"))
+            print(f"heliturn tune: interrupted after {len(done)} iterations; {out} is left as it was, the "
+                  f"iterations so far are in {path}", file=sys.stderr)
+        raise
     finally:
         if source is not None:
             source.close()

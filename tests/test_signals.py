@@ -201,3 +201,24 @@ def test_tune_flown_workers_stop_on_every_signal(sig, tmp_path, demos):
         assert rc == -signal.SIGKILL
         return
     assert rc == 130 and "interrupted" in err and elapsed < 5.0, err
+
+
+@pytest.mark.slow
+def test_interrupted_flown_tune_keeps_its_finished_iterations(tmp_path, demos):
+    """Ctrl-C after the first iteration: the weights file is left alone and the iterations so far are
+    written beside it, marked incomplete (exit 130)."""
+    good = tmp_path / "weights.toml"
+    good.write_bytes(b"# the good learned weights\n")
+    proc = _spawn(["tune", str(demos), "--source", "flown", "--seeds", "2", "-o", str(good)], tmp_path)
+    t_end = time.monotonic() + 180
+    while time.monotonic() < t_end:  # wait for the first iteration's progress line
+        line = proc.stdout.readline()
+        if "iteration 0" in line or not line:
+            break
+    assert "iteration 0" in line, "the tuner never finished an iteration"
+    rc, err, _ = _kill_and_check(proc, signal.SIGINT)
+    assert rc == 130 and good.read_bytes() == b"# the good learned weights\n", err
+    (partial,) = tmp_path.glob("weights.*incomplete.json")
+    doc = json.loads(partial.read_text())
+    assert doc["incomplete"] is True and len(doc["iterations"]) >= 1 and "log10_ratio" in doc["iterations"][0]
+    assert str(partial) in err
