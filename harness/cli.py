@@ -6,9 +6,11 @@ link, diverged simulation) is one line on stderr and a non-zero exit code
 its traceback is shown and the exit code is 3 (:func:`_is_user_error` says
 which is which).
 
-Size (~600 lines): argument parsers and one thin ``cmd_*`` function per
-subcommand, each calling library functions that tests call directly; no
-logic of its own beyond wiring and error reporting.
+Size (~1,050 lines): argument parsers (with units, defaults and bounds in
+every help) and one thin ``cmd_*`` function per subcommand (eleven), each
+calling library functions that tests call directly; no logic of its own
+beyond wiring, interrupt handling and error reporting. DESIGN.md wants only
+this module to parse arguments, so the parsers stay together.
 """
 
 from __future__ import annotations

@@ -7,6 +7,12 @@ without touching the data. Angles are logged in degrees, rates in deg/s,
 altitude in ft, airspeed in kt, as the entity names say (``bank_deg``,
 ``roll_rate_deg_s``, ...).
 
+Size (~1,000 lines): every kind of recording heliturn writes (plans, runs,
+demonstrations, tuning histories, extraction reports) and the layouts built
+from what was logged. It stays one module because DESIGN.md gives rerun a
+single adapter module (a test holds that), and the layouts must know the
+entity paths the loggers write.
+
 Timelines
 ---------
 ``plan_time``  (duration, s)  planner trajectories, t = 0 at the plan's first node.
