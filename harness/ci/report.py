@@ -26,6 +26,14 @@ def _plt():
     return plt
 
 
+def _save(plt, fig, path: Path) -> None:
+    """Lay out, write ``fig`` as PNG replaced whole (never half a picture) and free it."""
+    fig.tight_layout()
+    with atomic_write(path, "wb") as fh:
+        fig.savefig(fh, dpi=FIG_DPI, format="png")
+    plt.close(fig)
+
+
 def plot_upsilon_distribution(outcomes: Sequence[Outcome], demo_upsilons_deg_s: Sequence[float] | None,
                               path: Path, epsilon_deg_s: float | None = None) -> Path:
     plt = _plt()
@@ -58,10 +66,7 @@ def plot_upsilon_distribution(outcomes: Sequence[Outcome], demo_upsilons_deg_s: 
     ax.set_ylabel("upsilon = max - min roll rate [deg/s]")
     ax.set_title("Flown turns (upsilon reconstructed and smoothed) vs demonstrations")
     ax.grid(alpha=0.3)
-    fig.tight_layout()
-    with atomic_write(path, "wb") as fh:  # replaced whole, never half a picture
-        fig.savefig(fh, dpi=FIG_DPI, format="png")
-    plt.close(fig)
+    _save(plt, fig, path)
     return path
 
 
@@ -94,10 +99,7 @@ def plot_profiles(outcomes: Sequence[Outcome], demos: Sequence[Any] | None, path
                       fontsize=11)
     for a in axes:
         a.grid(alpha=0.3)
-    fig.tight_layout()
-    with atomic_write(path, "wb") as fh:  # replaced whole, never half a picture
-        fig.savefig(fh, dpi=FIG_DPI, format="png")
-    plt.close(fig)
+    _save(plt, fig, path)
     return path
 
 
@@ -162,10 +164,7 @@ def plot_margins(outcomes: Sequence[Outcome], path: Path) -> Path | None:
     for k in range(len(checks), nrow * ncol):
         axes[k // ncol][k % ncol].set_visible(False)
     fig.suptitle("Every checked metric of every run against its limit (margin = limit - value)", fontsize=13)
-    fig.tight_layout()
-    with atomic_write(path, "wb") as fh:  # replaced whole, never half a picture
-        fig.savefig(fh, dpi=FIG_DPI, format="png")
-    plt.close(fig)
+    _save(plt, fig, path)
     return path
 
 

@@ -35,6 +35,7 @@ from aircraft import DEFAULT_AIRCRAFT
 from planner.types import TurnRequest, Weights, WeightsError
 
 from harness.sim.limits import BOUNDS
+from harness.sim.loop import AirStart
 from harness.sim.types import TURBULENCE_LEVELS as _TURBULENCE
 from harness.sim.types import ExitStatus
 
@@ -66,13 +67,8 @@ class ScenarioError(ValueError):
 # --------------------------------------------------------------------------- value types
 
 
-@dataclass(frozen=True)
-class InitialConditions:
-    """Air-start state: true airspeed [kt], altitude [ft above MSL], heading [deg from north, clockwise]."""
-
-    airspeed_kt: float
-    altitude_ft: float
-    heading_deg: float
+InitialConditions = AirStart
+"""A scenario's ``[initial]``: the loop's air-start state (true airspeed [kt], altitude [ft MSL], heading [deg])."""
 
 
 @dataclass(frozen=True)
