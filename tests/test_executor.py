@@ -50,3 +50,32 @@ def test_an_interrupt_stops_the_jobs_and_keeps_what_finished():
         run_jobs(_interrupted_at_two, list(range(6)), workers=1, progress=False)
     assert info.value.results == [0, 10, None, None, None, None]
     assert isinstance(info.value, KeyboardInterrupt)  # whoever does not handle it still stops
+
+
+def _identity(x):
+    return x
+
+
+@pytest.mark.parametrize("workers", [1, 2])
+def test_jobs_from_a_generator_are_taken_lazily(workers):
+    taken = []
+
+    def gen():
+        for i in range(50):
+            taken.append(i)
+            yield i
+
+    seen = []
+
+    def on_result(i, r):
+        # jobs read from the generator but not finished: at most a few per worker
+        seen.append(len(taken) - len(seen))
+
+    out = run_jobs(_identity, gen(), workers=workers, progress=False, on_result=on_result, collect=False)
+    assert out == []
+    assert len(taken) == 50
+    assert max(seen) <= 2 * workers + 1
+
+
+def test_collect_keeps_job_order_from_a_generator():
+    assert run_jobs(_identity, (i for i in range(7)), workers=2, progress=False, total=7) == list(range(7))

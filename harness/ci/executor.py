@@ -2,7 +2,11 @@
 
 ``run_jobs(fn, jobs, executor="local"|"ray", workers=N)`` returns results in
 job order whatever order they finish in, so a summary does not depend on the
-number of workers. ``fn`` must be a module-level function (picklable) that
+number of workers. ``jobs`` may be any iterable, a generator included: it is
+consumed lazily, with at most a few jobs per worker in flight, so a
+10,000-run suite never holds 10,000 jobs. With ``collect=False`` nothing is
+kept either: each result goes to ``on_result(index, result)`` as it comes in
+and is dropped (a caller that streams results to disk keeps memory flat). ``fn`` must be a module-level function (picklable) that
 takes one job and returns a picklable result; it should catch its own
 expected failures and return them as data, so one bad job does not take the
 others down. Unexpected exceptions are returned as :class:`JobError`.
@@ -16,13 +20,16 @@ SIGKILL included (:mod:`harness.sim.procs`).
 
 from __future__ import annotations
 
+import itertools
 import os
 import traceback
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+from dataclasses import dataclass
+from typing import Any, Callable, Iterable, Iterator
 
 from harness.sim.procs import kill_pool, worker_init
-from dataclasses import dataclass
-from typing import Any, Callable, Sequence
+
+IN_FLIGHT_PER_WORKER = 2  # jobs submitted ahead per worker: enough to keep it busy, few enough to stay lazy
 
 
 @dataclass(frozen=True)
@@ -35,11 +42,13 @@ class JobError:
 
 
 class JobsInterrupted(KeyboardInterrupt):
-    """The work was interrupted; ``results`` is in job order, None where a job had not finished."""
+    """The work was interrupted. ``results``: in job order, None where a job had not finished (empty when the
+    caller asked for ``collect=False``); ``finished``: how many jobs had finished."""
 
-    def __init__(self, results: list[Any]) -> None:
-        super().__init__(f"interrupted after {sum(r is not None for r in results)} of {len(results)} jobs")
-        self.results = results
+    def __init__(self, results: list[Any], finished: int, total: int | None) -> None:
+        of = f" of {total}" if total is not None else ""
+        super().__init__(f"interrupted after {finished}{of} jobs")
+        self.results, self.finished, self.total = results, finished, total
 
 
 def default_workers() -> int:
@@ -53,7 +62,7 @@ def _call(fn: Callable[[Any], Any], index: int, job: Any) -> tuple[int, Any]:
         return index, JobError(index, f"{type(exc).__name__}: {exc}".splitlines()[0], traceback.format_exc())
 
 
-def _progress(total: int, label: str, enabled: bool):
+def _progress(total: int | None, label: str, enabled: bool):
     if not enabled:
         return None
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
@@ -67,28 +76,42 @@ def _progress(total: int, label: str, enabled: bool):
 
 def run_jobs(
     fn: Callable[[Any], Any],
-    jobs: Sequence[Any],
+    jobs: Iterable[Any],
     executor: str = "local",
     workers: int | None = None,
     ray_address: str | None = None,
     progress: bool = True,
     label: str = "running",
     on_result: Callable[[int, Any], None] | None = None,
+    total: int | None = None,
+    collect: bool = True,
 ) -> list[Any]:
-    """Results in job order. ``on_result(index, result)`` is called as each finishes (in the parent)."""
+    """Results in job order (``collect=False``: an empty list). ``on_result(index, result)`` is called in the
+    parent as each job finishes. ``total``: the number of jobs, for the progress bar, when ``jobs`` has no
+    ``len``."""
     if executor not in ("local", "ray"):
         raise ValueError(f"unknown executor {executor!r} (expected 'local' or 'ray')")
-    n = len(jobs)
-    results: list[Any] = [None] * n
-    if n == 0:
-        return results
     workers = default_workers() if workers is None else workers
     if workers < 1:
         raise ValueError(f"--workers must be >= 1, got {workers}")
-    bar = _progress(n, label, progress)
+    if total is None and hasattr(jobs, "__len__"):
+        total = len(jobs)  # type: ignore[arg-type]
+    results: list[Any] = []
+    finished = 0
+    it: Iterator[tuple[int, Any]] = iter(enumerate(jobs))
+    first = next(it, None)
+    if first is None:
+        return results
+    it = itertools.chain([first], it)
+    bar = _progress(total, label, progress)
 
     def done(i: int, r: Any) -> None:
-        results[i] = r
+        nonlocal finished
+        finished += 1
+        if collect:
+            if i >= len(results):
+                results.extend([None] * (i + 1 - len(results)))
+            results[i] = r
         if on_result:
             on_result(i, r)
         if bar:
@@ -96,36 +119,44 @@ def run_jobs(
 
     try:
         if executor == "ray":
-            _run_ray(fn, jobs, ray_address, workers, done)
-        elif workers == 1:
-            for i, job in enumerate(jobs):
+            _run_ray(fn, it, ray_address, workers, done)
+        elif workers == 1 or total == 1:
+            for i, job in it:
                 done(*_call(fn, i, job))
         else:
-            _run_pool(fn, jobs, min(workers, n), done)
+            _run_pool(fn, it, workers if total is None else min(workers, total), done)
     except KeyboardInterrupt:
-        raise JobsInterrupted(results) from None
+        raise JobsInterrupted(_padded(results, total, collect), finished, total) from None
     finally:
         if bar:
             bar[0].stop()
+    return _padded(results, total, collect)
+
+
+def _padded(results: list[Any], total: int | None, collect: bool) -> list[Any]:
+    if collect and total is not None and len(results) < total:
+        results.extend([None] * (total - len(results)))
     return results
 
 
-def _run_pool(fn: Callable[[Any], Any], jobs: Sequence[Any], workers: int,
+def _run_pool(fn: Callable[[Any], Any], jobs: Iterator[tuple[int, Any]], workers: int,
               done: Callable[[int, Any], None]) -> None:
     pool = ProcessPoolExecutor(max_workers=workers, initializer=worker_init, initargs=(os.getpid(),))
     try:
-        pending = {pool.submit(_call, fn, i, job) for i, job in enumerate(jobs)}
+        pending = {pool.submit(_call, fn, i, job) for i, job in itertools.islice(jobs, IN_FLIGHT_PER_WORKER * workers)}
         while pending:
             finished, pending = wait(pending, return_when=FIRST_COMPLETED)
             for fut in finished:
                 done(*fut.result())
+            for i, job in itertools.islice(jobs, len(finished)):
+                pending.add(pool.submit(_call, fn, i, job))
     except BaseException:
         kill_pool(pool)
         raise
     pool.shutdown()
 
 
-def _run_ray(fn: Callable[[Any], Any], jobs: Sequence[Any], address: str | None, workers: int,
+def _run_ray(fn: Callable[[Any], Any], jobs: Iterator[tuple[int, Any]], address: str | None, workers: int,
              done: Callable[[int, Any], None]) -> None:
     try:
         import ray
@@ -142,13 +173,13 @@ def _run_ray(fn: Callable[[Any], Any], jobs: Sequence[Any], address: str | None,
         started_here = True
     try:
         remote = ray.remote(num_cpus=1)(_call)
-        refs = {remote.remote(fn, i, job): i for i, job in enumerate(jobs)}
-        pending = list(refs)
+        pending = [remote.remote(fn, i, job) for i, job in itertools.islice(jobs, IN_FLIGHT_PER_WORKER * workers)]
         try:
             while pending:
                 ready, pending = ray.wait(pending, num_returns=1)
                 for ref in ready:
                     done(*ray.get(ref))
+                pending += [remote.remote(fn, i, job) for i, job in itertools.islice(jobs, len(ready))]
         except BaseException:
             for ref in pending:
                 ray.cancel(ref, force=True)
