@@ -190,12 +190,17 @@ def test_left_turn_kept_and_flagged_wrong_size_rejected(planned_turn):
     assert "wrong direction" in rep_r.candidates[0].reason
 
 
-def test_double_peak_and_yaw_without_bank_rejected(planned_turn):
+def _two_lobes(dip_deg: float) -> np.ndarray:
+    """Two bank lobes (25 and 20 deg) over 30 s with the bank at ``dip_deg`` between them: ~90-120 deg."""
+    t = np.arange(0.0, 30.0, DT_S)
+    bank = np.radians(dip_deg + (25 - dip_deg) * np.sin(np.pi * t / 15) ** 2 * (t < 15)
+                      + (20 - dip_deg) * np.sin(np.pi * t / 15) ** 2 * (t >= 15))
+    return bank * np.clip(t / 3, 0, 1) * np.clip((30 - t) / 3, 0, 1)
+
+
+def test_two_turns_without_level_flight_between_and_yaw_without_bank_rejected(planned_turn):
     f = Flight().straight(15)
-    t = np.arange(0.0, 30.0, DT_S)  # two bank lobes (25 and 20 deg) with a dip to 8 deg: ~90 deg heading
-    bank = np.radians(8 + 17 * np.sin(np.pi * t / 15) ** 2 * (t < 15) + 12 * np.sin(np.pi * t / 15) ** 2 * (t >= 15))
-    bank *= np.clip(t / 3, 0, 1) * np.clip((30 - t) / 3, 0, 1)
-    f.add(bank, V_MPS)
+    f.add(_two_lobes(4.5), V_MPS)  # rolled nearly out (4.5 deg < 25 % of 25 deg) and in again: two turns
     f.straight(15)
     f.add(np.zeros(150), V_MPS, psi_rate=math.radians(6.0))  # flat (pedal) turn at speed
     f.straight(15)
@@ -203,6 +208,15 @@ def test_double_peak_and_yaw_without_bank_rejected(planned_turn):
     double, flat = rep.candidates
     assert not double.kept and "2 bank peaks" in double.reason
     assert not flat.kept and "yaw without bank" in flat.reason
+
+
+def test_bank_eased_inside_one_turn_is_one_peak():
+    """A dip that holds a third of the peak bank (8 of 25 deg) is the bank eased inside one turn."""
+    f = Flight().straight(15)
+    f.add(_two_lobes(8.0), V_MPS)
+    f.straight(15)
+    (turn,) = extract_turns(f.record(), 120, 60).candidates
+    assert turn.kept, turn.reason
 
 
 def test_sideways_flight_rejected():
@@ -218,6 +232,10 @@ def test_count_peaks_and_config_validation():
     x = np.linspace(0, 1, 200)
     assert count_peaks(np.sin(np.pi * x), 0.1) == 1
     assert count_peaks(np.sin(3 * np.pi * x) ** 2, 0.1) == 3
+    lobes = 0.2 + 0.8 * np.sin(3 * np.pi * x) ** 2  # three lobes, the profile back to 0.2 between them
+    assert count_peaks(lobes, 0.1) == 3
+    assert count_peaks(lobes, 0.1, max_saddle=0.25) == 3
+    assert count_peaks(lobes, 0.1, max_saddle=0.15) == 1
     with pytest.raises(ValueError, match="SegmentConfig.margin_s"):
         SegmentConfig(margin_s=-1)
     rec = record_from_trajectory(planned_turn_stub())

@@ -94,6 +94,10 @@ class SegmentConfig:
     track_error_max_deg : ground track vs heading difference beyond this is not forward flight.
     peak_prominence_min_deg, peak_prominence_fraction : a bank peak inside the turn
         counts when its prominence is at least ``max(min_deg, fraction * main peak)``.
+    peak_saddle_fraction : ... and, for a peak other than the main one, when the bank
+        between it and the main peak falls to at most this fraction of the main peak
+        (the pilot nearly rolled out between two turns). A dip that holds more bank
+        is the bank eased inside one turn (see :func:`count_peaks`).
     coordination_ratio_min, coordination_ratio_max : accepted range of the
         coordination ratio, measured bank over the coordinated-turn bank
         ``atan(v psi_dot / g)`` (both averaged over the samples banked at least
@@ -127,6 +131,7 @@ class SegmentConfig:
     track_error_max_deg: float = 30.0
     peak_prominence_min_deg: float = 3.0
     peak_prominence_fraction: float = 0.25
+    peak_saddle_fraction: float = 0.25
     coordination_ratio_min: float = 0.5
     coordination_ratio_max: float = 2.0
     climb_angle_max_deg: float = 30.0
@@ -338,12 +343,19 @@ CATEGORIES = {
 """Verdict categories of a candidate (``TurnCandidate.category``), with what each means."""
 
 
-def count_peaks(profile: np.ndarray, min_prominence: float, min_height: float | None = None) -> int:
+def count_peaks(profile: np.ndarray, min_prominence: float, min_height: float | None = None,
+                max_saddle: float | None = None) -> int:
     """Number of maxima of ``profile`` with prominence >= ``min_prominence`` and, when
-    ``min_height`` is given, a value above it (plateaus and a maximum at either end count as peaks)."""
+    ``min_height`` is given, a value above it (plateaus and a maximum at either end count as peaks).
+
+    ``max_saddle``: neighbouring maxima count as one unless the profile between them falls to ``max_saddle``
+    or below. For a bank profile: two lobes are two turns only if the bank came (nearly) back to level
+    between them; a dip that holds more bank is the pilot easing the bank inside one turn."""
     padded = np.concatenate([[-np.inf], profile, [-np.inf]])
     peaks, _ = find_peaks(padded, prominence=min_prominence, height=min_height)
-    return int(peaks.size)
+    if max_saddle is None or peaks.size <= 1:
+        return int(peaks.size)
+    return 1 + sum(1 for a, b in zip(peaks[:-1], peaks[1:]) if float(np.min(padded[a:b + 1])) <= max_saddle)
 
 
 @dataclass(frozen=True)
@@ -595,9 +607,10 @@ def _verdict(record: FlightRecord, k: _Kinematics, core: tuple[int, int], kind: 
                          f"+-{c.climb_angle_max_deg:g} deg")
     main = float(np.max(signed_bank))
     prominence = max(c.peak_prominence_min_deg, c.peak_prominence_fraction * main)
-    npk = count_peaks(signed_bank, prominence)
+    npk = count_peaks(signed_bank, prominence, max_saddle=c.peak_saddle_fraction * main)
     if npk != 1:
-        return "multi_peak", f"{npk} bank peaks (prominence >= {prominence:.1f} deg): not a single coordinated turn"
+        return "multi_peak", (f"{npk} bank peaks (prominence >= {prominence:.1f} deg, bank between them <= "
+                              f"{c.peak_saddle_fraction * main:.1f} deg): not a single coordinated turn")
     side = "right" if m.heading_change_deg > 0 else "left"
     if direction != "any" and side != direction:
         return "wrong_direction", f"wrong direction: a {side} turn, {direction} requested"

@@ -50,6 +50,10 @@ class PostprocessConfig:
     peak_prominence_min_deg, peak_prominence_fraction : a maximum of the smoothed
         bank (signed toward the turn) is a *peak* when its prominence is at least
         ``max(peak_prominence_min_deg, peak_prominence_fraction * peak bank)``.
+    peak_saddle_fraction : a maximum other than the highest counts only when the
+        smoothed bank between it and the highest falls to at most this fraction of
+        the peak bank: two lobes with the bank (nearly) back to level between them
+        are two turns; a dip that holds more bank is the bank eased inside one turn.
     trim_level_s : wings-level flight kept either side of the banked part before
         fitting [s] (None = fit the whole window); see :func:`trim_level`.
     level_bank_deg : |bank| at or below which flight is wings-level [deg].
@@ -67,6 +71,7 @@ class PostprocessConfig:
     degree: int = 11
     peak_prominence_min_deg: float = 1.0
     peak_prominence_fraction: float = 0.1
+    peak_saddle_fraction: float = 0.25
     trim_level_s: float | None = 1.0
     level_bank_deg: float = 1.0
     crop: bool = True
@@ -79,7 +84,7 @@ class PostprocessConfig:
     def __post_init__(self) -> None:
         if not isinstance(self.degree, int) or not 1 <= self.degree <= 30:
             raise ValueError(f"PostprocessConfig.degree must be an integer in [1, 30], got {self.degree!r}")
-        for name in ("peak_prominence_min_deg", "peak_prominence_fraction", "outlier_mad_k",
+        for name in ("peak_prominence_min_deg", "peak_prominence_fraction", "peak_saddle_fraction", "outlier_mad_k",
                      "outlier_min_relative", "residual_max_fraction"):
             require_nonnegative(f"PostprocessConfig.{name}", getattr(self, name))
 
@@ -243,11 +248,13 @@ def reject_multi_peak(demo: Demo, config: PostprocessConfig = PostprocessConfig(
     signed = _turn_sign(demo) * pb(tt)
     prom = bank_peak_prominence_rad(float(np.max(signed)), config)
     # A maximum that is itself wings-level (a window edge in level flight) is not a peak of the turn.
-    n = count_peaks(signed, prom, min_height=math.radians(config.level_bank_deg))
-    details = {"peaks": n, "prominence_deg": math.degrees(prom)}
+    saddle = config.peak_saddle_fraction * float(np.max(signed))
+    n = count_peaks(signed, prom, min_height=math.radians(config.level_bank_deg), max_saddle=saddle)
+    details = {"peaks": n, "prominence_deg": math.degrees(prom), "saddle_max_deg": math.degrees(saddle)}
     if n != 1:
         return None, StepReport("reject_multi_peak", demo_id, False,
-                                f"{n} peaks in the smoothed bank (prominence >= {math.degrees(prom):.2f} deg)", details)
+                                f"{n} peaks in the smoothed bank (prominence >= {math.degrees(prom):.2f} deg, "
+                                f"bank between them <= {math.degrees(saddle):.2f} deg)", details)
     return demo, StepReport("reject_multi_peak", demo_id, True, "one bank peak", details)
 
 
