@@ -191,6 +191,32 @@ def test_gcs_reads_a_bounded_amount_per_step_under_a_flood():
     assert gcs.stats.recv_msgs_by_type["HEARTBEAT"] == 100
 
 
+def test_gcs_udpin_garbage_first_does_not_take_the_ground_station_slot():
+    """A 1-byte datagram or junk sent first locks nothing: the first sender of valid MAVLink is the GCS."""
+    gcs = GcsTelemetry("udpin:127.0.0.1:0")
+    junk, real = (socket.socket(socket.AF_INET, socket.SOCK_DGRAM) for _ in range(2))
+    hb = ad.MAV.MAVLink(None, 255, 190).heartbeat_encode(6, 8, 0, 0, 0).pack(ad.MAV.MAVLink(None, 255, 190))
+    with gcs, junk, real:
+        junk.bind(("127.0.0.1", 0))
+        real.bind(("127.0.0.1", 0))
+        junk.sendto(b"\x00", gcs.address)
+        junk.sendto(b"\xfd\x09garbage-not-mavlink", gcs.address)
+        time.sleep(0.05)
+        gcs.update(0.0, truth_at(0.0))
+        assert gcs.peer is None and gcs.stats.parse_errors >= 2
+        real.sendto(hb, gcs.address)
+        time.sleep(0.05)
+        gcs.update(0.0, truth_at(0.0))
+        assert gcs.peer == real.getsockname()
+        junk.sendto(hb, gcs.address)  # valid MAVLink, but not from the ground station: dropped
+        time.sleep(0.05)
+        gcs.update(0.0, truth_at(0.0))
+        assert gcs.stats.rejected_wrong_peer == 1
+        gcs.update(2.0, truth_at(2.0))  # the next heartbeat is due
+        real.settimeout(2.0)
+        assert real.recv(65535)  # telemetry goes to the ground station
+
+
 def test_gcs_udpout_does_not_bind_to_the_destination_host():
     """udpout to an address this machine does not own (never reached: UDP sends nothing until update)."""
     gcs = GcsTelemetry("udpout:127.0.0.3:14550")

@@ -31,9 +31,10 @@ class GcsTelemetry:
     ``url`` is ``udpout:HOST:PORT`` (send to a listening GCS, e.g. MAVProxy
     ``--master=udpin:HOST:PORT``; the socket is connected to it, so the
     kernel picks the local address that reaches HOST and only the GCS's
-    datagrams come back) or ``udpin:HOST:PORT`` (bind there, answer whoever
-    sends first; later datagrams from anyone else are dropped and counted in
-    ``rejected_wrong_peer``). Rates are in SIM time: HEARTBEAT
+    datagrams come back) or ``udpin:HOST:PORT`` (bind there and answer the first sender of a valid
+    MAVLink message, a GCS's HEARTBEAT typically; garbage before it locks
+    nothing and is counted in ``parse_errors``; later datagrams from anyone
+    else are dropped and counted in ``rejected_wrong_peer``). Rates are in SIM time: HEARTBEAT
     (``MAV_TYPE_HELICOPTER``) at ``heartbeat_hz``, ATTITUDE,
     GLOBAL_POSITION_INT and VFR_HUD at ``stream_hz``. Incoming traffic is
     read on every :meth:`update` without blocking, at most
@@ -103,18 +104,24 @@ class GcsTelemetry:
             except OSError:
                 self.stats.parse_errors += 1
                 return handled
-            if self.peer is None:
-                self.peer = addr
-            elif addr != self.peer:
+            if self.peer is not None and addr != self.peer:
                 self.stats.rejected_wrong_peer += 1
                 continue
             self.stats.datagrams_received += 1
             self.mav.buf, self.mav.buf_index = bytearray(), 0
+            msgs = []
             msg = self.mav.parse_char(data)
             while msg is not None:
-                handled += 1
-                self._handle(msg)
+                msgs.append(msg)
                 msg = self.mav.parse_char(b"")
+            if self.peer is None:  # udpin: the ground station is the first sender of a valid MAVLink message
+                if not any(m.get_type() != "BAD_DATA" for m in msgs):
+                    self.stats.parse_errors += 1
+                    continue
+                self.peer = addr
+            for m in msgs:
+                handled += 1
+                self._handle(m)
         return handled
 
     def _handle(self, msg: Any) -> None:
