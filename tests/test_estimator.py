@@ -43,7 +43,7 @@ def run():
     rec = reconstruct(frames, config)
     rec_s = time.process_time() - t0
     return {"truth": truth, "flown": trajectory_from_truth(truth), "config": config, "frames": frames,
-            "est": estimates, "us_per_step": us_per_step, "rec": rec, "rec_s": rec_s}
+            "est": estimates, "filter": est, "us_per_step": us_per_step, "rec": rec, "rec_s": rec_s}
 
 
 def test_online_accuracy(run):
@@ -109,6 +109,61 @@ def test_fixed_roll_jerk_and_one_pass(run):
         reconstruct(run["frames"], run["config"], passes=0)
     with pytest.raises(ValueError, match="reconstruct: need at least 10 frames, got 5"):
         reconstruct(run["frames"][:5], run["config"])
+
+
+_TRAJ_KEYS = ("t", "x", "y", "z", "psi", "phi", "phi_dot", "v")
+
+
+def _same_trajectory(a, b) -> bool:
+    return all(np.array_equal(getattr(a, k), getattr(b, k)) for k in _TRAJ_KEYS) and a.meta == b.meta
+
+
+def test_online_filter_replaces_the_first_offline_pass_bit_for_bit(run, monkeypatch):
+    frames, config, est = run["frames"], run["config"], run["filter"]
+    assert est.is_fresh_pass_over(len(frames), config, DT)
+    full = reconstruct(frames, config, DT)
+    calls = []
+    advance = OnlineEstimator._advance
+    monkeypatch.setattr(OnlineEstimator, "_advance", lambda self, *a: (calls.append(1), advance(self, *a))[1])
+    reused = reconstruct(frames, config, DT, online=est)
+    assert len(calls) == len(frames)  # one causal pass instead of two
+    assert _same_trajectory(full, reused)
+    calls.clear()
+    three = reconstruct(frames, config, DT, passes=3, online=est)
+    assert len(calls) == 2 * len(frames)
+    monkeypatch.undo()
+    assert _same_trajectory(three, reconstruct(frames, config, DT, passes=3))
+
+
+def test_a_filter_that_did_not_run_as_the_first_pass_is_not_taken(run):
+    frames, config = run["frames"], run["config"]
+    n = len(frames)
+    short = OnlineEstimator(config, DT)
+    for f in frames[:-1]:
+        short.update(f)
+    other = OnlineEstimator(config, DT, gate_nis=30.0)
+    for f in frames:
+        other.update(f)
+    assert not short.is_fresh_pass_over(n, config, DT)
+    assert not other.is_fresh_pass_over(n, config, DT)
+    assert not run["filter"].is_fresh_pass_over(n, dataclasses.replace(config), DT)  # equal, not the same object
+    assert not run["filter"].is_fresh_pass_over(n, config, DT * 2)
+    biased = OnlineEstimator(config, DT, initial_gyro_bias_rps=np.zeros(3))
+    for f in frames:
+        biased.update(f)
+    assert not biased.is_fresh_pass_over(n, config, DT)
+    full = reconstruct(frames, config, DT)
+    assert _same_trajectory(full, reconstruct(frames, config, DT, online=other))
+    assert _same_trajectory(full, reconstruct(frames, config, DT, online=short))
+
+
+def test_smoother_inverse_is_numpys_bit_for_bit():
+    from harness.sim.smoother import _inv
+
+    rng = np.random.default_rng(3)
+    a = rng.standard_normal((10, 3, 3))
+    spd = a @ a.transpose(0, 2, 1) + 0.1 * np.eye(3)
+    assert np.array_equal(_inv(spd), np.linalg.inv(spd))
 
 
 def _filterpy_reference(dt, jerk, z, r, loglik_from):

@@ -48,6 +48,7 @@ need that layout in several places. The offline smoother is :mod:`.smoother`.
 from __future__ import annotations
 
 import collections
+import inspect
 import math
 
 import numpy as np
@@ -153,6 +154,9 @@ class OnlineEstimator:
             raise ValueError(f"dt_s must be > 0, got {dt_s!r}")
         c = self.config = config
         self.dt_s = dt_s
+        self._setup = (fusion_rate_hz, gate_nis, max_rejections, initial_gyro_bias_rps is None,
+                       initial_accel_bias_mps2 is None)
+        self._n_frames = 0
         self.gate_nis = gate_nis
         self.max_rejections = max_rejections
         self._lag_steps = int(math.floor(c.gps_latency_s / dt_s + 1e-9))
@@ -254,6 +258,17 @@ class OnlineEstimator:
         self._steps_since_fusion += 1
         if frame.gps_p_ned_m is not None or self._steps_since_fusion >= self._fusion_steps:
             self._fuse(frame)
+        self._n_frames += 1  # counted once the frame is fully processed (a raise leaves the count short)
+
+    def is_fresh_pass_over(self, n_frames: int, config: SensorConfig, dt_s: float) -> bool:
+        """True if this filter was built as ``OnlineEstimator(config, dt_s)`` (every other argument at its
+        default, ``config`` the same object) and has processed exactly ``n_frames`` frames, no more.
+
+        Its state is then bit for bit the state a new filter reaches over the same frames: what the offline
+        reconstruction's first pass would compute (:func:`harness.sim.smoother.reconstruct`, ``online=``).
+        """
+        return (self._setup == _DEFAULT_SETUP and self.config is config and self.dt_s == dt_s
+                and self._n_frames == n_frames)
 
     @property
     def p(self) -> np.ndarray:
@@ -569,6 +584,10 @@ class OnlineEstimator:
         a = np.array(self._p + self._v + [phi, theta, psi, p, q, r])  # one array, four (3,) views (~1 us per array)
         return EstimateState(t_s=frame.t_s, p_ned_m=a[0:3], v_ned_mps=a[3:6], euler_rad=a[6:9], omega_b_rps=a[9:12],
                              phi_dot_rps=phi_dot, airspeed_mps=float(aspd), ay_mps2=self._ay)
+
+
+_DEFAULT_SETUP = tuple(inspect.signature(OnlineEstimator).parameters[k].default
+                       for k in ("fusion_rate_hz", "gate_nis", "max_rejections")) + (True, True)
 
 
 # -- offline reconstruction ------------------------------------------------------

@@ -23,6 +23,7 @@ import numpy as np
 from planner import Trajectory
 from tuning.postprocess import smoothed_upsilon
 
+from .estimator import OnlineEstimator
 from .smoother import reconstruct
 from .loop import FlownRun
 from .sensors import SensorConfig
@@ -58,7 +59,8 @@ def evaluate(flown: FlownRun, plan: Trajectory, sensor_config: SensorConfig | No
     frames = flown.frames
     if sensor_config is not None and len(frames) > 10:
         try:
-            result.reconstructed = reconstruct(frames, sensor_config, flown.dt_s)
+            online = flown.estimator if isinstance(flown.estimator, OnlineEstimator) else None
+            result.reconstructed = reconstruct(frames, sensor_config, flown.dt_s, online=online)
         except SimulationDiverged as exc:
             result.metrics["reconstruction_error"] = str(exc).splitlines()[0]
     result.metrics["reconstruct_wall_s"] = time.perf_counter() - t_rec

@@ -121,6 +121,9 @@ class FlownRun:
     loop_wall_s: float
     fc_process: bool
     controller: Controller | None = field(default=None, repr=False)
+    # the estimator that ran in this process (a forked FC node's copy never runs): the offline reconstruction
+    # takes its first pass from it when it qualifies (harness.sim.smoother.reconstruct, ``online=``)
+    estimator: Estimator | None = field(default=None, repr=False)
 
 
 # ----------------------------------------------------------------------------- direct link
@@ -413,7 +416,7 @@ def fly(
                      link_stats=_link_stats(sim_link, node, telemetry), air_start=air_start,
                      trim_bank_deg=trim_bank_deg, turn_start_s=controller.turn_start_s, dt_s=dt,
                      airstart_wall_s=wall0 - wall_reset, loop_wall_s=wall, fc_process=fc_process,
-                     controller=controller)
+                     controller=controller, estimator=None if fc_process else node.estimator)
     if interrupted:
         raise RunInterrupted(flown)
     return flown

@@ -19,6 +19,25 @@ from .sensors import G_NED_MPS2, SensorConfig, euler_rates
 from .types import SensorFrame
 
 
+def _inv(a: np.ndarray) -> np.ndarray:
+    """``np.linalg.inv`` of a stack of matrices, without its per-call wrapper (dtype checks, errstate context).
+
+    The same LAPACK gufunc and so the same result, bit for bit (tested), at 4.3 instead of 7.5 us per (10, 3, 3)
+    stack (measured): the covariance recursion below calls it twice per step. The matrices here are symmetric
+    positive definite, so the wrapper's singular-matrix error cannot occur.
+    """
+    return _INV_GUFUNC(a, signature="d->d")
+
+
+try:
+    from numpy.linalg import _umath_linalg
+
+    _INV_GUFUNC = _umath_linalg.inv
+except (ImportError, AttributeError):  # a numpy without the private module: its public wrapper
+    def _INV_GUFUNC(a: np.ndarray, signature: str) -> np.ndarray:
+        return np.linalg.inv(a)
+
+
 def smooth_channels(dt_s: float, jerk_sigma: np.ndarray, z: np.ndarray, r: np.ndarray, *,
                     loglik_from: int | None = None) -> np.ndarray | tuple[np.ndarray, np.ndarray]:
     """RTS-smoothed (value, rate, acceleration) of ``c`` independent channels, shape (n, c, 3).
@@ -68,7 +87,7 @@ def smooth_channels(dt_s: float, jerk_sigma: np.ndarray, z: np.ndarray, r: np.nd
     # -- covariances (data-independent)
     Pp = np.empty((n, c, 3, 3))  # prior
     Pf = np.empty((n, c, 3, 3))  # posterior
-    inv, matmul = np.linalg.inv, np.matmul
+    inv, matmul = _inv, np.matmul
     P = np.broadcast_to(np.diag([1e4, 1e2, 1e2]), (c, 3, 3)).copy()
     for k in range(n):
         if k:
@@ -113,7 +132,7 @@ ROLL_JERK_GRID_DPS3 = (1.0, 2.0, 4.0, 8.0, 16.0, 32.0)
 
 def reconstruct(frames: list[SensorFrame], config: SensorConfig, dt_s: float | None = None, *,
                 roll_jerk_dps3: float | None = None, heading_jerk_dps3: float = 1.0, position_jerk_mps3: float = 0.5,
-                passes: int = 2) -> Trajectory:
+                passes: int = 2, online: OnlineEstimator | None = None) -> Trajectory:
     """The flown trajectory reconstructed from logged sensor frames (what a flight test would have).
 
     ``passes`` causal passes of :class:`OnlineEstimator` (each after the first
@@ -144,6 +163,12 @@ def reconstruct(frames: list[SensorFrame], config: SensorConfig, dt_s: float | N
         at 50 Hz; with one, the bank of the first half of the run is worse
         (0.15-0.3 deg RMS instead of 0.05-0.2: the biases become observable
         only in the turn).
+    online : OnlineEstimator, optional
+        The filter the flight computer flew on, if it ran over exactly these
+        ``frames`` as the first pass would
+        (:meth:`OnlineEstimator.is_fresh_pass_over`): its end state *is* the
+        first pass, so that pass is not run again (same result, bit for bit).
+        Ignored otherwise, and when ``passes`` is 1.
 
     Returns
     -------
@@ -161,7 +186,11 @@ def reconstruct(frames: list[SensorFrame], config: SensorConfig, dt_s: float | N
     if dt_s is None:
         dt_s = float(np.median(np.diff(t)))
     bg = ba = None
-    for _ in range(passes - 1):
+    pre_passes = passes - 1
+    if pre_passes and online is not None and online.is_fresh_pass_over(n, config, dt_s):
+        bg, ba = online.bg, online.ba
+        pre_passes -= 1
+    for _ in range(pre_passes):
         first = OnlineEstimator(config, dt_s, initial_gyro_bias_rps=bg, initial_accel_bias_mps2=ba)
         for f in frames:
             first._advance(f, f.gyro_rps.tolist(), f.accel_mps2.tolist())
