@@ -157,6 +157,32 @@ def test_a_filter_that_did_not_run_as_the_first_pass_is_not_taken(run):
     assert _same_trajectory(full, reconstruct(frames, config, DT, online=short))
 
 
+def test_filter_step_equals_filterpys_own_predict_and_update(run):
+    """The fixed-size predict/update against filterpy's KalmanFilter.predict/update on the same recorded frames:
+    every estimate, the covariance and the innovation covariance bit for bit."""
+    frames, config = run["frames"], run["config"]
+    ours, ref = OnlineEstimator(config, DT), OnlineEstimator(config, DT)
+    ref.use_filterpy = True
+    for f in frames:
+        a, b = ours.update(f), ref.update(f)
+        assert (np.array_equal(a.p_ned_m, b.p_ned_m) and np.array_equal(a.v_ned_mps, b.v_ned_mps)
+                and np.array_equal(a.euler_rad, b.euler_rad) and np.array_equal(a.omega_b_rps, b.omega_b_rps)
+                and a.phi_dot_rps == b.phi_dot_rps), f.t_s
+    assert np.array_equal(ours.kf.P, ref.kf.P) and np.array_equal(ours.kf.S, ref.kf.S)
+    assert ours.last_nis == ref.last_nis
+    assert np.array_equal(ours.bg, ref.bg) and np.array_equal(ours.ba, ref.ba) and ours.bb == ref.bb
+    # and the gate's redo path (a rejected group): one bad GNSS fix, same answer both ways
+    bad = dataclasses.replace(frames[600], gps_p_ned_m=frames[600].gps_p_ned_m + 500.0) \
+        if frames[600].gps_p_ned_m is not None else None
+    if bad is None:
+        k = next(i for i in range(600, 700) if frames[i].gps_p_ned_m is not None)
+        bad = dataclasses.replace(frames[k], gps_p_ned_m=frames[k].gps_p_ned_m + 500.0)
+    a, b = ours.update(dataclasses.replace(bad, t_s=frames[-1].t_s + DT)), ref.update(
+        dataclasses.replace(bad, t_s=frames[-1].t_s + DT))
+    assert ours._rejections["gps"] == ref._rejections["gps"] == 1  # the redo path ran
+    assert np.array_equal(a.p_ned_m, b.p_ned_m) and np.array_equal(ours.kf.P, ref.kf.P)
+
+
 def test_smoother_inverse_is_numpys_bit_for_bit():
     from harness.sim.smoother import _inv
 
