@@ -161,8 +161,8 @@ def test_filter_step_equals_filterpys_own_predict_and_update(run):
     """The fixed-size predict/update against filterpy's KalmanFilter.predict/update on the same recorded frames:
     every estimate, the covariance and the innovation covariance bit for bit."""
     frames, config = run["frames"], run["config"]
-    ours, ref = OnlineEstimator(config, DT), OnlineEstimator(config, DT)
-    ref.use_filterpy = True
+    ours, ref = OnlineEstimator(config, DT), OnlineEstimator(config, DT, use_filterpy=True)
+    assert isinstance(ref.kf, KalmanFilter) and not isinstance(ours.kf, KalmanFilter)
     for f in frames:
         a, b = ours.update(f), ref.update(f)
         assert (np.array_equal(a.p_ned_m, b.p_ned_m) and np.array_equal(a.v_ned_mps, b.v_ned_mps)
@@ -181,6 +181,26 @@ def test_filter_step_equals_filterpys_own_predict_and_update(run):
         dataclasses.replace(bad, t_s=frames[-1].t_s + DT))
     assert ours._rejections["gps"] == ref._rejections["gps"] == 1  # the redo path ran
     assert np.array_equal(a.p_ned_m, b.p_ned_m) and np.array_equal(ours.kf.P, ref.kf.P)
+
+
+def test_smoother_process_noise_is_filterpys():
+    from harness.sim.smoother import white_jerk_q
+
+    for dt, var in ((0.02, 1.0), (0.01, math.radians(4.0) ** 2), (1.0 / 3.0, 0.25), (0.05, 7.3)):
+        assert np.array_equal(white_jerk_q(dt, var), Q_discrete_white_noise(dim=3, dt=dt, var=var))
+
+
+def test_a_run_does_not_import_filterpy():
+    """filterpy's package import (all of filterpy, scipy.stats, scipy.ndimage, ...) is start-up time a run does
+    not need: only the reference mode (``use_filterpy=True``) imports it."""
+    import subprocess
+    import sys
+
+    code = ("import sys; from harness.sim.flight import run_flight, warm_up; warm_up(); "
+            "print(sorted(m for m in sys.modules if m.split('.')[0] == 'filterpy'))")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.strip() == "[]", out.stdout
 
 
 def test_smoother_inverse_is_numpys_bit_for_bit():

@@ -8,8 +8,11 @@ down integration of gyro and accelerometer, and a 16-state *error* vector
     dp (3), dv (3), dtheta (3, NED small-angle attitude error),
     gyro bias (3), accel bias (3), baro bias (1)
 
-is carried by ``filterpy.kalman.KalmanFilter``. After each measurement update
-the error is injected into the nominal state and reset to 0. Why this and not
+is carried by a Kalman filter whose equations are ``filterpy.kalman.KalmanFilter``'s
+(``use_filterpy=True`` runs filterpy's own object; by default the same
+equations run on fixed-size numpy, see :meth:`OnlineEstimator._kf_update`).
+After each measurement update the error is injected into the nominal state and
+reset to 0. Why this and not
 filterpy's EKF or UKF on the full state: the error dynamics are linear in the
 error, so the plain ``KalmanFilter`` with a per-step ``F`` *is* the EKF, with no
 Jacobian callbacks and no quaternion-in-the-state normalisation problems, and a
@@ -52,8 +55,6 @@ import inspect
 import math
 
 import numpy as np
-from filterpy.common import Q_discrete_white_noise  # noqa: F401  (the smoother's, from the one filterpy importer)
-from filterpy.kalman import KalmanFilter
 from scipy.linalg import lapack
 
 from planner.kinematics import euler_roll_rate
@@ -121,6 +122,22 @@ def _mul33(a: list[float], b: list[float]) -> list[float]:
             a6 * b0 + a7 * b3 + a8 * b6, a6 * b1 + a7 * b4 + a8 * b7, a6 * b2 + a7 * b5 + a8 * b8]
 
 
+class _ErrorFilter:
+    """What the filter keeps between steps, under the names filterpy's ``KalmanFilter`` gives them: the error
+    state ``x`` (16, 1), its covariance ``P`` (16, 16) and the last innovation covariance ``S``.
+
+    Why not filterpy's object itself: importing ``filterpy.kalman`` imports all of filterpy and with it
+    ``scipy.stats``, ``scipy.signal`` and ``scipy.ndimage`` (0.75 s of CPU in a fresh process, measured), for a
+    class of which the filter uses two methods. Today a run imports most of that scipy anyway (through
+    ``tuning.extract``), so this saves a run's process ~5 ms; it keeps the filter off that import chain.
+    """
+
+    def __init__(self, dim_x: int) -> None:
+        self.x = np.zeros((dim_x, 1))
+        self.P = np.eye(dim_x)
+        self.S = np.zeros((0, 0))
+
+
 class OnlineEstimator:
     """Causal INS/GNSS/baro/magnetometer error-state Kalman filter.
 
@@ -142,6 +159,10 @@ class OnlineEstimator:
         Consecutive rejected updates of one sensor that count as divergence.
     initial_gyro_bias_rps, initial_accel_bias_mps2 : array (3,), optional
         Known biases [rad/s, m/s^2] (body); their initial uncertainty is then small.
+    use_filterpy : bool
+        Run the predict and update steps with ``filterpy.kalman.KalmanFilter`` itself (imported then) instead
+        of the same equations on fixed-size numpy; the two give the same estimates bit for bit (tested). The
+        reference, for tests.
     """
 
     # Covariance sanity bounds (1-sigma) beyond which the filter is declared diverged.
@@ -149,7 +170,8 @@ class OnlineEstimator:
 
     def __init__(self, config: SensorConfig, dt_s: float, *, fusion_rate_hz: float = 10.0, gate_nis: float = 60.0,
                  max_rejections: int = 25,
-                 initial_gyro_bias_rps: np.ndarray | None = None, initial_accel_bias_mps2: np.ndarray | None = None):
+                 initial_gyro_bias_rps: np.ndarray | None = None, initial_accel_bias_mps2: np.ndarray | None = None,
+                 use_filterpy: bool = False):
         if not (math.isfinite(dt_s) and dt_s > 0):
             raise ValueError(f"dt_s must be > 0, got {dt_s!r}")
         c = self.config = config
@@ -185,8 +207,15 @@ class OnlineEstimator:
         self._rejections = {"gps": 0, "baro": 0, "mag": 0}
         self._t = 0.0
         # Error-state filter.
-        kf = self.kf = KalmanFilter(dim_x=N_ERR, dim_z=1)
-        kf.inv = _spd_inv  # filterpy's documented hook; S is symmetric positive definite
+        self.use_filterpy = use_filterpy
+        if use_filterpy:
+            from filterpy.kalman import KalmanFilter
+
+            kf = self.kf = KalmanFilter(dim_x=N_ERR, dim_z=1)
+            kf.inv = _spd_inv  # filterpy's documented hook; S is symmetric positive definite
+        else:
+            kf = self.kf = _ErrorFilter(N_ERR)
+        self._I = np.eye(N_ERR)
         P = np.zeros(N_ERR)
         P[DP] = 100.0**2
         P[DV] = 10.0**2
@@ -518,11 +547,10 @@ class OnlineEstimator:
             self._kf_update(z[idx], R[np.ix_(idx, idx)], H[idx])
         self._inject(kf.x[:, 0].tolist())
 
-    # filterpy's KalmanFilter defines the filter (it holds x, P and S, and ``use_filterpy = True`` runs its own
-    # predict/update); these two are its equations, in its order, on the same numpy calls, without its per-call
-    # bookkeeping (prior/posterior copies, ``deepcopy(z)``, argument checks): 40-50 % of the two calls' cost
-    # (measured), bit for bit the same P, S and x (tested against filterpy on recorded frames).
-    use_filterpy = False
+    # filterpy's KalmanFilter defines the filter (``use_filterpy=True`` runs it); these two are its predict and
+    # update equations, in its order, on the same numpy calls, without its per-call bookkeeping (prior and
+    # posterior copies, ``deepcopy(z)``, argument checks): 12 % of the whole filter step's CPU time (measured),
+    # bit for bit the same P, S and x (tested against filterpy on recorded frames).
 
     def _kf_predict(self, F: np.ndarray, Q: np.ndarray) -> None:
         """``KalmanFilter.predict(F=F, Q=Q)`` of the zero error state (alpha = 1: filterpy's ``1.0 *`` is exact)."""
@@ -544,9 +572,9 @@ class OnlineEstimator:
         P = kf.P
         PHT = dot(P, H.T)
         S = kf.S = dot(H, PHT) + R
-        K = dot(PHT, kf.inv(S))
+        K = dot(PHT, _spd_inv(S))
         kf.x = self._x0 + dot(K, z)
-        I_KH = kf._I - dot(K, H)
+        I_KH = self._I - dot(K, H)
         kf.P = dot(dot(I_KH, P), I_KH.T) + dot(dot(K, R), K.T)
 
     def _align_gps(self, frame: SensorFrame) -> None:

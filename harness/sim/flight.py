@@ -90,6 +90,24 @@ def scaled_sensor_config(aircraft: str, overrides: dict[str, float], noise_scale
     return replace(cfg, **scaled)
 
 
+def warm_up(aircraft: str = DEFAULT_AIRCRAFT, nodes: int = 100) -> None:
+    """Do once, for this process, the work that is the same for every run of ``aircraft`` (a pool worker calls
+    it at start, so that its first run costs what every later one does).
+
+    Imports what :func:`run_flight` imports on first use (the MAVLink link and its dialect, the tlog and
+    ground-station writers), builds the planner's
+    NLP for ``(aircraft, nodes)`` into the process-wide cache that :func:`plan_for` takes it from
+    (:func:`planner.get_planner`; 0.27 s at N = 100, measured), and loads the JSBSim model once (its first
+    load reads the XML from disk). Every run still builds its own JSBSim instance and plans cold, so a run's
+    numbers do not depend on what the process did before (tested: a run flown after ``warm_up`` and another
+    run gives the same metrics, bit for bit, as the same run in a fresh process).
+    """
+    from . import gcs, mavlink_adapter, mavlink_link, tlog  # noqa: F401  (run_flight's lazy imports)
+
+    get_planner(load_envelope(aircraft), nodes)
+    JsbsimVehicle.from_profile(aircraft)._new_fdm()
+
+
 def plan_for(cfg: FlightConfig, planner: TurnPlanner | None = None):
     planner = planner or get_planner(load_envelope(cfg.aircraft), cfg.nodes)  # built once per process
     # always a cold solve: a warm start would make the plan depend on what this process planned before

@@ -2,7 +2,8 @@
 
 (Moved from ``harness/estimator.py``; the method is described in that module's
 docstring, "Offline".) filterpy stays imported by :mod:`harness.sim.estimator`
-alone: ``Q_discrete_white_noise`` comes from there.
+alone; the smoother's process noise is :func:`white_jerk_q` (equal to filterpy's
+``Q_discrete_white_noise(dim=3)``, tested).
 """
 
 from __future__ import annotations
@@ -14,19 +15,21 @@ import numpy as np
 from planner.types import Trajectory
 from planner.units import G_MPS2
 
-from .estimator import OnlineEstimator, Q_discrete_white_noise
+from .estimator import OnlineEstimator
 from .sensors import G_NED_MPS2, SensorConfig, euler_rates
 from .types import SensorFrame
 
 
-def _inv(a: np.ndarray) -> np.ndarray:
+def _inv(a: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
     """``np.linalg.inv`` of a stack of matrices, without its per-call wrapper (dtype checks, errstate context).
 
     The same LAPACK gufunc and so the same result, bit for bit (tested), at 4.3 instead of 7.5 us per (10, 3, 3)
     stack (measured): the covariance recursion below calls it twice per step. The matrices here are symmetric
     positive definite, so the wrapper's singular-matrix error cannot occur.
     """
-    return _INV_GUFUNC(a, signature="d->d")
+    if out is None:
+        return _INV_GUFUNC(a, signature="d->d")
+    return _INV_GUFUNC(a, signature="d->d", out=out)
 
 
 try:
@@ -34,15 +37,25 @@ try:
 
     _INV_GUFUNC = _umath_linalg.inv
 except (ImportError, AttributeError):  # a numpy without the private module: its public wrapper
-    def _INV_GUFUNC(a: np.ndarray, signature: str) -> np.ndarray:
-        return np.linalg.inv(a)
+    def _INV_GUFUNC(a: np.ndarray, signature: str, out: np.ndarray | None = None) -> np.ndarray:
+        if out is None:
+            return np.linalg.inv(a)
+        out[...] = np.linalg.inv(a)
+        return out
+
+
+def white_jerk_q(dt_s: float, var: float) -> np.ndarray:
+    """Process noise (3, 3) of a (value, rate, acceleration) state driven by white jerk of variance ``var``,
+    in the discrete white-noise form: ``Gamma Gamma^T var`` with ``Gamma = (dt^2/2, dt, 1)``."""
+    d2 = dt_s**2
+    return np.array([[dt_s**4 / 4, dt_s**3 / 2, d2 / 2], [dt_s**3 / 2, d2, dt_s], [d2 / 2, dt_s, 1.0]]) * var
 
 
 def smooth_channels(dt_s: float, jerk_sigma: np.ndarray, z: np.ndarray, r: np.ndarray, *,
                     loglik_from: int | None = None) -> np.ndarray | tuple[np.ndarray, np.ndarray]:
     """RTS-smoothed (value, rate, acceleration) of ``c`` independent channels, shape (n, c, 3).
 
-    Model per channel: piecewise-constant white jerk (filterpy's
+    Model per channel: piecewise-constant white jerk (:func:`white_jerk_q`, filterpy's
     ``Q_discrete_white_noise(dim=3, var=jerk_sigma**2)``), ``jerk_sigma`` = 1-sigma
     change of acceleration per step. Measurements are direct readings of state
     components: ``z[k, j, i]`` of component i of channel j at step k, variance
@@ -72,7 +85,7 @@ def smooth_channels(dt_s: float, jerk_sigma: np.ndarray, z: np.ndarray, r: np.nd
     n, c, _ = z.shape
     F = np.array([[1.0, dt_s, 0.5 * dt_s * dt_s], [0.0, 1.0, dt_s], [0.0, 0.0, 1.0]])
     FT = F.T
-    Q = np.stack([Q_discrete_white_noise(dim=3, dt=dt_s, var=float(s) ** 2) for s in jerk_sigma])
+    Q = np.stack([white_jerk_q(dt_s, float(s) ** 2) for s in jerk_sigma])
     seen = np.isfinite(r)
     w = np.where(seen, 1.0 / np.where(seen, r, 1.0), 0.0)  # information of each reading
     Wz = w * np.where(seen, z, 0.0)
@@ -87,16 +100,17 @@ def smooth_channels(dt_s: float, jerk_sigma: np.ndarray, z: np.ndarray, r: np.nd
     # -- covariances (data-independent)
     Pp = np.empty((n, c, 3, 3))  # prior
     Pf = np.empty((n, c, 3, 3))  # posterior
-    inv, matmul = _inv, np.matmul
-    P = np.broadcast_to(np.diag([1e4, 1e2, 1e2]), (c, 3, 3)).copy()
-    for k in range(n):
+    Ppi = np.empty((n, c, 3, 3))  # the prior's inverse (the information form needs it anyway)
+    inv, matmul, add = _inv, np.matmul, np.add
+    Pp[0] = np.diag([1e4, 1e2, 1e2])
+    tmp = np.empty((c, 3, 3))
+    for k in range(n):  # every result written in place (out=): the same operations, no temporaries
         if k:
-            P = matmul(matmul(F, P), FT) + Q
-        Pp[k] = P
-        P = inv(inv(P) + W[k])
-        Pf[k] = P
+            matmul(matmul(F, Pf[k - 1], out=tmp), FT, out=Pp[k])
+            add(Pp[k], Q, out=Pp[k])
+        inv(Pp[k], out=Ppi[k])
+        inv(add(Ppi[k], W[k], out=tmp), out=Pf[k])
     # -- states: x_k = Pf_k (Pp_k^-1 F x_{k-1} + Wz_k)
-    Ppi = inv(Pp)
     G = Pf @ Ppi @ F
     u = np.einsum("kcij,kcj->kci", Pf, Wz)
     xf = np.empty((n, c, 3))
