@@ -2,10 +2,11 @@
 the Kalman filter (both nodes in one process, and the flight-control node in its own process), at 50 and
 100 Hz control (one 90 deg turn at 70 kt, ~37 s of sim time).
 
-    python benchmarks/closed_loop.py [--repeats 5] [--out FILE]
+    python benchmarks/closed_loop.py [--repeats 5] [--no-fc-process] [--out FILE]
 
 Real-time factor = sim time / wall time of the loop, from the end of the air
-start to the last step (the offline reconstruction is timed apart).
+start to the last step (the offline reconstruction is timed apart, and
+``reconstruct / loop`` is its wall time over the loop's, per run, median).
 
 The host's speed drifts (a shared VM: CPU steal), so every loop run is paired
 with pure-JSBSim runs measured just before and just after it (their geometric
@@ -29,7 +30,7 @@ import time
 from _common import table, write_result
 
 from harness.sim.jsbsim_vehicle import JsbsimVehicle
-from harness.sim.flight import FlightConfig, run_flight, sim_rate_for
+from harness.sim.flight import FlightConfig, run_flight, sim_rate_for, warm_up
 
 SIM_S = 37.0
 CASES = (("direct", "loop, direct calls, filter"), ("mavlink", "loop over MAVLink/UDP, filter"),
@@ -59,35 +60,45 @@ def loop_run(control_hz: float, case: str) -> dict[str, float]:
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--repeats", type=int, default=5, help="runs per case (default 5); medians are reported")
+    ap.add_argument("--no-fc-process", action="store_true", help="skip the FC-in-its-own-process case")
     ap.add_argument("--out")
     args = ap.parse_args(argv)
+    if args.repeats < 1:
+        print("closed_loop: --repeats must be >= 1", file=sys.stderr)
+        return 2
+    cases_run = tuple(c for c in CASES if not (args.no_fc_process and c[0] == "mavlink_fc_process"))
+    warm_up()
     rows, res = [], []
     med = statistics.median
     for hz in (50.0, 100.0):
-        runs: dict[str, list] = {case: [] for case, _ in CASES}
+        runs: dict[str, list] = {case: [] for case, _ in cases_run}
         for _ in range(args.repeats):  # the cases take turns, so a slow spell of the host hits them alike
-            for case, _ in CASES:
+            for case, _ in cases_run:
                 before = pure_jsbsim(hz)
                 m = loop_run(hz, case)
                 runs[case].append((math.sqrt(before * pure_jsbsim(hz)), m))  # the host's speed around the run
-        cases = [(case, label, runs[case]) for case, label in CASES]
+        cases = [(case, label, runs[case]) for case, label in cases_run]
         pure_all = [p for _, _, pairs in cases for p, _ in pairs]
         pj = med(pure_all)
         rows.append([f"{hz:g}", f"pure JSBSim at {sim_rate_for(hz):g} Hz", pj, f"{min(pure_all):.0f}..{max(pure_all):.0f}",
-                     1.0, "", ""])
+                     1.0, "", "", ""])
         res.append({"control_hz": hz, "case": "pure_jsbsim", "sim_rate_hz": sim_rate_for(hz), "rtf": pj,
                     "rtf_min": min(pure_all), "rtf_max": max(pure_all)})
         for transport, label, pairs in cases:
             rtfs = [m["real_time_factor"] for _, m in pairs]
             cost = med(p / m["real_time_factor"] for p, m in pairs)
+            share = med(m["reconstruct_wall_s"] / m["loop_wall_s"] for _, m in pairs)
             rows.append([f"{hz:g}", label, med(rtfs), f"{min(rtfs):.0f}..{max(rtfs):.0f}", cost,
-                         med(m["loop_wall_s"] for _, m in pairs), med(m["reconstruct_wall_s"] for _, m in pairs)])
+                         med(m["loop_wall_s"] for _, m in pairs), med(m["reconstruct_wall_s"] for _, m in pairs),
+                         f"{100 * share:.0f} %"])
             res.append({"control_hz": hz, "case": transport, "rtf": med(rtfs), "rtf_min": min(rtfs), "rtf_max": max(rtfs),
                         "cost_x_jsbsim": cost, "paired_pure_jsbsim_rtf": [p for p, _ in pairs], "rtf_runs": rtfs,
                         "loop_wall_s": med(m["loop_wall_s"] for _, m in pairs),
                         "reconstruct_wall_s": med(m["reconstruct_wall_s"] for _, m in pairs),
+                        "reconstruct_share_of_loop": share,
                         "airstart_wall_s": med(m["airstart_wall_s"] for _, m in pairs)})
-    print(table(["control Hz", "case", "real-time factor", "range", "x JSBSim", "loop wall s", "reconstruct s"], rows))
+    print(table(["control Hz", "case", "real-time factor", "range", "x JSBSim", "loop wall s", "reconstruct s",
+                 "reconstruct / loop"], rows))
     write_result("closed_loop", {"repeats": args.repeats, "sim_time_s": SIM_S, "results": res}, args.out)
     return 0
 

@@ -39,7 +39,7 @@ from harness.sim import mavlink_link as link_mod
 from harness.sim import sensors as sensors_mod
 from harness.sim import smoother as smoother_mod
 from harness.sim import control as control_mod
-from harness.sim.flight import FlightConfig, run_flight
+from harness.sim.flight import FlightConfig, run_flight, warm_up
 from planner import nlp as planner_nlp
 
 
@@ -122,6 +122,10 @@ _TARGETS = (
 )
 
 
+_LOOP_REST = "loop, the rest (series rows, bookkeeping)"
+_IN_LOOP = set(n for n, _, _ in _TARGETS[: [n for n, _, _ in _TARGETS].index(_LOOP_REST)])  # timed inside the loop
+
+
 def _install(sec: Sections) -> list[tuple]:
     """Wrap the targets; returns what to restore."""
     saved = []
@@ -163,9 +167,8 @@ def sectioned_run(cfg: FlightConfig) -> tuple[dict[str, float], dict[str, int], 
     assert r.ok, r.message
     m = r.metrics
     excl = dict(sec.excl)
-    loop_names = [n for n, o, _ in _TARGETS[:21]]  # the sections inside the loop
-    in_loop = sum(v for k, v in excl.items() if k in loop_names)
-    excl["loop, the rest (series rows, bookkeeping)"] = m["loop_wall_s"] - in_loop
+    in_loop = sum(v for k, v in excl.items() if k in _IN_LOOP)
+    excl[_LOOP_REST] = m["loop_wall_s"] - in_loop
     excl["set-up, air start, evaluation, the rest"] = total - sum(excl.values())
     return excl, dict(sec.calls), {"loop_wall_s": m["loop_wall_s"], "reconstruct_wall_s": m["reconstruct_wall_s"],
                                     "airstart_wall_s": m["airstart_wall_s"], "run_flight_wall_s": total,
@@ -184,7 +187,8 @@ def main(argv=None) -> int:
         return 2
     cfg = FlightConfig(control_hz=args.control_hz)
     plain = []
-    run_flight(cfg)  # warm-up: imports, planner build, first JSBSim load
+    warm_up()
+    run_flight(cfg)  # and a first run
     runs = []
     for _ in range(args.repeats):  # unprofiled and sectioned runs take turns
         r = run_flight(cfg)
@@ -201,7 +205,7 @@ def main(argv=None) -> int:
     rows = []
     for n in names:
         rows.append([n, calls[n] or "", excl[n] * 1e3, excl[n] / steps * 1e6, f"{100 * excl[n] / loop_wall:.1f} %"])
-    loop_sum = sum(excl[n] for n in names[:22])
+    loop_sum = sum(excl[n] for n in names if n in _IN_LOOP or n == _LOOP_REST)
     rec = excl["reconstruction: filter passes"] + excl["reconstruction: RTS smoother"]
     rows.append(["loop (sum of its rows)", "", loop_sum * 1e3, loop_sum / steps * 1e6, "100.0 %"])
     rows.append(["reconstruction (sum)", "", rec * 1e3, rec / steps * 1e6, f"{100 * rec / loop_wall:.1f} %"])

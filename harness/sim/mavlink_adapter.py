@@ -256,6 +256,11 @@ def _crc16_more(buf: bytes | memoryview, crc: int) -> int:
     return x.crc
 
 
+# the CRC function the codec calls per packet: pymavlink's C one directly (a Python wrapper per call costs more
+# than the CRC of a HIL packet), else the pure-Python fallback above
+_crc_more = _MCRF4XX if _MCRF4XX is not None else _crc16_more
+
+
 def _layout(msgid: int) -> tuple[struct.Struct, bytes]:
     """(wire struct, CRC_EXTRA byte) of a message id, from pymavlink's message class (cached)."""
     got = _LAYOUTS.get(msgid)
@@ -284,16 +289,16 @@ class FastCodec:
         self._streams: dict[tuple[int, int, int], int] = {}
 
     def pack(self, msgid: int, fields: tuple) -> bytes:
-        layout, extra = _layout(msgid)
+        layout, extra = _LAYOUTS.get(msgid) or _layout(msgid)
         payload = layout.pack(*fields).rstrip(b"\0") or b"\0"
-        header = _HEADER.pack(0xFD, len(payload), 1 if self.key is not None else 0, 0, self.seq,
-                              self.system_id, self.component_id, msgid & 0xFFFF, msgid >> 16)
+        key = self.key
+        body = _HEADER.pack(0xFD, len(payload), 1 if key is not None else 0, 0, self.seq,
+                            self.system_id, self.component_id, msgid & 0xFFFF, msgid >> 16) + payload
         self.seq = (self.seq + 1) & 0xFF
-        crc = _crc16_more(extra, _crc16_more(payload, _crc16_more(memoryview(header)[1:], 0xFFFF)))
-        pkt = header + payload + _CRC.pack(crc)
-        if self.key is not None:
+        pkt = body + _CRC.pack(_crc_more(extra, _crc_more(memoryview(body)[1:], 0xFFFF)))  # CRC from len to payload
+        if key is not None:
             pkt += _SIGN_TS.pack(self.link_id, self.timestamp)[:7]
-            pkt += hashlib.sha256(self.key + pkt).digest()[:6]
+            pkt += hashlib.sha256(key + pkt).digest()[:6]
             self.timestamp += 1
         return pkt
 
@@ -310,8 +315,8 @@ class FastCodec:
         cls = mavlink2.mavlink_map.get(msgid)
         if cls is None:
             raise CodecError("unknown", f"mavlink_adapter: unknown message id {msgid}")
-        layout, extra = _layout(msgid)
-        if _crc16_more(extra, _crc16_more(memoryview(pkt)[1:end], 0xFFFF)) != (pkt[end] | (pkt[end + 1] << 8)):
+        layout, extra = _LAYOUTS.get(msgid) or _layout(msgid)
+        if _crc_more(extra, _crc_more(memoryview(pkt)[1:end], 0xFFFF)) != (pkt[end] | (pkt[end + 1] << 8)):
             raise CodecError("crc", f"mavlink_adapter: bad CRC in {cls.msgname}")
         if self.key is not None:
             if not signed:
