@@ -2,7 +2,7 @@
 the Kalman filter (both nodes in one process, and the flight-control node in its own process), at 50 and
 100 Hz control (one 90 deg turn at 70 kt, ~37 s of sim time).
 
-    python benchmarks/closed_loop.py [--repeats 5] [--no-fc-process] [--out FILE]
+    python benchmarks/closed_loop.py [--repeats 5] [--no-fc-process] [--clock wall|cpu] [--out FILE]
 
 Real-time factor = sim time / wall time of the loop, from the end of the air
 start to the last step (the offline reconstruction is timed apart, and
@@ -17,6 +17,14 @@ is at the moment: on a host where pure JSBSim runs at R x, expect the loop at
 about R / (x JSBSim). With the FC node in its own process the two nodes run in
 parallel on two cores (``fc_process``: each command takes effect one control
 step late), so its figure needs a second free core.
+
+``--clock cpu`` times the same spans (pure JSBSim, the loop, the
+reconstruction) with this thread's CPU time (``time.thread_time``) instead of
+the wall clock: on a host shared with other work it leaves out the time the
+process waited for a core (the loop's and the evaluation's ``time`` module is
+swapped for one whose ``perf_counter`` is ``thread_time``, in this process
+only). It cannot time the FC-process case (the child's CPU is not this
+thread's), which it skips.
 """
 
 from __future__ import annotations
@@ -26,6 +34,7 @@ import math
 import statistics
 import sys
 import time
+import types
 
 from _common import table, write_result
 
@@ -37,16 +46,19 @@ CASES = (("direct", "loop, direct calls, filter"), ("mavlink", "loop over MAVLin
          ("mavlink_fc_process", "same, FC in its own process (1-step delay)"))
 
 
+_clock = time.perf_counter
+
+
 def pure_jsbsim(control_hz: float, sim_s: float = SIM_S) -> float:
     """RTF of JSBSim's own frames for ``sim_s`` of straight flight after the air start (no Python around it)."""
     v = JsbsimVehicle.from_profile("ah1s", rate_hz=sim_rate_for(control_hz))
     v.reset(70.0, 1000.0, 0.0)
     fdm = v._require()
     n = int(sim_s * v.rate_hz)
-    t0 = time.perf_counter()
+    t0 = _clock()
     for _ in range(n):
         fdm.run()
-    return sim_s / (time.perf_counter() - t0)
+    return sim_s / (_clock() - t0)
 
 
 def loop_run(control_hz: float, case: str) -> dict[str, float]:
@@ -61,12 +73,23 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--repeats", type=int, default=5, help="runs per case (default 5); medians are reported")
     ap.add_argument("--no-fc-process", action="store_true", help="skip the FC-in-its-own-process case")
+    ap.add_argument("--clock", choices=("wall", "cpu"), default="wall",
+                    help="wall clock (default) or this thread's CPU time (see the module docstring)")
     ap.add_argument("--out")
     args = ap.parse_args(argv)
     if args.repeats < 1:
         print("closed_loop: --repeats must be >= 1", file=sys.stderr)
         return 2
-    cases_run = tuple(c for c in CASES if not (args.no_fc_process and c[0] == "mavlink_fc_process"))
+    skip_fc = args.no_fc_process or args.clock == "cpu"
+    cases_run = tuple(c for c in CASES if not (skip_fc and c[0] == "mavlink_fc_process"))
+    if args.clock == "cpu":
+        global _clock
+        from harness.sim import evaluation, loop
+
+        _clock = time.thread_time
+        cpu_time = types.SimpleNamespace(perf_counter=time.thread_time, monotonic=time.monotonic, sleep=time.sleep,
+                                         time=time.time)
+        loop.time = evaluation.time = cpu_time
     warm_up()
     rows, res = [], []
     med = statistics.median
@@ -97,9 +120,11 @@ def main(argv=None) -> int:
                         "reconstruct_wall_s": med(m["reconstruct_wall_s"] for _, m in pairs),
                         "reconstruct_share_of_loop": share,
                         "airstart_wall_s": med(m["airstart_wall_s"] for _, m in pairs)})
-    print(table(["control Hz", "case", "real-time factor", "range", "x JSBSim", "loop wall s", "reconstruct s",
+    unit = "wall s" if args.clock == "wall" else "CPU s"
+    print(table(["control Hz", "case", "real-time factor", "range", "x JSBSim", f"loop {unit}", f"reconstruct {unit}",
                  "reconstruct / loop"], rows))
-    write_result("closed_loop", {"repeats": args.repeats, "sim_time_s": SIM_S, "results": res}, args.out)
+    write_result("closed_loop" if args.clock == "wall" else "closed_loop_cpu",
+                 {"repeats": args.repeats, "clock": args.clock, "sim_time_s": SIM_S, "results": res}, args.out)
     return 0
 
 
