@@ -3,8 +3,8 @@
     python benchmarks/loop_profile.py [--control-hz 50] [--repeats 3] [--top 20] [--out FILE]
 
 One default run (``FlightConfig()``: a 90 deg turn at 70 kt, MAVLink link,
-signed, the online filter) is flown once to warm the process up (imports,
-planner build), then ``--repeats`` times with timers around the parts the loop
+signed, the online filter) is flown once after ``warm_up()`` (imports, planner
+build, a first JSBSim load), then ``--repeats`` times with timers around the parts the loop
 calls, then once under cProfile. Sections are *exclusive*: a timer that runs
 inside another (the filter's predict inside its update) is subtracted from
 the outer one, so the rows add up to the wall time that the timers saw.
@@ -115,7 +115,7 @@ _TARGETS = (
     ("control reference for the record", control_mod.TurnController, "reference_at"),
     ("FC node step (records, coasting)", loop_mod.FcNode, "step"),
     ("loop, the rest (series rows, bookkeeping)", None, None),
-    ("reconstruction: filter passes", eval_mod, "reconstruct"),
+    ("reconstruction: filter pass, arrays", eval_mod, "reconstruct"),
     ("reconstruction: RTS smoother", smoother_mod, "smooth_channels"),
     ("planner (one cold solve per run)", planner_nlp.TurnPlanner, "plan"),
     ("set-up, air start, evaluation, the rest", None, None),
@@ -206,7 +206,7 @@ def main(argv=None) -> int:
     for n in names:
         rows.append([n, calls[n] or "", excl[n] * 1e3, excl[n] / steps * 1e6, f"{100 * excl[n] / loop_wall:.1f} %"])
     loop_sum = sum(excl[n] for n in names if n in _IN_LOOP or n == _LOOP_REST)
-    rec = excl["reconstruction: filter passes"] + excl["reconstruction: RTS smoother"]
+    rec = excl["reconstruction: filter pass, arrays"] + excl["reconstruction: RTS smoother"]
     rows.append(["loop (sum of its rows)", "", loop_sum * 1e3, loop_sum / steps * 1e6, "100.0 %"])
     rows.append(["reconstruction (sum)", "", rec * 1e3, rec / steps * 1e6, f"{100 * rec / loop_wall:.1f} %"])
     print(f"one default run at {args.control_hz:g} Hz ({sim_s:.1f} s sim, {steps} steps), medians of {args.repeats}; "
