@@ -43,7 +43,7 @@ def run():
     rec = reconstruct(frames, config)
     rec_s = time.process_time() - t0
     return {"truth": truth, "flown": trajectory_from_truth(truth), "config": config, "frames": frames,
-            "est": estimates, "us_per_step": us_per_step, "rec": rec, "rec_s": rec_s}
+            "est": estimates, "filter": est, "us_per_step": us_per_step, "rec": rec, "rec_s": rec_s}
 
 
 def test_online_accuracy(run):
@@ -109,6 +109,107 @@ def test_fixed_roll_jerk_and_one_pass(run):
         reconstruct(run["frames"], run["config"], passes=0)
     with pytest.raises(ValueError, match="reconstruct: need at least 10 frames, got 5"):
         reconstruct(run["frames"][:5], run["config"])
+
+
+_TRAJ_KEYS = ("t", "x", "y", "z", "psi", "phi", "phi_dot", "v")
+
+
+def _same_trajectory(a, b) -> bool:
+    return all(np.array_equal(getattr(a, k), getattr(b, k)) for k in _TRAJ_KEYS) and a.meta == b.meta
+
+
+def test_online_filter_replaces_the_first_offline_pass_bit_for_bit(run, monkeypatch):
+    frames, config, est = run["frames"], run["config"], run["filter"]
+    assert est.is_fresh_pass_over(len(frames), config, DT)
+    full = reconstruct(frames, config, DT)
+    calls = []
+    advance = OnlineEstimator._advance
+    monkeypatch.setattr(OnlineEstimator, "_advance", lambda self, *a: (calls.append(1), advance(self, *a))[1])
+    reused = reconstruct(frames, config, DT, online=est)
+    assert len(calls) == len(frames)  # one causal pass instead of two
+    assert _same_trajectory(full, reused)
+    calls.clear()
+    three = reconstruct(frames, config, DT, passes=3, online=est)
+    assert len(calls) == 2 * len(frames)
+    monkeypatch.undo()
+    assert _same_trajectory(three, reconstruct(frames, config, DT, passes=3))
+
+
+def test_a_filter_that_did_not_run_as_the_first_pass_is_not_taken(run):
+    frames, config = run["frames"], run["config"]
+    n = len(frames)
+    short = OnlineEstimator(config, DT)
+    for f in frames[:-1]:
+        short.update(f)
+    other = OnlineEstimator(config, DT, gate_nis=30.0)
+    for f in frames:
+        other.update(f)
+    assert not short.is_fresh_pass_over(n, config, DT)
+    assert not other.is_fresh_pass_over(n, config, DT)
+    assert not run["filter"].is_fresh_pass_over(n, dataclasses.replace(config), DT)  # equal, not the same object
+    assert not run["filter"].is_fresh_pass_over(n, config, DT * 2)
+    biased = OnlineEstimator(config, DT, initial_gyro_bias_rps=np.zeros(3))
+    for f in frames:
+        biased.update(f)
+    assert not biased.is_fresh_pass_over(n, config, DT)
+    full = reconstruct(frames, config, DT)
+    assert _same_trajectory(full, reconstruct(frames, config, DT, online=other))
+    assert _same_trajectory(full, reconstruct(frames, config, DT, online=short))
+
+
+def test_filter_step_equals_filterpys_own_predict_and_update(run):
+    """The fixed-size predict/update against filterpy's KalmanFilter.predict/update on the same recorded frames:
+    every estimate, the covariance and the innovation covariance bit for bit."""
+    frames, config = run["frames"], run["config"]
+    ours, ref = OnlineEstimator(config, DT), OnlineEstimator(config, DT, use_filterpy=True)
+    assert isinstance(ref.kf, KalmanFilter) and not isinstance(ours.kf, KalmanFilter)
+    for f in frames:
+        a, b = ours.update(f), ref.update(f)
+        assert (np.array_equal(a.p_ned_m, b.p_ned_m) and np.array_equal(a.v_ned_mps, b.v_ned_mps)
+                and np.array_equal(a.euler_rad, b.euler_rad) and np.array_equal(a.omega_b_rps, b.omega_b_rps)
+                and a.phi_dot_rps == b.phi_dot_rps), f.t_s
+    assert np.array_equal(ours.kf.P, ref.kf.P) and np.array_equal(ours.kf.S, ref.kf.S)
+    assert ours.last_nis == ref.last_nis
+    assert np.array_equal(ours.bg, ref.bg) and np.array_equal(ours.ba, ref.ba) and ours.bb == ref.bb
+    # and the gate's redo path (a rejected group): one bad GNSS fix, same answer both ways
+    bad = dataclasses.replace(frames[600], gps_p_ned_m=frames[600].gps_p_ned_m + 500.0) \
+        if frames[600].gps_p_ned_m is not None else None
+    if bad is None:
+        k = next(i for i in range(600, 700) if frames[i].gps_p_ned_m is not None)
+        bad = dataclasses.replace(frames[k], gps_p_ned_m=frames[k].gps_p_ned_m + 500.0)
+    a, b = ours.update(dataclasses.replace(bad, t_s=frames[-1].t_s + DT)), ref.update(
+        dataclasses.replace(bad, t_s=frames[-1].t_s + DT))
+    assert ours._rejections["gps"] == ref._rejections["gps"] == 1  # the redo path ran
+    assert np.array_equal(a.p_ned_m, b.p_ned_m) and np.array_equal(ours.kf.P, ref.kf.P)
+
+
+def test_smoother_process_noise_is_filterpys():
+    from harness.sim.smoother import white_jerk_q
+
+    for dt, var in ((0.02, 1.0), (0.01, math.radians(4.0) ** 2), (1.0 / 3.0, 0.25), (0.05, 7.3)):
+        assert np.array_equal(white_jerk_q(dt, var), Q_discrete_white_noise(dim=3, dt=dt, var=var))
+
+
+def test_a_run_does_not_import_filterpy():
+    """filterpy's package import (all of filterpy, scipy.stats, scipy.ndimage, ...) is start-up time a run does
+    not need: only the reference mode (``use_filterpy=True``) imports it."""
+    import subprocess
+    import sys
+
+    code = ("import sys; from harness.sim.flight import run_flight, warm_up; warm_up(); "
+            "print(sorted(m for m in sys.modules if m.split('.')[0] == 'filterpy'))")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.strip() == "[]", out.stdout
+
+
+def test_smoother_inverse_is_numpys_bit_for_bit():
+    from harness.sim.smoother import _inv
+
+    rng = np.random.default_rng(3)
+    a = rng.standard_normal((10, 3, 3))
+    spd = a @ a.transpose(0, 2, 1) + 0.1 * np.eye(3)
+    assert np.array_equal(_inv(spd), np.linalg.inv(spd))
 
 
 def _filterpy_reference(dt, jerk, z, r, loglik_from):

@@ -2,7 +2,8 @@
 
 (Moved from ``harness/estimator.py``; the method is described in that module's
 docstring, "Offline".) filterpy stays imported by :mod:`harness.sim.estimator`
-alone: ``Q_discrete_white_noise`` comes from there.
+alone; the smoother's process noise is :func:`white_jerk_q` (equal to filterpy's
+``Q_discrete_white_noise(dim=3)``, tested).
 """
 
 from __future__ import annotations
@@ -14,16 +15,47 @@ import numpy as np
 from planner.types import Trajectory
 from planner.units import G_MPS2
 
-from .estimator import OnlineEstimator, Q_discrete_white_noise
+from .estimator import OnlineEstimator
 from .sensors import G_NED_MPS2, SensorConfig, euler_rates
 from .types import SensorFrame
+
+
+def _inv(a: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
+    """``np.linalg.inv`` of a stack of matrices, without its per-call wrapper (dtype checks, errstate context).
+
+    The same LAPACK gufunc and so the same result, bit for bit (tested), at 4.3 instead of 7.5 us per (10, 3, 3)
+    stack (measured): the covariance recursion below calls it twice per step. The matrices here are symmetric
+    positive definite, so the wrapper's singular-matrix error cannot occur.
+    """
+    if out is None:
+        return _INV_GUFUNC(a, signature="d->d")
+    return _INV_GUFUNC(a, signature="d->d", out=out)
+
+
+try:
+    from numpy.linalg import _umath_linalg
+
+    _INV_GUFUNC = _umath_linalg.inv
+except (ImportError, AttributeError):  # a numpy without the private module: its public wrapper
+    def _INV_GUFUNC(a: np.ndarray, signature: str, out: np.ndarray | None = None) -> np.ndarray:
+        if out is None:
+            return np.linalg.inv(a)
+        out[...] = np.linalg.inv(a)
+        return out
+
+
+def white_jerk_q(dt_s: float, var: float) -> np.ndarray:
+    """Process noise (3, 3) of a (value, rate, acceleration) state driven by white jerk of variance ``var``,
+    in the discrete white-noise form: ``Gamma Gamma^T var`` with ``Gamma = (dt^2/2, dt, 1)``."""
+    d2 = dt_s**2
+    return np.array([[dt_s**4 / 4, dt_s**3 / 2, d2 / 2], [dt_s**3 / 2, d2, dt_s], [d2 / 2, dt_s, 1.0]]) * var
 
 
 def smooth_channels(dt_s: float, jerk_sigma: np.ndarray, z: np.ndarray, r: np.ndarray, *,
                     loglik_from: int | None = None) -> np.ndarray | tuple[np.ndarray, np.ndarray]:
     """RTS-smoothed (value, rate, acceleration) of ``c`` independent channels, shape (n, c, 3).
 
-    Model per channel: piecewise-constant white jerk (filterpy's
+    Model per channel: piecewise-constant white jerk (:func:`white_jerk_q`, filterpy's
     ``Q_discrete_white_noise(dim=3, var=jerk_sigma**2)``), ``jerk_sigma`` = 1-sigma
     change of acceleration per step. Measurements are direct readings of state
     components: ``z[k, j, i]`` of component i of channel j at step k, variance
@@ -53,7 +85,7 @@ def smooth_channels(dt_s: float, jerk_sigma: np.ndarray, z: np.ndarray, r: np.nd
     n, c, _ = z.shape
     F = np.array([[1.0, dt_s, 0.5 * dt_s * dt_s], [0.0, 1.0, dt_s], [0.0, 0.0, 1.0]])
     FT = F.T
-    Q = np.stack([Q_discrete_white_noise(dim=3, dt=dt_s, var=float(s) ** 2) for s in jerk_sigma])
+    Q = np.stack([white_jerk_q(dt_s, float(s) ** 2) for s in jerk_sigma])
     seen = np.isfinite(r)
     w = np.where(seen, 1.0 / np.where(seen, r, 1.0), 0.0)  # information of each reading
     Wz = w * np.where(seen, z, 0.0)
@@ -68,16 +100,17 @@ def smooth_channels(dt_s: float, jerk_sigma: np.ndarray, z: np.ndarray, r: np.nd
     # -- covariances (data-independent)
     Pp = np.empty((n, c, 3, 3))  # prior
     Pf = np.empty((n, c, 3, 3))  # posterior
-    inv, matmul = np.linalg.inv, np.matmul
-    P = np.broadcast_to(np.diag([1e4, 1e2, 1e2]), (c, 3, 3)).copy()
-    for k in range(n):
+    Ppi = np.empty((n, c, 3, 3))  # the prior's inverse (the information form needs it anyway)
+    inv, matmul, add = _inv, np.matmul, np.add
+    Pp[0] = np.diag([1e4, 1e2, 1e2])
+    tmp = np.empty((c, 3, 3))
+    for k in range(n):  # every result written in place (out=): the same operations, no temporaries
         if k:
-            P = matmul(matmul(F, P), FT) + Q
-        Pp[k] = P
-        P = inv(inv(P) + W[k])
-        Pf[k] = P
+            matmul(matmul(F, Pf[k - 1], out=tmp), FT, out=Pp[k])
+            add(Pp[k], Q, out=Pp[k])
+        inv(Pp[k], out=Ppi[k])
+        inv(add(Ppi[k], W[k], out=tmp), out=Pf[k])
     # -- states: x_k = Pf_k (Pp_k^-1 F x_{k-1} + Wz_k)
-    Ppi = inv(Pp)
     G = Pf @ Ppi @ F
     u = np.einsum("kcij,kcj->kci", Pf, Wz)
     xf = np.empty((n, c, 3))
@@ -113,7 +146,7 @@ ROLL_JERK_GRID_DPS3 = (1.0, 2.0, 4.0, 8.0, 16.0, 32.0)
 
 def reconstruct(frames: list[SensorFrame], config: SensorConfig, dt_s: float | None = None, *,
                 roll_jerk_dps3: float | None = None, heading_jerk_dps3: float = 1.0, position_jerk_mps3: float = 0.5,
-                passes: int = 2) -> Trajectory:
+                passes: int = 2, online: OnlineEstimator | None = None) -> Trajectory:
     """The flown trajectory reconstructed from logged sensor frames (what a flight test would have).
 
     ``passes`` causal passes of :class:`OnlineEstimator` (each after the first
@@ -144,6 +177,12 @@ def reconstruct(frames: list[SensorFrame], config: SensorConfig, dt_s: float | N
         at 50 Hz; with one, the bank of the first half of the run is worse
         (0.15-0.3 deg RMS instead of 0.05-0.2: the biases become observable
         only in the turn).
+    online : OnlineEstimator, optional
+        The filter the flight computer flew on, if it ran over exactly these
+        ``frames`` as the first pass would
+        (:meth:`OnlineEstimator.is_fresh_pass_over`): its end state *is* the
+        first pass, so that pass is not run again (same result, bit for bit).
+        Ignored otherwise, and when ``passes`` is 1.
 
     Returns
     -------
@@ -161,7 +200,11 @@ def reconstruct(frames: list[SensorFrame], config: SensorConfig, dt_s: float | N
     if dt_s is None:
         dt_s = float(np.median(np.diff(t)))
     bg = ba = None
-    for _ in range(passes - 1):
+    pre_passes = passes - 1
+    if pre_passes and online is not None and online.is_fresh_pass_over(n, config, dt_s):
+        bg, ba = online.bg, online.ba
+        pre_passes -= 1
+    for _ in range(pre_passes):
         first = OnlineEstimator(config, dt_s, initial_gyro_bias_rps=bg, initial_accel_bias_mps2=ba)
         for f in frames:
             first._advance(f, f.gyro_rps.tolist(), f.accel_mps2.tolist())
