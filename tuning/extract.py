@@ -25,7 +25,6 @@ from dataclasses import asdict, dataclass
 from typing import Any
 
 import numpy as np
-from scipy.signal import find_peaks
 
 from planner.kinematics import euler_roll_rate as _euler_roll_rate
 from planner.types import G_MPS2, Trajectory
@@ -351,6 +350,8 @@ def count_peaks(profile: np.ndarray, min_prominence: float, min_height: float | 
     ``max_saddle``: neighbouring maxima count as one unless the profile between them falls to ``max_saddle``
     or below. For a bank profile: two lobes are two turns only if the bank came (nearly) back to level
     between them; a dip that holds more bank is the pilot easing the bank inside one turn."""
+    from scipy.signal import find_peaks  # here: scipy.signal costs ~0.6 s to import, and a flight never calls it
+
     padded = np.concatenate([[-np.inf], profile, [-np.inf]])
     peaks, _ = find_peaks(padded, prominence=min_prominence, height=min_height)
     if max_saddle is None or peaks.size <= 1:

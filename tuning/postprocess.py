@@ -31,7 +31,6 @@ from typing import Any, Sequence
 
 import numpy as np
 from numpy.polynomial import Polynomial
-from scipy.integrate import cumulative_trapezoid
 
 from planner.types import G_MPS2, Trajectory
 
@@ -374,6 +373,8 @@ def resynthesise(demo: Demo, demo_id: str = "") -> tuple[Demo, StepReport]:
     ``psi' = g tan(phi) / v``, ``x' = v cos(psi)``, ``y' = v sin(psi)``
     (trapezoidal), from the demonstration's first psi, x, y.
     """
+    from scipy.integrate import cumulative_trapezoid  # here: a flight imports this module but never calls this
+
     psi = demo.psi[0] + cumulative_trapezoid(G_MPS2 * np.tan(demo.phi) / demo.v, demo.t, initial=0.0)
     x = demo.x[0] + cumulative_trapezoid(demo.v * np.cos(psi), demo.t, initial=0.0)
     y = demo.y[0] + cumulative_trapezoid(demo.v * np.sin(psi), demo.t, initial=0.0)
