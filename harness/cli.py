@@ -222,6 +222,13 @@ def _weights_source(args: argparse.Namespace) -> str:
 def cmd_fly(args: argparse.Namespace) -> int:
     from harness.sim.flight import FlightConfig, result_to_json, run_flight, write_recording
 
+    if args.scenario:
+        return _fly_scenario(args)
+    if args.sample is not None or args.demos:
+        raise UsageError("--sample and --demos go with --scenario FILE")
+    if args.heading_change_deg is None or args.airspeed_kt is None:
+        raise UsageError("give --heading-change-deg and --airspeed-kt, or --scenario FILE")
+
     cfg = FlightConfig(
         airspeed_kt=args.airspeed_kt, altitude_ft=args.altitude_ft, heading_deg=args.heading_deg,
         heading_change_deg=args.heading_change_deg, weights=_weights_from_args(args), aircraft=args.aircraft,
@@ -292,6 +299,62 @@ def cmd_fly(args: argparse.Namespace) -> int:
         for k, v in result.files.items():
             print(f"  {k} written to {v}")
     return EXIT_OK if result.ok else EXIT_FAIL
+
+
+_FLY_OPTIONS_FROM_SCENARIO = ("heading_change_deg", "airspeed_kt", "gcs", "realtime")
+
+
+def _fly_scenario(args: argparse.Namespace) -> int:
+    """``fly --scenario FILE [--sample K]``: one run of a suite, flown alone with the same job as inside
+    ``regress``/``validate`` (same seeds, same evaluation): its metrics are the ones in the suite's
+    results.jsonl. ``--weights`` (or ``--wt/--ws``) flies other weights, as ``validate`` does."""
+    import shutil
+    import tempfile
+
+    from harness.ci import regress
+
+    given = [o for o in _FLY_OPTIONS_FROM_SCENARIO if getattr(args, o) not in (None, False)]
+    if given:
+        raise UsageError(f"--scenario sets the flight: --{given[0].replace('_', '-')} does not combine with it")
+    sc = regress.load_scenarios([args.scenario])[0]
+    if args.weights or args.wt is not None or args.ws is not None:
+        args.heading_change_deg = sc.turn.heading_change_deg  # a piecewise weights file picks its class
+        sc = sc.with_weights(_weights_from_args(args), Path(args.weights) if args.weights else None)
+    if args.sample is not None:  # sample K never depends on the count, so any count above K gives the same
+        count = max(args.sample + 1, sc.monte_carlo.count if sc.monte_carlo else 0)
+        sc = regress.with_monte_carlo(sc, count)
+        smp = sc.sample(args.sample)
+    else:
+        smp = sc.nominal()
+    regress.preflight([sc])
+    demo_u = None
+    if args.demos:
+        from tuning.demos import DemoSet
+
+        demo_u = tuple(math.degrees(u) for u in DemoSet.load(args.demos).upsilons())
+    with tempfile.TemporaryDirectory(prefix="heliturn-fly-") as tmp:
+        job = regress.Job(sc, smp, tmp, True, demo_u, None, args.connect, **_signing(args))
+        out = regress.run_job(job)
+        for key, target in (("tlog", args.tlog), ("rrd", args.save)):
+            if target and out.files.get(key):
+                shutil.move(out.files[key], target)
+        out.files = {k: v for k, v in (("tlog", args.tlog), ("rrd", args.save)) if v and out.files.get(k)}
+    doc = out.to_dict() | {"sample": smp.index, "scenario_seed": sc.seed}
+    doc.pop("profiles", None)
+    if args.json:
+        _emit(doc)
+    else:
+        which = "nominal run" if smp.index is None else f"Monte Carlo sample {smp.index}"
+        print(f"flew {out.name} ({which} of {args.scenario}, run seed {out.seed}): "
+              f"{'PASS' if out.passed else 'FAIL'}, exit status {out.status}")
+        for c in out.checks:
+            print(f"  {'PASS' if c['passed'] else 'FAIL'} {c['name']}: {c['message']}")
+        for k, v in sorted(out.metrics.items()):
+            if isinstance(v, (int, float)) and not isinstance(v, bool):
+                print(f"  {k:<32} {v:.6g}")
+        for k, v in out.files.items():
+            print(f"  {k} written to {v}")
+    return EXIT_OK if out.passed else EXIT_FAIL
 
 
 # ---------------------------------------------------------------------------- extract
@@ -577,7 +640,7 @@ def cmd_regress(args: argparse.Namespace) -> int:
     try:
         outcomes = run_suite(scen, record_dir=record_dir, keep_passing=bool(args.record_dir), workers=args.workers,
                              executor=args.executor, ray_address=args.ray_address, progress=not args.quiet,
-                             connect=args.connect, save=args.save, **_signing(args))
+                             connect=args.connect, save=args.save, resume=args.resume, **_signing(args))
     except SuiteInterrupted as exc:  # keep what finished, marked incomplete; the baseline is not updated
         if args.junit:
             reporting.write_junit(exc.outcomes, args.junit, suite_name="heliturn.regress.incomplete",
@@ -588,8 +651,8 @@ def cmd_regress(args: argparse.Namespace) -> int:
         reporting.print_table(exc.outcomes)
         print(f"heliturn regress: {exc}; reports marked incomplete", file=sys.stderr)
         return EXIT_INTERRUPTED
-    if baseline and not args.update_baseline:
-        reporting.compare_baseline(outcomes, baseline)
+    if baseline and not args.update_baseline:  # applied to each outcome as it is read from results.jsonl
+        outcomes = outcomes.with_transform(reporting.baseline_check(baseline))
     if args.update_baseline:
         reporting.write_json(reporting.updated_baseline(outcomes, baseline), args.baseline)
     if args.junit:
@@ -628,7 +691,8 @@ def cmd_validate(args: argparse.Namespace) -> int:
         out = validate(args.weights_file, demos_path=args.demos, suite=args.suite, monte_carlo=args.monte_carlo,
                        report_dir=args.report, workers=args.workers, executor=args.executor,
                        ray_address=args.ray_address, progress=not args.quiet, connect=args.connect, save=args.save,
-                       junit=args.junit, allow_aircraft_mismatch=args.allow_aircraft_mismatch, **_signing(args))
+                       junit=args.junit, allow_aircraft_mismatch=args.allow_aircraft_mismatch, resume=args.resume,
+                       keep_passing=args.keep_passing, **_signing(args))
     except SuiteInterrupted as exc:  # no go/no-go from part of a suite; what finished is kept, marked incomplete
         path = reporting.write_json(reporting.summary_dict(exc.outcomes) | {"incomplete": True, "planned": exc.total},
                                     report_dir / "incomplete.json")
@@ -644,7 +708,7 @@ def cmd_validate(args: argparse.Namespace) -> int:
         print(f"  - {r}")
     from harness.ci.report import NEAR_LIMIT_FRACTION, close_calls
 
-    near = close_calls(out.outcomes)
+    near = close_calls(out.outcomes, limit=1)
     if near:
         print(f"  {len(near)} checks passed within {100 * NEAR_LIMIT_FRACTION:g} % of their limit, closest: {near[0]}")
     if out.criterion is not None and out.epsilon_deg_s is not None:
@@ -751,6 +815,20 @@ def cmd_list(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
+def _sample_index(text: str) -> int:
+    """argparse type: a Monte Carlo sample index, 0 <= K < the per-scenario run cap."""
+    from harness.sim.limits import BOUNDS
+
+    hi = int(BOUNDS["monte_carlo"].hi)
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a sample index, an integer in [0, {hi}), got {text!r}") from None
+    if not 0 <= value < hi:
+        raise argparse.ArgumentTypeError(f"expected a sample index, an integer in [0, {hi}), got {text!r}")
+    return value
+
+
 def _bounded(key: str):
     """argparse type for the input ``key`` of :data:`harness.sim.limits.BOUNDS` (the scenario schema's bound):
     the error names the flag, the bound and the value given (NaN and infinity included)."""
@@ -806,8 +884,17 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=cmd_table1)
 
     p = sub.add_parser("fly", help="plan a turn and fly it closed-loop in JSBSim over MAVLink")
-    p.add_argument("--heading-change-deg", type=_bounded("heading_change_deg"), required=True)
-    p.add_argument("--airspeed-kt", type=_bounded("airspeed_kt"), required=True)
+    p.add_argument("--heading-change-deg", type=_bounded("heading_change_deg"),
+                   help="heading change to plan and fly (required without --scenario)")
+    p.add_argument("--airspeed-kt", type=_bounded("airspeed_kt"), help="airspeed (required without --scenario)")
+    p.add_argument("--scenario", metavar="FILE", help="fly a scenario file's run instead, exactly as regress and "
+                   "validate fly it: its nominal run, or with --sample K its Monte Carlo sample K (default: none)")
+    p.add_argument("--sample", type=_sample_index, metavar="K",
+                   help="with --scenario: Monte Carlo sample K (0-based; the K in NAME#K of a suite's results), "
+                        "drawn from the scenario's own dispersions, else validate's defaults (default: the nominal run)")
+    p.add_argument("--demos", metavar="demos.json",
+                   help="with --scenario: the demonstrations validate compares each run's upsilon with (its "
+                        "upsilon_epsilon_sigmas check; default: none)")
     p.add_argument("--altitude-ft", type=_bounded("altitude_ft"), default=1000.0)
     p.add_argument("--heading-deg", type=_bounded("heading_deg"), default=0.0, help="initial heading")
     p.add_argument("--wt", type=_finite_float, help="length weight w_t (with --ws; default: log10(w_t/w_s) = "
@@ -922,11 +1009,19 @@ def build_parser() -> argparse.ArgumentParser:
             p.add_argument("--junit", metavar="report.xml", help="write JUnit XML (one case per run and criterion)")
             p.add_argument("--allow-aircraft-mismatch", action="store_true",
                            help="validate weights learned for another aircraft than the suite's")
+            p.add_argument("--keep-passing", action="store_true",
+                           help="keep every passing run's .tlog and .rrd in the report folder (default: failed runs "
+                                "and the first 5 samples of each scenario; every run's metrics are in "
+                                "runs/results.jsonl)")
             p.set_defaults(func=cmd_validate)
         p.add_argument("--workers", type=_bounded("workers"), default=None, help="parallel runs (default: cores)")
         p.add_argument("--executor", choices=["local", "ray"], default="local")
         p.add_argument("--ray-address", metavar="ADDR", help="Ray cluster address (with --executor ray)")
         p.add_argument("--quiet", action="store_true", help="no progress bar")
+        p.add_argument("--resume", action="store_true",
+                       help="continue an interrupted suite: skip the runs already in "
+                            + ("RECORD_DIR/results.jsonl" if name == "regress" else "REPORT/runs/results.jsonl")
+                            + " (refused if it is another suite's: other scenarios, weights or options)")
         _add_signing_args(p)
         _add_rerun_args(p)
 

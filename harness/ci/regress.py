@@ -2,10 +2,12 @@
 
 Each scenario sample is one job: plan, fly closed-loop, evaluate the
 scenario's expectations, and keep the run's ``.tlog`` (always written while
-flying, so a run that dies leaves it on disk) and ``.rrd``. Jobs run on
-:func:`harness.ci.executor.run_jobs` (a local process pool or Ray) and their
-outcomes are plain dicts in job order, so the summary does not depend on the
-number of workers.
+flying, so a run that dies leaves it on disk) and ``.rrd``. Jobs are made
+lazily (one scenario sample at a time) and run on
+:func:`harness.ci.executor.run_jobs` (a local process pool or Ray); each
+outcome is appended to the suite's results file as it comes in
+(:mod:`harness.ci.results`) and read back in suite order, so the summary does
+not depend on the number of workers and memory does not grow with the runs.
 """
 
 from __future__ import annotations
@@ -26,6 +28,7 @@ from .executor import JobError, JobsInterrupted, run_jobs
 from .expect import evaluate
 from harness.sim.flight import FlightConfig, run_flight, write_recording
 from .reporting import Outcome
+from .results import StreamedOutcomes
 from .scenario import Distribution, MonteCarlo, Scenario, ScenarioError, ScenarioSample, load_suite
 
 
@@ -40,12 +43,14 @@ class Job:
     connect: Any = False  # stream each run to a live Rerun viewer too
     signing_key_file: str | None = None  # the link's signing (FlightConfig): a fixed key, else a fresh one per run
     signing: bool = True
+    order: int = 0  # position in the suite (the reports' order)
+    key: str = ""  # harness.ci.results.run_key: what --resume skips on
 
 
 class SuiteInterrupted(KeyboardInterrupt):
     """Ctrl-C or SIGTERM during a suite: ``outcomes`` of the runs that finished, of ``total``."""
 
-    def __init__(self, outcomes: list[Outcome], total: int) -> None:
+    def __init__(self, outcomes: "StreamedOutcomes", total: int) -> None:
         super().__init__(f"interrupted: {len(outcomes)} of {total} runs finished")
         self.outcomes, self.total = outcomes, total
 
@@ -135,34 +140,96 @@ def _job_error_outcome(job: Job, err: JobError) -> Outcome:
                    status="error", failures=[f"internal error: {err.message}"])
 
 
+def suite_fingerprint(scenarios: Sequence[Scenario], **options: Any) -> str:
+    """What decides a suite's runs: every scenario as loaded (weights, dispersions, seeds), its file's bytes
+    and the options that change a run's outcome. ``--resume`` refuses a results file of another one."""
+    from .results import file_digest, fingerprint
+
+    return fingerprint({"scenarios": [sc.to_dict() for sc in scenarios],
+                        "files": [file_digest(sc.path) if Path(sc.path).is_file() else None for sc in scenarios],
+                        "options": options})
+
+
+def suite_size(scenarios: Sequence[Scenario]) -> int:
+    return sum(sc.sample_count for sc in scenarios)
+
+
 def run_suite(scenarios: Sequence[Scenario], *, record_dir: str | None = None, keep_passing: bool = False,
               workers: int | None = None, executor: str = "local", ray_address: str | None = None,
               demos_upsilon_deg_s: Sequence[float] | None = None, progress: bool = True,
               label: str = "scenarios", recording_id: str | None = None, connect: Any = False,
               save: str | Path | None = None, signing_key_file: str | None = None,
-              signing: bool = True) -> list[Outcome]:
-    """Fly every sample of every scenario. ``save``: also merge all runs' recordings into that one .rrd.
-    ``signing_key_file``/``signing``: the link's signing (every run signed with a fresh key by default)."""
+              signing: bool = True, resume: bool = False,
+              keep_passing_samples: int | None = None) -> StreamedOutcomes:
+    """Fly every sample of every scenario; each finished run is appended to ``RECORD_DIR/results.jsonl``
+    (a temporary file, removed when the outcomes are collected, without ``record_dir``) and the outcomes are
+    read back from it in suite order. ``resume``: skip the runs already in that file (it must be this
+    suite's: :class:`~harness.ci.results.ResumeError` otherwise). ``save``: also merge all runs'
+    recordings into that one .rrd. ``keep_passing_samples``: without ``keep_passing``, passing runs keep their
+    recordings only for the first that many samples of each scenario (failed runs always keep theirs).
+    ``signing_key_file``/``signing``: the link's signing (every run signed
+    with a fresh key by default). Jobs are made lazily, one scenario sample at a time."""
+    from .progress import Progress
+    from .results import RESULTS_FILE, ResultsStore, run_key, temporary_results_path
+
     demo_u = tuple(demos_upsilon_deg_s) if demos_upsilon_deg_s else None
     if save and record_dir is None:
         raise ValueError("--save needs a record directory for the per-run recordings")
+    if resume and record_dir is None:
+        raise ValueError("--resume needs the record folder of the interrupted suite")
     keep_passing = keep_passing or bool(save)
     recording_id = recording_id or (str(uuid.uuid4()) if (save or connect) else None)
-    jobs = [Job(sc, smp, record_dir, keep_passing, demo_u, recording_id, connect, signing_key_file, signing)
-            for sc in scenarios for smp in sc.samples()]
     made_dir = record_dir is not None and not Path(record_dir).exists()
+    total = suite_size(scenarios)
+    fp = suite_fingerprint(scenarios, demos_upsilon_deg_s=demo_u, keep_passing=keep_passing,
+                           keep_passing_samples=keep_passing_samples)
+    temporary = record_dir is None
+    path = temporary_results_path() if temporary else Path(record_dir) / RESULTS_FILE
+    store = ResultsStore(path, fp, resume=resume)
+    already = len(store.done)
     if progress:
-        _state_cost(len(jobs), workers, record_dir if keep_passing else None)
+        n_kept = total if keep_passing else sum(min(sc.sample_count, keep_passing_samples or 0) for sc in scenarios)
+        _state_cost(total - already, workers, record_dir, n_kept if record_dir else 0, resumed=already)
+    in_flight: dict[int, Job] = {}
+
+    def jobs():
+        order, local = 0, 0
+        for sc in scenarios:
+            for smp in sc.samples():
+                key = run_key(str(sc.path), smp.index, smp.seed)
+                if key not in store.done:
+                    keep = keep_passing or (keep_passing_samples is not None
+                                            and (smp.index or 0) < keep_passing_samples)
+                    in_flight[local] = Job(sc, smp, record_dir, keep, demo_u, recording_id, connect,
+                                           signing_key_file, signing, order=order, key=key)
+                    yield in_flight[local]
+                    local += 1
+                order += 1
+
+    bar = Progress(total, label, done=already, failed=store.failed_before, enabled=progress)
+
+    def on_result(i: int, r: Any) -> None:
+        job = in_flight.pop(i)
+        out = _job_error_outcome(job, r) if isinstance(r, JobError) else r
+        store.append(job.key, job.order, out, job.sample.index)
+        bar.advance(failed=not out.passed)
+
     try:
-        results = run_jobs(run_job, jobs, executor=executor, workers=workers, ray_address=ray_address,
-                           progress=progress, label=label)
-    except JobsInterrupted as exc:
-        done = [(_job_error_outcome(j, r) if isinstance(r, JobError) else r)
-                for j, r in zip(jobs, exc.results) if r is not None]
-        raise SuiteInterrupted(done, len(jobs)) from None
-    if made_dir and Path(record_dir).is_dir() and not any(Path(record_dir).iterdir()):
-        Path(record_dir).rmdir()  # every run passed and kept nothing: leave no empty folder behind
-    outcomes = [(_job_error_outcome(j, r) if isinstance(r, JobError) else r) for j, r in zip(jobs, results)]
+        run_jobs(run_job, jobs(), executor=executor, workers=workers, ray_address=ray_address, progress=False,
+                 label=label, on_result=on_result, total=total - already, collect=False)
+    except JobsInterrupted:
+        bar.close()
+        raise SuiteInterrupted(store.outcomes(remove_when_done=temporary), total) from None
+    except BaseException:
+        bar.close()
+        store.close()
+        raise
+    bar.close()
+    outcomes = store.outcomes(remove_when_done=temporary)
+    if made_dir and Path(record_dir).is_dir() and not any(p.name != RESULTS_FILE
+                                                          for p in Path(record_dir).iterdir()):
+        # every run passed and kept nothing: leave no folder behind once the reports are made
+        outcomes = store.outcomes(remove_when_done=True, rmdir_when_done=True)
     if save:
         from harness.recording import merge_rrd
 
@@ -176,15 +243,23 @@ RUN_CPU_S = 3.0  # plan + air start + loop + evaluation of one run, on one core 
 RUN_DISK_MB = 3.5  # a kept run's .rrd (~2.5 MB) and .tlog (~1 MB)
 
 
-def _state_cost(n_runs: int, workers: int | None, kept_in: str | None) -> None:
-    """Say, before the work starts, how long it will take and how much disk it will fill."""
+RUN_LINE_KB = 30.0  # a run's line in results.jsonl, profiles included (without them: ~6 kB)
+
+
+def _state_cost(n_runs: int, workers: int | None, record_dir: str | None, n_kept: int, resumed: int = 0) -> None:
+    """Say, before the work starts, how long it will take and how much disk it will fill: ``n_kept`` passing
+    runs keep their recordings (failed ones always do), every run adds a line to results.jsonl."""
     import os
     import sys
 
-    w = max(1, min(workers or os.cpu_count() or 1, n_runs))
+    w = max(1, min(workers or os.cpu_count() or 1, max(1, n_runs)))
     minutes = n_runs * RUN_CPU_S / w / 60.0
-    disk = f", about {n_runs * RUN_DISK_MB / 1024:.1f} GB of recordings in {kept_in}" if kept_in else ""
-    print(f"heliturn: {n_runs} runs on {w} worker(s): about {minutes:.0f} min{disk}", file=sys.stderr)
+    disk = (f", about {n_kept * RUN_DISK_MB / 1024:.2f} GB of passing runs' recordings in {record_dir}"
+            if n_kept else "")
+    disk += (f", up to {n_runs * RUN_LINE_KB / 1024:.1f} MB of results and {RUN_DISK_MB:g} MB per failed run"
+             if record_dir else "")
+    again = f" ({resumed} already done, resumed)" if resumed else ""
+    print(f"heliturn: {n_runs} runs{again} on {w} worker(s): about {minutes:.0f} min{disk}", file=sys.stderr)
 
 
 DEFAULT_DISPERSIONS = {

@@ -135,6 +135,7 @@ def plot_margins(outcomes: Sequence[Outcome], path: Path) -> Path | None:
     nrow = math.ceil(len(checks) / ncol)
     fig, axes = plt.subplots(nrow, ncol, figsize=(14, 3.6 * nrow), squeeze=False)
     x = np.arange(len(outcomes))
+    names = [o.name for o in outcomes] if len(outcomes) <= RUN_NAMES_ON_AXIS else []
     for k, (name, unit) in enumerate(checks):
         ax = axes[k // ncol][k % ncol]
         vals, lims, ok = [], [], []
@@ -157,8 +158,11 @@ def plot_margins(outcomes: Sequence[Outcome], path: Path) -> Path | None:
                      fontsize=11)
         ax.set_ylabel(unit)
         ax.set_ylim(bottom=0.0, top=max(np.nanmax(lims_a), np.nanmax(vals_a) if np.isfinite(vals_a).any() else 0) * 1.15)
-        ax.set_xticks(x)
-        ax.set_xticklabels([o.name for o in outcomes], rotation=60, ha="right", fontsize=7)
+        if len(x) <= RUN_NAMES_ON_AXIS:
+            ax.set_xticks(x)
+            ax.set_xticklabels(names, rotation=60, ha="right", fontsize=7)
+        else:
+            ax.set_xlabel("run (suite order, as in the report's table)")
         ax.grid(alpha=0.3)
         ax.legend(loc="upper right", fontsize=8)
     for k in range(len(checks), nrow * ncol):
@@ -169,6 +173,8 @@ def plot_margins(outcomes: Sequence[Outcome], path: Path) -> Path | None:
 
 
 NEAR_LIMIT_FRACTION = 0.05  # a check passed within 5 % of its limit is listed as a close call
+CLOSE_CALLS_LISTED = 50  # the report lists the closest ones (a bounded heap: 1,000 runs may have hundreds)
+RUN_NAMES_ON_AXIS = 80  # more runs than this: the margins plot numbers them instead of naming each
 
 
 def _cell(c: dict[str, Any] | None) -> str:
@@ -190,23 +196,30 @@ def _cell(c: dict[str, Any] | None) -> str:
     return text if c["passed"] else f"**{text} FAIL**"
 
 
-def close_calls(outcomes: Sequence[Outcome], fraction: float = NEAR_LIMIT_FRACTION) -> list[str]:
-    """One line per passed check whose margin is under ``fraction`` of its limit, closest first."""
+def close_calls(outcomes: Sequence[Outcome], fraction: float = NEAR_LIMIT_FRACTION, limit: int | None = None
+                ) -> list[str]:
+    """One line per passed check whose margin is under ``fraction`` of its limit, closest first (the
+    ``limit`` closest only, when given)."""
     from .expect import format_value_and_limit
     from .reporting import check_margin
 
-    rows = []
-    for o in outcomes:
-        for c in o.checks:
-            m = check_margin(c)
-            if m is None or not c["passed"] or not c["bound"] or m >= fraction * abs(float(c["bound"])):
-                continue
-            a, b = format_value_and_limit(float(c["value"]), float(c["bound"]))
-            d = len(a.partition(".")[2])
-            rows.append((m / abs(float(c["bound"])),
-                         f"{o.name}: {check_label(c['name'], c['unit'])} {a} within limit {b} by {m:.{d}f} "
-                         f"{c['unit']} ({100 * m / abs(float(c['bound'])):.2g} % of the limit)"))
-    return [line for _, line in sorted(rows)]
+    import heapq
+
+    def rows():
+        for o in outcomes:
+            for c in o.checks:
+                m = check_margin(c)
+                if m is None or not c["passed"] or not c["bound"] or m >= fraction * abs(float(c["bound"])):
+                    continue
+                a, b = format_value_and_limit(float(c["value"]), float(c["bound"]))
+                d = len(a.partition(".")[2])
+                yield (m / abs(float(c["bound"])),
+                       f"{o.name}: {check_label(c['name'], c['unit'])} {a} within limit {b} by {m:.{d}f} "
+                       f"{c['unit']} ({100 * m / abs(float(c['bound'])):.2g} % of the limit)")
+
+    if limit is None:
+        return [line for _, line in sorted(rows())]
+    return [line for _, line in heapq.nsmallest(limit, rows())]  # a bounded heap, however many runs
 
 
 def write_validation_report(report_dir: Path, result: ValidationResult, *, weights: Any, weights_file: Path,
@@ -243,10 +256,12 @@ def write_validation_report(report_dir: Path, result: ValidationResult, *, weigh
     lines += [""]
     if result.reasons:
         lines += ["## Why not go", ""] + [f"- {r}" for r in result.reasons] + [""]
-    near = close_calls(outcomes)
+    near = close_calls(outcomes, limit=CLOSE_CALLS_LISTED)
     if near:
         lines += [f"## Close calls (passed within {100 * NEAR_LIMIT_FRACTION:g} % of the limit)", ""]
-        lines += [f"- {line}" for line in near] + [""]
+        lines += [f"- {line}" for line in near]
+        lines += ([f"- (the {CLOSE_CALLS_LISTED} closest are listed; every margin is in the table below)"]
+                  if len(near) == CLOSE_CALLS_LISTED else []) + [""]
     crit = result.criterion
     if crit is not None:
         lines += ["## The criterion", "",

@@ -252,12 +252,14 @@ def load_baseline(path: str | Path) -> Baseline:
     return Baseline(scenarios=doc["scenarios"], tolerances=tolerances)
 
 
-def compare_baseline(outcomes: list[Outcome], baseline: Baseline) -> None:
-    """Mark outcomes whose metrics moved beyond the baseline's tolerances (in place): they fail."""
-    for o in outcomes:
+def baseline_check(baseline: Baseline):
+    """A function that marks one outcome (in place) whose metrics moved beyond the baseline's tolerances:
+    it fails. Applied to streamed outcomes as they are read (:meth:`StreamedOutcomes.with_transform`)."""
+
+    def check(o: Outcome) -> None:
         ref = baseline.scenarios.get(o.name)
         if not ref or not o.metrics:
-            continue
+            return
         for key, (atol, rtol) in baseline.tolerances.items():
             if key not in ref or key not in o.metrics:
                 continue
@@ -270,6 +272,15 @@ def compare_baseline(outcomes: list[Outcome], baseline: Baseline) -> None:
                     f"regression: {key} moved from {old:.4g} to {new:.4g} (tolerance {atol:g} abs and {rtol:.0%} rel)")
         if o.regressions:
             o.passed = False
+
+    return check
+
+
+def compare_baseline(outcomes: list[Outcome], baseline: Baseline) -> None:
+    """Mark outcomes whose metrics moved beyond the baseline's tolerances (in place): they fail."""
+    check = baseline_check(baseline)
+    for o in outcomes:
+        check(o)
 
 
 def updated_baseline(outcomes: Sequence[Outcome], old: Baseline) -> dict[str, Any]:

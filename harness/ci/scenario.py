@@ -27,7 +27,7 @@ import re
 import tomllib
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
-from typing import Any, Iterable
+from typing import Any, Iterable, Iterator, Sequence
 
 import numpy as np
 
@@ -266,15 +266,43 @@ class Scenario:
                          latency_ms=drawn.get("link_latency_ms", link.latency_ms)),
         )
 
-    def samples(self) -> list[ScenarioSample]:
-        """The nominal run if there is no ``[monte_carlo]``, else its ``count`` samples."""
-        if self.monte_carlo is None:
-            return [self.nominal()]
-        return [self.sample(i) for i in range(self.monte_carlo.count)]
+    @property
+    def sample_count(self) -> int:
+        """How many runs :meth:`samples` gives (1: the nominal run)."""
+        return 1 if self.monte_carlo is None else self.monte_carlo.count
+
+    def samples(self) -> "Samples":
+        """The nominal run if there is no ``[monte_carlo]``, else its ``count`` samples: a lazy sequence
+        (each sample is drawn when it is asked for; nothing proportional to ``count`` is built)."""
+        return Samples(self)
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-able description for reports (paths as strings)."""
         return _plain(asdict(self))
+
+
+class Samples(Sequence[ScenarioSample]):
+    """A scenario's runs, drawn on demand: ``len``, indexing and iteration without a list of them."""
+
+    def __init__(self, scenario: Scenario) -> None:
+        self.scenario = scenario
+
+    def __len__(self) -> int:
+        return self.scenario.sample_count
+
+    def __getitem__(self, i):  # type: ignore[override]
+        if isinstance(i, slice):
+            return [self[k] for k in range(*i.indices(len(self)))]
+        n = len(self)
+        if i < 0:
+            i += n
+        if not 0 <= i < n:
+            raise IndexError(f"sample {i} of {n}")
+        return self.scenario.nominal() if self.scenario.monte_carlo is None else self.scenario.sample(i)
+
+    def __iter__(self) -> Iterator[ScenarioSample]:
+        for i in range(len(self)):
+            yield self[i]
 
 
 def _plain(obj: Any) -> Any:

@@ -43,6 +43,7 @@ from .scenario import Scenario
 
 EPSILON_FLOOR_FRACTION = 0.05
 HEADING_MATCH_TOLERANCE_DEG = 15.0
+KEEP_PASSING_SAMPLES = 5  # passing runs per scenario whose .tlog/.rrd are kept (all failed runs are)
 DEFAULT_MONTE_CARLO = 5  # dispersed runs per scenario behind a GO (20 runs on the shipped suite)
 DEFAULT_EPSILON_SIGMAS = 1.0  # as tuning.pipeline.criterion_section writes it when a file does not say
 UPSILON_COMPARED = ("reconstructed and smoothed: the Kalman smoother's roll rate from the sensor data the flight "
@@ -94,7 +95,7 @@ class ValidationResult:
 
     go: bool
     reasons: list[str]
-    outcomes: list[Outcome]
+    outcomes: Sequence[Outcome]  # a StreamedOutcomes from the results file (read again on each pass)
     agreement: Agreement | None
     report: Path
     interval: dict[str, Any] | None = None  # the weights file's bootstrap interval (tuning.method.interval_report)
@@ -155,7 +156,8 @@ def validate(weights_file: str | Path, *, demos_path: str | Path | None = None,
              recording_id: str | None = None, connect: Any = False,
              save: str | Path | None = None, junit: str | Path | None = None,
              signing_key_file: str | None = None, signing: bool = True,
-             allow_aircraft_mismatch: bool = False) -> ValidationResult:
+             allow_aircraft_mismatch: bool = False, resume: bool = False,
+             keep_passing: bool = False) -> ValidationResult:
     """Fly ``weights_file`` across ``suite`` (default: the shipped validation suite), ``monte_carlo``
     dispersed runs per scenario (0: one nominal run each, a nominal check that is never a GO); write the
     report into ``report_dir`` and, with ``junit``, a JUnit XML file."""
@@ -183,21 +185,30 @@ def validate(weights_file: str | Path, *, demos_path: str | Path | None = None,
         for sc in scenarios:
             check_aircraft(weights_file, sc.aircraft)
     report_dir = Path(report_dir)
-    outcomes = run_suite(scenarios, record_dir=str(report_dir / "runs"), keep_passing=True, workers=workers,
+    outcomes = run_suite(scenarios, record_dir=str(report_dir / "runs"), keep_passing=keep_passing,
+                         keep_passing_samples=KEEP_PASSING_SAMPLES, resume=resume, workers=workers,
                          executor=executor, ray_address=ray_address, demos_upsilon_deg_s=demo_ups,
                          progress=progress, label="validation runs", recording_id=recording_id,
                          connect=connect, save=save, signing_key_file=signing_key_file, signing=signing)
     reasons: list[str] = []
-    for o in outcomes:
+    seeds: dict[str, list[int]] = {}
+    flown_list: list[float] = []  # one float per matching run: the criterion's sample
+    matching_names: set[str] = set()
+    dpsi_demo = float(np.mean([abs(math.degrees(d.delta_psi)) for d in demos.demonstrations])) \
+        if demos is not None else math.nan
+    heading = {sc.name: sc.turn.heading_change_deg for sc in scenarios}
+    for o in outcomes:  # one pass over the results file
+        base = o.name.split("#")[0]
+        seeds.setdefault(base, []).append(int(o.seed))
         if not o.passed:
             reasons.append(f"{o.name}: " + ("; ".join(o.failures) or o.status))
+        if demos is not None and abs(abs(heading.get(base, math.nan)) - dpsi_demo) <= HEADING_MATCH_TOLERANCE_DEG:
+            matching_names.add(base)
+            flown_list.append(float(o.metrics.get("upsilon_flown_deg_s", math.nan)))
     agreement: Agreement | None = None
     eps = None
     if demos is not None:
-        dpsi_demo = float(np.mean([abs(math.degrees(d.delta_psi)) for d in demos.demonstrations]))
-        matching = [o for o in outcomes
-                    if abs(abs(_heading_change(o, scenarios)) - dpsi_demo) <= HEADING_MATCH_TOLERANCE_DEG]
-        flown = np.array([o.metrics.get("upsilon_flown_deg_s", math.nan) for o in matching], dtype=float)
+        flown = np.array(flown_list, dtype=float)
         flown = flown[np.isfinite(flown)]
         mu, sd = float(np.mean(demo_ups)), float(np.std(demo_ups, ddof=1)) if len(demo_ups) > 1 else 0.0
         eps = max(sigmas * sd, EPSILON_FLOOR_FRACTION * mu)
@@ -205,7 +216,7 @@ def validate(weights_file: str | Path, *, demos_path: str | Path | None = None,
             reasons.append(f"no flown turn matches the demonstrations' heading change ({dpsi_demo:.0f} deg)")
         else:
             diff = abs(float(flown.mean()) - mu)
-            unresolved = _unresolvable_in_flight(matching, scenarios, mu)
+            unresolved = _unresolvable_in_flight(sorted(matching_names), scenarios, mu)
             agreement = Agreement(flown_mean_deg_s=float(flown.mean()), flown_n=int(flown.size), demos_mean_deg_s=mu,
                                   demos_std_deg_s=sd, epsilon_deg_s=eps, difference_deg_s=diff,
                                   accepted=diff <= eps and not unresolved, unresolved_in_flight=unresolved)
@@ -222,9 +233,6 @@ def validate(weights_file: str | Path, *, demos_path: str | Path | None = None,
         verdict = VERDICT_NOMINAL_PASSED if passed else VERDICT_NOMINAL_FAILED
     else:
         verdict = VERDICT_GO if passed else VERDICT_NO_GO
-    seeds: dict[str, list[int]] = {}
-    for o in outcomes:
-        seeds.setdefault(o.name.split("#")[0], []).append(int(o.seed))
     interval = interval_report(bootstrap_section(weights_file), demo_ups)
     result = ValidationResult(go=verdict == VERDICT_GO, reasons=reasons, outcomes=outcomes, agreement=agreement,
                               report=report_dir / "report.md", interval=interval, verdict=verdict,
@@ -282,16 +290,16 @@ def _criterion_cases(res: ValidationResult) -> list[dict[str, Any]]:
     return cases
 
 
-def _unresolvable_in_flight(matching: Sequence[Outcome], scenarios: Sequence[Scenario], demos_mean_deg_s: float
+def _unresolvable_in_flight(matching: Sequence[str], scenarios: Sequence[Scenario], demos_mean_deg_s: float
                             ) -> str | None:
-    """Why the demonstrations' mean upsilon lies below the flight floor of a condition the matching runs
-    fly in (the profile's ``[flight_floor]``), or None when every such condition resolves it."""
+    """Why the demonstrations' mean upsilon lies below the flight floor of a condition that the matching
+    scenarios (by name) fly in (the profile's ``[flight_floor]``), or None when every such condition resolves it."""
     from harness.sim.airframe import flight_floor_note
 
     by_name = {sc.name: sc for sc in scenarios}
     seen: set[tuple[str, str]] = set()
-    for o in matching:
-        sc = by_name.get(o.name.split("#")[0])
+    for name in matching:
+        sc = by_name.get(name)
         if sc is None or (sc.aircraft, sc.environment.turbulence) in seen:
             continue
         seen.add((sc.aircraft, sc.environment.turbulence))
@@ -299,11 +307,3 @@ def _unresolvable_in_flight(matching: Sequence[Outcome], scenarios: Sequence[Sce
         if note and "below the flight floor" in note:
             return f"{sc.name}: the demonstrations' {note}"
     return None
-
-
-def _heading_change(outcome: Outcome, scenarios: Sequence[Scenario]) -> float:
-    base = outcome.name.split("#")[0]
-    for sc in scenarios:
-        if sc.name == base:
-            return sc.turn.heading_change_deg
-    return math.nan
