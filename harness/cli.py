@@ -646,8 +646,7 @@ def cmd_regress(args: argparse.Namespace) -> int:
             reporting.write_junit(exc.outcomes, args.junit, suite_name="heliturn.regress.incomplete",
                                   wall_s=time.perf_counter() - t0, started_unix_s=started)
         if args.json:
-            reporting.write_json(reporting.summary_dict(exc.outcomes) | {"incomplete": True, "planned": exc.total},
-                                 args.json)
+            reporting.write_summary_json(exc.outcomes, args.json, {"incomplete": True, "planned": exc.total})
         reporting.print_table(exc.outcomes)
         print(f"heliturn regress: {exc}; reports marked incomplete", file=sys.stderr)
         return EXIT_INTERRUPTED
@@ -658,7 +657,7 @@ def cmd_regress(args: argparse.Namespace) -> int:
     if args.junit:
         reporting.write_junit(outcomes, args.junit, started_unix_s=started, wall_s=time.perf_counter() - t0)
     if args.json:
-        reporting.write_json(reporting.summary_dict(outcomes), args.json)
+        reporting.write_summary_json(outcomes, args.json)
     reporting.print_table(outcomes)
     failed = [o for o in outcomes if not o.passed]
     for o in failed:
@@ -694,8 +693,8 @@ def cmd_validate(args: argparse.Namespace) -> int:
                        junit=args.junit, allow_aircraft_mismatch=args.allow_aircraft_mismatch, resume=args.resume,
                        keep_passing=args.keep_passing, **_signing(args))
     except SuiteInterrupted as exc:  # no go/no-go from part of a suite; what finished is kept, marked incomplete
-        path = reporting.write_json(reporting.summary_dict(exc.outcomes) | {"incomplete": True, "planned": exc.total},
-                                    report_dir / "incomplete.json")
+        path = reporting.write_summary_json(exc.outcomes, report_dir / "incomplete.json",
+                                            {"incomplete": True, "planned": exc.total})
         print(f"heliturn validate: {exc}; no go/no-go given; finished runs in {path}", file=sys.stderr)
         return EXIT_INTERRUPTED
     if out.agreement is not None and out.agreement.demos_std_deg_s == 0.0:
@@ -724,7 +723,7 @@ def cmd_validate(args: argparse.Namespace) -> int:
     if args.json:
         from harness.ci import reporting
 
-        reporting.write_json(out.to_dict() | {"wall_s": time.perf_counter() - started}, args.json)
+        out.write_json(args.json, {"wall_s": time.perf_counter() - started})
         print(f"json: {args.json}")
     if args.junit:
         print(f"junit: {args.junit}")

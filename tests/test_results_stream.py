@@ -196,3 +196,24 @@ def test_progress_eta_counts_only_the_runs_flown_here():
     assert p.eta_s() is None  # resumed runs say nothing about this process's rate
     p.advance()
     assert p.eta_s() is not None and p.eta_s() > 0
+
+
+def test_streamed_json_is_the_summary_dict(tmp_path):
+    from harness.ci.reporting import write_summary_json
+
+    st = ResultsStore(tmp_path / RESULTS_FILE, "fp")
+    for i in range(3):
+        st.append(f"k{i}", i, _outcome(f"a#{i}", passed=i != 1, x=float(i), loop_wall_s=0.5), i)
+    outs = st.outcomes()
+    path = write_summary_json(outs, tmp_path / "s.json", {"incomplete": True})
+    assert json.loads(path.read_text()) == summary_dict(outs) | {"incomplete": True}
+    empty = write_summary_json([], tmp_path / "e.json")
+    assert json.loads(empty.read_text()) == summary_dict([])
+
+
+def test_validate_json_streamed_is_to_dict(tmp_path):
+    from tests.test_validation_report import _result, _run
+
+    res = _result(tmp_path, [_run("val_a#0", 11, 1.7), _run("val_b#0", 33, 6.004, passed=False)], "NO-GO", 1)
+    path = res.write_json(tmp_path / "v.json", {"wall_s": 1.5})
+    assert json.loads(path.read_text()) == json.loads(json.dumps(res.to_dict() | {"wall_s": 1.5}, default=str))

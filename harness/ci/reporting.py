@@ -10,7 +10,7 @@ import json
 import math
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
-from typing import Any, Sequence
+from typing import Any, Iterable, Sequence
 
 from planner.atomic import atomic_write, write_text
 
@@ -102,19 +102,20 @@ def write_junit(outcomes: Sequence[Outcome], path: str | Path, suite_name: str =
     workers); ``timestamp`` is ``started_unix_s`` in UTC; ``hostname`` this
     machine. ``extra_cases``: further cases as dicts ``name``, ``classname``,
     ``passed``, ``type``, ``message`` (validate's go / no-go criteria).
+
+    Written in two passes over ``outcomes`` (counts, then the cases one at a
+    time into junitparser's skeleton of the file), so that a suite read back
+    from its results file is never held whole.
     """
     import datetime
     import io
+    import re
     import socket
 
     from junitparser import Error, Failure, JUnitXml, TestCase, TestSuite
+    from junitparser.junitparser import etree  # the tree junitparser builds on (lxml where installed)
 
-    from planner.atomic import write_bytes
-
-    suite = TestSuite(suite_name)
-    for k, v in (properties or {}).items():  # before the cases: properties come first in every reader's view
-        suite.add_property(str(k), str(v))
-    for o in outcomes:
+    def outcome_case(o: Outcome) -> Any:
         case = TestCase(name=o.name, classname=Path(o.scenario).stem, time=_junit_time(o.wall_s))
         results: list[Any] = []
         if o.status == "error" and not o.checks:  # the run could not be made (bad input, a crash)
@@ -135,53 +136,113 @@ def write_junit(outcomes: Sequence[Outcome], path: str | Path, suite_name: str =
         if results:
             case.result = results
         case.system_out = _case_report(o)
-        suite.add_testcase(case)
-    for c in extra_cases:
+        return case
+
+    def extra_case(c: dict[str, Any]) -> Any:
         case = TestCase(name=c["name"], classname=c.get("classname", suite_name), time=0.0)
         if not c["passed"]:
             case.result = [Failure(c["message"], c["type"])]
         case.system_out = c["message"]
-        suite.add_testcase(case)
+        return case
+
+    def cases():
+        for o in outcomes:
+            yield outcome_case(o), float(o.wall_s)
+        for c in extra_cases:
+            yield extra_case(c), 0.0
+
+    # pass 1: the counts the suite's attributes need (junitparser would count <failure> elements)
+    n_cases = n_err = n_fail = 0
+    wall_sum = 0.0
+    for case, w in cases():
+        n_cases += 1
+        wall_sum += w
+        is_err = any(isinstance(r, Error) for r in case.result)
+        n_err += is_err
+        n_fail += bool(case.result) and not is_err
+    suite = TestSuite(suite_name)
+    for k, v in (properties or {}).items():  # before the cases: properties come first in every reader's view
+        suite.add_property(str(k), str(v))
+    marker = "heliturn-cases-go-here"
+    suite.add_testcase(TestCase(name=marker))
     xml = JUnitXml(suite_name)
     xml.add_testsuite(suite)
-    # junitparser counts <failure> elements and sums the cases' times; a reader wants failed cases and wall time
-    cases = list(suite)
-    n_err = sum(any(isinstance(r, Error) for r in c.result) for c in cases)
-    n_fail = sum(bool(c.result) and not any(isinstance(r, Error) for r in c.result) for c in cases)
     for el in (suite, xml):
-        el.tests, el.failures, el.errors = len(cases), n_fail, n_err
-    wall = wall_s if wall_s is not None else sum(float(o.wall_s) for o in outcomes)
+        el.tests, el.failures, el.errors = n_cases, n_fail, n_err
+    wall = wall_s if wall_s is not None else wall_sum
     suite.time = xml.time = _junit_time(wall)
     started = started_unix_s if started_unix_s is not None else datetime.datetime.now().timestamp() - wall
     suite.timestamp = datetime.datetime.fromtimestamp(started, datetime.timezone.utc).strftime("%Y-%m-%dT%H:%M:%S")
     suite.hostname = socket.gethostname()
+    suite._elem.attrib["skipped"] = "0"
     # junit-10.xsd has no 'skipped' on <testsuites> (only on <testsuite>); junitparser writes one there
     xml._elem.attrib.pop("skipped", None)
     buf = io.BytesIO()
     xml.write(buf, pretty=True)
-    return write_bytes(path, buf.getvalue())
+    skeleton = buf.getvalue().decode("utf-8")
+    m = re.search(r"[ \t]*<testcase [^>]*name=\"" + marker + r"\"[^>]*/>\n?", skeleton)
+    if m is None:  # pragma: no cover - junitparser's serialisation changed
+        raise RuntimeError("write_junit: cannot find the place of the test cases in junitparser's output")
+    from planner.atomic import atomic_write
+
+    # pass 2: the cases, each serialised alone and written as it is made (never the whole tree in memory)
+    with atomic_write(path) as fh:
+        fh.write(skeleton[: m.start()])
+        for case, _ in cases():
+            fh.write("\t\t" + etree.tostring(case._elem, encoding="unicode").strip() + "\n")
+        fh.write(skeleton[m.end():])
+    return Path(path)
+
+
+def _summary_row(o: Outcome) -> dict[str, Any]:
+    return {
+        "name": o.name,
+        "scenario": Path(o.scenario).name,
+        "passed": o.passed,
+        "status": o.status,
+        "failures": o.failures,
+        "regressions": o.regressions,
+        "seed": o.seed,
+        "metrics": {k: v for k, v in sorted(o.metrics.items()) if not _machine_dependent(k)},
+    }
 
 
 def summary_dict(outcomes: Sequence[Outcome]) -> dict[str, Any]:
     """Deterministic summary: no wall times or paths (those depend on the machine and worker count)."""
-    rows = []
-    for o in outcomes:
-        rows.append({
-            "name": o.name,
-            "scenario": Path(o.scenario).name,
-            "passed": o.passed,
-            "status": o.status,
-            "failures": o.failures,
-            "regressions": o.regressions,
-            "seed": o.seed,
-            "metrics": {k: v for k, v in sorted(o.metrics.items()) if not _machine_dependent(k)},
-        })
+    rows = [_summary_row(o) for o in outcomes]
     return {
         "total": len(rows),
         "passed": sum(r["passed"] for r in rows),
         "failed": sum(not r["passed"] for r in rows),
         "results": rows,
     }
+
+
+def write_summary_json(outcomes: Iterable[Outcome], path: str | Path, extra: dict[str, Any] | None = None) -> Path:
+    """:func:`summary_dict` (plus ``extra``) written to ``path`` in two passes over ``outcomes``, the rows
+    streamed one at a time (a results file read back is never held whole)."""
+    n = passed = 0
+    for o in outcomes:
+        n += 1
+        passed += bool(o.passed)
+    head = {"total": n, "passed": passed, "failed": n - passed} | dict(extra or {})
+    return write_json_streamed(path, head, "results", (_summary_row(o) for o in outcomes))
+
+
+def write_json_streamed(path: str | Path, head: dict[str, Any], key: str, items: Iterable[Any]) -> Path:
+    """One JSON object, ``head``'s keys then ``key``: a list of ``items``, written item by item and replaced
+    atomically (the same document ``json.dumps(head | {key: list(items)})`` gives, without the list)."""
+    with atomic_write(path) as fh:
+        fh.write("{\n")
+        for k, v in head.items():
+            fh.write(f"  {json.dumps(str(k))}: {json.dumps(v, default=str)},\n")
+        fh.write(f"  {json.dumps(key)}: [")
+        sep = "\n    "
+        for item in items:
+            fh.write(sep + json.dumps(item, default=str))
+            sep = ",\n    "
+        fh.write("\n  ]\n}\n")
+    return Path(path)
 
 
 def _machine_dependent(key: str) -> bool:

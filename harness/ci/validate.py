@@ -112,22 +112,32 @@ class ValidationResult:
 
     def to_dict(self) -> dict[str, Any]:
         """What ``validate --json`` writes: verdict, basis, criterion, agreement, every run with its checks."""
-        from .reporting import check_margin
+        return self._head() | {"runs": [_run_dict(o) for o in self.outcomes]}
 
-        runs = []
-        for o in self.outcomes:
-            checks = [dict(c) | {"margin": check_margin(c)} for c in o.checks]
-            runs.append({"name": o.name, "scenario": Path(o.scenario).name, "seed": o.seed, "passed": o.passed,
-                         "status": o.status, "failures": list(o.failures), "checks": checks,
-                         "metrics": dict(o.metrics), "files": dict(o.files)})
+    def _head(self) -> dict[str, Any]:
         return {"verdict": self.verdict, "go": self.go, "nominal_check": self.nominal,
                 "monte_carlo_per_scenario": self.monte_carlo, "seeds": self.seeds, "reasons": list(self.reasons),
                 "criterion": self.criterion.to_dict() if self.criterion else None,
                 "epsilon_deg_s": self.epsilon_deg_s,
                 "agreement": self.agreement.to_dict() if self.agreement else None,
                 "interval": self.interval, "report": str(self.report),
-                "runs_total": len(self.outcomes), "runs_passed": sum(o.passed for o in self.outcomes),
-                "runs": runs}
+                "runs_total": len(self.outcomes), "runs_passed": sum(o.passed for o in self.outcomes)}
+
+    def write_json(self, path: str | Path, extra: dict[str, Any] | None = None) -> Path:
+        """:meth:`to_dict` (plus ``extra``) into ``path``, the runs streamed one at a time from the results."""
+        from .reporting import write_json_streamed
+
+        return write_json_streamed(path, self._head() | dict(extra or {}), "runs",
+                                   (_run_dict(o) for o in self.outcomes))
+
+
+def _run_dict(o: Outcome) -> dict[str, Any]:
+    from .reporting import check_margin
+
+    checks = [dict(c) | {"margin": check_margin(c)} for c in o.checks]
+    return {"name": o.name, "scenario": Path(o.scenario).name, "seed": o.seed, "passed": o.passed,
+            "status": o.status, "failures": list(o.failures), "checks": checks,
+            "metrics": dict(o.metrics), "files": dict(o.files)}
 
 
 def _shipped_validation_suite() -> Path:

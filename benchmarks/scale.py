@@ -1,0 +1,126 @@
+"""Scale of ``heliturn validate``: wall time, peak memory and disk use against the number of runs.
+
+    python benchmarks/scale.py [--monte-carlo N [N ...]] [--workers W] [--repeat R] [--out FILE]
+
+Each N runs ``heliturn validate WEIGHTS --demos DEMOS --monte-carlo N`` over the shipped 4-scenario
+validation suite (4 N flights) as a subprocess, sampling every 0.2 s the resident memory of the command
+and of its whole process tree (psutil), and measures the report folder's size afterwards. The weights and
+demonstrations are made once, from the bundled pilot logs (``extract`` + ``tune``, planned turns), into a
+work folder. With several N and ``--repeat``, the runs are interleaved (N1, N2, N1, N2, ...) so that a
+changing machine load falls on every N alike. Memory flat in N: the parent's peak does not grow with N.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+from _common import ROOT, table, write_result
+
+SAMPLE_S = 0.2
+
+
+def _env() -> dict[str, str]:
+    return dict(os.environ, PYTHONPATH=str(ROOT), CI="true", RERUN_ANALYTICS="0", MPLBACKEND="Agg")
+
+
+def _cli(*args: str) -> list[str]:
+    return [sys.executable, "-m", "harness.cli", *args]
+
+
+def prepare(work: Path) -> tuple[Path, Path]:
+    from harness.demo import bundled_demo_logs
+
+    demos, weights = work / "demos.json", work / "weights.toml"
+    subprocess.run(_cli("extract", *map(str, bundled_demo_logs()), "-o", str(demos)), env=_env(), check=True,
+                   stdout=subprocess.DEVNULL)
+    subprocess.run(_cli("tune", str(demos), "-o", str(weights)), env=_env(), check=True, stdout=subprocess.DEVNULL)
+    return weights, demos
+
+
+def _tree_rss(proc) -> tuple[int, int]:
+    """(RSS of the process, RSS of it and all its descendants) in bytes; vanished processes count 0."""
+    import psutil
+
+    try:
+        own = proc.memory_info().rss
+        kids = proc.children(recursive=True)
+    except psutil.Error:
+        return 0, 0
+    total = own
+    for k in kids:
+        try:
+            total += k.memory_info().rss
+        except psutil.Error:
+            pass
+    return own, total
+
+
+def du(path: Path) -> int:
+    return sum(p.stat().st_size for p in path.rglob("*") if p.is_file())
+
+
+def measure(weights: Path, demos: Path, n: int, workers: int, report: Path) -> dict:
+    import psutil
+
+    argv = _cli("validate", str(weights), "--demos", str(demos), "--monte-carlo", str(n), "--report", str(report),
+                "--workers", str(workers), "--quiet", "--json", str(report.parent / f"{report.name}.json"))
+    t0 = time.perf_counter()
+    p = subprocess.Popen(argv, env=_env(), stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    ps = psutil.Process(p.pid)
+    peak_own = peak_tree = 0
+    while p.poll() is None:
+        own, tree = _tree_rss(ps)
+        peak_own, peak_tree = max(peak_own, own), max(peak_tree, tree)
+        time.sleep(SAMPLE_S)
+    err = p.stderr.read()
+    wall = time.perf_counter() - t0
+    if p.returncode not in (0, 1):
+        raise SystemExit(f"validate --monte-carlo {n} failed (exit {p.returncode}): {err.strip()[-500:]}")
+    results = report / "runs" / "results.jsonl"
+    return {"monte_carlo": n, "runs": 4 * n, "exit": p.returncode, "wall_s": wall,
+            "peak_rss_parent_mb": peak_own / 2**20, "peak_rss_tree_mb": peak_tree / 2**20,
+            "disk_report_mb": du(report) / 2**20,
+            "disk_results_jsonl_mb": results.stat().st_size / 2**20 if results.exists() else 0.0,
+            "kept_rrd": len(list((report / "runs").glob("*.rrd")))}
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--monte-carlo", type=int, nargs="+", default=[2], metavar="N",
+                    help="dispersed runs per scenario, one measurement each (default: 2)")
+    ap.add_argument("--workers", type=int, default=2)
+    ap.add_argument("--repeat", type=int, default=1, help="measurements of each N, interleaved")
+    ap.add_argument("--work", help="work folder (default: a temporary one, removed)")
+    ap.add_argument("--out")
+    args = ap.parse_args(argv)
+    if any(n < 1 for n in args.monte_carlo) or args.repeat < 1 or args.workers < 1:
+        ap.error("--monte-carlo, --repeat and --workers take counts >= 1")
+    with tempfile.TemporaryDirectory(prefix="heliturn-scale-") as tmp:
+        work = Path(args.work) if args.work else Path(tmp)
+        work.mkdir(parents=True, exist_ok=True)
+        weights, demos = prepare(work)
+        res = []
+        for r in range(args.repeat):
+            for n in args.monte_carlo:
+                row = measure(weights, demos, n, args.workers, work / f"report_mc{n}_r{r}") | {"repeat": r}
+                res.append(row)
+                print(f"N={n} repeat {r}: {row['wall_s']:.1f} s, parent peak {row['peak_rss_parent_mb']:.0f} MB",
+                      file=sys.stderr)
+    cols = ["monte_carlo", "runs", "repeat", "exit", "wall_s", "peak_rss_parent_mb", "peak_rss_tree_mb",
+            "disk_report_mb", "disk_results_jsonl_mb", "kept_rrd"]
+    print(table(["N", "runs", "rep", "exit", "wall s", "peak RSS parent MB", "peak RSS tree MB", "report MB",
+                 "results.jsonl MB", "kept .rrd"], [[r[c] for c in cols] for r in res]))
+    write_result("scale", {"workers": args.workers, "suite": "shipped validation suite (4 scenarios)",
+                           "sample_interval_s": SAMPLE_S, "results": res,
+                           "note": "host shared with other engineers' work: compare rows of one run"}, args.out)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
