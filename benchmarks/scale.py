@@ -43,22 +43,25 @@ def prepare(work: Path) -> tuple[Path, Path]:
     return weights, demos
 
 
-def _tree_rss(proc) -> tuple[int, int]:
-    """(RSS of the process, RSS of it and all its descendants) in bytes; vanished processes count 0."""
+def _tree_rss(proc) -> tuple[int, int, int]:
+    """(RSS of the process, of it and all its descendants, of the largest descendant) in bytes; vanished
+    processes count 0."""
     import psutil
 
     try:
         own = proc.memory_info().rss
         kids = proc.children(recursive=True)
     except psutil.Error:
-        return 0, 0
-    total = own
+        return 0, 0, 0
+    total, largest = own, 0
     for k in kids:
         try:
-            total += k.memory_info().rss
+            rss = k.memory_info().rss
         except psutil.Error:
-            pass
-    return own, total
+            continue
+        total += rss
+        largest = max(largest, rss)
+    return own, total, largest
 
 
 def du(path: Path) -> int:
@@ -73,10 +76,10 @@ def measure(weights: Path, demos: Path, n: int, workers: int, report: Path) -> d
     t0 = time.perf_counter()
     p = subprocess.Popen(argv, env=_env(), stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
     ps = psutil.Process(p.pid)
-    peak_own = peak_tree = 0
+    peak_own = peak_tree = peak_child = 0
     while p.poll() is None:
-        own, tree = _tree_rss(ps)
-        peak_own, peak_tree = max(peak_own, own), max(peak_tree, tree)
+        own, tree, child = _tree_rss(ps)
+        peak_own, peak_tree, peak_child = max(peak_own, own), max(peak_tree, tree), max(peak_child, child)
         time.sleep(SAMPLE_S)
     err = p.stderr.read()
     wall = time.perf_counter() - t0
@@ -85,6 +88,7 @@ def measure(weights: Path, demos: Path, n: int, workers: int, report: Path) -> d
     results = report / "runs" / "results.jsonl"
     return {"monte_carlo": n, "runs": 4 * n, "exit": p.returncode, "wall_s": wall,
             "peak_rss_parent_mb": peak_own / 2**20, "peak_rss_tree_mb": peak_tree / 2**20,
+            "peak_rss_worker_mb": peak_child / 2**20,
             "disk_report_mb": du(report) / 2**20,
             "disk_results_jsonl_mb": results.stat().st_size / 2**20 if results.exists() else 0.0,
             "kept_rrd": len(list((report / "runs").glob("*.rrd")))}
@@ -113,8 +117,9 @@ def main(argv=None) -> int:
                 print(f"N={n} repeat {r}: {row['wall_s']:.1f} s, parent peak {row['peak_rss_parent_mb']:.0f} MB",
                       file=sys.stderr)
     cols = ["monte_carlo", "runs", "repeat", "exit", "wall_s", "peak_rss_parent_mb", "peak_rss_tree_mb",
-            "disk_report_mb", "disk_results_jsonl_mb", "kept_rrd"]
-    print(table(["N", "runs", "rep", "exit", "wall s", "peak RSS parent MB", "peak RSS tree MB", "report MB",
+            "peak_rss_worker_mb", "disk_report_mb", "disk_results_jsonl_mb", "kept_rrd"]
+    print(table(["N", "runs", "rep", "exit", "wall s", "peak RSS parent MB", "peak RSS tree MB",
+                 "peak RSS 1 worker MB", "report MB",
                  "results.jsonl MB", "kept .rrd"], [[r[c] for c in cols] for r in res]))
     write_result("scale", {"workers": args.workers, "suite": "shipped validation suite (4 scenarios)",
                            "sample_interval_s": SAMPLE_S, "results": res,

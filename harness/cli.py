@@ -659,11 +659,12 @@ def cmd_regress(args: argparse.Namespace) -> int:
     if args.json:
         reporting.write_summary_json(outcomes, args.json)
     reporting.print_table(outcomes)
-    failed = [o for o in outcomes if not o.passed]
-    for o in failed:
-        files = o.files
-        if files:
-            print(f"  {o.name}: recordings kept: {', '.join(files.values())}")
+    failed = 0
+    for o in outcomes:  # one more pass over the results file; nothing of it is kept
+        if not o.passed:
+            failed += 1
+            if o.files:
+                print(f"  {o.name}: recordings kept: {', '.join(o.files.values())}")
     return EXIT_FAIL if failed else EXIT_OK
 
 

@@ -119,3 +119,53 @@ def test_one_sample_flown_alone_has_the_suites_metrics(k, uninterrupted):
     assert machine_free(alone["metrics"]) == machine_free(suite["metrics"])
     assert len(machine_free(alone["metrics"])) > 10
     assert [c["value"] for c in alone["checks"]] == [c["value"] for c in suite["checks"]]
+
+
+@pytest.mark.slow
+def test_interrupted_validate_resumes_to_the_same_verdict_and_json(tmp_path):
+    from planner import TurnPlanner, TurnRequest, Weights, load_envelope
+    from tuning.demos import generate_self_set
+
+    demos = generate_self_set([Weights.from_log10_ratio(r) for r in (0.8, 1.0, 1.2)], TurnRequest(70, 90),
+                              TurnPlanner(load_envelope("ah1s"), 60), name="resume").save(tmp_path / "d.json")
+    w = tmp_path / "w.toml"
+    w.write_text('[weights]\nwt = 10.0\nws = 1.0\n\n[provenance]\naircraft = "ah1s"\n')
+    suite = [str(shipped_dir() / "validation" / n) for n in ("val_right90_70kt_calm.toml", "val_left90_70kt_calm.toml")]
+
+    def argv(report: Path) -> list[str]:
+        return [sys.executable, "-m", "harness.cli", "validate", str(w), "--demos", str(demos), "--suite", *suite,
+                "--monte-carlo", "3", "--workers", "2", "--report", str(report), "--json", str(report) + ".json"]
+
+    full = subprocess.run(argv(tmp_path / "full"), env=_env(), capture_output=True, text=True, timeout=600)
+    assert full.returncode in (0, 1), full.stderr[-2000:]
+    results = tmp_path / "part" / "runs" / RESULTS_FILE
+    proc = subprocess.Popen(argv(tmp_path / "part"), env=_env(), start_new_session=True,
+                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    try:
+        t_end = time.monotonic() + 300
+        while _lines(results) < 1 + 2 and proc.poll() is None and time.monotonic() < t_end:
+            time.sleep(0.05)
+        assert proc.poll() is None, "validate ended before it could be interrupted"
+        os.kill(proc.pid, signal.SIGTERM)
+        _, err = proc.communicate(timeout=60)
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.communicate()
+    assert proc.returncode == 130, err
+    assert json.loads((tmp_path / "part" / "incomplete.json").read_text())["incomplete"] is True
+    again = subprocess.run(argv(tmp_path / "part") + ["--resume"], env=_env(), capture_output=True, text=True,
+                           timeout=600)
+    assert again.returncode == full.returncode, again.stderr[-2000:]
+
+    def comparable(path: Path, report: Path) -> dict:
+        doc = json.loads(path.read_text().replace(str(report), "REPORT"))
+        doc.pop("wall_s")
+        for run in doc["runs"]:
+            run["metrics"] = {k: v for k, v in run["metrics"].items()
+                              if not (k.endswith("wall_s") or k == "real_time_factor")}
+        return doc
+
+    assert comparable(Path(str(tmp_path / "part") + ".json"), tmp_path / "part") == \
+        comparable(Path(str(tmp_path / "full") + ".json"), tmp_path / "full")
+    assert (tmp_path / "part" / "report.md").exists()
