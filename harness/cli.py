@@ -301,7 +301,10 @@ def cmd_fly(args: argparse.Namespace) -> int:
     return EXIT_OK if result.ok else EXIT_FAIL
 
 
-_FLY_OPTIONS_FROM_SCENARIO = ("heading_change_deg", "airspeed_kt", "gcs", "realtime")
+# fly's options that a scenario file sets (its [initial], [turn], [environment], [link], seed, aircraft, rate)
+_FLY_OPTIONS_FROM_SCENARIO = ("heading_change_deg", "airspeed_kt", "altitude_ft", "heading_deg", "aircraft", "seed",
+                              "control_hz", "wind_kt", "wind_from_deg", "turbulence", "link_loss_pct",
+                              "link_latency_ms", "gcs", "realtime", "fc_process", "watchdog_s")
 
 
 def _fly_scenario(args: argparse.Namespace) -> int:
@@ -313,10 +316,12 @@ def _fly_scenario(args: argparse.Namespace) -> int:
 
     from harness.ci import regress
 
-    given = [o for o in _FLY_OPTIONS_FROM_SCENARIO if getattr(args, o) not in (None, False)]
+    defaults = getattr(args, "fly_defaults", {})
+    given = [o for o in _FLY_OPTIONS_FROM_SCENARIO if getattr(args, o) != defaults.get(o)]
     if given:
         raise UsageError(f"--scenario sets the flight: --{given[0].replace('_', '-')} does not combine with it")
     sc = regress.load_scenarios([args.scenario])[0]
+    args.aircraft = sc.aircraft  # weights learned for another aircraft are refused against the scenario's
     if args.weights or args.wt is not None or args.ws is not None:
         args.heading_change_deg = sc.turn.heading_change_deg  # a piecewise weights file picks its class
         sc = sc.with_weights(_weights_from_args(args), Path(args.weights) if args.weights else None)
@@ -926,7 +931,7 @@ def build_parser() -> argparse.ArgumentParser:
                    "log (default: none)")
     p.add_argument("--json", action="store_true")
     _add_rerun_args(p)
-    p.set_defaults(func=cmd_fly)
+    p.set_defaults(func=cmd_fly, fly_defaults={a.dest: a.default for a in p._actions if a.option_strings})
 
     p = sub.add_parser(
         "extract", help="find and post-process demonstration turns in flight logs",

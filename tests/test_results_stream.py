@@ -217,3 +217,17 @@ def test_validate_json_streamed_is_to_dict(tmp_path):
     res = _result(tmp_path, [_run("val_a#0", 11, 1.7), _run("val_b#0", 33, 6.004, passed=False)], "NO-GO", 1)
     path = res.write_json(tmp_path / "v.json", {"wall_s": 1.5})
     assert json.loads(path.read_text()) == json.loads(json.dumps(res.to_dict() | {"wall_s": 1.5}, default=str))
+
+
+@pytest.mark.parametrize("argv, msg", [
+    (["--scenario", str(DISPERSED), "--seed", "3"], "--seed does not combine with it"),
+    (["--scenario", str(DISPERSED), "--airspeed-kt", "70"], "--airspeed-kt does not combine with it"),
+    (["--sample", "3", "--heading-change-deg", "90", "--airspeed-kt", "70"], "go with --scenario"),
+    ([], "give --heading-change-deg and --airspeed-kt, or --scenario FILE"),
+    (["--scenario", str(DISPERSED), "--sample", "10000"], "--sample: expected a sample index"),
+])
+def test_fly_scenario_usage_errors_are_one_line(argv, msg, capsys):
+    from tests.clihelp import run_cli
+
+    rc, _, err = run_cli(["fly", *argv], capsys)
+    assert rc == 2 and msg in err and err.count("\n") == 1, err
