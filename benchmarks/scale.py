@@ -8,6 +8,8 @@ and of its whole process tree (psutil), and measures the report folder's size af
 demonstrations are made once, from the bundled pilot logs (``extract`` + ``tune``, planned turns), into a
 work folder. With several N and ``--repeat``, the runs are interleaved (N1, N2, N1, N2, ...) so that a
 changing machine load falls on every N alike. Memory flat in N: the parent's peak does not grow with N.
+``--report-runs`` then measures the reports alone (validate's report and plots, ``--json``, JUnit) over
+results files of 20, 100 and 1,000 runs made from the first measurement's, without flying them.
 """
 
 from __future__ import annotations
@@ -94,8 +96,51 @@ def measure(weights: Path, demos: Path, n: int, workers: int, report: Path) -> d
             "kept_rrd": len(list((report / "runs").glob("*.rrd")))}
 
 
+def probe_reports(src: Path, n: int, out: Path) -> dict:
+    """Peak RSS of the reporting side alone: a results file of ``n`` runs (the lines of ``src`` repeated,
+    renumbered; profiles kept as a suite keeps them) read back into validate's report, JSON and JUnit, in a
+    fresh process (``ru_maxrss``)."""
+    code = f"""
+import json, resource, sys
+from pathlib import Path
+src, n, out = Path({str(src)!r}), {n}, Path({str(out)!r})
+out.mkdir(parents=True, exist_ok=True)
+head, *lines = src.read_bytes().splitlines(keepends=True)
+path = out / "results.jsonl"
+with open(path, "wb") as fh:
+    fh.write(head)
+    for i in range(n):
+        rec = json.loads(lines[i % len(lines)])
+        o = rec["outcome"]
+        rec["order"], rec["key"], o["name"] = i, f"k{{i}}", o["name"].split("#")[0] + f"#{{i}}"
+        if i >= 40 and o["passed"]:
+            o["profiles"] = {{}}
+        fh.write(json.dumps(rec).encode() + b"\\n")
+from harness.ci.results import ResultsStore
+from harness.ci.report import write_validation_report
+from harness.ci.reporting import write_junit
+from harness.ci.validate import ValidationResult
+from planner import Weights
+outs = ResultsStore(path, json.loads(head)["fingerprint"], resume=True).outcomes()
+seeds = {{}}
+for o in outs:
+    seeds.setdefault(o.name.split("#")[0], []).append(o.seed)
+res = ValidationResult(go=False, reasons=[], outcomes=outs, agreement=None, report=out / "report.md", seeds=seeds)
+write_validation_report(out, res, weights=Weights(10, 1), weights_file=Path("w.toml"),
+                        demo_upsilons_deg_s=[13.0, 14.0], demos=None, demos_path=None)
+res.write_json(out / "v.json")
+write_junit(outs, out / "j.xml")
+print(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss)
+"""
+    p = subprocess.run([sys.executable, "-c", code], env=_env(), capture_output=True, text=True, check=True)
+    return {"runs": n, "peak_rss_mb": int(p.stdout.split()[-1]) / 1024}
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--report-runs", type=int, nargs="*", default=[20, 100, 1000], metavar="N",
+                    help="also measure the reports alone over a results file of N runs, made from the first "
+                         "measurement's (default: 20 100 1000)")
     ap.add_argument("--monte-carlo", type=int, nargs="+", default=[2], metavar="N",
                     help="dispersed runs per scenario, one measurement each (default: 2)")
     ap.add_argument("--workers", type=int, default=2)
@@ -116,13 +161,18 @@ def main(argv=None) -> int:
                 res.append(row)
                 print(f"N={n} repeat {r}: {row['wall_s']:.1f} s, parent peak {row['peak_rss_parent_mb']:.0f} MB",
                       file=sys.stderr)
+        src = work / f"report_mc{args.monte_carlo[0]}_r0" / "runs" / "results.jsonl"
+        reports = [probe_reports(src, n, work / f"reports_only_{n}") for n in args.report_runs]
     cols = ["monte_carlo", "runs", "repeat", "exit", "wall_s", "peak_rss_parent_mb", "peak_rss_tree_mb",
             "peak_rss_worker_mb", "disk_report_mb", "disk_results_jsonl_mb", "kept_rrd"]
     print(table(["N", "runs", "rep", "exit", "wall s", "peak RSS parent MB", "peak RSS tree MB",
                  "peak RSS 1 worker MB", "report MB",
                  "results.jsonl MB", "kept .rrd"], [[r[c] for c in cols] for r in res]))
+    if reports:
+        print(table(["runs in results.jsonl", "reports alone: peak RSS MB"],
+                    [[r["runs"], r["peak_rss_mb"]] for r in reports]))
     write_result("scale", {"workers": args.workers, "suite": "shipped validation suite (4 scenarios)",
-                           "sample_interval_s": SAMPLE_S, "results": res,
+                           "sample_interval_s": SAMPLE_S, "results": res, "reports_only": reports,
                            "note": "host shared with other engineers' work: compare rows of one run"}, args.out)
     return 0
 

@@ -243,7 +243,7 @@ RUN_CPU_S = 3.0  # plan + air start + loop + evaluation of one run, on one core 
 RUN_DISK_MB = 3.5  # a kept run's .rrd (~2.5 MB) and .tlog (~1 MB)
 
 
-RUN_LINE_KB = 30.0  # a run's line in results.jsonl, profiles included (without them: ~6 kB)
+RUN_LINE_KB = 20.0  # a run's line in results.jsonl with profiles (measured 18 kB; without them 3 kB)
 
 
 def _state_cost(n_runs: int, workers: int | None, record_dir: str | None, n_kept: int, resumed: int = 0) -> None:
