@@ -32,6 +32,7 @@ EXIT_USAGE = 2
 EXIT_INTERNAL = 3
 EXIT_INTERRUPTED = 130  # 128 + SIGINT, as a shell reports it
 DEFAULT_FLY_LOG10_RATIO = 1.0  # the weights fly flies when none are given
+DEFAULT_FLY_SEED = 1
 VALIDATE_MONTE_CARLO = 5  # = harness.ci.validate.DEFAULT_MONTE_CARLO (importing it here would load JSBSim)
 
 
@@ -232,7 +233,8 @@ def cmd_fly(args: argparse.Namespace) -> int:
     cfg = FlightConfig(
         airspeed_kt=args.airspeed_kt, altitude_ft=args.altitude_ft, heading_deg=args.heading_deg,
         heading_change_deg=args.heading_change_deg, weights=_weights_from_args(args), aircraft=args.aircraft,
-        control_hz=args.control_hz, seed=args.seed, wind_kt=args.wind_kt, wind_from_deg=args.wind_from_deg,
+        control_hz=args.control_hz, seed=DEFAULT_FLY_SEED if args.seed is None else args.seed,
+        wind_kt=args.wind_kt, wind_from_deg=args.wind_from_deg,
         turbulence=args.turbulence, link_loss_pct=args.link_loss_pct, link_latency_ms=args.link_latency_ms,
         gcs_url=args.gcs, tlog_path=args.tlog, watchdog_s=args.watchdog_s, fc_process=args.fc_process,
         realtime_factor=args.realtime, **_signing(args),
@@ -302,7 +304,7 @@ def cmd_fly(args: argparse.Namespace) -> int:
 
 
 # fly's options that a scenario file sets (its [initial], [turn], [environment], [link], seed, aircraft, rate)
-_FLY_OPTIONS_FROM_SCENARIO = ("heading_change_deg", "airspeed_kt", "altitude_ft", "heading_deg", "aircraft", "seed",
+_FLY_OPTIONS_FROM_SCENARIO = ("heading_change_deg", "airspeed_kt", "altitude_ft", "heading_deg", "aircraft",
                               "control_hz", "wind_kt", "wind_from_deg", "turbulence", "link_loss_pct",
                               "link_latency_ms", "gcs", "realtime", "fc_process", "watchdog_s")
 
@@ -321,6 +323,7 @@ def _fly_scenario(args: argparse.Namespace) -> int:
     if given:
         raise UsageError(f"--scenario sets the flight: --{given[0].replace('_', '-')} does not combine with it")
     sc = regress.load_scenarios([args.scenario])[0]
+    sc = regress.with_root_seed(sc, args.seed)  # --seed: the suite's root seed, as in regress/validate --seed
     args.aircraft = sc.aircraft  # weights learned for another aircraft are refused against the scenario's
     if args.weights or args.wt is not None or args.ws is not None:
         args.heading_change_deg = sc.turn.heading_change_deg  # a piecewise weights file picks its class
@@ -630,7 +633,9 @@ def cmd_regress(args: argparse.Namespace) -> int:
     if args.update_baseline and not args.baseline:
         raise UsageError("--update-baseline needs --baseline FILE")
     paths = args.paths or [str(_shipped_scenarios())]
-    scen = load_scenarios(paths, args.filter)
+    from harness.ci.regress import with_root_seed
+
+    scen = [with_root_seed(sc, args.seed) for sc in load_scenarios(paths, args.filter)]
     preflight(scen)  # input errors are exit 2 naming the file, not failed runs
     if args.record_dir and Path(args.record_dir).exists() and not Path(args.record_dir).is_dir():
         raise UsageError(f"{args.record_dir}: --record-dir is a file, not a folder")
@@ -697,7 +702,7 @@ def cmd_validate(args: argparse.Namespace) -> int:
                        report_dir=args.report, workers=args.workers, executor=args.executor,
                        ray_address=args.ray_address, progress=not args.quiet, connect=args.connect, save=args.save,
                        junit=args.junit, allow_aircraft_mismatch=args.allow_aircraft_mismatch, resume=args.resume,
-                       keep_passing=args.keep_passing, **_signing(args))
+                       keep_passing=args.keep_passing, root_seed=args.seed, **_signing(args))
     except SuiteInterrupted as exc:  # no go/no-go from part of a suite; what finished is kept, marked incomplete
         path = reporting.write_summary_json(exc.outcomes, report_dir / "incomplete.json",
                                             {"incomplete": True, "planned": exc.total})
@@ -910,7 +915,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--allow-aircraft-mismatch", action="store_true",
                    help="fly --weights learned for another aircraft than --aircraft")
     p.add_argument("--aircraft", default=DEFAULT_AIRCRAFT, help="bundled profile name or TOML path")
-    p.add_argument("--seed", type=_bounded("seed"), default=1)
+    p.add_argument("--seed", type=_bounded("seed"), default=None,
+                   help=f"seed of the run's noise and link (default: {DEFAULT_FLY_SEED}); with --scenario the suite's "
+                        "root seed, as regress/validate --seed (default there: the file's own seed)")
     p.add_argument("--control-hz", type=_bounded("control_hz"), default=50.0)
     p.add_argument("--wind-kt", type=_bounded("wind_kt"), default=0.0)
     p.add_argument("--wind-from-deg", type=_bounded("wind_from_deg"), default=0.0)
@@ -1023,6 +1030,10 @@ def build_parser() -> argparse.ArgumentParser:
         p.add_argument("--executor", choices=["local", "ray"], default="local")
         p.add_argument("--ray-address", metavar="ADDR", help="Ray cluster address (with --executor ray)")
         p.add_argument("--quiet", action="store_true", help="no progress bar")
+        p.add_argument("--seed", type=_bounded("seed"), default=None, metavar="ROOT",
+                       help="root seed of the suite: each scenario is seeded from it and its name instead of its "
+                            "file's seed (fly --scenario FILE --sample K --seed ROOT re-flies one of its runs; "
+                            "default: each file's own seed)")
         p.add_argument("--resume", action="store_true",
                        help="continue an interrupted suite: skip the runs already in "
                             + ("RECORD_DIR/results.jsonl" if name == "regress" else "REPORT/runs/results.jsonl")

@@ -220,7 +220,7 @@ def test_validate_json_streamed_is_to_dict(tmp_path):
 
 
 @pytest.mark.parametrize("argv, msg", [
-    (["--scenario", str(DISPERSED), "--seed", "3"], "--seed does not combine with it"),
+    (["--scenario", str(DISPERSED), "--wind-kt", "3"], "--wind-kt does not combine with it"),
     (["--scenario", str(DISPERSED), "--airspeed-kt", "70"], "--airspeed-kt does not combine with it"),
     (["--sample", "3", "--heading-change-deg", "90", "--airspeed-kt", "70"], "go with --scenario"),
     ([], "give --heading-change-deg and --airspeed-kt, or --scenario FILE"),
@@ -231,3 +231,36 @@ def test_fly_scenario_usage_errors_are_one_line(argv, msg, capsys):
 
     rc, _, err = run_cli(["fly", *argv], capsys)
     assert rc == 2 and msg in err and err.count("\n") == 1, err
+
+
+@pytest.mark.parametrize("root", [None, 42])
+def test_fly_scenario_sample_k_is_the_suites_sample_k(root, monkeypatch, capsys):
+    """The job fly --scenario builds for sample K is the suite's (same seeds, dispersions, weights), with or
+    without a root seed; flying it is the slow test in test_resume.py."""
+    from tests.clihelp import run_cli
+
+    flown = []
+
+    def fake_run_job(job):
+        flown.append(job.sample)
+        return Outcome(name=job.sample.name, scenario=str(job.scenario.path), seed=job.sample.seed, passed=True,
+                       status="completed")
+
+    monkeypatch.setattr(regress, "run_job", fake_run_job)
+    rc, out, err = run_cli(["fly", "--scenario", str(DISPERSED), "--sample", "5", "--json"]
+                           + ([] if root is None else ["--seed", str(root)]), capsys)
+    assert rc == 0, err
+    suite = [regress.with_root_seed(load_scenario(DISPERSED), root)]
+    seen = []
+    monkeypatch.setattr(regress, "run_jobs", lambda fn, jobs, **kw: seen.extend(j.sample for j in jobs) or [])
+    regress.run_suite(suite, progress=False)
+    assert flown[0].to_dict() == seen[5].to_dict() and json.loads(out)["seed"] == seen[5].seed
+
+
+def test_a_root_seed_gives_each_scenario_its_own_stream():
+    a = load_scenario(DISPERSED)
+    b = replace(a, name="other")
+    assert regress.with_root_seed(a, None) is a
+    sa, sb = regress.with_root_seed(a, 7).seed, regress.with_root_seed(b, 7).seed
+    assert sa != sb and sa != a.seed and regress.with_root_seed(a, 7).seed == sa
+    assert regress.with_root_seed(a, 8).seed != sa

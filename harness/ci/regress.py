@@ -317,7 +317,20 @@ def upsilon_stats(outcomes: Sequence[Outcome]) -> dict[str, float]:
 
 
 def validation_suite(suite: Sequence[str | Path], weights: Weights, weights_file: Path | None,
-                     monte_carlo: int) -> list[Scenario]:
-    scen = [with_monte_carlo(sc.with_weights(weights, weights_file), monte_carlo) for sc in load_scenarios(suite)]
+                     monte_carlo: int, root_seed: int | None = None) -> list[Scenario]:
+    scen = [with_monte_carlo(with_root_seed(sc.with_weights(weights, weights_file), root_seed), monte_carlo)
+            for sc in load_scenarios(suite)]
     preflight(scen)
     return scen
+
+
+def with_root_seed(sc: Scenario, root_seed: int | None) -> Scenario:
+    """``sc`` seeded from a suite's root seed (``--seed``): its seed becomes
+    ``SeedSequence(root_seed, spawn_key=(crc32(name),))``, so each scenario of the suite gets its own stream
+    and its samples derive from it as always. None: the scenario file's own seed is the root."""
+    if root_seed is None:
+        return sc
+    import zlib
+
+    derived = np.random.SeedSequence(root_seed, spawn_key=(zlib.crc32(sc.name.encode()),)).generate_state(1)[0]
+    return replace(sc, seed=int(derived))

@@ -167,7 +167,7 @@ def validate(weights_file: str | Path, *, demos_path: str | Path | None = None,
              save: str | Path | None = None, junit: str | Path | None = None,
              signing_key_file: str | None = None, signing: bool = True,
              allow_aircraft_mismatch: bool = False, resume: bool = False,
-             keep_passing: bool = False) -> ValidationResult:
+             keep_passing: bool = False, root_seed: int | None = None) -> ValidationResult:
     """Fly ``weights_file`` across ``suite`` (default: the shipped validation suite), ``monte_carlo``
     dispersed runs per scenario (0: one nominal run each, a nominal check that is never a GO); write the
     report into ``report_dir`` and, with ``junit``, a JUnit XML file."""
@@ -190,7 +190,7 @@ def validate(weights_file: str | Path, *, demos_path: str | Path | None = None,
     if demos is not None and len(demos) == 0:
         raise ValueError(f"{demos_path}: the demonstration set is empty")
     suite = list(suite) if suite else [_shipped_validation_suite()]
-    scenarios = validation_suite(suite, weights, weights_file, monte_carlo)
+    scenarios = validation_suite(suite, weights, weights_file, monte_carlo, root_seed)
     if not allow_aircraft_mismatch:  # weights for another aircraft would otherwise get a GO
         for sc in scenarios:
             check_aircraft(weights_file, sc.aircraft)
