@@ -12,7 +12,7 @@ import pytest
 from harness.ci import regress
 from harness.ci.progress import Progress
 from harness.ci.reporting import Outcome, summary_dict
-from harness.ci.results import RESULTS_FILE, ResultsStore, ResumeError, read_results, run_key
+from harness.ci.results import RESULTS_FILE, ResultsStore, ResumeError, read_results
 from harness.ci.scenario import load_scenario
 from scenarios import shipped_dir
 
