@@ -32,6 +32,7 @@ EXIT_USAGE = 2
 EXIT_INTERNAL = 3
 EXIT_INTERRUPTED = 130  # 128 + SIGINT, as a shell reports it
 DEFAULT_FLY_LOG10_RATIO = 1.0  # the weights fly flies when none are given
+DEFAULT_FLY_SEED = 1
 VALIDATE_MONTE_CARLO = 5  # = harness.ci.validate.DEFAULT_MONTE_CARLO (importing it here would load JSBSim)
 
 
@@ -222,10 +223,18 @@ def _weights_source(args: argparse.Namespace) -> str:
 def cmd_fly(args: argparse.Namespace) -> int:
     from harness.sim.flight import FlightConfig, result_to_json, run_flight, write_recording
 
+    if args.scenario:
+        return _fly_scenario(args)
+    if args.sample is not None or args.demos:
+        raise UsageError("--sample and --demos go with --scenario FILE")
+    if args.heading_change_deg is None or args.airspeed_kt is None:
+        raise UsageError("give --heading-change-deg and --airspeed-kt, or --scenario FILE")
+
     cfg = FlightConfig(
         airspeed_kt=args.airspeed_kt, altitude_ft=args.altitude_ft, heading_deg=args.heading_deg,
         heading_change_deg=args.heading_change_deg, weights=_weights_from_args(args), aircraft=args.aircraft,
-        control_hz=args.control_hz, seed=args.seed, wind_kt=args.wind_kt, wind_from_deg=args.wind_from_deg,
+        control_hz=args.control_hz, seed=DEFAULT_FLY_SEED if args.seed is None else args.seed,
+        wind_kt=args.wind_kt, wind_from_deg=args.wind_from_deg,
         turbulence=args.turbulence, link_loss_pct=args.link_loss_pct, link_latency_ms=args.link_latency_ms,
         gcs_url=args.gcs, tlog_path=args.tlog, watchdog_s=args.watchdog_s, fc_process=args.fc_process,
         realtime_factor=args.realtime, **_signing(args),
@@ -292,6 +301,68 @@ def cmd_fly(args: argparse.Namespace) -> int:
         for k, v in result.files.items():
             print(f"  {k} written to {v}")
     return EXIT_OK if result.ok else EXIT_FAIL
+
+
+# fly's options that a scenario file sets (its [initial], [turn], [environment], [link], seed, aircraft, rate)
+_FLY_OPTIONS_FROM_SCENARIO = ("heading_change_deg", "airspeed_kt", "altitude_ft", "heading_deg", "aircraft",
+                              "control_hz", "wind_kt", "wind_from_deg", "turbulence", "link_loss_pct",
+                              "link_latency_ms", "gcs", "realtime", "fc_process", "watchdog_s")
+
+
+def _fly_scenario(args: argparse.Namespace) -> int:
+    """``fly --scenario FILE [--sample K]``: one run of a suite, flown alone with the same job as inside
+    ``regress``/``validate`` (same seeds, same evaluation): its metrics are the ones in the suite's
+    results.jsonl. ``--weights`` (or ``--wt/--ws``) flies other weights, as ``validate`` does."""
+    import shutil
+    import tempfile
+
+    from harness.ci import regress
+
+    defaults = getattr(args, "fly_defaults", {})
+    given = [o for o in _FLY_OPTIONS_FROM_SCENARIO if getattr(args, o) != defaults.get(o)]
+    if given:
+        raise UsageError(f"--scenario sets the flight: --{given[0].replace('_', '-')} does not combine with it")
+    sc = regress.load_scenarios([args.scenario])[0]
+    sc = regress.with_root_seed(sc, args.seed)  # --seed: the suite's root seed, as in regress/validate --seed
+    args.aircraft = sc.aircraft  # weights learned for another aircraft are refused against the scenario's
+    if args.weights or args.wt is not None or args.ws is not None:
+        args.heading_change_deg = sc.turn.heading_change_deg  # a piecewise weights file picks its class
+        sc = sc.with_weights(_weights_from_args(args), Path(args.weights) if args.weights else None)
+    if args.sample is not None:  # sample K never depends on the count, so any count above K gives the same
+        count = max(args.sample + 1, sc.monte_carlo.count if sc.monte_carlo else 0)
+        sc = regress.with_monte_carlo(sc, count)
+        smp = sc.sample(args.sample)
+    else:
+        smp = sc.nominal()
+    regress.preflight([sc])
+    demo_u = None
+    if args.demos:
+        from tuning.demos import DemoSet
+
+        demo_u = tuple(math.degrees(u) for u in DemoSet.load(args.demos).upsilons())
+    with tempfile.TemporaryDirectory(prefix="heliturn-fly-") as tmp:
+        job = regress.Job(sc, smp, tmp, True, demo_u, None, args.connect, **_signing(args))
+        out = regress.run_job(job)
+        for key, target in (("tlog", args.tlog), ("rrd", args.save)):
+            if target and out.files.get(key):
+                shutil.move(out.files[key], target)
+        out.files = {k: v for k, v in (("tlog", args.tlog), ("rrd", args.save)) if v and out.files.get(k)}
+    doc = out.to_dict() | {"sample": smp.index, "scenario_seed": sc.seed}
+    doc.pop("profiles", None)
+    if args.json:
+        _emit(doc)
+    else:
+        which = "nominal run" if smp.index is None else f"Monte Carlo sample {smp.index}"
+        print(f"flew {out.name} ({which} of {args.scenario}, run seed {out.seed}): "
+              f"{'PASS' if out.passed else 'FAIL'}, exit status {out.status}")
+        for c in out.checks:
+            print(f"  {'PASS' if c['passed'] else 'FAIL'} {c['name']}: {c['message']}")
+        for k, v in sorted(out.metrics.items()):
+            if isinstance(v, (int, float)) and not isinstance(v, bool):
+                print(f"  {k:<32} {v:.6g}")
+        for k, v in out.files.items():
+            print(f"  {k} written to {v}")
+    return EXIT_OK if out.passed else EXIT_FAIL
 
 
 # ---------------------------------------------------------------------------- extract
@@ -562,7 +633,9 @@ def cmd_regress(args: argparse.Namespace) -> int:
     if args.update_baseline and not args.baseline:
         raise UsageError("--update-baseline needs --baseline FILE")
     paths = args.paths or [str(_shipped_scenarios())]
-    scen = load_scenarios(paths, args.filter)
+    from harness.ci.regress import with_root_seed
+
+    scen = [with_root_seed(sc, args.seed) for sc in load_scenarios(paths, args.filter)]
     preflight(scen)  # input errors are exit 2 naming the file, not failed runs
     if args.record_dir and Path(args.record_dir).exists() and not Path(args.record_dir).is_dir():
         raise UsageError(f"{args.record_dir}: --record-dir is a file, not a folder")
@@ -577,31 +650,31 @@ def cmd_regress(args: argparse.Namespace) -> int:
     try:
         outcomes = run_suite(scen, record_dir=record_dir, keep_passing=bool(args.record_dir), workers=args.workers,
                              executor=args.executor, ray_address=args.ray_address, progress=not args.quiet,
-                             connect=args.connect, save=args.save, **_signing(args))
+                             connect=args.connect, save=args.save, resume=args.resume, **_signing(args))
     except SuiteInterrupted as exc:  # keep what finished, marked incomplete; the baseline is not updated
         if args.junit:
             reporting.write_junit(exc.outcomes, args.junit, suite_name="heliturn.regress.incomplete",
                                   wall_s=time.perf_counter() - t0, started_unix_s=started)
         if args.json:
-            reporting.write_json(reporting.summary_dict(exc.outcomes) | {"incomplete": True, "planned": exc.total},
-                                 args.json)
+            reporting.write_summary_json(exc.outcomes, args.json, {"incomplete": True, "planned": exc.total})
         reporting.print_table(exc.outcomes)
         print(f"heliturn regress: {exc}; reports marked incomplete", file=sys.stderr)
         return EXIT_INTERRUPTED
-    if baseline and not args.update_baseline:
-        reporting.compare_baseline(outcomes, baseline)
+    if baseline and not args.update_baseline:  # applied to each outcome as it is read from results.jsonl
+        outcomes = outcomes.with_transform(reporting.baseline_check(baseline))
     if args.update_baseline:
         reporting.write_json(reporting.updated_baseline(outcomes, baseline), args.baseline)
     if args.junit:
         reporting.write_junit(outcomes, args.junit, started_unix_s=started, wall_s=time.perf_counter() - t0)
     if args.json:
-        reporting.write_json(reporting.summary_dict(outcomes), args.json)
+        reporting.write_summary_json(outcomes, args.json)
     reporting.print_table(outcomes)
-    failed = [o for o in outcomes if not o.passed]
-    for o in failed:
-        files = o.files
-        if files:
-            print(f"  {o.name}: recordings kept: {', '.join(files.values())}")
+    failed = 0
+    for o in outcomes:  # one more pass over the results file; nothing of it is kept
+        if not o.passed:
+            failed += 1
+            if o.files:
+                print(f"  {o.name}: recordings kept: {', '.join(o.files.values())}")
     return EXIT_FAIL if failed else EXIT_OK
 
 
@@ -628,10 +701,11 @@ def cmd_validate(args: argparse.Namespace) -> int:
         out = validate(args.weights_file, demos_path=args.demos, suite=args.suite, monte_carlo=args.monte_carlo,
                        report_dir=args.report, workers=args.workers, executor=args.executor,
                        ray_address=args.ray_address, progress=not args.quiet, connect=args.connect, save=args.save,
-                       junit=args.junit, allow_aircraft_mismatch=args.allow_aircraft_mismatch, **_signing(args))
+                       junit=args.junit, allow_aircraft_mismatch=args.allow_aircraft_mismatch, resume=args.resume,
+                       keep_passing=args.keep_passing, root_seed=args.seed, **_signing(args))
     except SuiteInterrupted as exc:  # no go/no-go from part of a suite; what finished is kept, marked incomplete
-        path = reporting.write_json(reporting.summary_dict(exc.outcomes) | {"incomplete": True, "planned": exc.total},
-                                    report_dir / "incomplete.json")
+        path = reporting.write_summary_json(exc.outcomes, report_dir / "incomplete.json",
+                                            {"incomplete": True, "planned": exc.total})
         print(f"heliturn validate: {exc}; no go/no-go given; finished runs in {path}", file=sys.stderr)
         return EXIT_INTERRUPTED
     if out.agreement is not None and out.agreement.demos_std_deg_s == 0.0:
@@ -644,7 +718,7 @@ def cmd_validate(args: argparse.Namespace) -> int:
         print(f"  - {r}")
     from harness.ci.report import NEAR_LIMIT_FRACTION, close_calls
 
-    near = close_calls(out.outcomes)
+    near = close_calls(out.outcomes, limit=1)
     if near:
         print(f"  {len(near)} checks passed within {100 * NEAR_LIMIT_FRACTION:g} % of their limit, closest: {near[0]}")
     if out.criterion is not None and out.epsilon_deg_s is not None:
@@ -660,7 +734,7 @@ def cmd_validate(args: argparse.Namespace) -> int:
     if args.json:
         from harness.ci import reporting
 
-        reporting.write_json(out.to_dict() | {"wall_s": time.perf_counter() - started}, args.json)
+        out.write_json(args.json, {"wall_s": time.perf_counter() - started})
         print(f"json: {args.json}")
     if args.junit:
         print(f"junit: {args.junit}")
@@ -751,6 +825,20 @@ def cmd_list(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
+def _sample_index(text: str) -> int:
+    """argparse type: a Monte Carlo sample index, 0 <= K < the per-scenario run cap."""
+    from harness.sim.limits import BOUNDS
+
+    hi = int(BOUNDS["monte_carlo"].hi)
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a sample index, an integer in [0, {hi}), got {text!r}") from None
+    if not 0 <= value < hi:
+        raise argparse.ArgumentTypeError(f"expected a sample index, an integer in [0, {hi}), got {text!r}")
+    return value
+
+
 def _bounded(key: str):
     """argparse type for the input ``key`` of :data:`harness.sim.limits.BOUNDS` (the scenario schema's bound):
     the error names the flag, the bound and the value given (NaN and infinity included)."""
@@ -806,8 +894,17 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=cmd_table1)
 
     p = sub.add_parser("fly", help="plan a turn and fly it closed-loop in JSBSim over MAVLink")
-    p.add_argument("--heading-change-deg", type=_bounded("heading_change_deg"), required=True)
-    p.add_argument("--airspeed-kt", type=_bounded("airspeed_kt"), required=True)
+    p.add_argument("--heading-change-deg", type=_bounded("heading_change_deg"),
+                   help="heading change to plan and fly (required without --scenario)")
+    p.add_argument("--airspeed-kt", type=_bounded("airspeed_kt"), help="airspeed (required without --scenario)")
+    p.add_argument("--scenario", metavar="FILE", help="fly a scenario file's run instead, exactly as regress and "
+                   "validate fly it: its nominal run, or with --sample K its Monte Carlo sample K (default: none)")
+    p.add_argument("--sample", type=_sample_index, metavar="K",
+                   help="with --scenario: Monte Carlo sample K (0-based; the K in NAME#K of a suite's results), "
+                        "drawn from the scenario's own dispersions, else validate's defaults (default: the nominal run)")
+    p.add_argument("--demos", metavar="demos.json",
+                   help="with --scenario: the demonstrations validate compares each run's upsilon with (its "
+                        "upsilon_epsilon_sigmas check; default: none)")
     p.add_argument("--altitude-ft", type=_bounded("altitude_ft"), default=1000.0)
     p.add_argument("--heading-deg", type=_bounded("heading_deg"), default=0.0, help="initial heading")
     p.add_argument("--wt", type=_finite_float, help="length weight w_t (with --ws; default: log10(w_t/w_s) = "
@@ -818,7 +915,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--allow-aircraft-mismatch", action="store_true",
                    help="fly --weights learned for another aircraft than --aircraft")
     p.add_argument("--aircraft", default=DEFAULT_AIRCRAFT, help="bundled profile name or TOML path")
-    p.add_argument("--seed", type=_bounded("seed"), default=1)
+    p.add_argument("--seed", type=_bounded("seed"), default=None,
+                   help=f"seed of the run's noise and link (default: {DEFAULT_FLY_SEED}); with --scenario the suite's "
+                        "root seed, as regress/validate --seed (default there: the file's own seed)")
     p.add_argument("--control-hz", type=_bounded("control_hz"), default=50.0)
     p.add_argument("--wind-kt", type=_bounded("wind_kt"), default=0.0)
     p.add_argument("--wind-from-deg", type=_bounded("wind_from_deg"), default=0.0)
@@ -839,7 +938,7 @@ def build_parser() -> argparse.ArgumentParser:
                    "log (default: none)")
     p.add_argument("--json", action="store_true")
     _add_rerun_args(p)
-    p.set_defaults(func=cmd_fly)
+    p.set_defaults(func=cmd_fly, fly_defaults={a.dest: a.default for a in p._actions if a.option_strings})
 
     p = sub.add_parser(
         "extract", help="find and post-process demonstration turns in flight logs",
@@ -922,11 +1021,23 @@ def build_parser() -> argparse.ArgumentParser:
             p.add_argument("--junit", metavar="report.xml", help="write JUnit XML (one case per run and criterion)")
             p.add_argument("--allow-aircraft-mismatch", action="store_true",
                            help="validate weights learned for another aircraft than the suite's")
+            p.add_argument("--keep-passing", action="store_true",
+                           help="keep every passing run's .tlog and .rrd in the report folder (default: failed runs "
+                                "and the first 5 samples of each scenario; every run's metrics are in "
+                                "runs/results.jsonl)")
             p.set_defaults(func=cmd_validate)
         p.add_argument("--workers", type=_bounded("workers"), default=None, help="parallel runs (default: cores)")
         p.add_argument("--executor", choices=["local", "ray"], default="local")
         p.add_argument("--ray-address", metavar="ADDR", help="Ray cluster address (with --executor ray)")
         p.add_argument("--quiet", action="store_true", help="no progress bar")
+        p.add_argument("--seed", type=_bounded("seed"), default=None, metavar="ROOT",
+                       help="root seed of the suite: each scenario is seeded from it and its name instead of its "
+                            "file's seed (fly --scenario FILE --sample K --seed ROOT re-flies one of its runs; "
+                            "default: each file's own seed)")
+        p.add_argument("--resume", action="store_true",
+                       help="continue an interrupted suite: skip the runs already in "
+                            + ("RECORD_DIR/results.jsonl" if name == "regress" else "REPORT/runs/results.jsonl")
+                            + " (refused if it is another suite's: other scenarios, weights or options)")
         _add_signing_args(p)
         _add_rerun_args(p)
 
