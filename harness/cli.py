@@ -473,6 +473,7 @@ def _tune_one(args: argparse.Namespace, demos, label: str = ""):
         extra.update({"seeds": source.seeds, "scenario": args.scenario})
 
     done: list[dict] = []  # every finished iteration, written out if the run is interrupted
+    t0 = time.monotonic()
 
     def progress(row: dict) -> None:
         done.append(dict(row))
@@ -480,10 +481,16 @@ def _tune_one(args: argparse.Namespace, demos, label: str = ""):
             return
         flown = row.get("upsilon_flown_deg_s")
         rms = row.get("profile_rms")
+        # a search has no known end, so no ETA: its pace instead (flights so far, seconds per iteration)
+        pace = ""
+        if source is not None:
+            elapsed = time.monotonic() - t0
+            pace = (f"  [{source.flights} flights, {elapsed:.0f} s elapsed, "
+                    f"{elapsed / max(1, len(done)):.1f} s per iteration]")
         print(f"  {label}iteration {row['iteration']}: log10(w_t/w_s) {row['log10_ratio']:8.4f}  upsilon planned "
               f"{row['upsilon_planned_deg_s']:.4f}" + (f", flown {flown:.4f}" if flown is not None else "")
               + f" deg/s (target {row['upsilon_target_deg_s']:.4f})"
-              + (f"  profile RMS {rms:.5f}" if rms is not None else ""), flush=True)
+              + (f"  profile RMS {rms:.5f}" if rms is not None else "") + pace, flush=True)
 
     try:
         res, sections = learn(demos, method=args.method, match=args.match, smoothness=args.smoothness,
