@@ -295,3 +295,56 @@ def test_bank_correction_rate_is_limited(planner):
     steps = np.degrees(np.diff([-0.026] + cmds))
     assert np.all(steps >= 0.0) and np.max(steps) <= g.bank_correction_rate_max_deg_s * 0.02 + 1e-9
     assert math.degrees(cmds[-1] + 0.026) == pytest.approx(0.5 * g.bank_correction_rate_max_deg_s, rel=0.05)
+
+
+def _straight_estimate(t_s: float, phi: float, phi_dot: float = 0.0, psi: float = 0.0, r: float = 0.0) -> EstimateState:
+    """On the lead-in path (north at 36 m/s from the origin), bank ``phi``, heading ``psi`` [rad]."""
+    return EstimateState(t_s=t_s, p_ned_m=np.array([36.0 * t_s, 0, -304.8]), v_ned_mps=np.array([36.0, 0, 0]),
+                         euler_rad=np.array([phi, 0, psi]), omega_b_rps=np.array([phi_dot, 0.0, r]),
+                         phi_dot_rps=phi_dot, airspeed_mps=36.0, ay_mps2=0.0)
+
+
+@pytest.mark.parametrize("tau_s", [0.5, 1.0])
+def test_bank_blend_spreads_a_fusion_step_and_passes_motion(planner, tau_s):
+    """Known answers for the complementary filter of the bank fed back (bank_blend_tau_s).
+
+    A bank step with no roll rate behind it (what a filter update injects) reaches the roll loop as
+    dt / (tau + dt) of itself per step; a bank that moves as the roll rate says passes unlagged, i.e.
+    commands exactly what the unfiltered loop commands.
+    """
+    plan = planner.plan(TurnRequest(70, 90), W_ACCEPT).trajectory
+    dt, g = 0.02, load_gains()
+    k = g.roll_kp_per_deg + g.roll_ki_per_deg_s * dt  # P and one step of I per deg of bank error
+    trim = -0.026
+    # a 1 deg step at the second command, zero rate: only the blended share of it is fought
+    lat = {}
+    for tau in (0.0, tau_s):
+        ctl = _controller(plan, bank_blend_tau_s=tau)
+        ctl.command(_straight_estimate(0.0, trim))
+        lat[tau] = ctl.command(_straight_estimate(dt, trim + math.radians(1.0))).lateral
+    assert lat[0.0] == pytest.approx(-k * 1.0, rel=1e-9)
+    assert lat[tau_s] == pytest.approx(-k * dt / (tau_s + dt), rel=1e-9)
+    # a roll at 5 deg/s, bank and rate consistent: the same commands with and without the filter
+    p = math.radians(5.0)
+    seq = {}
+    for tau in (0.0, tau_s):
+        ctl = _controller(plan, bank_blend_tau_s=tau)
+        seq[tau] = [ctl.command(_straight_estimate(i * dt, trim + p * i * dt, p)).lateral for i in range(50)]
+    np.testing.assert_allclose(seq[tau_s], seq[0.0], rtol=1e-9, atol=1e-12)
+
+
+def test_heading_blend_spreads_a_heading_step(planner):
+    """heading_blend_tau_s: a 1 deg heading step with no yaw rate moves the heading loop's input by
+    dt / (tau + dt) of it per step (known answer through the bank correction's atan)."""
+    plan = planner.plan(TurnRequest(70, 90), W_ACCEPT).trajectory
+    dt, tau = 0.02, 1.0
+    g = load_gains()
+    corr = {}
+    for t in (0.0, tau):
+        ctl = _controller(plan, heading_blend_tau_s=t, cross_track_gain_deg_per_m=0.0)  # the heading loop alone
+        ctl.command(_straight_estimate(0.0, -0.026))
+        ctl.command(_straight_estimate(dt, -0.026, psi=math.radians(1.0)))
+        corr[t] = ctl.diagnostics.bank_corr_rad
+    k = 36.0 / 9.80665 * g.course_gain_per_s
+    assert corr[0.0] == pytest.approx(math.atan(k * math.radians(-1.0)), rel=1e-6)
+    assert corr[tau] == pytest.approx(math.atan(k * math.radians(-1.0) * dt / (tau + dt)), rel=1e-6)

@@ -128,6 +128,11 @@ class ControlGains:
     roll_envelope_clip_total: float  # 1 = hold the roll-rate command to the envelope, 0 = off
     roll_envelope_error_deg: float  # bank error beyond which the P term is not held by the envelope
     integrator_limit: float
+    # complementary filters of the estimate fed back (0 = off): the estimate's own rate integrated, pulled to
+    # the estimate with this time constant. Real motion passes without lag (it is in the rate); the steps a
+    # 10 Hz fusion update injects into the bank (roll loop) and heading (heading loop) are spread over it
+    bank_blend_tau_s: float
+    heading_blend_tau_s: float
     # wind estimate: lead-in filter time constant, then tracking time constant (0 = hold)
     wind_filter_s: float
     wind_track_s: float
@@ -240,6 +245,8 @@ class TurnController:
         self._t_prev: float | None = None
         self._corr_f = 0.0  # low-passed bank correction [rad]
         self._corr_rl: float | None = None  # ... then rate-limited [rad]; None until the first command
+        self._phi_b: float | None = None  # blended bank and heading fed back [rad]; None until the first command
+        self._psi_b = 0.0
         self.wind_ned_mps: tuple[float, float] | None = None  # None until the first command
         self._drift_n_m = 0.0
         self._drift_e_m = 0.0
@@ -319,20 +326,22 @@ class TurnController:
         x_r += self._drift_n_m
         y_r += self._drift_e_m
         phi_rel = phi - self.trim_bank_rad
+        phi_fb, psi_fb = self._blend(phi, psi, float(est.phi_dot_rps),
+                                     (float(est.omega_b_rps[1]) * sf + float(est.omega_b_rps[2]) * cf) / max(ct, 0.1), dt)
 
         # guidance: cross-track (positive = right of the reference path), heading loop on psi
         dx, dy = pn - x_r, pe - y_r
         e_ct = -dx * math.sin(psi_r) + dy * math.cos(psi_r)
         ct_corr = _clip(-g.cross_track_gain_deg_per_m * e_ct, g.cross_track_max_deg)
         e_psi = _wrap(psi - psi_r)
-        chi_err = _wrap(math.radians(ct_corr) - e_psi)
+        chi_err = _wrap(math.radians(ct_corr) - _wrap(psi_fb - psi_r))
         lim = math.radians(g.bank_correction_max_deg)
         bank_corr = self._smooth_correction(_clip(math.atan(v_air / G_MPS2 * g.course_gain_per_s * chi_err), lim),
                                             dt, tau, phi_dot_ff)
         phi_cmd = self.trim_bank_rad + phi_ff + bank_corr
 
         # lateral cyclic: roll-rate command
-        e_phi = math.degrees(phi_cmd - phi)
+        e_phi = math.degrees(phi_cmd - phi_fb)
         e_p = math.degrees(phi_dot_ff - float(est.phi_dot_rps))
         i_roll = self._clip_i(self._i_roll + g.roll_ki_per_deg_s * e_phi * dt)
         held = 0.0
@@ -430,6 +439,27 @@ class TurnController:
         step = self._corr_f - self._corr_rl
         self._corr_rl += min(max(step, lo * dt), hi * dt)
         return self._corr_rl
+
+    def _blend(self, phi: float, psi: float, phi_dot: float, psi_dot: float, dt: float) -> tuple[float, float]:
+        """Bank and heading [rad] for the roll and heading loops: each a complementary filter of the estimate
+        (``bank_blend_tau_s``, ``heading_blend_tau_s``; 0 = the estimate itself). The rate (gyro-based, no
+        fusion steps) is integrated and the result pulled to the estimate with the time constant, so a step
+        the filter's update injects is spread over it, while the motion the rate carries passes unlagged."""
+        g = self.g
+        if self._phi_b is None:
+            self._phi_b, self._psi_b = phi, psi
+            return phi, psi
+        if g.bank_blend_tau_s > 0.0:
+            pred = self._phi_b + phi_dot * dt
+            self._phi_b = pred + dt / (g.bank_blend_tau_s + dt) * (phi - pred)
+        else:
+            self._phi_b = phi
+        if g.heading_blend_tau_s > 0.0:
+            pred = self._psi_b + psi_dot * dt
+            self._psi_b = _wrap(pred + dt / (g.heading_blend_tau_s + dt) * _wrap(psi - pred))
+        else:
+            self._psi_b = psi
+        return self._phi_b, self._psi_b
 
     def _near_turn(self, tau: float) -> bool:
         m = self.g.roll_envelope_margin_s
