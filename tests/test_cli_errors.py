@@ -64,7 +64,7 @@ def test_fly_states_the_flight_floor_of_its_condition(capsys):
     """A plan gentler than what flight resolves is said to be so (issue 14, section 4)."""
     import json
 
-    rc, out, err = run_cli(FLY + ["--wt", "10", "--ws", "990", "--json"], capsys)
+    rc, out, err = run_cli(FLY + ["--wt", "1", "--ws", "999", "--json"], capsys)  # planned 0.37 deg/s
     res = json.loads(out)
     assert rc == 0 and res["flight_floor_deg_s"] > res["upsilon_planned_deg_s"]
     assert "below the flight floor of ah1s in calm air" in res["flight_floor_note"]

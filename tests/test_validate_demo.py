@@ -72,7 +72,7 @@ def test_validate_no_go_when_flown_turns_disagree(tmp_path, demos_file, capsys):
 def test_validate_says_when_flight_cannot_resolve_the_criterion(tmp_path, capsys):
     """Demonstrations gentler than the calm-air flight floor (issue 14, section 4): neither met nor
     failed on the closed loop's own roll activity, and no GO rests on it."""
-    gentle = Weights.from_log10_ratio(-2.0)  # planned upsilon ~0.8 deg/s, floor 2.51 in calm air
+    gentle = Weights.from_log10_ratio(-3.0)  # planned upsilon ~0.37 deg/s, floor 0.80 in calm air
     planner = TurnPlanner(load_envelope(), 100)
     ds = generate_self_set(gentle, TurnRequest(70.0, 90.0), planner, spread=0.05, count=4, seed=3)
     demos = ds.save(tmp_path / "gentle.json")

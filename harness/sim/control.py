@@ -29,6 +29,18 @@ the initial heading, after it (lead-out) one on the final heading; closing the
 heading loop is what makes the turn end on the requested heading (an
 open-loop bank profile ends 2-4 deg short, shared/DESIGN.md).
 
+Bank and heading fed back: the roll loop's bank and the heading loop's
+heading are complementary filters of the estimate (``bank_blend_tau_s``,
+``heading_blend_tau_s``): its gyro-based Euler rate integrated, pulled to
+the estimate with that time constant. The filter's 10 Hz fusion update moves
+the estimated bank and heading in steps, and the loops turned each step into
+a roll-rate spike: that was the calm-air flight floor (measured, 90 deg at
+70 kt, a 0.17 deg/s plan: 0.17 deg/s flown on truth feedback, 3.0 deg/s of
+true upsilon on the estimate; 1.4 with the profile's 1 s / 0.3 s, 0.8 with
+1 s / 1 s). Motion passes without lag, since it is in the rate; estimate
+errors slower than the time constant pass as before. Wind, sideslip, coordination and the diagnostics
+use the estimate itself.
+
 Inner loops (AH-1S with AFCS pitch/yaw engaged and the roll-attitude hold
 off, see :mod:`harness.sim.jsbsim_vehicle`):
 
@@ -61,7 +73,7 @@ Angles are relative to the trim bank: straight flight needs ~-1.5 deg.
 :meth:`TurnController.command` is plain-float arithmetic (no numpy per
 step): 10-16 us on one core here (measured, 50 Hz input).
 
-Size (~460 lines): the gains, the diagnostics and the controller; the four
+Size (~500 lines): the gains, the diagnostics and the controller; the four
 control laws stay in one :meth:`TurnController.command` (per-step cost, and
 they share the wind estimate and reference of the same tick).
 """
