@@ -348,3 +348,12 @@ def test_heading_blend_spreads_a_heading_step(planner):
     k = 36.0 / 9.80665 * g.course_gain_per_s
     assert corr[0.0] == pytest.approx(math.atan(k * math.radians(-1.0)), rel=1e-6)
     assert corr[tau] == pytest.approx(math.atan(k * math.radians(-1.0) * dt / (tau + dt)), rel=1e-6)
+
+
+def test_a_profile_without_the_blend_keys_flies_without_the_filters():
+    from harness.sim.control import gains_from_table, load_gains
+
+    table = {k: v for k, v in dataclasses.asdict(load_gains()).items()
+             if k not in ("bank_blend_tau_s", "heading_blend_tau_s")}
+    g = gains_from_table(table, "old.toml")
+    assert g.bank_blend_tau_s == 0.0 and g.heading_blend_tau_s == 0.0

@@ -150,6 +150,11 @@ class ControlGains:
     wind_track_s: float
 
 
+OPTIONAL_GAINS = {"bank_blend_tau_s": 0.0, "heading_blend_tau_s": 0.0}
+"""``[control]`` keys a profile may leave out, with their defaults: 0 = the filters off (profiles written
+before the keys existed fly as they did)."""
+
+
 def load_gains(aircraft: str | Path = DEFAULT_AIRCRAFT) -> ControlGains:
     """Read ``[control]`` from an aircraft profile (bundled name or TOML path)."""
     path, table = profile_table(aircraft, "control")
@@ -161,6 +166,7 @@ def gains_from_table(table: Any, path: Path | str = "<table>") -> ControlGains:
     if not isinstance(table, dict):
         raise GainsError(f"{path}: missing [control] table")
     names = [f.name for f in dataclasses.fields(ControlGains)]
+    table = {**OPTIONAL_GAINS, **table}
     missing = [n for n in names if n not in table]
     if missing:
         raise GainsError(f"{path}: [control] is missing key(s) {', '.join(missing)}")
