@@ -144,6 +144,7 @@ def test_shipped_demos_match_manifest_and_extract():
     assert total < 3_000_000
     kept90 = 0
     reasons: Counter[str] = Counter()
+    rebank_turns = []
     for f in manifest["flights"]:
         path = SHIPPED / f["file"]
         assert hashlib.sha256(path.read_bytes()).hexdigest() == f["sha256"], f["file"]
@@ -151,6 +152,10 @@ def test_shipped_demos_match_manifest_and_extract():
         kept90 += len(rep.kept)
         for c in rep.rejected:
             reasons[c.reason.split(":")[0].split(" (")[0]] += 1
+        rebank_turns += [c for c in rep.candidates if abs(abs(c.heading_change_deg) - 135) < 10]
     assert 10 <= kept90 <= 16
     assert reasons["turn cut by the end of the log"] == 3
-    assert any("bank peaks" in r for r in reasons)
+    # the re-bank turns (bank eased to ~35 % of the peak mid-turn, never back near level) are one turn each,
+    # ~135 deg: rejected at 90 +- 15 for their size, not split into two turns or called two peaks
+    assert len(rebank_turns) >= 2
+    assert all(c.category == "heading_change" for c in rebank_turns), [c.reason for c in rebank_turns]

@@ -17,7 +17,8 @@ from a bank-angle *intent*:
   hold (bank proportional to heading error, limited to ~1 deg) that takes out
   the residual;
 * re-bank (some turns): mid-turn the bank is eased off to ~35 % of the peak
-  and put back, giving a turn with two bank peaks;
+  and put back, giving a turn with two bank lobes (one turn to extraction:
+  the bank never comes back near level between them);
 * pedal: an under-applied (50-75 %), lagged (0.8-1.4 s) feed-forward of the
   coordinated yaw rate from the bank he sees, an over-eager pedal "with the
   stick" during roll-in/out (about twice what would cancel the AH-1S's own
