@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import os
+
 import pytest
 
 from harness.ci.executor import JobError, run_jobs
@@ -79,3 +81,97 @@ def test_jobs_from_a_generator_are_taken_lazily(workers):
 
 def test_collect_keeps_job_order_from_a_generator():
     assert run_jobs(_identity, (i for i in range(7)), workers=2, progress=False, total=7) == list(range(7))
+
+
+_WARM_UPS = 0  # per process: how many times _count_warm_up ran in it
+
+
+def _count_warm_up() -> None:
+    global _WARM_UPS
+    _WARM_UPS += 1
+
+
+def _pid_and_warm_ups(x: int) -> tuple[int, int, int]:
+    import os
+
+    return x, os.getpid(), _WARM_UPS
+
+
+@pytest.mark.parametrize("workers", [1, 2])
+def test_warm_up_runs_once_in_each_worker_before_its_jobs(workers):
+    global _WARM_UPS
+    _WARM_UPS = 0
+    out = run_jobs(_pid_and_warm_ups, list(range(12)), workers=workers, progress=False, warm_up=_count_warm_up)
+    assert [x for x, _, _ in out] == list(range(12))
+    assert all(n == 1 for _, _, n in out)  # warmed before the first job, and not again for the next ones
+    assert 1 <= len({pid for _, pid, _ in out}) <= workers
+
+
+def test_warm_up_is_optional_and_not_called_without_jobs():
+    global _WARM_UPS
+    _WARM_UPS = 0
+    assert run_jobs(_pid_and_warm_ups, [], workers=1, progress=False, warm_up=_count_warm_up) == []
+    assert _WARM_UPS == 0
+    assert [n for _, _, n in run_jobs(_pid_and_warm_ups, [1, 2], workers=1, progress=False)] == [0, 0]
+
+
+def test_scenario_warm_up_builds_the_planner_that_runs_use():
+    """harness.ci.warm.warm_up builds the default aircraft's planner in the process-wide cache that a run's
+    plan_for reads, so a warm worker's first run does not build one."""
+    from aircraft import DEFAULT_AIRCRAFT
+    from planner import get_planner, load_envelope
+
+    from harness.ci.warm import warm_up
+    from harness.sim.flight import FlightConfig
+
+    warm_up()
+    built = get_planner(load_envelope(DEFAULT_AIRCRAFT), FlightConfig().nodes)
+    warm_up()
+    assert get_planner(load_envelope(DEFAULT_AIRCRAFT), FlightConfig().nodes) is built
+
+
+def test_ray_batches_shrink_to_one_at_the_end():
+    from harness.ci.ray_pool import RAY_BATCH_MAX, _batch_size
+
+    assert _batch_size(10_000, 2) == RAY_BATCH_MAX
+    assert _batch_size(3, 2) == 1 and _batch_size(0, 2) == 1
+    sizes, left = [], 200
+    while left:
+        n = min(left, _batch_size(left, 2))
+        sizes.append(n)
+        left -= n
+    assert sum(sizes) == 200 and sizes[-8:] == [1] * 8 and max(sizes) <= RAY_BATCH_MAX
+
+
+@pytest.mark.parametrize("address, host", [("127.0.0.1:6379", "127.0.0.1"), ("ray://10.0.0.2:10001", "10.0.0.2"),
+                                           ("[::1]:6379", "::1"), ("auto", "auto"), ("head.example:6379", "head.example")])
+def test_ray_address_host(address, host):
+    from harness.ci.ray_pool import address_host
+
+    assert address_host(address) == host
+
+
+@pytest.mark.slow
+def test_ray_actors_warm_up_once_and_take_jobs_lazily():
+    pytest.importorskip("ray")
+    global _WARM_UPS
+    _WARM_UPS = 0
+    out = run_jobs(_pid_and_warm_ups, list(range(20)), executor="ray", workers=2, progress=False,
+                   warm_up=_count_warm_up)
+    assert [x for x, _, _ in out] == list(range(20))
+    assert all(n == 1 for _, _, n in out)  # each actor warmed once, in its constructor
+    pids = {pid for _, pid, _ in out}
+    assert len(pids) == 2 and os.getpid() not in pids  # long-lived actors, not one process per job
+
+    from harness.ci.ray_pool import RAY_BATCH_MAX
+
+    taken, seen = [], []
+
+    def gen():
+        for i in range(30):
+            taken.append(i)
+            yield i
+
+    run_jobs(_identity, gen(), executor="ray", workers=2, progress=False, collect=False,
+             on_result=lambda i, r: seen.append(len(taken) - len(seen)))
+    assert len(taken) == 30 and max(seen) <= 2 * RAY_BATCH_MAX + 1

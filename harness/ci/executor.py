@@ -85,10 +85,14 @@ def run_jobs(
     on_result: Callable[[int, Any], None] | None = None,
     total: int | None = None,
     collect: bool = True,
+    warm_up: Callable[[], None] | None = None,
 ) -> list[Any]:
     """Results in job order (``collect=False``: an empty list). ``on_result(index, result)`` is called in the
     parent as each job finishes. ``total``: the number of jobs, for the progress bar, when ``jobs`` has no
-    ``len``."""
+    ``len``. ``warm_up``: a module-level function called once in each worker before its first job (the pool's
+    initializer, a Ray actor's constructor; in this process when the jobs run here, on one worker), so that
+    per-process start-up (imports, the planner build) is not paid inside a run, e.g.
+    :func:`harness.ci.warm.warm_up`."""
     if executor not in ("local", "ray"):
         raise ValueError(f"unknown executor {executor!r} (expected 'local' or 'ray')")
     workers = default_workers() if workers is None else workers
@@ -119,12 +123,16 @@ def run_jobs(
 
     try:
         if executor == "ray":
-            _run_ray(fn, it, ray_address, workers, done)
+            from .ray_pool import run_on_ray
+
+            run_on_ray(_call, fn, it, ray_address, workers, done, warm_up, total)
         elif workers == 1 or total == 1:
+            if warm_up is not None:
+                warm_up()
             for i, job in it:
                 done(*_call(fn, i, job))
         else:
-            _run_pool(fn, it, workers if total is None else min(workers, total), done)
+            _run_pool(fn, it, workers if total is None else min(workers, total), done, warm_up)
     except KeyboardInterrupt:
         raise JobsInterrupted(_padded(results, total, collect), finished, total) from None
     finally:
@@ -140,8 +148,8 @@ def _padded(results: list[Any], total: int | None, collect: bool) -> list[Any]:
 
 
 def _run_pool(fn: Callable[[Any], Any], jobs: Iterator[tuple[int, Any]], workers: int,
-              done: Callable[[int, Any], None]) -> None:
-    pool = ProcessPoolExecutor(max_workers=workers, initializer=worker_init, initargs=(os.getpid(),))
+              done: Callable[[int, Any], None], warm_up: Callable[[], None] | None = None) -> None:
+    pool = ProcessPoolExecutor(max_workers=workers, initializer=worker_init, initargs=(os.getpid(), warm_up))
     try:
         pending = {pool.submit(_call, fn, i, job) for i, job in itertools.islice(jobs, IN_FLIGHT_PER_WORKER * workers)}
         while pending:
@@ -156,34 +164,3 @@ def _run_pool(fn: Callable[[Any], Any], jobs: Iterator[tuple[int, Any]], workers
     pool.shutdown()
 
 
-def _run_ray(fn: Callable[[Any], Any], jobs: Iterator[tuple[int, Any]], address: str | None, workers: int,
-             done: Callable[[int, Any], None]) -> None:
-    try:
-        import ray
-    except ImportError:
-        raise ValueError("the ray executor needs Ray: pip install 'heliturn[ray]'") from None
-    started_here = False
-    if not ray.is_initialized():
-        kw: dict[str, Any] = {"ignore_reinit_error": True, "log_to_driver": False, "include_dashboard": False}
-        if address:
-            kw["address"] = address
-        else:
-            kw["num_cpus"] = workers
-        ray.init(**kw)
-        started_here = True
-    try:
-        remote = ray.remote(num_cpus=1)(_call)
-        pending = [remote.remote(fn, i, job) for i, job in itertools.islice(jobs, IN_FLIGHT_PER_WORKER * workers)]
-        try:
-            while pending:
-                ready, pending = ray.wait(pending, num_returns=1)
-                for ref in ready:
-                    done(*ray.get(ref))
-                pending += [remote.remote(fn, i, job) for i, job in itertools.islice(jobs, len(ready))]
-        except BaseException:
-            for ref in pending:
-                ray.cancel(ref, force=True)
-            raise
-    finally:
-        if started_here:
-            ray.shutdown()

@@ -17,6 +17,7 @@ import os
 import signal
 import sys
 from concurrent.futures import ProcessPoolExecutor
+from typing import Callable
 
 PR_SET_PDEATHSIG = 1  # <linux/prctl.h>
 
@@ -38,11 +39,14 @@ def die_with_parent(parent_pid: int) -> bool:
     return True
 
 
-def worker_init(parent_pid: int) -> None:
+def worker_init(parent_pid: int, warm_up: Callable[[], None] | None = None) -> None:
     """Initializer of a pool worker: die with the parent; leave Ctrl-C to the parent, which stops the pool
-    (a worker that took SIGINT would turn it into a failed job and take the next one)."""
+    (a worker that took SIGINT would turn it into a failed job and take the next one); then ``warm_up()``
+    (per-process start-up, paid once per worker instead of inside its first job)."""
     die_with_parent(parent_pid)
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+    if warm_up is not None:
+        warm_up()
 
 
 def kill_pool(pool: ProcessPoolExecutor) -> None:

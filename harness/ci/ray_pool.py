@@ -1,0 +1,149 @@
+"""The Ray path of :func:`harness.ci.executor.run_jobs`: long-lived actors, jobs sent in batches.
+
+One actor per worker, created once per ``run_jobs`` call; its constructor
+runs ``warm_up`` (imports, planner build), so that start-up is paid once
+per worker and not in each run. Jobs go to an actor in batches (a few runs
+per call: fewer round trips through Ray), one batch in flight per actor so
+that a worker that finishes early takes the next batch instead of waiting
+behind a queue of its own. Batches shrink towards the end of a suite of
+known length, so the last runs spread over all workers. The jobs iterator
+is read lazily, a batch at a time. Results come back per batch and are
+handed to ``done`` per run, in the order they arrive.
+
+Start-up of a Ray instance heliturn starts itself is kept small: no
+dashboard, no logs forwarded to the driver, ``num_cpus`` = workers, Ray's
+INFO lines off. It binds to 127.0.0.1 only (Ray binds every interface and
+the machine's address otherwise, measured here), and so does a driver that
+connects to a cluster on a loopback address; both need the setting before
+Ray is imported (see :func:`_loopback_only`).
+
+Ctrl-C or SIGTERM (which the CLI turns into it): our actors are killed (a
+batch in progress is lost; the results that came back are kept by the
+caller), and a Ray instance heliturn started is shut down with all its
+processes. A cluster given by address is left running. ``ray.init``
+replaces the process's SIGTERM handler with one that exits; the caller's
+handler is put back.
+"""
+
+from __future__ import annotations
+
+import itertools
+import logging
+import os
+import signal
+import threading
+from typing import Any, Callable, Iterator
+
+RAY_BATCH_MAX = 8  # runs per actor call, at most (~4 s of work): Ray's per-call cost is then well under 1 %
+RAY_BATCHES_PER_WORKER = 4  # batch size = what is left / (this x workers): batches shrink towards the end
+LOOPBACK_HOSTS = ("127.0.0.1", "localhost", "::1", "[::1]")
+# Ray reads this at import: with it off, a Ray node takes 127.0.0.1 as its address and binds there
+# (meant for laptops; on Linux the default is the machine's own address and every interface).
+_RAY_LOOPBACK_VAR = "RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER"
+
+
+class _Worker:
+    """One Ray actor: warmed up once, then runs batches of jobs."""
+
+    def __init__(self, warm_up: Callable[[], None] | None) -> None:
+        if warm_up is not None:
+            warm_up()
+
+    def run(self, call: Callable, fn: Callable[[Any], Any], batch: list[tuple[int, Any]]) -> list[tuple[int, Any]]:
+        return [call(fn, i, job) for i, job in batch]
+
+
+def address_host(address: str) -> str:
+    """The host of a Ray address (``HOST:PORT``, ``ray://HOST:PORT``, ``[::1]:PORT``)."""
+    a = address.split("://", 1)[-1]
+    if a.startswith("["):
+        return a[1:a.index("]")] if "]" in a else a
+    return a.rsplit(":", 1)[0] if a.count(":") == 1 else a
+
+
+def _loopback_only(address: str | None) -> None:
+    """A Ray instance started here, or a cluster on a loopback address: Ray on 127.0.0.1 only. Takes effect
+    when Ray is first imported by this process (a process that imported it before keeps Ray's default)."""
+    if address is None or address_host(address) in LOOPBACK_HOSTS:
+        os.environ.setdefault(_RAY_LOOPBACK_VAR, "0")
+    os.environ.setdefault("RAY_USAGE_STATS_ENABLED", "0")  # no usage report to Ray's servers
+
+
+def import_ray(address: str | None = None):
+    _loopback_only(address)
+    try:
+        import ray
+    except ImportError:
+        raise ValueError("the ray executor needs Ray: pip install 'heliturn[ray]'") from None
+    return ray
+
+
+def _init(ray: Any, address: str | None, workers: int) -> bool:
+    """Connect to ``address`` or start a Ray instance here; True if this call initialised Ray (and so must
+    shut it down)."""
+    if ray.is_initialized():
+        return False
+    kw: dict[str, Any] = {"log_to_driver": False, "include_dashboard": False, "logging_level": logging.WARNING}
+    if address:
+        kw["address"] = address
+    else:
+        kw["num_cpus"] = workers
+    main = threading.current_thread() is threading.main_thread()
+    previous = signal.getsignal(signal.SIGTERM) if main else None
+    try:
+        ray.init(**kw)
+    except BaseException:
+        ray.shutdown()  # a start-up cut short (Ctrl-C) leaves no half-started node behind
+        raise
+    finally:
+        if main and previous is not None:
+            signal.signal(signal.SIGTERM, previous)  # ray.init's handler would exit without our clean-up
+    return True
+
+
+def _batch_size(remaining: int | None, workers: int) -> int:
+    if remaining is None:
+        return 2
+    return max(1, min(RAY_BATCH_MAX, remaining // (RAY_BATCHES_PER_WORKER * workers)))
+
+
+def run_on_ray(call: Callable, fn: Callable[[Any], Any], jobs: Iterator[tuple[int, Any]], address: str | None,
+               workers: int, done: Callable[[int, Any], None], warm_up: Callable[[], None] | None = None,
+               total: int | None = None) -> None:
+    """Run ``call(fn, i, job)`` for every ``(i, job)`` of ``jobs`` on ``workers`` actors; ``done(i, result)``
+    in this process as results come back."""
+    ray = import_ray(address)
+    started = _init(ray, address, workers)
+    actors: list[Any] = []
+    try:
+        actor_cls = ray.remote(num_cpus=1, max_restarts=0)(_Worker)
+        actors = [actor_cls.remote(warm_up) for _ in range(workers)]
+        pending: dict[Any, Any] = {}
+        taken = 0
+
+        def submit(actor: Any) -> None:
+            nonlocal taken
+            n = _batch_size(None if total is None else total - taken, workers)
+            batch = list(itertools.islice(jobs, n))
+            if batch:
+                taken += len(batch)
+                pending[actor.run.remote(call, fn, batch)] = actor
+
+        for a in actors:
+            submit(a)
+        while pending:
+            ready, _ = ray.wait(list(pending), num_returns=1)
+            for ref in ready:
+                actor = pending.pop(ref)
+                results = ray.get(ref)
+                submit(actor)  # first, so that the actor works while the results are handled here
+                for i, r in results:
+                    done(i, r)
+    finally:
+        for a in actors:  # a given cluster keeps running; our actors (and their work) end here
+            try:
+                ray.kill(a, no_restart=True)
+            except Exception:  # already gone with the cluster
+                pass
+        if started:
+            ray.shutdown()

@@ -1,0 +1,47 @@
+"""Per-worker start-up, paid once per worker process instead of inside its first run.
+
+:func:`warm_up` is what :func:`harness.ci.executor.run_jobs` is handed as
+``warm_up`` for scenario runs: a pool worker calls it from its initializer, a
+Ray actor from its constructor. It imports the modules a run needs, builds
+the planner of the default aircraft through :func:`planner.get_planner` (the
+process-wide cache that :func:`harness.sim.flight.plan_for` reads) and, where
+``harness.sim.flight`` has its own ``warm_up`` (per-process caches of the
+flight: the JSBSim model and the like), calls that too.
+
+Measured here (fresh process, benchmarks/parallel.py): the imports take about
+1 s and the planner build about 0.2 s; a run on a warm worker about 0.55 s.
+"""
+
+from __future__ import annotations
+
+import os
+
+# BLAS/OpenMP thread pools sized for the whole machine would fight the other workers for its cores: one run is
+# small dense algebra (a Kalman filter, an NLP of a few hundred variables), so one thread per worker.
+THREAD_VARS = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")
+
+
+def single_threaded_env() -> None:
+    """One BLAS/OpenMP thread in this process, for libraries loaded after this call (a Ray worker imports
+    numpy after its actor's constructor starts; a forked pool worker inherits the parent's setting)."""
+    for var in THREAD_VARS:
+        os.environ.setdefault(var, "1")
+
+
+def warm_up() -> None:
+    """Import, build and cache what every run of the default aircraft needs, in this process."""
+    single_threaded_env()
+    from aircraft import DEFAULT_AIRCRAFT
+    from planner import get_planner, load_envelope
+
+    import harness.ci.regress  # noqa: F401  (the job function's module and everything a run imports)
+    import harness.sim.gcs  # noqa: F401  (imported by run_flight when it runs: here instead)
+    import harness.sim.mavlink_adapter  # noqa: F401
+    import harness.sim.mavlink_link  # noqa: F401
+    import harness.sim.tlog  # noqa: F401
+    from harness.sim import flight
+
+    get_planner(load_envelope(DEFAULT_AIRCRAFT), flight.FlightConfig().nodes)
+    sim_warm_up = getattr(flight, "warm_up", None)  # per-process flight caches, where the flight has them
+    if callable(sim_warm_up):
+        sim_warm_up()
