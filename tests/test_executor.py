@@ -143,14 +143,6 @@ def test_ray_batches_shrink_to_one_at_the_end():
     assert sum(sizes) == 200 and sizes[-8:] == [1] * 8 and max(sizes) <= RAY_BATCH_MAX
 
 
-@pytest.mark.parametrize("address, host", [("127.0.0.1:6379", "127.0.0.1"), ("ray://10.0.0.2:10001", "10.0.0.2"),
-                                           ("[::1]:6379", "::1"), ("auto", "auto"), ("head.example:6379", "head.example")])
-def test_ray_address_host(address, host):
-    from harness.ci.ray_pool import address_host
-
-    assert address_host(address) == host
-
-
 @pytest.mark.slow
 def test_ray_actors_warm_up_once_and_take_jobs_lazily():
     pytest.importorskip("ray")

@@ -13,9 +13,11 @@ handed to ``done`` per run, in the order they arrive.
 Start-up of a Ray instance heliturn starts itself is kept small: no
 dashboard, no logs forwarded to the driver, ``num_cpus`` = workers, Ray's
 INFO lines off. It binds to 127.0.0.1 only (Ray binds every interface and
-the machine's address otherwise, measured here), and so does a driver that
-connects to a cluster on a loopback address; both need the setting before
-Ray is imported (see :func:`_loopback_only`).
+the machine's address otherwise, measured here); that needs the setting
+before Ray is imported (see :func:`_loopback_only`). A cluster given by
+address is used as Ray finds it: Ray 2.61 refuses a second node in its
+loopback mode, so a cluster's nodes (two on one machine included) register
+the machine's own address, and a driver must do the same to find them.
 
 Ctrl-C or SIGTERM (which the CLI turns into it): our actors are killed (a
 batch in progress is lost; the results that came back are kept by the
@@ -36,7 +38,6 @@ from typing import Any, Callable, Iterator
 
 RAY_BATCH_MAX = 8  # runs per actor call, at most (~4 s of work): Ray's per-call cost is then well under 1 %
 RAY_BATCHES_PER_WORKER = 4  # batch size = what is left / (this x workers): batches shrink towards the end
-LOOPBACK_HOSTS = ("127.0.0.1", "localhost", "::1", "[::1]")
 # Ray reads this at import: with it off, a Ray node takes 127.0.0.1 as its address and binds there
 # (meant for laptops; on Linux the default is the machine's own address and every interface).
 _RAY_LOOPBACK_VAR = "RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER"
@@ -53,18 +54,10 @@ class _Worker:
         return [call(fn, i, job) for i, job in batch]
 
 
-def address_host(address: str) -> str:
-    """The host of a Ray address (``HOST:PORT``, ``ray://HOST:PORT``, ``[::1]:PORT``)."""
-    a = address.split("://", 1)[-1]
-    if a.startswith("["):
-        return a[1:a.index("]")] if "]" in a else a
-    return a.rsplit(":", 1)[0] if a.count(":") == 1 else a
-
-
 def _loopback_only(address: str | None) -> None:
-    """A Ray instance started here, or a cluster on a loopback address: Ray on 127.0.0.1 only. Takes effect
-    when Ray is first imported by this process (a process that imported it before keeps Ray's default)."""
-    if address is None or address_host(address) in LOOPBACK_HOSTS:
+    """A Ray instance started here: on 127.0.0.1 only. Takes effect when Ray is first imported by this process
+    (a process that imported it before keeps Ray's default, the machine's address)."""
+    if address is None and "RAY_ADDRESS" not in os.environ:
         os.environ.setdefault(_RAY_LOOPBACK_VAR, "0")
     os.environ.setdefault("RAY_USAGE_STATS_ENABLED", "0")  # no usage report to Ray's servers
 
