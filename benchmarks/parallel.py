@@ -10,9 +10,13 @@ in this process, which has warmed up before the first timing), ``rayN`` Ray star
 ``run_jobs`` itself (what ``--executor ray`` does), ``rayN-up`` Ray already running (a cluster), so
 that its start-up is out of the figure. Reports runs/s, the parallel efficiency
 (runs/s at 2 workers / (2 x runs/s at 1)), Ray's overhead against the local pool at equal workers, the
-busy fraction of the workers (sum of the runs' own wall times / (wall x workers)), the parent's CPU
-time, the load average, and a fresh process's start-up (imports, warm-up, first run against a warm run).
-Results of every mode are checked identical (names, pass/fail, status, every metric).
+busy fraction of the workers (sum of the runs' own wall times / (wall x workers)), the CPU time per run
+(this process and its reaped children: the pool's workers, Ray's processes), which the other load on a
+shared machine moves far less than wall time (for Ray a lower bound: its workers are counted only where
+its raylet reaped them), the parent's CPU time, the load average, and a fresh process's start-up (imports,
+warm-up, first run against a warm run).
+Results of every mode are checked identical (names, pass/fail, status, checks, every metric but the wall
+clock ones).
 """
 
 from __future__ import annotations
@@ -95,24 +99,28 @@ def measure(mode: str, jobs: list[Job], use_warm_up: bool) -> dict:
         ray = import_ray(None)
         ray.init(num_cpus=workers, include_dashboard=False, log_to_driver=False, logging_level="WARNING")
     load0 = os.getloadavg()[0]
-    cpu0 = resource.getrusage(resource.RUSAGE_SELF)
+    self0, kids0 = resource.getrusage(resource.RUSAGE_SELF), resource.getrusage(resource.RUSAGE_CHILDREN)
     t0 = time.perf_counter()
     try:
         outcomes = run_jobs(run_job, jobs, executor=executor, workers=workers, progress=False,
                             warm_up=warm_up if use_warm_up else None)
     finally:
         wall = time.perf_counter() - t0
-        cpu1 = resource.getrusage(resource.RUSAGE_SELF)
+        self1 = resource.getrusage(resource.RUSAGE_SELF)
         if ray is not None:
             ray.shutdown()
+    kids1 = resource.getrusage(resource.RUSAGE_CHILDREN)  # workers (and Ray's processes) once reaped
+
+    def cpu(a, b) -> float:
+        return (b.ru_utime - a.ru_utime) + (b.ru_stime - a.ru_stime)
+
     busy = sum(o.wall_s for o in outcomes if not isinstance(o, JobError))
-    parent_cpu = (cpu1.ru_utime - cpu0.ru_utime) + (cpu1.ru_stime - cpu0.ru_stime)
-    if executor == "local" and workers == 1:
-        parent_cpu = None  # the runs themselves ran in this process
+    parent_cpu = None if executor == "local" and workers == 1 else cpu(self0, self1)  # None: the runs ran here
+    cpu_total = cpu(self0, self1) + cpu(kids0, kids1)
     return {"mode": mode, "executor": executor, "workers": workers, "ray_already_up": up, "runs": len(jobs),
             "wall_s": wall, "runs_per_s": len(jobs) / wall, "busy_fraction": busy / (wall * workers),
-            "mean_run_s": busy / len(jobs), "parent_cpu_s": parent_cpu, "load_before": load0,
-            "load_after": os.getloadavg()[0], "fingerprint": _fingerprint(outcomes)}
+            "mean_run_s": busy / len(jobs), "parent_cpu_s": parent_cpu, "cpu_s_per_run": cpu_total / len(jobs),
+            "load_before": load0, "load_after": os.getloadavg()[0], "fingerprint": _fingerprint(outcomes)}
 
 
 def main(argv=None) -> int:
@@ -120,7 +128,7 @@ def main(argv=None) -> int:
     ap.add_argument("--runs", type=int, default=200)
     ap.add_argument("--repeat", type=int, default=1)
     ap.add_argument("--scenario", default="right90_70kt_calm", help="a shipped scenario's file name (no .toml)")
-    ap.add_argument("--modes", nargs="+", default=["local1", "local2", "ray2"])
+    ap.add_argument("--modes", nargs="+", default=["local1", "local2", "ray2", "ray2-up"])
     ap.add_argument("--no-warm-up", action="store_true", help="run_jobs without warm_up (the start-up in run 1)")
     ap.add_argument("--no-probe", action="store_true", help="skip the fresh-process start-up probe")
     ap.add_argument("--out")
@@ -158,6 +166,10 @@ def main(argv=None) -> int:
         d = {}
         if "local1" in rr and "local2" in rr:
             d["efficiency_2"] = rr["local2"]["runs_per_s"] / (2 * rr["local1"]["runs_per_s"])
+        if "local1" in rr:  # CPU a run costs in each mode against one worker: what the others' load does not move
+            for m, r in rr.items():
+                if m != "local1":
+                    d[f"cpu_per_run_{m}_vs_local1"] = r["cpu_s_per_run"] / rr["local1"]["cpu_s_per_run"]
         for m, r in rr.items():
             ex, w, _ = _mode(m)
             if ex == "ray" and f"local{w}" in rr:
@@ -168,8 +180,10 @@ def main(argv=None) -> int:
         summary[key] = {"per_repeat": vals, "median": sorted(vals)[len(vals) // 2]}
     for r in res:
         rows.append([r["mode"], r["repeat"], r["runs"], r["wall_s"], r["runs_per_s"], r["busy_fraction"],
-                     r["mean_run_s"], "-" if r["parent_cpu_s"] is None else r["parent_cpu_s"], r["load_before"]])
-    print(table(["mode", "rep", "runs", "wall s", "runs/s", "busy", "run s", "parent cpu s", "load"], rows))
+                     r["mean_run_s"], r["cpu_s_per_run"], "-" if r["parent_cpu_s"] is None else r["parent_cpu_s"],
+                     r["load_before"]])
+    print(table(["mode", "rep", "runs", "wall s", "runs/s", "busy", "run s", "cpu s/run", "parent cpu s", "load"],
+                rows))
     for k, v in summary.items():
         print(f"{k}: median {v['median']:.4f}  (per repeat: {', '.join(f'{x:.4f}' for x in v['per_repeat'])})")
     if probe:

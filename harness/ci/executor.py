@@ -10,12 +10,17 @@ and is dropped (a caller that streams results to disk keeps memory flat). ``fn``
 takes one job and returns a picklable result; it should catch its own
 expected failures and return them as data, so one bad job does not take the
 others down. Unexpected exceptions are returned as :class:`JobError`.
+``warm_up`` is run once per worker before its first job (the pool's
+initializer; a Ray actor's constructor), so that start-up stays out of the
+runs. Ray runs on long-lived actors fed batches (:mod:`harness.ci.ray_pool`).
 
 Ctrl-C (and SIGTERM, which the CLI turns into it) stops the work within
 about a second: the pool's workers ignore SIGINT and are killed by the
 parent, jobs not started are dropped, and :class:`JobsInterrupted` carries
 the results that had come in. Workers die with the parent on any signal,
-SIGKILL included (:mod:`harness.sim.procs`).
+SIGKILL included (:mod:`harness.sim.procs`). On Ray the actors are killed and
+a Ray instance started here is shut down (a cluster given by address keeps
+running).
 """
 
 from __future__ import annotations
@@ -125,7 +130,8 @@ def run_jobs(
         if executor == "ray":
             from .ray_pool import run_on_ray
 
-            run_on_ray(_call, fn, it, ray_address, workers, done, warm_up, total)
+            run_on_ray(_call, fn, it, ray_address, workers if total is None else min(workers, total), done, warm_up,
+                       total)
         elif workers == 1 or total == 1:
             if warm_up is not None:
                 warm_up()

@@ -79,7 +79,7 @@ def _init(ray: Any, address: str | None, workers: int) -> bool:
     kw: dict[str, Any] = {"log_to_driver": False, "include_dashboard": False, "logging_level": logging.WARNING}
     if address:
         kw["address"] = address
-    else:
+    elif "RAY_ADDRESS" not in os.environ:  # with it, ray.init joins that cluster, which has its own CPUs
         kw["num_cpus"] = workers
     main = threading.current_thread() is threading.main_thread()
     previous = signal.getsignal(signal.SIGTERM) if main else None

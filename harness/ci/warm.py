@@ -9,28 +9,19 @@ process-wide cache that :func:`harness.sim.flight.plan_for` reads) and, where
 flight: the JSBSim model and the like), calls that too.
 
 Measured here (fresh process, benchmarks/parallel.py): the imports take about
-1 s and the planner build about 0.2 s; a run on a warm worker about 0.55 s.
+1 s and the planner build about 0.2 s; without this, a fresh process's first
+run took about 0.6 s longer than the next ones (a run: about 0.55 s).
+
+BLAS threads are left alone: one BLAS/OpenMP thread per worker
+(``OPENBLAS_NUM_THREADS=1``) made no difference to 2 workers on 2 cores here
+(7.3 vs 8.0 s and 8.7 vs 8.65 s for 6 runs, interleaved, on a loaded host).
 """
 
 from __future__ import annotations
 
-import os
-
-# BLAS/OpenMP thread pools sized for the whole machine would fight the other workers for its cores: one run is
-# small dense algebra (a Kalman filter, an NLP of a few hundred variables), so one thread per worker.
-THREAD_VARS = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")
-
-
-def single_threaded_env() -> None:
-    """One BLAS/OpenMP thread in this process, for libraries loaded after this call (a Ray worker imports
-    numpy after its actor's constructor starts; a forked pool worker inherits the parent's setting)."""
-    for var in THREAD_VARS:
-        os.environ.setdefault(var, "1")
-
 
 def warm_up() -> None:
     """Import, build and cache what every run of the default aircraft needs, in this process."""
-    single_threaded_env()
     from aircraft import DEFAULT_AIRCRAFT
     from planner import get_planner, load_envelope
 
