@@ -11,10 +11,9 @@ in this process, which has warmed up before the first timing), ``rayN`` Ray star
 that its start-up is out of the figure. Reports runs/s, the parallel efficiency
 (runs/s at 2 workers / (2 x runs/s at 1)), Ray's overhead against the local pool at equal workers, the
 busy fraction of the workers (sum of the runs' own wall times / (wall x workers)), the CPU time per run
-(this process and its reaped children: the pool's workers, Ray's processes), which the other load on a
-shared machine moves far less than wall time (for Ray a lower bound: its workers are counted only where
-its raylet reaped them), the parent's CPU time, the load average, and a fresh process's start-up (imports,
-warm-up, first run against a warm run).
+(this process and its reaped children, the pool's workers; not for Ray, whose workers are not), which the
+other load on a shared machine moves far less than wall time, the parent's CPU time, the load average,
+and a fresh process's start-up (imports, warm-up, first run against a warm run).
 Results of every mode are checked identical (names, pass/fail, status, checks, every metric but the wall
 clock ones).
 """
@@ -116,10 +115,11 @@ def measure(mode: str, jobs: list[Job], use_warm_up: bool) -> dict:
 
     busy = sum(o.wall_s for o in outcomes if not isinstance(o, JobError))
     parent_cpu = None if executor == "local" and workers == 1 else cpu(self0, self1)  # None: the runs ran here
-    cpu_total = cpu(self0, self1) + cpu(kids0, kids1)
+    # Ray's workers are the raylet's children, killed at shutdown without being counted here: not measured
+    cpu_per_run = None if executor == "ray" else (cpu(self0, self1) + cpu(kids0, kids1)) / len(jobs)
     return {"mode": mode, "executor": executor, "workers": workers, "ray_already_up": up, "runs": len(jobs),
             "wall_s": wall, "runs_per_s": len(jobs) / wall, "busy_fraction": busy / (wall * workers),
-            "mean_run_s": busy / len(jobs), "parent_cpu_s": parent_cpu, "cpu_s_per_run": cpu_total / len(jobs),
+            "mean_run_s": busy / len(jobs), "parent_cpu_s": parent_cpu, "cpu_s_per_run": cpu_per_run,
             "load_before": load0, "load_after": os.getloadavg()[0], "fingerprint": _fingerprint(outcomes)}
 
 
@@ -168,7 +168,7 @@ def main(argv=None) -> int:
             d["efficiency_2"] = rr["local2"]["runs_per_s"] / (2 * rr["local1"]["runs_per_s"])
         if "local1" in rr:  # CPU a run costs in each mode against one worker: what the others' load does not move
             for m, r in rr.items():
-                if m != "local1":
+                if m != "local1" and r["cpu_s_per_run"] is not None:
                     d[f"cpu_per_run_{m}_vs_local1"] = r["cpu_s_per_run"] / rr["local1"]["cpu_s_per_run"]
         for m, r in rr.items():
             ex, w, _ = _mode(m)
@@ -180,8 +180,8 @@ def main(argv=None) -> int:
         summary[key] = {"per_repeat": vals, "median": sorted(vals)[len(vals) // 2]}
     for r in res:
         rows.append([r["mode"], r["repeat"], r["runs"], r["wall_s"], r["runs_per_s"], r["busy_fraction"],
-                     r["mean_run_s"], r["cpu_s_per_run"], "-" if r["parent_cpu_s"] is None else r["parent_cpu_s"],
-                     r["load_before"]])
+                     r["mean_run_s"], "-" if r["cpu_s_per_run"] is None else r["cpu_s_per_run"],
+                     "-" if r["parent_cpu_s"] is None else r["parent_cpu_s"], r["load_before"]])
     print(table(["mode", "rep", "runs", "wall s", "runs/s", "busy", "run s", "cpu s/run", "parent cpu s", "load"],
                 rows))
     for k, v in summary.items():
