@@ -2,11 +2,10 @@
 
 :func:`warm_up` is what :func:`harness.ci.executor.run_jobs` is handed as
 ``warm_up`` for scenario runs: a pool worker calls it from its initializer, a
-Ray actor from its constructor. It imports the modules a run needs, builds
-the planner of the default aircraft through :func:`planner.get_planner` (the
-process-wide cache that :func:`harness.sim.flight.plan_for` reads) and, where
-``harness.sim.flight`` has its own ``warm_up`` (per-process caches of the
-flight: the JSBSim model and the like), calls that too.
+Ray actor from its constructor. It imports the modules a run needs
+and hands the rest to :func:`harness.sim.flight.warm_up`: the planner of the
+default aircraft built into the process-wide cache that
+:func:`harness.sim.flight.plan_for` reads, and a first JSBSim load.
 
 Measured here (fresh process, benchmarks/parallel.py): the imports take about
 1 s and the planner build about 0.2 s; without this, a fresh process's first
@@ -23,16 +22,8 @@ from __future__ import annotations
 def warm_up() -> None:
     """Import, build and cache what every run of the default aircraft needs, in this process."""
     from aircraft import DEFAULT_AIRCRAFT
-    from planner import get_planner, load_envelope
 
     import harness.ci.regress  # noqa: F401  (the job function's module and everything a run imports)
-    import harness.sim.gcs  # noqa: F401  (imported by run_flight when it runs: here instead)
-    import harness.sim.mavlink_adapter  # noqa: F401
-    import harness.sim.mavlink_link  # noqa: F401
-    import harness.sim.tlog  # noqa: F401
     from harness.sim import flight
 
-    get_planner(load_envelope(DEFAULT_AIRCRAFT), flight.FlightConfig().nodes)
-    sim_warm_up = getattr(flight, "warm_up", None)  # per-process flight caches, where the flight has them
-    if callable(sim_warm_up):
-        sim_warm_up()
+    flight.warm_up(DEFAULT_AIRCRAFT)  # run_flight's lazy imports, the planner's NLP, a first JSBSim load
