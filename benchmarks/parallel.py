@@ -28,6 +28,9 @@ import subprocess
 import sys
 import time
 
+for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):  # as the heliturn CLI does
+    os.environ.setdefault(_var, "1")
+
 from _common import ROOT, table, write_result
 
 from harness.ci.executor import JobError, run_jobs

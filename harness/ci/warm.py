@@ -11,9 +11,9 @@ Measured here (fresh process, benchmarks/parallel.py): the imports take about
 1 s and the planner build about 0.2 s; without this, a fresh process's first
 run took about 0.6 s longer than the next ones (a run: about 0.55 s).
 
-BLAS threads are left alone: one BLAS/OpenMP thread per worker
-(``OPENBLAS_NUM_THREADS=1``) made no difference to 2 workers on 2 cores here
-(7.3 vs 8.0 s and 8.7 vs 8.65 s for 6 runs, interleaved, on a loaded host).
+BLAS threads: the heliturn CLI sets one BLAS/OpenMP thread per process before
+numpy loads (see harness/cli.py); on a quiet 2-core host that took 2 workers
+from 3.07 to 3.48 runs/s (benchmarks/parallel.py). Workers inherit it.
 """
 
 from __future__ import annotations
