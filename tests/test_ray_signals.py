@@ -20,6 +20,8 @@ from pathlib import Path
 import psutil
 import pytest
 
+from tests.test_signals import sigint_default
+
 ROOT = Path(__file__).resolve().parents[1]
 RAY_ENV = {"RAY_USAGE_STATS_ENABLED": "0", "RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER": "0"}  # loopback only, no report
 
@@ -68,7 +70,7 @@ def test_ray_regress_stops_keeps_what_finished_and_leaves_no_ray_process(sig, tm
     proc = subprocess.Popen([sys.executable, "-m", "harness.cli", "regress", "--executor", "ray", "--workers", "2",
                              "--quiet", "--record-dir", str(runs), "--json", str(summary), "--junit", str(junit)],
                             cwd=tmp_path, env=ray_env(), start_new_session=True, stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, text=True)
+                            stderr=subprocess.PIPE, text=True, preexec_fn=sigint_default)
     seen: dict[int, psutil.Process] = {}
     try:
         t_end = time.monotonic() + 180

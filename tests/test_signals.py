@@ -58,11 +58,18 @@ def _bound_udp_inodes() -> set[str]:
     return inodes
 
 
+def sigint_default() -> None:
+    """preexec_fn: the child takes SIGINT as a terminal's Ctrl-C would reach it. A test runner started in the
+    background (``cmd &``, nohup) ignores SIGINT, its children inherit that, and Python then installs no
+    KeyboardInterrupt handler: the SIGINT cases would test nothing."""
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
 def _spawn(argv: list[str], cwd: Path) -> subprocess.Popen:
     env = dict(os.environ, PYTHONPATH=str(ROOT), RERUN_ANALYTICS="0", RERUN_TELEMETRY_ENABLED="false",
                MPLBACKEND="Agg")
     return subprocess.Popen([sys.executable, "-m", "harness.cli", *argv], cwd=cwd, env=env, start_new_session=True,
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, preexec_fn=sigint_default)
 
 
 def _wait_children(proc: subprocess.Popen, n: int, timeout_s: float = 120.0) -> list[psutil.Process]:
