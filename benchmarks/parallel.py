@@ -28,8 +28,9 @@ import subprocess
 import sys
 import time
 
-for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):  # as the heliturn CLI does
-    os.environ.setdefault(_var, "1")
+from harness.sim.procs import one_blas_thread
+
+one_blas_thread()  # as the heliturn CLI does, before numpy loads
 
 from _common import ROOT, table, write_result
 
@@ -104,7 +105,7 @@ def measure(mode: str, jobs: list[Job], use_warm_up: bool) -> dict:
     self0, kids0 = resource.getrusage(resource.RUSAGE_SELF), resource.getrusage(resource.RUSAGE_CHILDREN)
     t0 = time.perf_counter()
     try:
-        outcomes = run_jobs(run_job, jobs, executor=executor, workers=workers, progress=False,
+        outcomes = run_jobs(run_job, jobs, executor=executor, workers=workers,
                             warm_up=warm_up if use_warm_up else None)
     finally:
         wall = time.perf_counter() - t0

@@ -19,18 +19,14 @@ import argparse
 import errno
 import json
 import math
-import os
 import sys
 import time
 from pathlib import Path
 from typing import Any, Sequence
 
-# One BLAS/OpenMP thread per process, set before numpy loads (a user's own setting wins). A run's few small
-# fits spin extra BLAS threads that only steal the other worker's core: measured with benchmarks/parallel.py
-# on a quiet 2-core host, 2 workers went from 3.07 to 3.48 runs/s (CPU per run 0.61 -> 0.54 s); one run alone
-# is about 7 % slower in wall time.
-for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
-    os.environ.setdefault(_var, "1")
+from harness.sim.procs import one_blas_thread
+
+one_blas_thread()  # before anything imports numpy
 
 from aircraft import DEFAULT_AIRCRAFT  # noqa: E402
 

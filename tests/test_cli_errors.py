@@ -51,7 +51,7 @@ def test_a_value_error_heliturn_raises_on_purpose_stays_a_user_error(capsys, mon
     from harness.ci.executor import run_jobs
 
     def cmd(args):
-        return run_jobs(abs, [1.0], workers=0, progress=False)
+        return run_jobs(abs, [1.0], workers=0)
 
     monkeypatch.setattr(cli, "cmd_fly", cmd)
     rc, _, err = run_cli(FLY, capsys)

@@ -17,7 +17,7 @@ def square_or_fail(x: int) -> int:
 
 @pytest.mark.parametrize("workers", [1, 2])
 def test_local_pool_results_in_order(workers):
-    out = run_jobs(square_or_fail, list(range(6)), workers=workers, progress=False)
+    out = run_jobs(square_or_fail, list(range(6)), workers=workers)
     assert out[:3] == [0, 1, 4] and out[4:] == [16, 25]
     assert isinstance(out[3], JobError) and out[3].message == "ValueError: three is bad"
 
@@ -32,8 +32,8 @@ def test_bad_executor_and_workers():
 @pytest.mark.slow
 def test_ray_matches_local():
     pytest.importorskip("ray")
-    local = run_jobs(square_or_fail, list(range(6)), workers=2, progress=False)
-    remote = run_jobs(square_or_fail, list(range(6)), executor="ray", workers=2, progress=False)
+    local = run_jobs(square_or_fail, list(range(6)), workers=2)
+    remote = run_jobs(square_or_fail, list(range(6)), executor="ray", workers=2)
     assert [r if not isinstance(r, JobError) else r.message for r in remote] == \
         [r if not isinstance(r, JobError) else r.message for r in local]
 
@@ -49,7 +49,7 @@ def test_an_interrupt_stops_the_jobs_and_keeps_what_finished():
     from harness.ci.executor import JobsInterrupted
 
     with pytest.raises(JobsInterrupted) as info:
-        run_jobs(_interrupted_at_two, list(range(6)), workers=1, progress=False)
+        run_jobs(_interrupted_at_two, list(range(6)), workers=1)
     assert info.value.results == [0, 10, None, None, None, None]
     assert isinstance(info.value, KeyboardInterrupt)  # whoever does not handle it still stops
 
@@ -73,14 +73,14 @@ def test_jobs_from_a_generator_are_taken_lazily(workers):
         # jobs read from the generator but not finished: at most a few per worker
         seen.append(len(taken) - len(seen))
 
-    out = run_jobs(_identity, gen(), workers=workers, progress=False, on_result=on_result, collect=False)
+    out = run_jobs(_identity, gen(), workers=workers, on_result=on_result, collect=False)
     assert out == []
     assert len(taken) == 50
     assert max(seen) <= 2 * workers + 1
 
 
 def test_collect_keeps_job_order_from_a_generator():
-    assert run_jobs(_identity, (i for i in range(7)), workers=2, progress=False, total=7) == list(range(7))
+    assert run_jobs(_identity, (i for i in range(7)), workers=2, total=7) == list(range(7))
 
 
 _WARM_UPS = 0  # per process: how many times _count_warm_up ran in it
@@ -101,7 +101,7 @@ def _pid_and_warm_ups(x: int) -> tuple[int, int, int]:
 def test_warm_up_runs_once_in_each_worker_before_its_jobs(workers):
     global _WARM_UPS
     _WARM_UPS = 0
-    out = run_jobs(_pid_and_warm_ups, list(range(12)), workers=workers, progress=False, warm_up=_count_warm_up)
+    out = run_jobs(_pid_and_warm_ups, list(range(12)), workers=workers, warm_up=_count_warm_up)
     assert [x for x, _, _ in out] == list(range(12))
     assert all(n == 1 for _, _, n in out)  # warmed before the first job, and not again for the next ones
     assert 1 <= len({pid for _, pid, _ in out}) <= workers
@@ -110,9 +110,9 @@ def test_warm_up_runs_once_in_each_worker_before_its_jobs(workers):
 def test_warm_up_is_optional_and_not_called_without_jobs():
     global _WARM_UPS
     _WARM_UPS = 0
-    assert run_jobs(_pid_and_warm_ups, [], workers=1, progress=False, warm_up=_count_warm_up) == []
+    assert run_jobs(_pid_and_warm_ups, [], workers=1, warm_up=_count_warm_up) == []
     assert _WARM_UPS == 0
-    assert [n for _, _, n in run_jobs(_pid_and_warm_ups, [1, 2], workers=1, progress=False)] == [0, 0]
+    assert [n for _, _, n in run_jobs(_pid_and_warm_ups, [1, 2], workers=1)] == [0, 0]
 
 
 def test_scenario_warm_up_builds_the_planner_that_runs_use():
@@ -148,7 +148,7 @@ def test_ray_actors_warm_up_once_and_take_jobs_lazily():
     pytest.importorskip("ray")
     global _WARM_UPS
     _WARM_UPS = 0
-    out = run_jobs(_pid_and_warm_ups, list(range(20)), executor="ray", workers=2, progress=False,
+    out = run_jobs(_pid_and_warm_ups, list(range(20)), executor="ray", workers=2,
                    warm_up=_count_warm_up)
     assert [x for x, _, _ in out] == list(range(20))
     assert all(n == 1 for _, _, n in out)  # each actor warmed once, in its constructor
@@ -164,6 +164,6 @@ def test_ray_actors_warm_up_once_and_take_jobs_lazily():
             taken.append(i)
             yield i
 
-    run_jobs(_identity, gen(), executor="ray", workers=2, progress=False, collect=False,
+    run_jobs(_identity, gen(), executor="ray", workers=2, collect=False,
              on_result=lambda i, r: seen.append(len(taken) - len(seen)))
     assert len(taken) == 30 and max(seen) <= 2 * RAY_BATCH_MAX + 1

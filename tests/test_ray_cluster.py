@@ -134,7 +134,7 @@ nodes = [n for n in ray.nodes() if n["Alive"]]
 cpus = ray.cluster_resources().get("CPU")
 sc = [s for s in load_scenarios([shipped_dir()]) if s.path.stem == sys.argv[1]][0]
 jobs = [Job(sc, smp, None, False) for smp in with_monte_carlo(sc, int(sys.argv[2])).samples()]
-out = run_jobs(run_job, jobs, executor="ray", workers=2, ray_address=sys.argv[3], progress=False, warm_up=warm_up)
+out = run_jobs(run_job, jobs, executor="ray", workers=2, ray_address=sys.argv[3], warm_up=warm_up)
 print(json.dumps({"summary": reporting.summary_dict(out), "nodes": len(nodes), "cpus": cpus}))
 """
 
@@ -148,7 +148,7 @@ def test_two_node_cluster_gives_the_local_pools_results(two_nodes, tmp_path):
 
     (sc,) = [s for s in load_scenarios([shipped_dir()]) if s.path.stem == SCENARIO]
     jobs = [Job(sc, smp, None, False) for smp in with_monte_carlo(sc, RUNS).samples()]
-    local = reporting.summary_dict(run_jobs(run_job, jobs, workers=2, progress=False))
+    local = reporting.summary_dict(run_jobs(run_job, jobs, workers=2))
     assert local["total"] == RUNS
 
     # a driver of its own: Ray keeps one cluster per process, and this one may have started its own before

@@ -100,7 +100,7 @@ def _fake_run_jobs(log: list, stop_after: int | None = None):
     """A stand-in for the executor: takes jobs one at a time from the iterable, 'flies' each instantly."""
 
     def run_jobs(fn, jobs, *, on_result, total, collect, **kw):
-        assert collect is False and kw["progress"] is False
+        assert collect is False and "progress" not in kw  # the suite draws its own progress, not the executor
         assert not hasattr(jobs, "__len__")  # a generator, not a list of every job
         log.append(("total", total))
         for i, job in enumerate(jobs):

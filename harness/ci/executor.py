@@ -67,34 +67,20 @@ def _call(fn: Callable[[Any], Any], index: int, job: Any) -> tuple[int, Any]:
         return index, JobError(index, f"{type(exc).__name__}: {exc}".splitlines()[0], traceback.format_exc())
 
 
-def _progress(total: int | None, label: str, enabled: bool):
-    if not enabled:
-        return None
-    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
-
-    prog = Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
-                    transient=False)
-    prog.start()
-    task = prog.add_task(label, total=total)
-    return prog, task
-
-
 def run_jobs(
     fn: Callable[[Any], Any],
     jobs: Iterable[Any],
     executor: str = "local",
     workers: int | None = None,
     ray_address: str | None = None,
-    progress: bool = True,
-    label: str = "running",
     on_result: Callable[[int, Any], None] | None = None,
     total: int | None = None,
     collect: bool = True,
     warm_up: Callable[[], None] | None = None,
 ) -> list[Any]:
     """Results in job order (``collect=False``: an empty list). ``on_result(index, result)`` is called in the
-    parent as each job finishes. ``total``: the number of jobs, for the progress bar, when ``jobs`` has no
-    ``len``. ``warm_up``: a module-level function called once in each worker before its first job (the pool's
+    parent as each job finishes (progress is the caller's: :mod:`harness.ci.progress`). ``total``: the number
+    of jobs, when ``jobs`` has no ``len``. ``warm_up``: a module-level function called once in each worker before its first job (the pool's
     initializer, a Ray actor's constructor; in this process when the jobs run here, on one worker), so that
     per-process start-up (imports, the planner build) is not paid inside a run, e.g.
     :func:`harness.ci.warm.warm_up`."""
@@ -112,7 +98,6 @@ def run_jobs(
     if first is None:
         return results
     it = itertools.chain([first], it)
-    bar = _progress(total, label, progress)
 
     def done(i: int, r: Any) -> None:
         nonlocal finished
@@ -123,8 +108,6 @@ def run_jobs(
             results[i] = r
         if on_result:
             on_result(i, r)
-        if bar:
-            bar[0].advance(bar[1])
 
     try:
         if executor == "ray":
@@ -141,9 +124,6 @@ def run_jobs(
             _run_pool(fn, it, workers if total is None else min(workers, total), done, warm_up)
     except KeyboardInterrupt:
         raise JobsInterrupted(_padded(results, total, collect), finished, total) from None
-    finally:
-        if bar:
-            bar[0].stop()
     return _padded(results, total, collect)
 
 

@@ -217,8 +217,8 @@ def run_suite(scenarios: Sequence[Scenario], *, record_dir: str | None = None, k
     try:
         from .warm import warm_up
 
-        run_jobs(run_job, jobs(), executor=executor, workers=workers, ray_address=ray_address, progress=False,
-                 label=label, on_result=on_result, total=total - already, collect=False, warm_up=warm_up)
+        run_jobs(run_job, jobs(), executor=executor, workers=workers, ray_address=ray_address,
+                 on_result=on_result, total=total - already, collect=False, warm_up=warm_up)
     except JobsInterrupted:
         bar.close()
         raise SuiteInterrupted(store.outcomes(remove_when_done=temporary), total) from None

@@ -12,7 +12,7 @@ Measured here (fresh process, benchmarks/parallel.py): the imports take about
 run took about 0.6 s longer than the next ones (a run: about 0.55 s).
 
 BLAS threads: the heliturn CLI sets one BLAS/OpenMP thread per process before
-numpy loads (see harness/cli.py); on a quiet 2-core host that took 2 workers
+numpy loads (:func:`harness.sim.procs.one_blas_thread`); on a quiet 2-core host that took 2 workers
 from 3.07 to 3.48 runs/s (benchmarks/parallel.py). Workers inherit it.
 """
 

@@ -22,6 +22,16 @@ from typing import Callable
 PR_SET_PDEATHSIG = 1  # <linux/prctl.h>
 
 
+def one_blas_thread() -> None:
+    """One BLAS/OpenMP thread per process unless the user set one; takes effect only before numpy loads, and
+    children (pool workers, a Ray instance started here) inherit it. A run's few small fits otherwise spin
+    BLAS threads that only steal the other worker's core: measured with benchmarks/parallel.py on a quiet
+    2-core host, 2 workers went from 3.07 to 3.48 runs/s (CPU per run 0.61 -> 0.54 s); one run alone is
+    about 7 % slower in wall time."""
+    for var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+        os.environ.setdefault(var, "1")
+
+
 def die_with_parent(parent_pid: int) -> bool:
     """Have the kernel SIGKILL this process when its parent ends; True if that was arranged.
 
