@@ -85,7 +85,7 @@ import dataclasses
 import math
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, Callable
 
 import numpy as np
 
@@ -467,16 +467,8 @@ class TurnController:
         if self._phi_b is None:
             self._phi_b, self._psi_b = phi, psi
             return phi, psi
-        if g.bank_blend_tau_s > 0.0:
-            pred = self._phi_b + phi_dot * dt
-            self._phi_b = pred + dt / (g.bank_blend_tau_s + dt) * (phi - pred)
-        else:
-            self._phi_b = phi
-        if g.heading_blend_tau_s > 0.0:
-            pred = self._psi_b + psi_dot * dt
-            self._psi_b = _wrap(pred + dt / (g.heading_blend_tau_s + dt) * _wrap(psi - pred))
-        else:
-            self._psi_b = psi
+        self._phi_b = _complementary(self._phi_b, phi, phi_dot, dt, g.bank_blend_tau_s, _same)
+        self._psi_b = _complementary(self._psi_b, psi, psi_dot, dt, g.heading_blend_tau_s, _wrap)
         return self._phi_b, self._psi_b
 
     def _near_turn(self, tau: float) -> bool:
@@ -492,6 +484,20 @@ class TurnController:
         phi, theta, psi = (float(a) for a in est.euler_rad)
         vn, ve, vd = (float(a) for a in est.v_ned_mps)
         return _sideslip(phi, theta, psi, vn - wind_ned_mps[0], ve - wind_ned_mps[1], vd)
+
+
+def _same(x: float) -> float:
+    return x
+
+
+def _complementary(prev: float, meas: float, rate: float, dt: float, tau: float,
+                   wrap: Callable[[float], float]) -> float:
+    """One step of a complementary filter: ``prev`` carried by ``rate`` over ``dt``, pulled to ``meas`` with time
+    constant ``tau`` [s] (0 = ``meas`` itself); ``wrap`` maps a difference or an angle into range."""
+    if tau <= 0.0:
+        return meas
+    pred = prev + rate * dt
+    return wrap(pred + dt / (tau + dt) * wrap(meas - pred))
 
 
 def _clip(v: float, lim: float) -> float:
