@@ -251,6 +251,39 @@ def test_batched_smoother_equals_filterpy_rts():
         assert ll[j] == pytest.approx(ref_ll, rel=1e-9)
 
 
+def test_smoother_shares_equal_channels_and_smooths_only_what_is_asked_bit_for_bit():
+    """Channels with the same jerk and readings share one covariance recursion (each still equals the channel
+    smoothed alone, to the last bits that numpy's batched products may round differently); ``loglik_channels``
+    and ``rts_channels`` leave the others out, and what they return is the full call's, bit for bit."""
+    rng = np.random.default_rng(11)
+    n, dt = 400, 0.02
+    jerk = np.array([0.05, 0.5, 0.5, 0.5, 2.0])
+    z = rng.normal(size=(n, 5, 3)) + np.cumsum(rng.normal(size=(n, 5, 1)), axis=0)
+    z[:, 2:4] = z[:, 1:2]
+    r = np.full((n, 5, 3), np.inf)
+    r[:, :, 2] = 0.05
+    r[::5, :, 0], r[::5, :, 1] = 2.0, 0.02
+    r[200:240, 3, :] = np.inf  # channel 3: jerk as 1 and 2, but other readings (its own recursion)
+    xs, ll = smooth_channels(dt, jerk, z, r, loglik_from=50)
+    alone = [smooth_channels(dt, jerk[j:j + 1], z[:, j:j + 1], r[:, j:j + 1], loglik_from=50) for j in range(5)]
+    for j in range(5):
+        np.testing.assert_allclose(xs[:, j], alone[j][0][:, 0], rtol=1e-12, atol=1e-12 * np.abs(xs[:, j]).max())
+        assert ll[j] == pytest.approx(alone[j][1][0], rel=1e-12, abs=0)
+    assert np.array_equal(xs[:, 1], xs[:, 2]) and not np.array_equal(xs[:, 2], xs[:, 3])  # same z for 1..3
+    picked = []
+
+    def pick(lls):
+        picked.append(lls.copy())
+        return [4, int(np.argmax(lls[:2])), 2]
+
+    some, ll2 = smooth_channels(dt, jerk, z, r, loglik_from=50, loglik_channels=[0, 1], rts_channels=pick)
+    assert np.array_equal(ll2[:2], ll[:2]) and np.isnan(ll2[2:]).all() and np.array_equal(picked[0], ll2, equal_nan=True)
+    assert np.array_equal(some, xs[:, [4, int(np.argmax(ll[:2])), 2]])
+    assert np.array_equal(smooth_channels(dt, jerk, z, r, rts_channels=[3, 0]), xs[:, [3, 0]])
+    # one channel alone: numpy's matmul takes another path for a stack of one, equal to the last bits
+    np.testing.assert_allclose(smooth_channels(dt, jerk, z, r, rts_channels=[3]), xs[:, [3]], rtol=1e-12, atol=1e-12)
+
+
 def test_nan_sensor_raises_typed_divergence(run):
     est = OnlineEstimator(run["config"], DT)
     for f in run["frames"][:50]:

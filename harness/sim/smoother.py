@@ -9,6 +9,7 @@ alone; the smoother's process noise is :func:`white_jerk_q` (equal to filterpy's
 from __future__ import annotations
 
 import math
+from typing import Callable, Sequence
 
 import numpy as np
 
@@ -52,7 +53,9 @@ def white_jerk_q(dt_s: float, var: float) -> np.ndarray:
 
 
 def smooth_channels(dt_s: float, jerk_sigma: np.ndarray, z: np.ndarray, r: np.ndarray, *,
-                    loglik_from: int | None = None) -> np.ndarray | tuple[np.ndarray, np.ndarray]:
+                    loglik_from: int | None = None, loglik_channels: Sequence[int] | None = None,
+                    rts_channels: Sequence[int] | Callable[[np.ndarray | None], Sequence[int]] | None = None
+                    ) -> np.ndarray | tuple[np.ndarray, np.ndarray]:
     """RTS-smoothed (value, rate, acceleration) of ``c`` independent channels, shape (n, c, 3).
 
     Model per channel: piecewise-constant white jerk (:func:`white_jerk_q`, filterpy's
@@ -65,10 +68,12 @@ def smooth_channels(dt_s: float, jerk_sigma: np.ndarray, z: np.ndarray, r: np.nd
     per channel per 35 s run in Python calls): the covariances do not depend on
     the data, so they are computed first, batched over channels, with the
     update in information form ``P+ = (P^-1 + W)^-1`` (W = diag(1/r), 0 where
-    unmeasured; equal to the stacked update with a diagonal R). All gains then
-    come from one batched inverse, and the state recursions are
-    ``x_k = G_k x_{k-1} + u_k`` forward and ``xs_k = C_k xs_{k+1} + v_k``
-    backward (RTS), one small matmul per step each.
+    unmeasured; equal to the stacked update with a diagonal R), and once per
+    distinct (``jerk_sigma``, ``r``) pair (the reconstruction's north and east
+    channels share theirs). All gains then come from batched products, and the
+    state recursions are ``x_k = G_k x_{k-1} + u_k`` forward and
+    ``xs_k = C_k xs_{k+1} + v_k`` backward (RTS), one small matmul per step each.
+    The smoothed covariances are not computed (nothing reads them).
 
     Parameters
     ----------
@@ -81,16 +86,29 @@ def smooth_channels(dt_s: float, jerk_sigma: np.ndarray, z: np.ndarray, r: np.nd
         step on, shape (c,): ``-1/2 sum (log det S + y' S^-1 y)`` with
         ``S = H Pp H' + R``, by Woodbury and the determinant lemma from the
         information form (no per-step loop).
+    loglik_channels : sequence of int, optional
+        Only these channels' log-likelihoods (the others are NaN); default all.
+    rts_channels : sequence of int, or a function of the log-likelihoods (c,) (None without
+        ``loglik_from``) that returns one, optional
+        Smooth only these channels backward (the others cost their forward filter
+        only) and return them alone, shape (n, len(rts_channels), 3), in that order; default all.
+        Two or more give the all-channel call's numbers bit for bit (tested); numpy's batched
+        matmul rounds a stack of one matrix differently (last bits).
     """
     n, c, _ = z.shape
     F = np.array([[1.0, dt_s, 0.5 * dt_s * dt_s], [0.0, 1.0, dt_s], [0.0, 0.0, 1.0]])
     FT = F.T
-    Q = np.stack([white_jerk_q(dt_s, float(s) ** 2) for s in jerk_sigma])
     seen = np.isfinite(r)
     w = np.where(seen, 1.0 / np.where(seen, r, 1.0), 0.0)  # information of each reading
     Wz = w * np.where(seen, z, 0.0)
-    W = np.zeros((n, c, 3, 3))
-    W[..., [0, 1, 2], [0, 1, 2]] = w
+    # one covariance recursion per distinct (jerk, r) channel: cov[j] is channel j's
+    first_of: dict[tuple[float, bytes], int] = {}
+    cov = np.array([first_of.setdefault((float(jerk_sigma[j]), r[:, j].tobytes()), len(first_of)) for j in range(c)])
+    uniq = np.array([next(j for j in range(c) if cov[j] == u) for u in range(len(first_of))])
+    cu = len(uniq)
+    Q = np.stack([white_jerk_q(dt_s, float(jerk_sigma[j]) ** 2) for j in uniq])
+    W = np.zeros((n, cu, 3, 3))
+    W[..., [0, 1, 2], [0, 1, 2]] = w[:, uniq]
     x = np.zeros((c, 3))
     for j in range(c):  # start at the first reading of each component
         for i in range(3):
@@ -98,12 +116,12 @@ def smooth_channels(dt_s: float, jerk_sigma: np.ndarray, z: np.ndarray, r: np.nd
             if k.size:
                 x[j, i] = z[k[0], j, i]
     # -- covariances (data-independent)
-    Pp = np.empty((n, c, 3, 3))  # prior
-    Pf = np.empty((n, c, 3, 3))  # posterior
-    Ppi = np.empty((n, c, 3, 3))  # the prior's inverse (the information form needs it anyway)
+    Pp = np.empty((n, cu, 3, 3))  # prior
+    Pf = np.empty((n, cu, 3, 3))  # posterior
+    Ppi = np.empty((n, cu, 3, 3))  # the prior's inverse (the information form needs it anyway)
     inv, matmul, add = _inv, np.matmul, np.add
     Pp[0] = np.diag([1e4, 1e2, 1e2])
-    tmp = np.empty((c, 3, 3))
+    tmp = np.empty((cu, 3, 3))
     for k in range(n):  # every result written in place (out=): the same operations, no temporaries
         if k:
             matmul(matmul(F, Pf[k - 1], out=tmp), FT, out=Pp[k])
@@ -111,29 +129,39 @@ def smooth_channels(dt_s: float, jerk_sigma: np.ndarray, z: np.ndarray, r: np.nd
         inv(Pp[k], out=Ppi[k])
         inv(add(Ppi[k], W[k], out=tmp), out=Pf[k])
     # -- states: x_k = Pf_k (Pp_k^-1 F x_{k-1} + Wz_k)
-    G = Pf @ Ppi @ F
-    u = np.einsum("kcij,kcj->kci", Pf, Wz)
+    G = (Pf @ Ppi @ F)[:, cov]
+    Pfc = Pf[:, cov]
+    u = np.einsum("kcij,kcj->kci", Pfc, Wz)
     xf = np.empty((n, c, 3))
     x_init = x
-    x = np.einsum("cij,cj->ci", Pf[0], np.einsum("cij,cj->ci", Ppi[0], x) + Wz[0])
+    x = np.einsum("cij,cj->ci", Pfc[0], np.einsum("cij,cj->ci", Ppi[0, cov], x) + Wz[0])
     xf[0] = x
     for k in range(1, n):
         x = matmul(G[k], x[:, :, None])[:, :, 0] + u[k]
         xf[k] = x
     ll = None
     if loglik_from is not None:
-        xp = np.concatenate([x_init[None], xf[:-1] @ FT])
-        e = np.where(seen, z - xp, 0.0)[loglik_from:]
-        We = w[loglik_from:] * e
-        quad = np.sum(We * e, -1) - np.einsum("kci,kcij,kcj->kc", We, Pf[loglik_from:], We)
-        logdet = (np.sum(np.where(seen, np.log(np.where(seen, r, 1.0)), 0.0)[loglik_from:], -1)
-                  + np.linalg.slogdet(Pp[loglik_from:])[1] - np.linalg.slogdet(Pf[loglik_from:])[1])
-        ll = -0.5 * np.sum(logdet + quad, axis=0)
+        lc = np.arange(c) if loglik_channels is None else np.asarray(loglik_channels, dtype=int)
+        lcov = cov[lc]
+        xp = np.concatenate([x_init[None, lc], xf[:-1, lc] @ FT])
+        sl = seen[loglik_from:, lc]
+        e = np.where(sl, z[loglik_from:, lc] - xp[loglik_from:], 0.0)
+        We = w[loglik_from:, lc] * e
+        quad = np.sum(We * e, -1) - np.einsum("kci,kcij,kcj->kc", We, Pf[loglik_from:, lcov], We)
+        logdet = (np.sum(np.where(sl, np.log(np.where(sl, r[loglik_from:, lc], 1.0)), 0.0), -1)
+                  + np.linalg.slogdet(Pp[loglik_from:])[1][:, lcov] - np.linalg.slogdet(Pf[loglik_from:])[1][:, lcov])
+        ll = np.full(c, np.nan)
+        ll[lc] = -0.5 * np.sum(logdet + quad, axis=0)
     # -- RTS: xs_k = xf_k + C_k (xs_{k+1} - F xf_k), C_k = Pf_k F^T Pp_{k+1}^-1
-    C = Pf[:-1] @ FT @ Ppi[1:]
-    v = xf[:-1] - np.einsum("kcij,kcj->kci", C, xf[:-1] @ FT)
-    xs = np.empty_like(xf)
-    d = xs[-1] = xf[-1]
+    out = rts_channels(ll) if callable(rts_channels) else rts_channels
+    oc = np.arange(c) if out is None else np.asarray(out, dtype=int)
+    ocov = cov[oc]
+    Cu = Pf[:-1] @ FT @ Ppi[1:]
+    C = Cu[:, ocov]
+    xfo = xf[:, oc]
+    v = xfo[:-1] - np.einsum("kcij,kcj->kci", C, xfo[:-1] @ FT)
+    xs = np.empty_like(xfo)
+    d = xs[-1] = xfo[-1]
     for k in range(n - 2, -1, -1):
         d = matmul(C[k], d[:, :, None])[:, :, 0] + v[k]
         xs[k] = d
@@ -259,13 +287,17 @@ def reconstruct(frames: list[SensorFrame], config: SensorConfig, dt_s: float | N
     jerk = np.array([math.radians(j) for j in roll_grid] + [math.radians(heading_jerk_dps3)] + [position_jerk_mps3] * 3)
     meta = {"source": "rts_smoother", "heading_jerk_dps3": heading_jerk_dps3, "position_jerk_mps3": position_jerk_mps3,
             "passes": passes}
+    def smoothed(ll: np.ndarray | None) -> list[int]:  # the best roll candidate, heading, position
+        return [0 if ll is None else int(np.argmax(ll[:nr])), HEAD, PN, PN + 1, PN + 2]
+
     if nr > 1:
-        xs, ll = smooth_channels(dt_s, jerk, z, r, loglik_from=min(int(round(2.0 / dt_s)), n // 2))
-        best = int(np.argmax(ll[:nr]))
+        xs, ll = smooth_channels(dt_s, jerk, z, r, loglik_from=min(int(round(2.0 / dt_s)), n // 2),
+                                 loglik_channels=range(nr), rts_channels=smoothed)
+        best = smoothed(ll)[0]
         meta["roll_jerk_loglik"] = {g: float(v) for g, v in zip(roll_grid, ll[:nr])}
     else:
-        xs, best = smooth_channels(dt_s, jerk, z, r), 0
+        xs, best = smooth_channels(dt_s, jerk, z, r, rts_channels=smoothed), 0
     meta["roll_jerk_dps3"] = roll_grid[best]
-    roll, head, pn, pe, pd = xs[:, best], xs[:, HEAD], xs[:, PN], xs[:, PN + 1], xs[:, PN + 2]
+    roll, head, pn, pe, pd = (xs[:, i] for i in range(5))
     return Trajectory(t, pn[:, 0], pe[:, 0], pd[:, 0], head[:, 0], roll[:, 0], roll[:, 1], np.hypot(pn[:, 1], pe[:, 1]),
                       meta=meta)
