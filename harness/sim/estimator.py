@@ -275,17 +275,92 @@ class OnlineEstimator:
         return self._estimate(frame, gyro, accel)
 
     def _advance(self, frame: SensorFrame, gyro: list[float], accel: list[float]) -> None:
-        """Everything :meth:`update` does but building the estimate (what an offline pass needs)."""
+        """Everything :meth:`update` does but building the estimate (what an offline pass needs).
+
+        The per-step parts (input check, strapdown, aiding sums) are written out here rather than called: three
+        calls and their argument lists per step were ~6 % of the filter's time (measured); the arithmetic is
+        theirs, in their order (the estimates are the same bits, tested against the earlier code's recording).
+        """
         self._t = frame.t_s
-        self._check_finite(frame, gyro, accel)
+        mag, gps_p, baro = frame.mag_b_gauss, frame.gps_p_ned_m, frame.baro_alt_m
+        # One sum of scalars: any NaN/inf (or overflow) makes it non-finite.
+        total = gyro[0] + gyro[1] + gyro[2] + accel[0] + accel[1] + accel[2]
+        for val in (mag, gps_p, frame.gps_v_ned_mps):
+            if val is not None:
+                total += val[0] + val[1] + val[2]
+        for val in (baro, frame.airspeed_mps):
+            if val is not None:
+                total += val
+        if not math.isfinite(total):
+            self._raise_non_finite(frame)
         if not self._started:
             self._initialise(frame, gyro, accel)
         else:
-            self._propagate(gyro, accel)
+            # Strapdown step (trapezoidal IMU samples) and accumulation of the error dynamics' means.
+            dt = self.dt_s
+            h = 0.5 * dt
+            pg, pa, bg, ba = self._prev_gyro, self._prev_accel, self._bg, self._ba
+            wx = 0.5 * (pg[0] + gyro[0]) - bg[0]
+            wy = 0.5 * (pg[1] + gyro[1]) - bg[1]
+            wz = 0.5 * (pg[2] + gyro[2]) - bg[2]
+            fx = 0.5 * (pa[0] + accel[0]) - ba[0]
+            fy = 0.5 * (pa[1] + accel[1]) - ba[1]
+            fz = 0.5 * (pa[2] + accel[2]) - ba[2]
+            self._prev_gyro = gyro
+            self._prev_accel = accel
+            # f seen in the mid-interval body frame: R(t + dt/2) f ~ R (f + dt/2 w x f)
+            mx, my, mz = fx + h * (wy * fz - wz * fy), fy + h * (wz * fx - wx * fz), fz + h * (wx * fy - wy * fx)
+            r0, r1, r2, r3, r4, r5, r6, r7, r8 = self._R
+            fn0 = r0 * mx + r1 * my + r2 * mz
+            fn1 = r3 * mx + r4 * my + r5 * mz
+            fn2 = r6 * mx + r7 * my + r8 * mz
+            a2 = fn2 + G_MPS2
+            p, v = self._p, self._v
+            self._p = [p[0] + (v[0] + h * fn0) * dt, p[1] + (v[1] + h * fn1) * dt, p[2] + (v[2] + h * a2) * dt]
+            self._v = [v[0] + fn0 * dt, v[1] + fn1 * dt, v[2] + a2 * dt]
+            # R <- R expm([w dt]x): :func:`_expm_so3_list` and :func:`_mul33`, written out
+            x, y, z = wx * dt, wy * dt, wz * dt
+            th2 = x * x + y * y + z * z
+            if th2 < 1e-16:
+                a, b = 1.0, 0.5
+            else:
+                th = math.sqrt(th2)
+                a, b = math.sin(th) / th, (1.0 - math.cos(th)) / th2
+            e0, e1, e2 = 1.0 - b * (y * y + z * z), -a * z + b * x * y, a * y + b * x * z
+            e3, e4, e5 = a * z + b * x * y, 1.0 - b * (x * x + z * z), -a * x + b * y * z
+            e6, e7, e8 = -a * y + b * x * z, a * x + b * y * z, 1.0 - b * (x * x + y * y)
+            self._R = [r0 * e0 + r1 * e3 + r2 * e6, r0 * e1 + r1 * e4 + r2 * e7, r0 * e2 + r1 * e5 + r2 * e8,
+                       r3 * e0 + r4 * e3 + r5 * e6, r3 * e1 + r4 * e4 + r5 * e7, r3 * e2 + r4 * e5 + r5 * e8,
+                       r6 * e0 + r7 * e3 + r8 * e6, r6 * e1 + r7 * e4 + r8 * e7, r6 * e2 + r7 * e5 + r8 * e8]
+            # The error dynamics vary slowly: keep their mean over the fusion interval.
+            s = self._fn_sum
+            s[0] += fn0
+            s[1] += fn1
+            s[2] += fn2
+            rs = self._R_sum
+            self._R_sum = [rs[0] + r0, rs[1] + r1, rs[2] + r2, rs[3] + r3, rs[4] + r4, rs[5] + r5, rs[6] + r6,
+                           rs[7] + r7, rs[8] + r8]
+            self._n_pred += 1
         self._hist.append(self._p + self._v)
-        self._collect(frame)
+        # Magnetometer and baro innovations between fusion ticks (averaged at fusion).
+        if mag is not None:
+            if not self._heading_aligned:
+                self._align_heading(mag)
+            else:  # nav-frame innovation R_nb m_b - m_n = [m_n]x dtheta
+                bx, by, bz = mag.tolist()
+                R, mn, s = self._R, self._mag_nl, self._mag_sum
+                s[0] += R[0] * bx + R[1] * by + R[2] * bz - mn[0]
+                s[1] += R[3] * bx + R[4] * by + R[5] * bz - mn[1]
+                s[2] += R[6] * bx + R[7] * by + R[8] * bz - mn[2]
+                self._mag_n_samples += 1
+        if baro is not None and self._gps_aligned:
+            if self.baro_ref_m is None:
+                self.baro_ref_m = baro + self._p[2]
+            else:
+                self._baro_sum += baro - self.baro_ref_m - (-self._p[2] + self.bb)
+                self._baro_n_samples += 1
         self._steps_since_fusion += 1
-        if frame.gps_p_ned_m is not None or self._steps_since_fusion >= self._fusion_steps:
+        if gps_p is not None or self._steps_since_fusion >= self._fusion_steps:
             self._fuse(frame)
         self._n_frames += 1  # counted once the frame is fully processed (a raise leaves the count short)
 
@@ -332,17 +407,8 @@ class OnlineEstimator:
                 "accel_bias_mps2": s[BA], "baro_bias_m": s[BB:BB + 1]}
 
     # -- internals -------------------------------------------------------------
-    def _check_finite(self, frame: SensorFrame, gyro: list[float], accel: list[float]) -> None:
-        # One sum of scalars: any NaN/inf (or overflow) makes it non-finite.
-        total = gyro[0] + gyro[1] + gyro[2] + accel[0] + accel[1] + accel[2]
-        for val in (frame.mag_b_gauss, frame.gps_p_ned_m, frame.gps_v_ned_mps):
-            if val is not None:
-                total += val[0] + val[1] + val[2]
-        for val in (frame.baro_alt_m, frame.airspeed_mps):
-            if val is not None:
-                total += val
-        if math.isfinite(total):
-            return
+    def _raise_non_finite(self, frame: SensorFrame) -> None:
+        """Name the input that made :meth:`_advance`'s sum of the inputs non-finite, and raise."""
         for name in ("gyro_rps", "accel_mps2", "mag_b_gauss", "baro_alt_m", "airspeed_mps", "gps_p_ned_m", "gps_v_ned_mps"):
             val = getattr(frame, name)
             if val is not None and not np.all(np.isfinite(val)):
@@ -371,59 +437,6 @@ class OnlineEstimator:
         self._R = euler_to_R_nb(np.array([phi, theta, psi])).ravel().tolist()
         self.kf.P[DTH, DTH] = np.diag([math.radians(3.0) ** 2] * 2 + [math.radians(5.0) ** 2])
         self._heading_aligned = True
-
-    def _propagate(self, gyro: list[float], accel: list[float]) -> None:
-        """Strapdown step (trapezoidal IMU samples) and accumulation of the error dynamics' means."""
-        dt = self.dt_s
-        h = 0.5 * dt
-        pg, pa, bg, ba = self._prev_gyro, self._prev_accel, self._bg, self._ba
-        wx = 0.5 * (pg[0] + gyro[0]) - bg[0]
-        wy = 0.5 * (pg[1] + gyro[1]) - bg[1]
-        wz = 0.5 * (pg[2] + gyro[2]) - bg[2]
-        fx = 0.5 * (pa[0] + accel[0]) - ba[0]
-        fy = 0.5 * (pa[1] + accel[1]) - ba[1]
-        fz = 0.5 * (pa[2] + accel[2]) - ba[2]
-        self._prev_gyro = gyro
-        self._prev_accel = accel
-        # f seen in the mid-interval body frame: R(t + dt/2) f ~ R (f + dt/2 w x f)
-        mx, my, mz = fx + h * (wy * fz - wz * fy), fy + h * (wz * fx - wx * fz), fz + h * (wx * fy - wy * fx)
-        R = self._R
-        fn0 = R[0] * mx + R[1] * my + R[2] * mz
-        fn1 = R[3] * mx + R[4] * my + R[5] * mz
-        fn2 = R[6] * mx + R[7] * my + R[8] * mz
-        a0, a1, a2 = fn0, fn1, fn2 + G_MPS2
-        p, v = self._p, self._v
-        self._p = [p[0] + (v[0] + h * a0) * dt, p[1] + (v[1] + h * a1) * dt, p[2] + (v[2] + h * a2) * dt]
-        self._v = [v[0] + a0 * dt, v[1] + a1 * dt, v[2] + a2 * dt]
-        self._R = _mul33(R, _expm_so3_list(wx * dt, wy * dt, wz * dt))
-        # The error dynamics vary slowly: keep their mean over the fusion interval.
-        s = self._fn_sum
-        s[0] += fn0
-        s[1] += fn1
-        s[2] += fn2
-        rs = self._R_sum
-        for i in range(9):
-            rs[i] += R[i]
-        self._n_pred += 1
-
-    def _collect(self, frame: SensorFrame) -> None:
-        """Accumulate magnetometer and baro innovations between fusion ticks (averaged at fusion)."""
-        if frame.mag_b_gauss is not None:
-            if not self._heading_aligned:
-                self._align_heading(frame.mag_b_gauss)
-            else:  # nav-frame innovation R_nb m_b - m_n = [m_n]x dtheta
-                bx, by, bz = frame.mag_b_gauss.tolist()
-                R, mn, s = self._R, self._mag_nl, self._mag_sum
-                s[0] += R[0] * bx + R[1] * by + R[2] * bz - mn[0]
-                s[1] += R[3] * bx + R[4] * by + R[5] * bz - mn[1]
-                s[2] += R[6] * bx + R[7] * by + R[8] * bz - mn[2]
-                self._mag_n_samples += 1
-        if frame.baro_alt_m is not None and self._gps_aligned:
-            if self.baro_ref_m is None:
-                self.baro_ref_m = frame.baro_alt_m + self._p[2]
-            else:
-                self._baro_sum += frame.baro_alt_m - self.baro_ref_m - (-self._p[2] + self.bb)
-                self._baro_n_samples += 1
 
     def _predict(self) -> None:
         """Covariance prediction over the steps since the last fusion, with the mean error dynamics.
@@ -593,11 +606,17 @@ class OnlineEstimator:
         self._gps_aligned = True
 
     def _inject(self, dx: list[float]) -> None:
-        self._p = [a + b for a, b in zip(self._p, dx[0:3])]
-        self._v = [a + b for a, b in zip(self._v, dx[3:6])]
+        d0, d1, d2, d3, d4, d5 = dx[0:6]
+        p, v = self._p, self._v
+        self._p = [p[0] + d0, p[1] + d1, p[2] + d2]
+        self._v = [v[0] + d3, v[1] + d4, v[2] + d5]
         for h in self._hist:  # keep the delayed-fix reference consistent with the corrected state
-            for i in range(6):
-                h[i] += dx[i]
+            h[0] += d0
+            h[1] += d1
+            h[2] += d2
+            h[3] += d3
+            h[4] += d4
+            h[5] += d5
         self._R = _mul33(_expm_so3_list(dx[6], dx[7], dx[8]), self._R)
         self._n_inject += 1
         if self._n_inject % 50 == 0:  # re-orthonormalise against round-off now and then

@@ -92,8 +92,8 @@ def smooth_channels(dt_s: float, jerk_sigma: np.ndarray, z: np.ndarray, r: np.nd
         ``loglik_from``) that returns one, optional
         Smooth only these channels backward (the others cost their forward filter
         only) and return them alone, shape (n, len(rts_channels), 3), in that order; default all.
-        Two or more give the all-channel call's numbers bit for bit (tested); numpy's batched
-        matmul rounds a stack of one matrix differently (last bits).
+        Channels of two or more distinct recursions give the all-channel call's numbers bit for
+        bit (tested); numpy's batched matmul rounds a stack of one matrix differently (last bits).
     """
     n, c, _ = z.shape
     F = np.array([[1.0, dt_s, 0.5 * dt_s * dt_s], [0.0, 1.0, dt_s], [0.0, 0.0, 1.0]])
@@ -134,11 +134,10 @@ def smooth_channels(dt_s: float, jerk_sigma: np.ndarray, z: np.ndarray, r: np.nd
     u = np.einsum("kcij,kcj->kci", Pfc, Wz)
     xf = np.empty((n, c, 3))
     x_init = x
-    x = np.einsum("cij,cj->ci", Pfc[0], np.einsum("cij,cj->ci", Ppi[0, cov], x) + Wz[0])
-    xf[0] = x
-    for k in range(1, n):
-        x = matmul(G[k], x[:, :, None])[:, :, 0] + u[k]
-        xf[k] = x
+    xf[0] = np.einsum("cij,cj->ci", Pfc[0], np.einsum("cij,cj->ci", Ppi[0, cov], x) + Wz[0])
+    xf1 = xf[:, :, :, None]
+    for k in range(1, n):  # in place: the same matmul and add as G[k] @ x + u[k], no temporaries
+        add(matmul(G[k], xf1[k - 1], out=xf1[k]), u[k, :, :, None], out=xf1[k])
     ll = None
     if loglik_from is not None:
         lc = np.arange(c) if loglik_channels is None else np.asarray(loglik_channels, dtype=int)
@@ -148,23 +147,24 @@ def smooth_channels(dt_s: float, jerk_sigma: np.ndarray, z: np.ndarray, r: np.nd
         e = np.where(sl, z[loglik_from:, lc] - xp[loglik_from:], 0.0)
         We = w[loglik_from:, lc] * e
         quad = np.sum(We * e, -1) - np.einsum("kci,kcij,kcj->kc", We, Pf[loglik_from:, lcov], We)
+        lu, lcu = np.unique(lcov, return_inverse=True)  # the determinants of the recursions these channels use
         logdet = (np.sum(np.where(sl, np.log(np.where(sl, r[loglik_from:, lc], 1.0)), 0.0), -1)
-                  + np.linalg.slogdet(Pp[loglik_from:])[1][:, lcov] - np.linalg.slogdet(Pf[loglik_from:])[1][:, lcov])
+                  + np.linalg.slogdet(Pp[loglik_from:, lu])[1][:, lcu]
+                  - np.linalg.slogdet(Pf[loglik_from:, lu])[1][:, lcu])
         ll = np.full(c, np.nan)
         ll[lc] = -0.5 * np.sum(logdet + quad, axis=0)
     # -- RTS: xs_k = xf_k + C_k (xs_{k+1} - F xf_k), C_k = Pf_k F^T Pp_{k+1}^-1
     out = rts_channels(ll) if callable(rts_channels) else rts_channels
     oc = np.arange(c) if out is None else np.asarray(out, dtype=int)
-    ocov = cov[oc]
-    Cu = Pf[:-1] @ FT @ Ppi[1:]
-    C = Cu[:, ocov]
+    ou, ocu = np.unique(cov[oc], return_inverse=True)
+    C = (Pf[:-1, ou] @ FT @ Ppi[1:, ou])[:, ocu]
     xfo = xf[:, oc]
     v = xfo[:-1] - np.einsum("kcij,kcj->kci", C, xfo[:-1] @ FT)
     xs = np.empty_like(xfo)
-    d = xs[-1] = xfo[-1]
+    xs[-1] = xfo[-1]
+    xs1, v1 = xs[:, :, :, None], v[:, :, :, None]
     for k in range(n - 2, -1, -1):
-        d = matmul(C[k], d[:, :, None])[:, :, 0] + v[k]
-        xs[k] = d
+        add(matmul(C[k], xs1[k + 1], out=xs1[k]), v1[k], out=xs1[k])
     return xs if ll is None else (xs, ll)
 
 
