@@ -72,8 +72,13 @@ def smooth_channels(dt_s: float, jerk_sigma: np.ndarray, z: np.ndarray, r: np.nd
     distinct (``jerk_sigma``, ``r``) pair (the reconstruction's north and east
     channels share theirs). All gains then come from batched products, and the
     state recursions are ``x_k = G_k x_{k-1} + u_k`` forward and
-    ``xs_k = C_k xs_{k+1} + v_k`` backward (RTS), one small matmul per step each.
-    The smoothed covariances are not computed (nothing reads them).
+    ``xs_k = C_k xs_{k+1} + v_k`` backward (RTS), one small matmul per step each
+    (``[G_k u_k] @ (x, 1)``). The smoothed covariances are not computed (nothing
+    reads them). The per-step loops cost their numpy calls' overhead, so each
+    step makes as few as it can: 4 for the covariances, 1 per state recursion.
+    Against the plain products (``F P F^T + Q``, ``G x + u``) the sums are
+    associated differently: the results agree to ~1e-13 relative (tested
+    against filterpy's filter and smoother; measured on recorded runs).
 
     Parameters
     ----------
@@ -116,28 +121,38 @@ def smooth_channels(dt_s: float, jerk_sigma: np.ndarray, z: np.ndarray, r: np.nd
             if k.size:
                 x[j, i] = z[k[0], j, i]
     # -- covariances (data-independent)
+    # The prediction F P F^T + Q in one product: [vec P, 1] @ [kron(F, F)^T; vec Q] (P row-major), on a
+    # posterior stored with a 1 after its 9 entries. Four numpy calls a step instead of six (the loop's cost
+    # is their call overhead); the sums are associated differently, the results equal to ~1e-15 relative.
     Pp = np.empty((n, cu, 3, 3))  # prior
-    Pf = np.empty((n, cu, 3, 3))  # posterior
+    Pf1 = np.ones((n, cu, 10))  # posterior, as (vec P, 1)
+    Pf = np.lib.stride_tricks.as_strided(Pf1, (n, cu, 3, 3), (Pf1.strides[0], Pf1.strides[1], 24, 8))
     Ppi = np.empty((n, cu, 3, 3))  # the prior's inverse (the information form needs it anyway)
+    FQ = np.empty((cu, 10, 9))
+    FQ[:, :9] = np.kron(F, F).T
+    FQ[:, 9] = Q.reshape(cu, 9)
     inv, matmul, add = _inv, np.matmul, np.add
     Pp[0] = np.diag([1e4, 1e2, 1e2])
+    Pp_row, Pf1_row = Pp.reshape(n, cu, 1, 9), Pf1[:, :, None, :]
     tmp = np.empty((cu, 3, 3))
-    for k in range(n):  # every result written in place (out=): the same operations, no temporaries
+    for k in range(n):  # every result written in place (out=), no temporaries
         if k:
-            matmul(matmul(F, Pf[k - 1], out=tmp), FT, out=Pp[k])
-            add(Pp[k], Q, out=Pp[k])
+            matmul(Pf1_row[k - 1], FQ, out=Pp_row[k])
         inv(Pp[k], out=Ppi[k])
         inv(add(Ppi[k], W[k], out=tmp), out=Pf[k])
+    Pf = np.ascontiguousarray(Pf)
     # -- states: x_k = Pf_k (Pp_k^-1 F x_{k-1} + Wz_k)
     G = (Pf @ Ppi @ F)[:, cov]
     Pfc = Pf[:, cov]
-    u = np.einsum("kcij,kcj->kci", Pfc, Wz)
-    xf = np.empty((n, c, 3))
+    u = matmul(Pfc, Wz[..., None])[..., 0]  # (batched matmul: ~3x cheaper than the same einsum, measured)
+    # x_k = [G_k u_k] @ (x_{k-1}, 1): one matmul a step, on states stored with a 1 after their 3 entries
+    Gu = np.concatenate([G, u[..., None]], axis=-1)
+    xf1 = np.ones((n, c, 4, 1))
     x_init = x
-    xf[0] = np.einsum("cij,cj->ci", Pfc[0], np.einsum("cij,cj->ci", Ppi[0, cov], x) + Wz[0])
-    xf1 = xf[:, :, :, None]
-    for k in range(1, n):  # in place: the same matmul and add as G[k] @ x + u[k], no temporaries
-        add(matmul(G[k], xf1[k - 1], out=xf1[k]), u[k, :, :, None], out=xf1[k])
+    xf1[0, :, :3, 0] = np.einsum("cij,cj->ci", Pfc[0], np.einsum("cij,cj->ci", Ppi[0, cov], x) + Wz[0])
+    for k in range(1, n):
+        matmul(Gu[k], xf1[k - 1], out=xf1[k, :, :3])
+    xf = xf1[:, :, :3, 0]
     ll = None
     if loglik_from is not None:
         lc = np.arange(c) if loglik_channels is None else np.asarray(loglik_channels, dtype=int)
@@ -146,7 +161,7 @@ def smooth_channels(dt_s: float, jerk_sigma: np.ndarray, z: np.ndarray, r: np.nd
         sl = seen[loglik_from:, lc]
         e = np.where(sl, z[loglik_from:, lc] - xp[loglik_from:], 0.0)
         We = w[loglik_from:, lc] * e
-        quad = np.sum(We * e, -1) - np.einsum("kci,kcij,kcj->kc", We, Pf[loglik_from:, lcov], We)
+        quad = np.sum(We * e, -1) - np.sum(We * matmul(Pf[loglik_from:, lcov], We[..., None])[..., 0], -1)
         lu, lcu = np.unique(lcov, return_inverse=True)  # the determinants of the recursions these channels use
         logdet = (np.sum(np.where(sl, np.log(np.where(sl, r[loglik_from:, lc], 1.0)), 0.0), -1)
                   + np.linalg.slogdet(Pp[loglik_from:, lu])[1][:, lcu]
@@ -159,12 +174,13 @@ def smooth_channels(dt_s: float, jerk_sigma: np.ndarray, z: np.ndarray, r: np.nd
     ou, ocu = np.unique(cov[oc], return_inverse=True)
     C = (Pf[:-1, ou] @ FT @ Ppi[1:, ou])[:, ocu]
     xfo = xf[:, oc]
-    v = xfo[:-1] - np.einsum("kcij,kcj->kci", C, xfo[:-1] @ FT)
-    xs = np.empty_like(xfo)
-    xs[-1] = xfo[-1]
-    xs1, v1 = xs[:, :, :, None], v[:, :, :, None]
+    v = xfo[:-1] - matmul(C, (xfo[:-1] @ FT)[..., None])[..., 0]
+    Cv = np.concatenate([C, v[..., None]], axis=-1)  # xs_k = [C_k v_k] @ (xs_{k+1}, 1), as forward
+    xs1 = np.ones((n, len(oc), 4, 1))
+    xs1[-1, :, :3, 0] = xfo[-1]
     for k in range(n - 2, -1, -1):
-        add(matmul(C[k], xs1[k + 1], out=xs1[k]), v1[k], out=xs1[k])
+        matmul(Cv[k], xs1[k + 1], out=xs1[k, :, :3])
+    xs = np.ascontiguousarray(xs1[:, :, :3, 0])
     return xs if ll is None else (xs, ll)
 
 
