@@ -449,16 +449,26 @@ class OnlineEstimator:
         T = n * self.dt_s
         h = 0.5 * T * T
         inv_n = 1.0 / n
-        r0, r1, r2, r3, r4, r5, r6, r7, r8 = (x * inv_n for x in self._R_sum)  # mean R_nb
-        fx, fy, fz = (x * inv_n for x in self._fn_sum)  # mean f_n; [f_n]x = [[0, -fz, fy], [fz, 0, -fx], [-fy, fx, 0]]
-        Rm = [r0, r1, r2, r3, r4, r5, r6, r7, r8]
-        Sx = [0.0, -fz, fy, fz, 0.0, -fx, -fy, fx, 0.0]
-        SxR = [-fz * r3 + fy * r6, -fz * r4 + fy * r7, -fz * r5 + fy * r8,
-               fz * r0 - fx * r6, fz * r1 - fx * r7, fz * r2 - fx * r8,
-               -fy * r0 + fx * r3, -fy * r1 + fx * r4, -fy * r2 + fx * r5]
-        # One scatter into the preallocated F (blocks in the order of self._F_idx).
-        self._F.flat[self._F_idx] = ([T] * 3 + [-T * x for x in Sx] + [-T * x for x in Rm] * 2 + [-h * x for x in Sx]
-                                      + [-h * x for x in Rm] + [h * x for x in SxR])
+        s0, s1, s2, s3, s4, s5, s6, s7, s8 = self._R_sum
+        r0, r1, r2, r3, r4, r5 = s0 * inv_n, s1 * inv_n, s2 * inv_n, s3 * inv_n, s4 * inv_n, s5 * inv_n  # mean R_nb
+        r6, r7, r8 = s6 * inv_n, s7 * inv_n, s8 * inv_n
+        f0, f1, f2 = self._fn_sum
+        fx, fy, fz = f0 * inv_n, f1 * inv_n, f2 * inv_n  # mean f_n; [f_n]x = [[0, -fz, fy], [fz, 0, -fx], [-fy, fx, 0]]
+        nfx, nfy, nfz = -fx, -fy, -fz
+        mT, mh = -T, -h
+        zT, zh = mT * 0.0, mh * 0.0  # the zeros of -T [f_n]x and -h [f_n]x (-0.0, as the products give them)
+        TR = [mT * r0, mT * r1, mT * r2, mT * r3, mT * r4, mT * r5, mT * r6, mT * r7, mT * r8]
+        # One scatter into the preallocated F, blocks in the order of self._F_idx: I T, -T [f_n]x, -T R (twice),
+        # -h [f_n]x, -h R, h [f_n]x R (one list, written out: ~2x cheaper than building it from comprehensions).
+        self._F.flat[self._F_idx] = [
+            T, T, T,
+            zT, mT * nfz, mT * fy, mT * fz, zT, mT * nfx, mT * nfy, mT * fx, zT,
+            *TR, *TR,
+            zh, mh * nfz, mh * fy, mh * fz, zh, mh * nfx, mh * nfy, mh * fx, zh,
+            mh * r0, mh * r1, mh * r2, mh * r3, mh * r4, mh * r5, mh * r6, mh * r7, mh * r8,
+            h * (nfz * r3 + fy * r6), h * (nfz * r4 + fy * r7), h * (nfz * r5 + fy * r8),
+            h * (fz * r0 - fx * r6), h * (fz * r1 - fx * r7), h * (fz * r2 - fx * r8),
+            h * (nfy * r0 + fx * r3), h * (nfy * r1 + fx * r4), h * (nfy * r2 + fx * r5)]
         F = self._F
         Q = self._Qn.get(n)
         if Q is None:
