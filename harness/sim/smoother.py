@@ -282,24 +282,24 @@ def reconstruct(frames: list[SensorFrame], config: SensorConfig, dt_s: float | N
     lag = est._lag_steps
     pos_var = np.maximum([config.gps_pos_sigma_m**2, config.gps_pos_sigma_m**2, config.gps_alt_sigma_m**2], 0.01)
     r_vel = max(config.gps_vel_sigma_mps, 0.01) ** 2
-    for k, f in enumerate(frames):
-        if f.gps_p_ned_m is not None and f.gps_v_ned_mps is not None and k - lag >= 0:
-            z[k - lag, PN:, 0] = f.gps_p_ned_m
-            r[k - lag, PN:, 0] = pos_var
-            z[k - lag, PN:, 1] = f.gps_v_ned_mps
-            r[k - lag, PN:, 1] = r_vel
-    if est.baro_ref_m is not None:  # baro height: fused with a GNSS height of the same step (information sum)
+    gk = np.array([k for k, f in enumerate(frames)
+                   if f.gps_p_ned_m is not None and f.gps_v_ned_mps is not None and k - lag >= 0], dtype=int)
+    if gk.size:  # each fix at its time of validity
+        z[gk - lag, PN:, 0] = np.array([frames[k].gps_p_ned_m for k in gk])
+        r[gk - lag, PN:, 0] = pos_var
+        z[gk - lag, PN:, 1] = np.array([frames[k].gps_v_ned_mps for k in gk])
+        r[gk - lag, PN:, 1] = r_vel
+    bk = np.array([k for k, f in enumerate(frames) if f.baro_alt_m is not None], dtype=int)
+    if est.baro_ref_m is not None and bk.size:  # baro height: fused with a GNSS height of the same step (information sum)
         r_baro = max(config.baro_sigma_m, 0.05) ** 2
         D = PN + 2
-        for k, f in enumerate(frames):
-            if f.baro_alt_m is not None:
-                zb = -(f.baro_alt_m - est.baro_ref_m - baro_bias[k])
-                r0 = r[k, D, 0]
-                if math.isinf(r0):
-                    z[k, D, 0], r[k, D, 0] = zb, r_baro
-                else:
-                    rr = 1.0 / (1.0 / r0 + 1.0 / r_baro)
-                    z[k, D, 0], r[k, D, 0] = rr * (z[k, D, 0] / r0 + zb / r_baro), rr
+        zb = -(np.array([frames[k].baro_alt_m for k in bk]) - est.baro_ref_m - baro_bias[bk])
+        r0, z0 = r[bk, D, 0], z[bk, D, 0]
+        alone = np.isinf(r0)
+        r0 = np.where(alone, 1.0, r0)
+        rr = 1.0 / (1.0 / r0 + 1.0 / r_baro)
+        z[bk, D, 0] = np.where(alone, zb, rr * (z0 / r0 + zb / r_baro))
+        r[bk, D, 0] = np.where(alone, r_baro, rr)
     jerk = np.array([math.radians(j) for j in roll_grid] + [math.radians(heading_jerk_dps3)] + [position_jerk_mps3] * 3)
     meta = {"source": "rts_smoother", "heading_jerk_dps3": heading_jerk_dps3, "position_jerk_mps3": position_jerk_mps3,
             "passes": passes}
