@@ -45,6 +45,15 @@ except (ImportError, AttributeError):  # a numpy without the private module: its
         return out
 
 
+def _det3(a: np.ndarray) -> np.ndarray:
+    """Determinants of a stack of 3x3 matrices (..., 3, 3), by cofactors: elementwise over the whole stack,
+    ~10x cheaper than ``np.linalg.slogdet``'s LU per matrix here (the matrices are covariances: positive)."""
+    a00, a01, a02 = a[..., 0, 0], a[..., 0, 1], a[..., 0, 2]
+    a10, a11, a12 = a[..., 1, 0], a[..., 1, 1], a[..., 1, 2]
+    a20, a21, a22 = a[..., 2, 0], a[..., 2, 1], a[..., 2, 2]
+    return a00 * (a11 * a22 - a12 * a21) - a01 * (a10 * a22 - a12 * a20) + a02 * (a10 * a21 - a11 * a20)
+
+
 def white_jerk_q(dt_s: float, var: float) -> np.ndarray:
     """Process noise (3, 3) of a (value, rate, acceleration) state driven by white jerk of variance ``var``,
     in the discrete white-noise form: ``Gamma Gamma^T var`` with ``Gamma = (dt^2/2, dt, 1)``."""
@@ -164,8 +173,7 @@ def smooth_channels(dt_s: float, jerk_sigma: np.ndarray, z: np.ndarray, r: np.nd
         quad = np.sum(We * e, -1) - np.sum(We * matmul(Pf[loglik_from:, lcov], We[..., None])[..., 0], -1)
         lu, lcu = np.unique(lcov, return_inverse=True)  # the determinants of the recursions these channels use
         logdet = (np.sum(np.where(sl, np.log(np.where(sl, r[loglik_from:, lc], 1.0)), 0.0), -1)
-                  + np.linalg.slogdet(Pp[loglik_from:, lu])[1][:, lcu]
-                  - np.linalg.slogdet(Pf[loglik_from:, lu])[1][:, lcu])
+                  + np.log(_det3(Pp[loglik_from:, lu]) / _det3(Pf[loglik_from:, lu]))[:, lcu])
         ll = np.full(c, np.nan)
         ll[lc] = -0.5 * np.sum(logdet + quad, axis=0)
     # -- RTS: xs_k = xf_k + C_k (xs_{k+1} - F xf_k), C_k = Pf_k F^T Pp_{k+1}^-1
