@@ -25,7 +25,9 @@ matrix built from the error dynamics averaged over the interval; the
 measurements of one tick (GNSS position/velocity, baro and 3-axis
 magnetometer averaged since the last tick) are gated with one block-diagonal
 solve and fused with one ``KalmanFilter.update`` call on the stacked ``H``
-(cached per combination of sensors). About 25-35 us per step here.
+(cached per combination of sensors). About 18-20 us per step here at 50 Hz in CPU time
+(``benchmarks/estimator_ab.py``): half of it the per-step strapdown and estimate, half the 10 Hz
+fusion tick, whose numpy calls (~15 us of its ~45) are each already the cheapest tried.
 
 Bank comes from the gyro, not the accelerometer (in a coordinated turn the
 accelerometer reads about ``(0, 0, -g / cos phi)``). It is held to truth by the
@@ -42,7 +44,7 @@ with), then smooths roll, heading and each position axis with 3-state
 channels batched in numpy (:func:`smooth_channels`). Roll rate is the one the
 tuner takes ``upsilon`` (max minus min) of.
 
-Size (~570 lines): one class, the filter. Its strapdown, covariance and update
+Size (~680 lines): one class, the filter. Its strapdown, covariance and update
 steps share the error-state layout (``DP``, ``DV``, ...) and run on Python
 floats inlined for the per-step budget above; split into modules they would
 need that layout in several places. The offline smoother is :mod:`.smoother`.
