@@ -251,6 +251,26 @@ def test_batched_smoother_equals_filterpy_rts():
         assert ll[j] == pytest.approx(ref_ll, rel=1e-9)
 
 
+@pytest.mark.parametrize("r_accel, jerk", [(0.05, 0.5), (1e-4, 0.5), (1e-8, 5.0)])
+def test_smoother_matches_filterpy_closely_also_with_very_informative_readings(r_accel, jerk):
+    """The batched smoother against filterpy's filter and RTS smoother to 1e-12, states and log-likelihoods, also
+    where the readings are far more informative than the process noise (an information-form prediction was
+    tried and lost 1.4e-9 of the log-likelihood there; the log-likelihood's Woodbury form cancels large terms)."""
+    rng = np.random.default_rng(3)
+    n, dt = 600, 0.01
+    jerks = np.array([jerk, 0.1 * jerk])
+    z = rng.normal(size=(n, 2, 3)) * 0.01 + np.cumsum(np.cumsum(rng.normal(size=(n, 2, 1)), axis=0), axis=0) * 1e-3
+    r = np.full((n, 2, 3), np.inf)
+    r[:, :, 2] = r_accel
+    r[::10, :, 0], r[::10, :, 1] = 1.0, 0.01
+    xs, ll = smooth_channels(dt, jerks, z, r, loglik_from=50)
+    for j in range(2):
+        ref, ref_ll = _filterpy_reference(dt, jerks[j], z[:, j], r[:, j], 50)
+        for i in range(3):
+            np.testing.assert_allclose(xs[:, j, i], ref[:, i], rtol=0, atol=1e-12 * np.abs(ref[:, i]).max())
+        assert ll[j] == pytest.approx(ref_ll, rel=1e-12)
+
+
 def test_smoother_shares_equal_channels_and_smooths_only_what_is_asked_bit_for_bit():
     """Channels with the same jerk and readings share one covariance recursion (each still equals the channel
     smoothed alone, to the last bits that numpy's batched products may round differently); ``loglik_channels``
