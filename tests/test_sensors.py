@@ -91,6 +91,58 @@ def test_same_seed_gives_identical_frames(truth):
     assert not all(_same(x, y) for x, y in zip(a, c))
 
 
+def _one_draw_at_a_time(truth, seed, rate=1 / DT):
+    """The frames' noisy values as the model made them before it drew its normals in blocks: one
+    ``Generator.normal`` call per sensor reading, in the model's order (the reference the blocks must match)."""
+    c = load_sensor_config()
+    rng, dt = np.random.default_rng(seed), 1.0 / rate
+    bg = rng.normal(0.0, math.radians(c.gyro_bias_init_dps), 3)
+    ba = rng.normal(0.0, c.accel_bias_init_mps2, 3)
+    walk = np.array([math.radians(c.gyro_bias_walk_dps_rts)] * 3 + [c.accel_bias_walk_mps2_rts] * 3) * math.sqrt(dt)
+    out = []
+    for k, s in enumerate(truth):
+        bg = bg + rng.standard_normal(3) * walk[:3]
+        ba = ba + rng.standard_normal(3) * walk[3:]
+        gyro = s.omega_b_rps + bg + rng.normal(0.0, math.radians(c.gyro_noise_dps), 3)
+        accel = s.f_b_mps2 + ba + rng.normal(0.0, c.accel_noise_mps2, 3)
+        gps = None
+        if k % 5 == 0 and k >= 5:  # 10 Hz at 50 Hz, 0.1 s late
+            old = truth[k - 5]
+            gps = (old.p_ned_m + np.array([c.gps_pos_sigma_m] * 2 + [c.gps_alt_sigma_m]) * rng.standard_normal(3),
+                   old.v_ned_mps + rng.normal(0.0, c.gps_vel_sigma_mps, 3))
+        baro = s.alt_msl_m + rng.normal(0.0, c.baro_sigma_m) if k % 2 == 0 else None  # 25 Hz
+        mag = (euler_to_R_nb(s.euler_rad).T @ np.array(c.mag_field_ned_gauss) + rng.normal(0.0, c.mag_sigma_gauss, 3)
+               if k % 2 == 0 else None)
+        aspd = s.airspeed_mps + rng.normal(0.0, c.airspeed_sigma_mps) if k % 2 == 0 else None
+        out.append((gyro, accel, gps, baro, mag, aspd))
+    return out
+
+
+def test_block_drawn_noise_is_the_one_draw_at_a_time_stream(truth):
+    """1,300 ticks: more than two blocks of normals and of schedule ticks, so the refills are crossed."""
+    steps = (truth * 3)[:1300]
+    steps = [dataclasses.replace(s, t_s=k * DT) for k, s in enumerate(steps)]
+    _, frames = _frames(steps, 11)
+    for k, (f, (gyro, accel, gps, baro, mag, aspd)) in enumerate(zip(frames, _one_draw_at_a_time(steps, 11))):
+        assert f.gyro_rps.tolist() == gyro.tolist() and f.accel_mps2.tolist() == accel.tolist(), k
+        assert (f.gps_p_ned_m is None) == (gps is None) and (f.baro_alt_m is None) == (baro is None), k
+        if gps is not None:
+            assert f.gps_p_ned_m.tolist() == gps[0].tolist() and f.gps_v_ned_mps.tolist() == gps[1].tolist(), k
+        if baro is not None:
+            assert f.baro_alt_m == baro and f.airspeed_mps == aspd, k
+            # the magnetometer's rotation is the same matrix product written out, so equal to rounding only
+            assert np.allclose(f.mag_b_gauss, mag, rtol=0, atol=1e-15), k
+
+
+@pytest.mark.parametrize("rate_hz", [50.0, 25.0, 10.0, 7.3, 4.0, 1.0, 0.37])
+def test_schedule_blocks_fire_on_the_ticks_due_says(rate_hz):
+    from harness.sim.sensors import _Schedule
+
+    s = _Schedule(rate_hz, 50.0, "x")
+    for t0, n in ((0, 512), (512, 512), (1024, 37), (77, 5)):
+        assert s.due_block(t0, n).tolist() == [s.due(k) for k in range(t0, t0 + n)]
+
+
 def test_gps_rate_and_latency(truth):
     _, frames = _frames(truth[:200], 0, QUIET)
     ticks = [k for k, f in enumerate(frames) if f.gps_p_ned_m is not None]

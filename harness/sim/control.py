@@ -71,7 +71,7 @@ off, see :mod:`harness.sim.jsbsim_vehicle`):
 
 Angles are relative to the trim bank: straight flight needs ~-1.5 deg.
 :meth:`TurnController.command` is plain-float arithmetic (no numpy per
-step): 10-16 us on one core here (measured, 50 Hz input).
+step): 7-9 us of CPU on one core here (``benchmarks/vehicle_parts.py``).
 
 Size (~500 lines): the gains, the diagnostics and the controller; the four
 control laws stay in one :meth:`TurnController.command` (per-step cost, and
@@ -85,7 +85,7 @@ import dataclasses
 import math
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any
 
 import numpy as np
 
@@ -204,8 +204,7 @@ class TurnDiagnostics:
     roll_held: float  # 1.0 when the roll-rate command was held at the envelope, else 0.0
 
 
-def _wrap(a: float) -> float:
-    return (a + math.pi) % (2.0 * math.pi) - math.pi
+_TWO_PI = 2.0 * math.pi  # command() wraps an angle to [-pi, pi) as (a + pi) % _TWO_PI - pi
 
 
 class TurnController:
@@ -277,7 +276,7 @@ class TurnController:
 
         x, y are in the air-mass frame; :meth:`command` adds the wind drift.
         """
-        t, (xs, ys, psis, _, _) = self._t, self._cols
+        t, (xs, ys, psis, phis, pds) = self._t, self._cols
         if tau_s <= 0.0:
             v = self.airspeed_ref_mps
             return (xs[0] + v * tau_s * math.cos(psis[0]), ys[0] + v * tau_s * math.sin(psis[0]), psis[0], 0.0, 0.0)
@@ -286,7 +285,8 @@ class TurnController:
             return (xs[-1] + v * dt * math.cos(psis[-1]), ys[-1] + v * dt * math.sin(psis[-1]), psis[-1], 0.0, 0.0)
         i = bisect.bisect_right(t, tau_s) - 1
         f = (tau_s - t[i]) / (t[i + 1] - t[i])
-        return tuple(c[i] + f * (c[i + 1] - c[i]) for c in self._cols)  # type: ignore[return-value]
+        return (xs[i] + f * (xs[i + 1] - xs[i]), ys[i] + f * (ys[i + 1] - ys[i]), psis[i] + f * (psis[i + 1] - psis[i]),
+                phis[i] + f * (phis[i + 1] - phis[i]), pds[i] + f * (pds[i + 1] - pds[i]))
 
     # -- wind -----------------------------------------------------------------
     def _update_wind(self, tau: float, dt: float, vn: float, ve: float, vd: float, v_air: float,
@@ -319,16 +319,25 @@ class TurnController:
 
     # -- control ---------------------------------------------------------------
     def command(self, est: EstimateState) -> ActuatorCommand:
-        """Stick commands for the estimate ``est``; also fills :attr:`last` (see the class docstring)."""
+        """Stick commands for the estimate ``est``; also fills :attr:`diagnostics` (see the class docstring).
+
+        Plain-float arithmetic in one frame: the small helpers it once called (angle wrap, integrator
+        clips, the two complementary filters, the envelope test) are written out here with the same
+        operations in the same order (the same bits), which made the call ~20 % cheaper
+        (benchmarks/vehicle_parts.py).
+        """
         g = self.g
         t_s = float(est.t_s)
-        dt = 0.0 if self._t_prev is None else max(0.0, t_s - self._t_prev)
+        t_prev = self._t_prev
+        dt = 0.0 if t_prev is None else max(0.0, t_s - t_prev)
         self._t_prev = t_s
         tau = t_s - self.turn_start_s
         x_r, y_r, psi_r, phi_ff, phi_dot_ff = self.reference(tau)
         phi, theta, psi = as_floats(est.euler_rad)
         vn, ve, vd = as_floats(est.v_ned_mps)
         pn, pe, pd = as_floats(est.p_ned_m)
+        _, w_q, w_r = as_floats(est.omega_b_rps)
+        est_phi_dot = float(est.phi_dot_rps)
         airspeed = float(est.airspeed_mps)
         v_air = max(airspeed, 10.0)
         sf, cf, st, ct, sp, cp = math.sin(phi), math.cos(phi), math.sin(theta), math.cos(theta), math.sin(psi), math.cos(psi)
@@ -344,28 +353,53 @@ class TurnController:
         x_r += self._drift_n_m
         y_r += self._drift_e_m
         phi_rel = phi - self.trim_bank_rad
-        phi_fb, psi_fb = self._blend(phi, psi, float(est.phi_dot_rps),
-                                     (float(est.omega_b_rps[1]) * sf + float(est.omega_b_rps[2]) * cf) / max(ct, 0.1), dt)
+        # bank and heading fed back: complementary filters of the estimate (bank_blend_tau_s,
+        # heading_blend_tau_s; 0 = the estimate itself). The rate (gyro-based, no fusion steps) carries the
+        # previous value over dt and the result is pulled to the estimate with the time constant, so a step
+        # the filter's update injects is spread over it while the motion the rate carries passes unlagged.
+        if self._phi_b is None:
+            phi_fb, psi_fb = phi, psi
+        else:
+            tau_b = g.bank_blend_tau_s
+            if tau_b <= 0.0:
+                phi_fb = phi
+            else:
+                pred = self._phi_b + est_phi_dot * dt
+                phi_fb = pred + dt / (tau_b + dt) * (phi - pred)
+            tau_h = g.heading_blend_tau_s
+            if tau_h <= 0.0:
+                psi_fb = psi
+            else:
+                pred = self._psi_b + (w_q * sf + w_r * cf) / max(ct, 0.1) * dt
+                d = (psi - pred + math.pi) % _TWO_PI - math.pi
+                psi_fb = (pred + dt / (tau_h + dt) * d + math.pi) % _TWO_PI - math.pi
+        self._phi_b, self._psi_b = phi_fb, psi_fb
+        m_env = g.roll_envelope_margin_s
+        near_turn = -m_env <= tau <= self.duration_s + m_env
 
         # guidance: cross-track (positive = right of the reference path), heading loop on psi
         dx, dy = pn - x_r, pe - y_r
         e_ct = -dx * math.sin(psi_r) + dy * math.cos(psi_r)
         ct_corr = _clip(-g.cross_track_gain_deg_per_m * e_ct, g.cross_track_max_deg)
-        e_psi = _wrap(psi - psi_r)
-        chi_err = _wrap(math.radians(ct_corr) - _wrap(psi_fb - psi_r))
+        e_psi = (psi - psi_r + math.pi) % _TWO_PI - math.pi
+        d = (psi_fb - psi_r + math.pi) % _TWO_PI - math.pi
+        chi_err = (math.radians(ct_corr) - d + math.pi) % _TWO_PI - math.pi
         lim = math.radians(g.bank_correction_max_deg)
-        bank_corr = self._smooth_correction(_clip(math.atan(v_air / G_MPS2 * g.course_gain_per_s * chi_err), lim),
-                                            dt, tau, phi_dot_ff)
+        raw = math.atan(v_air / G_MPS2 * g.course_gain_per_s * chi_err)
+        raw = -lim if raw < -lim else (lim if raw > lim else raw)
+        bank_corr = self._smooth_correction(raw, dt, near_turn, phi_dot_ff)
         phi_cmd = self.trim_bank_rad + phi_ff + bank_corr
 
         # lateral cyclic: roll-rate command
+        i_lim = g.integrator_limit
         e_phi = math.degrees(phi_cmd - phi_fb)
-        e_p = math.degrees(phi_dot_ff - float(est.phi_dot_rps))
-        i_roll = self._clip_i(self._i_roll + g.roll_ki_per_deg_s * e_phi * dt)
+        e_p = math.degrees(phi_dot_ff - est_phi_dot)
+        i_roll = self._i_roll + g.roll_ki_per_deg_s * e_phi * dt
+        i_roll = -i_lim if i_roll < -i_lim else (i_lim if i_roll > i_lim else i_roll)
         held = 0.0
         lateral = (g.roll_kp_per_deg * e_phi + i_roll + g.roll_rate_ff_per_deg_s * math.degrees(phi_dot_ff)
                    + g.roll_rate_kd_per_deg_s * e_p)
-        if g.roll_envelope_clip_total and self._near_turn(tau):
+        if g.roll_envelope_clip_total and near_turn:
             # the roll-rate command (stick / roll_rate_ff) stays inside the envelope; no integration while held
             k = g.roll_rate_ff_per_deg_s * 180.0 / math.pi
             lo, hi = k * self._env_rps[0], k * self._env_rps[1]
@@ -379,37 +413,36 @@ class TurnController:
         self._i_roll = i_roll
 
         # pedal: coordination (positive pedal yaws the nose left); sideslip of the AIR-relative velocity
-        r = float(est.omega_b_rps[2])
         r_ref = G_MPS2 * math.sin(phi_rel) * ct / v_air
         van, vae = vn - wn, ve - we
         va = math.sqrt(van * van + vae * vae + vd * vd)
         beta = math.asin(max(-1.0, min(1.0, (y_b[0] * van + y_b[1] * vae + y_b[2] * vd) / va))) if va > 1.0 else 0.0
         e_ay = float(est.ay_mps2) - self.trim_ay_mps2
-        self._i_pedal = self._clip_i(self._i_pedal - g.pedal_ki_per_deg_s * math.degrees(beta) * dt)
-        pedal = (g.pedal_kr_per_deg_s * math.degrees(r - r_ref) - g.pedal_kbeta_per_deg * math.degrees(beta)
-                 + g.pedal_kay_per_mps2 * e_ay + self._i_pedal)
+        i_pedal = self._i_pedal - g.pedal_ki_per_deg_s * math.degrees(beta) * dt
+        i_pedal = self._i_pedal = -i_lim if i_pedal < -i_lim else (i_lim if i_pedal > i_lim else i_pedal)
+        pedal = (g.pedal_kr_per_deg_s * math.degrees(w_r - r_ref) - g.pedal_kbeta_per_deg * math.degrees(beta)
+                 + g.pedal_kay_per_mps2 * e_ay + i_pedal)
 
         # collective: altitude
         e_h = self.altitude_ref_m + pd  # reference - altitude
-        self._i_coll = self._clip_i(self._i_coll + g.coll_ki_per_m_s * e_h * dt)
+        i_coll = self._i_coll + g.coll_ki_per_m_s * e_h * dt
+        i_coll = self._i_coll = -i_lim if i_coll < -i_lim else (i_lim if i_coll > i_lim else i_coll)
         cphi = max(math.cos(phi_rel), 0.5)
-        collective = g.coll_kh_per_m * e_h + g.coll_kv_per_mps * vd + self._i_coll + g.coll_ff_per_g * (1.0 / cphi - 1.0)
+        collective = g.coll_kh_per_m * e_h + g.coll_kv_per_mps * vd + i_coll + g.coll_ff_per_g * (1.0 / cphi - 1.0)
 
         # longitudinal cyclic: airspeed
         e_v = self.airspeed_ref_mps - airspeed
-        self._i_long = self._clip_i(self._i_long + g.long_ki_per_m * e_v * dt)
+        i_long = self._i_long + g.long_ki_per_m * e_v * dt
+        i_long = self._i_long = -i_lim if i_long < -i_lim else (i_lim if i_long > i_lim else i_long)
         # The AFCS pitch-rate damper opposes the pitch rate of a banked turn,
         # q = psi_dot sin(phi) cos(theta), and would push the nose down: cancel that part.
         q_turn = G_MPS2 * math.tan(phi_rel) / v_air * math.sin(phi_rel) * ct
-        longitudinal = g.long_kv_per_mps * e_v + self._i_long - g.long_q_ff_per_rad_s * q_turn
+        longitudinal = g.long_kv_per_mps * e_v + i_long - g.long_q_ff_per_rad_s * q_turn
 
-        cmd = ActuatorCommand(collective=_clip(collective, 1.0), lateral=_clip(lateral, 1.0),
-                              longitudinal=_clip(longitudinal, 1.0), pedal=_clip(pedal, 1.0))
-        self.diagnostics = TurnDiagnostics(
-            tau_s=tau, in_turn=0.0 <= tau <= self.duration_s, bank_cmd_rad=phi_cmd, plan_phi_rad=phi_ff,
-            plan_psi_rad=psi_r, bank_error_rad=phi_rel - phi_ff, heading_error_rad=e_psi, cross_track_m=e_ct,
-            altitude_error_m=-e_h, airspeed_error_mps=-e_v, course_err_rad=chi_err, beta_est_rad=beta,
-            wind_n_mps=wn, wind_e_mps=we, ref_n_m=x_r, ref_e_m=y_r, bank_corr_rad=bank_corr, roll_held=held)
+        cmd = ActuatorCommand(_clip(collective, 1.0), _clip(lateral, 1.0), _clip(longitudinal, 1.0), _clip(pedal, 1.0))
+        self.diagnostics = TurnDiagnostics(  # positional, in the field order (keywords cost ~0.4 us a call)
+            tau, 0.0 <= tau <= self.duration_s, phi_cmd, phi_ff, psi_r, phi_rel - phi_ff, e_psi, e_ct, -e_h, -e_v,
+            chi_err, beta, wn, we, x_r, y_r, bank_corr, held)
         return cmd
 
     def reference_at(self, t_s: float, engaged: bool) -> ControlReference:
@@ -427,7 +460,7 @@ class TurnController:
         """A turn controller flies until the loop's duration ends."""
         return False
 
-    def _smooth_correction(self, raw: float, dt: float, tau: float, phi_dot_ff: float) -> float:
+    def _smooth_correction(self, raw: float, dt: float, near_turn: bool, phi_dot_ff: float) -> float:
         """The bank correction ``raw`` [rad], low-passed then rate-limited (initialised to ``raw``).
 
         The roll loop is fast (the roll rate follows the lateral cyclic within
@@ -451,32 +484,12 @@ class TurnController:
         if g.bank_correction_rate_max_deg_s > 0.0:
             hi = math.radians(g.bank_correction_rate_max_deg_s)
             lo = -hi
-        if g.roll_envelope_clip_correction and self._near_turn(tau):
+        if g.roll_envelope_clip_correction and near_turn:
             lo = max(lo, self._env_rps[0] - phi_dot_ff)
             hi = min(hi, self._env_rps[1] - phi_dot_ff)
         step = self._corr_f - self._corr_rl
         self._corr_rl += min(max(step, lo * dt), hi * dt)
         return self._corr_rl
-
-    def _blend(self, phi: float, psi: float, phi_dot: float, psi_dot: float, dt: float) -> tuple[float, float]:
-        """Bank and heading [rad] for the roll and heading loops: each a complementary filter of the estimate
-        (``bank_blend_tau_s``, ``heading_blend_tau_s``; 0 = the estimate itself). The rate (gyro-based, no
-        fusion steps) is integrated and the result pulled to the estimate with the time constant, so a step
-        the filter's update injects is spread over it, while the motion the rate carries passes unlagged."""
-        g = self.g
-        if self._phi_b is None:
-            self._phi_b, self._psi_b = phi, psi
-            return phi, psi
-        self._phi_b = _complementary(self._phi_b, phi, phi_dot, dt, g.bank_blend_tau_s, _same)
-        self._psi_b = _complementary(self._psi_b, psi, psi_dot, dt, g.heading_blend_tau_s, _wrap)
-        return self._phi_b, self._psi_b
-
-    def _near_turn(self, tau: float) -> bool:
-        m = self.g.roll_envelope_margin_s
-        return -m <= tau <= self.duration_s + m
-
-    def _clip_i(self, v: float) -> float:
-        return _clip(v, self.g.integrator_limit)
 
     @staticmethod
     def sideslip_estimate(est: EstimateState, wind_ned_mps: tuple[float, float] = (0.0, 0.0)) -> float:
@@ -484,20 +497,6 @@ class TurnController:
         phi, theta, psi = (float(a) for a in est.euler_rad)
         vn, ve, vd = (float(a) for a in est.v_ned_mps)
         return _sideslip(phi, theta, psi, vn - wind_ned_mps[0], ve - wind_ned_mps[1], vd)
-
-
-def _same(x: float) -> float:
-    return x
-
-
-def _complementary(prev: float, meas: float, rate: float, dt: float, tau: float,
-                   wrap: Callable[[float], float]) -> float:
-    """One step of a complementary filter: ``prev`` carried by ``rate`` over ``dt``, pulled to ``meas`` with time
-    constant ``tau`` [s] (0 = ``meas`` itself); ``wrap`` maps a difference or an angle into range."""
-    if tau <= 0.0:
-        return meas
-    pred = prev + rate * dt
-    return wrap(pred + dt / (tau + dt) * wrap(meas - pred))
 
 
 def _clip(v: float, lim: float) -> float:

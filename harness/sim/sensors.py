@@ -133,16 +133,16 @@ def euler_to_R_nb(euler_rad: np.ndarray) -> np.ndarray:
     ])
 
 
-def _ned_to_body(euler_rad: list[float], v_ned: list[float]) -> np.ndarray:
+def _ned_to_body(euler_rad: list[float], v_ned: list[float]) -> tuple[float, float, float]:
     """``euler_to_R_nb(euler).T @ v_ned`` on Python floats (the sensor model's per-step magnetometer)."""
     phi, theta, psi = euler_rad
     x, y, z = v_ned
     cf, sf, ct, st, cp, sp = math.cos(phi), math.sin(phi), math.cos(theta), math.sin(theta), math.cos(psi), math.sin(psi)
-    return np.array([
+    return (
         ct * cp * x + ct * sp * y - st * z,
         (sf * st * cp - cf * sp) * x + (sf * st * sp + cf * cp) * y + sf * ct * z,
         (cf * st * cp + sf * sp) * x + (cf * st * sp - sf * cp) * y + cf * ct * z,
-    ])
+    )
 
 
 def R_nb_to_euler(R_nb: np.ndarray) -> np.ndarray:
@@ -177,6 +177,19 @@ class _Schedule:
     def due(self, tick: int) -> bool:
         return tick == 0 or math.floor(tick * self._ratio + 1e-9) != math.floor((tick - 1) * self._ratio + 1e-9)
 
+    def due_block(self, tick0: int, n: int) -> np.ndarray:
+        """``[due(k) for k in range(tick0, tick0 + n)]`` as a bool array (the same float operations, in numpy)."""
+        k = np.arange(tick0 - 1, tick0 + n, dtype=np.int64)
+        f = np.floor(k * self._ratio + 1e-9)
+        out = f[1:] != f[:-1]
+        if tick0 == 0:
+            out[0] = True
+        return out
+
+
+_BLOCK = 512  # ticks of sensor schedule, and standard normals, made at a time
+_MAX_DRAWS = 23  # normals one sample can take: IMU 12, GPS 6, baro 1, magnetometer 3, pitot 1
+
 
 class SensorModel:
     """Noisy sensors sampled once per control step.
@@ -188,6 +201,13 @@ class SensorModel:
         The only random source (initial biases are drawn here, at construction).
     imu_rate_hz : float
         Rate of :meth:`sample` calls (the control rate).
+
+    Every sample is made from standard normals taken in a fixed order (IMU bias walks, IMU white noise,
+    then GPS position and velocity, baro, magnetometer, pitot when each is due), each scaled by its
+    sigma as ``Generator.normal(0, sigma)`` does (``0 + sigma * z``). They are drawn from ``rng``
+    :data:`_BLOCK` at a time: ``standard_normal(n)`` gives the same values as ``n`` single draws
+    (tested), so the noise is the one the draws one at a time gave, value for value; only ``rng`` is
+    left further on at the end. The sensors' schedules are worked out :data:`_BLOCK` ticks at a time.
     """
 
     def __init__(self, config: SensorConfig, rng: np.random.Generator, imu_rate_hz: float):
@@ -197,52 +217,75 @@ class SensorModel:
         self.rng = rng
         self.dt_s = 1.0 / imu_rate_hz
         c = config
-        self._gps = _Schedule(c.gps_rate_hz, imu_rate_hz, "gps_rate_hz")
-        self._baro = _Schedule(c.baro_rate_hz, imu_rate_hz, "baro_rate_hz")
-        self._mag = _Schedule(c.mag_rate_hz, imu_rate_hz, "mag_rate_hz")
-        self._pitot = _Schedule(c.airspeed_rate_hz, imu_rate_hz, "airspeed_rate_hz")
+        self._schedules = (_Schedule(c.gps_rate_hz, imu_rate_hz, "gps_rate_hz"),
+                           _Schedule(c.baro_rate_hz, imu_rate_hz, "baro_rate_hz"),
+                           _Schedule(c.mag_rate_hz, imu_rate_hz, "mag_rate_hz"),
+                           _Schedule(c.airspeed_rate_hz, imu_rate_hz, "airspeed_rate_hz"))
+        self._due: list[tuple[bool, bool, bool, bool]] = []  # (gps, baro, mag, pitot) due, from tick _due_t0 on
+        self._due_t0 = 0
         # biases as Python floats: the per-sample arithmetic on 3-vectors is cheaper so than in numpy
         self._bg = rng.normal(0.0, math.radians(c.gyro_bias_init_dps), 3).tolist()
         self._ba = rng.normal(0.0, c.accel_bias_init_mps2, 3).tolist()
+        self._z: list[float] = []  # standard normals drawn and not used yet, from index _zi on
+        self._zi = 0
         self._tick = 0
-        sg, sa = math.radians(c.gyro_bias_walk_dps_rts) * math.sqrt(self.dt_s), c.accel_bias_walk_mps2_rts * math.sqrt(self.dt_s)
-        self._imu_sigma = np.array([sg] * 3 + [sa] * 3 + [math.radians(c.gyro_noise_dps)] * 3 + [c.accel_noise_mps2] * 3)
-        self._gps_sig = np.array([c.gps_pos_sigma_m, c.gps_pos_sigma_m, c.gps_alt_sigma_m])
-        self._mag_field = c.mag_field_ned
-        self._mag_field_l = c.mag_field_ned.tolist()
+        # sigmas of: gyro and accel bias walk per sample, gyro and accel white noise
+        self._imu_sigmas = (math.radians(c.gyro_bias_walk_dps_rts) * math.sqrt(self.dt_s),
+                            c.accel_bias_walk_mps2_rts * math.sqrt(self.dt_s),
+                            math.radians(c.gyro_noise_dps), c.accel_noise_mps2)
+        self._mag_field_l = list(c.mag_field_ned_gauss)
         self._buffer: collections.deque[TruthState] = collections.deque(maxlen=int(math.ceil(c.gps_latency_s / self.dt_s)) + 2)
 
     def sample(self, truth: TruthState) -> SensorFrame:
         """The frame for this control step (IMU always; other sensors when due)."""
-        c, rng = self.config, self.rng
+        c = self.config
         tick = self._tick
-        self._tick += 1
+        self._tick = tick + 1
         self._buffer.append(truth)
-        # One draw of the 12 IMU normals, in the order four normal(0, sigma, 3) calls would draw them (bias
-        # walks, then white noise): Generator.normal is 0 + sigma * standard_normal, so the values are identical.
-        z = rng.standard_normal(12)
-        z *= self._imu_sigma
-        z0, z1, z2, z3, z4, z5, z6, z7, z8, z9, z10, z11 = z.tolist()
+        due = self._due
+        j = tick - self._due_t0
+        if j >= len(due):
+            due = self._due = list(zip(*(s.due_block(tick, _BLOCK).tolist() for s in self._schedules)))
+            self._due_t0, j = tick, 0
+        gps_due, baro_due, mag_due, pitot_due = due[j]
+        z, i = self._z, self._zi
+        if i + _MAX_DRAWS > len(z):
+            z = self._z = z[i:] + self.rng.standard_normal(_BLOCK).tolist()
+            i = 0
+        z0, z1, z2, z3, z4, z5, z6, z7, z8, z9, z10, z11 = z[i:i + 12]
+        i += 12
+        s_bg, s_ba, s_g, s_a = self._imu_sigmas
         # Bias random walks advance once per IMU sample.
         bg, ba = self._bg, self._ba
-        bg = self._bg = [bg[0] + z0, bg[1] + z1, bg[2] + z2]
-        ba = self._ba = [ba[0] + z3, ba[1] + z4, ba[2] + z5]
+        bg = self._bg = [bg[0] + z0 * s_bg, bg[1] + z1 * s_bg, bg[2] + z2 * s_bg]
+        ba = self._ba = [ba[0] + z3 * s_ba, ba[1] + z4 * s_ba, ba[2] + z5 * s_ba]
         w0, w1, w2 = as_floats(truth.omega_b_rps)
         f0, f1, f2 = as_floats(truth.f_b_mps2)
-        gyro = np.array([w0 + bg[0] + z6, w1 + bg[1] + z7, w2 + bg[2] + z8])
-        accel = np.array([f0 + ba[0] + z9, f1 + ba[1] + z10, f2 + ba[2] + z11])
+        gyro = np.array([w0 + bg[0] + z6 * s_g, w1 + bg[1] + z7 * s_g, w2 + bg[2] + z8 * s_g])
+        accel = np.array([f0 + ba[0] + z9 * s_a, f1 + ba[1] + z10 * s_a, f2 + ba[2] + z11 * s_a])
         gps_p = gps_v = baro = mag = aspd = None
-        if self._gps.due(tick):
+        if gps_due:
             old = self._delayed(truth.t_s - c.gps_latency_s)
             if old is not None:  # no fix until the receiver has had its latency's worth of data
-                gps_p = np.asarray(old.p_ned_m, float) + self._gps_sig * rng.standard_normal(3)
-                gps_v = np.asarray(old.v_ned_mps, float) + rng.normal(0.0, c.gps_vel_sigma_mps, 3)
-        if self._baro.due(tick):
-            baro = float(truth.alt_msl_m + rng.normal(0.0, c.baro_sigma_m))
-        if self._mag.due(tick):
-            mag = _ned_to_body(as_floats(truth.euler_rad), self._mag_field_l) + rng.normal(0.0, c.mag_sigma_gauss, 3)
-        if self._pitot.due(tick):
-            aspd = float(truth.airspeed_mps + rng.normal(0.0, c.airspeed_sigma_mps))
+                p0, p1, p2 = as_floats(old.p_ned_m)
+                v0, v1, v2 = as_floats(old.v_ned_mps)
+                s_p, s_h, s_v = c.gps_pos_sigma_m, c.gps_alt_sigma_m, c.gps_vel_sigma_mps
+                gps_p = np.array([p0 + s_p * z[i], p1 + s_p * z[i + 1], p2 + s_h * z[i + 2]])
+                gps_v = np.array([v0 + (0.0 + s_v * z[i + 3]), v1 + (0.0 + s_v * z[i + 4]),
+                                  v2 + (0.0 + s_v * z[i + 5])])
+                i += 6
+        if baro_due:
+            baro = float(truth.alt_msl_m + (0.0 + c.baro_sigma_m * z[i]))
+            i += 1
+        if mag_due:
+            m0, m1, m2 = _ned_to_body(as_floats(truth.euler_rad), self._mag_field_l)
+            s_m = c.mag_sigma_gauss
+            mag = np.array([m0 + (0.0 + s_m * z[i]), m1 + (0.0 + s_m * z[i + 1]), m2 + (0.0 + s_m * z[i + 2])])
+            i += 3
+        if pitot_due:
+            aspd = float(truth.airspeed_mps + (0.0 + c.airspeed_sigma_mps * z[i]))
+            i += 1
+        self._zi = i
         return SensorFrame(truth.t_s, gyro, accel, mag, baro, aspd, gps_p, gps_v)
 
     @property
