@@ -22,7 +22,7 @@ Times are this thread's CPU time (``time.thread_time``), the median over
 e.g. ``git archive BASE | tar -x -C DIR``) the same parts of that tree's
 ``harness/sim`` modules are loaded beside this tree's and the passes take turns
 (A, B, B, A, ...), so a slow spell of a shared host hits both alike; the
-``B / A`` column is the median of the per-pass ratios. Each pass also checks
+``B / A`` column is the median of the per-pass ratios. The first pass also checks
 that A and B give identical outputs (frames, commands and diagnostics, truths), bit for bit;
 the exit code is 1 if one did not.
 """
@@ -120,6 +120,8 @@ class _FramelessFdm:
 
     def __init__(self, fdm: Any) -> None:
         self._fdm = fdm
+        # what the adapter calls per step, bound here (through __getattr__ each call would cost ~0.7 us)
+        self.get_sim_time, self.get_property_manager = fdm.get_sim_time, fdm.get_property_manager
 
     @staticmethod
     def run() -> bool:

@@ -9,6 +9,7 @@ import pytest
 
 from harness.sim.jsbsim_vehicle import DivergenceLimits, JsbsimVehicle
 from harness.sim.types import ActuatorCommand, ExitStatus, SimulationDiverged
+from planner.units import FT_TO_M
 
 KT = 0.514444
 FT = 0.3048
@@ -157,6 +158,33 @@ def test_rotor_rpm_out_of_range():
     with pytest.raises(SimulationDiverged, match="rotor rpm") as info:
         v.step(v.trim_command(), 0.02)
     assert info.value.status == ExitStatus.ROTOR_RPM
+
+
+def test_step_checks_each_limit_exactly_at_its_edge():
+    """step's fast pre-check lets through only states inside every limit; at a limit's edge _check decides,
+    with its own <= (a state exactly at the limit passes, one a hair beyond it fails)."""
+    v = JsbsimVehicle()
+    v.reset(70, 1000, 0)
+    s = v.step(ActuatorCommand(0, 0.3, 0, 0), 0.02)
+    phi, theta = (abs(math.degrees(a)) for a in s.euler_rad[:2])
+    rate = math.degrees(max(abs(float(w)) for w in s.omega_b_rps))
+    edges = {"bank": dict(bank_max_deg=phi), "pitch": dict(pitch_max_deg=theta), "body rate": dict(rate_max_deg_s=rate),
+             "ground contact": dict(agl_min_ft=s.agl_m / FT_TO_M), "rotor rpm": dict(rotor_rpm_min=s.rotor_rpm)}
+    for what, edge in edges.items():
+        lim = DivergenceLimits(**edge)
+        v.limits = lim
+        v._check(s)  # at the edge: passes
+        beyond = {k: x * (1 - 1e-12) if k.endswith("_max_deg") or k.endswith("_deg_s") else x * (1 + 1e-12)
+                  for k, x in edge.items()}
+        v.limits = DivergenceLimits(**beyond)
+        with pytest.raises(SimulationDiverged, match=what):
+            v._check(s)
+        # and step takes the limits it is given (its pre-check bounds follow a new limits object)
+        v.limits = DivergenceLimits(**{k: x * 0.5 if k.endswith("_max_deg") or k.endswith("_deg_s") else x * 2.0
+                                       for k, x in edge.items()})
+        with pytest.raises(SimulationDiverged, match=what):
+            v.step(ActuatorCommand(0, 0.3, 0, 0), 0.02)
+        v.limits = DivergenceLimits()
 
 
 def test_same_inputs_give_identical_truth():

@@ -128,7 +128,10 @@ class JsbsimVehicle:
         self.trim_airspeed_kt = 0.0
         self.trim_altitude_ft = 0.0
         self._fdm: jsbsim.FGFDMExec | None = None
-        self._node_cache: tuple | None = None  # (fdm, property getters, setters), rebuilt per FDM
+        self._node_cache: tuple = (None, (), ())  # (fdm, property getters, setters), rebuilt per FDM
+        self._substeps_for: dict[float, int] = {}  # dt_s -> JSBSim frames (substeps, cached)
+        self._fast_cache: tuple | None = None  # (limits, step's pre-check bounds)
+        self._last_agl_ft = math.nan
         self._last_floats: tuple[float, ...] = ()  # the last truth as plain floats (hot-path checks)
         self._t0_s = 0.0
 
@@ -268,7 +271,7 @@ class JsbsimVehicle:
     def _nodes(self, fdm: jsbsim.FGFDMExec) -> tuple[tuple, tuple]:
         """(getters of _TRUTH_PROPS, setters of _CMD_PROPS) of ``fdm``'s property nodes, cached per FDM."""
         cache = self._node_cache
-        if cache is None or cache[0] is not fdm:
+        if cache[0] is not fdm:
             pm = fdm.get_property_manager()
             getters = tuple(pm.get_node(name).get_double_value for name in _TRUTH_PROPS)
             setters = tuple(pm.get_node(name).set_double_value for name in _CMD_PROPS)
@@ -304,25 +307,44 @@ class JsbsimVehicle:
             c = [c0, c1, c2, c3]
             if not all(math.isfinite(x) for x in c):
                 raise SimulationDiverged(f"actuator command is not finite: {c}", ExitStatus.DIVERGED)
-        w = self._nodes(fdm)[1]
-        w[0](min(1.0, max(-1.0, c0)))
-        w[1](min(1.0, max(-1.0, c1)))
-        w[2](min(1.0, max(-1.0, c2)))
-        w[3](min(1.0, max(-1.0, c3)))
+        if fdm is not self._node_cache[0]:
+            self._nodes(fdm)
+        w0, w1, w2, w3 = self._node_cache[2]
+        w0(min(1.0, max(-1.0, c0)))
+        w1(min(1.0, max(-1.0, c1)))
+        w2(min(1.0, max(-1.0, c2)))
+        w3(min(1.0, max(-1.0, c3)))
+        n = self._substeps_for.get(dt_s)
+        if n is None:
+            n = self._substeps_for[dt_s] = self.substeps(dt_s)
         run = fdm.run
-        for _ in range(self.substeps(dt_s)):
+        for _ in range(n):
             run()
-        truth = self._truth()
-        # Fast pre-check on the floats _truth just read; _check (the one that words the error) only on a failure.
-        lim = self.limits
+        truth = self._truth(fdm)
+        # Fast pre-check on the floats _truth just read, against bounds a hair inside the limits (in the
+        # units _truth has them in); _check (exact, the one that words the error) only when it fails.
         v = self._last_floats
-        if not (math.isfinite(math.fsum(v))
-                and abs(math.degrees(v[6])) <= lim.bank_max_deg and abs(math.degrees(v[7])) <= lim.pitch_max_deg
-                and math.degrees(max(abs(v[9]), abs(v[10]), abs(v[11]))) <= lim.rate_max_deg_s
-                and truth.agl_m / FT_TO_M >= lim.agl_min_ft
-                and lim.rotor_rpm_min <= truth.rotor_rpm <= lim.rotor_rpm_max):
+        bank, pitch, rate, agl_ft, rpm_lo, rpm_hi = self._fast_limits()
+        if not (math.isfinite(sum(v)) and abs(v[6]) < bank and abs(v[7]) < pitch
+                and abs(v[9]) < rate and abs(v[10]) < rate and abs(v[11]) < rate
+                and self._last_agl_ft > agl_ft and rpm_lo < v[16] < rpm_hi):
             self._check(truth)
         return truth
+
+    def _fast_limits(self) -> tuple[float, float, float, float, float, float]:
+        """``self.limits`` as (bank, pitch [rad], rate [rad/s], AGL [ft], rpm low, rpm high), each moved
+        inwards by a relative 1e-9 (far more than the rounding of a unit conversion), so that a state
+        inside them is inside the limits as :meth:`_check` tests them; cached per limits object."""
+        lim = self.limits
+        cache = self._fast_cache
+        if cache is None or cache[0] is not lim:
+            e = 1e-9
+            cache = self._fast_cache = (lim, (
+                math.radians(lim.bank_max_deg) * (1 - e), math.radians(lim.pitch_max_deg) * (1 - e),
+                math.radians(lim.rate_max_deg_s) * (1 - e), lim.agl_min_ft + e * max(1.0, abs(lim.agl_min_ft)),
+                lim.rotor_rpm_min + e * max(1.0, abs(lim.rotor_rpm_min)),
+                lim.rotor_rpm_max - e * max(1.0, abs(lim.rotor_rpm_max))))
+        return cache[1]
 
     def _check(self, s: TruthState) -> None:
         lim = self.limits
@@ -348,10 +370,13 @@ class JsbsimVehicle:
             raise SimulationDiverged(f"rotor rpm {s.rotor_rpm:.0f} outside [{lim.rotor_rpm_min:g}, "
                                      f"{lim.rotor_rpm_max:g}] at t={s.t_s:.2f} s", ExitStatus.ROTOR_RPM)
 
-    def _truth(self) -> TruthState:
-        f = self._require()
+    def _truth(self, fdm: jsbsim.FGFDMExec | None = None) -> TruthState:
+        f = self._require() if fdm is None else fdm
+        if f is not self._node_cache[0]:
+            self._nodes(f)
         (lat, lon, h_sl, psi_raw, vn, ve, vd, phi, theta, p, q, r, ax, ay, az, vt, beta, h_agl,
-         rpm) = [g() for g in self._nodes(f)[0]]
+         rpm) = [g() for g in self._node_cache[1]]
+        self._last_agl_ft = h_agl
         north, east = self._origin.geodetic_to_ne(lat, lon)
         alt_m = h_sl * FT_TO_M
         psi = math.atan2(math.sin(psi_raw), math.cos(psi_raw))
@@ -361,21 +386,9 @@ class JsbsimVehicle:
         # the floats of the state _check's finiteness sum covers, in its order (for step's fast check)
         self._last_floats = v = (north, east, -alt_m, vn, ve, vd, phi, theta, psi, p, q, r, ax, ay, az, airspeed, rpm)
         a = np.array(v)  # one array, five (3,) views: np.array costs ~1 us a call here
-        return TruthState(
-            t_s=f.get_sim_time() - self._t0_s,
-            p_ned_m=a[0:3],
-            v_ned_mps=a[3:6],
-            euler_rad=a[6:9],
-            omega_b_rps=a[9:12],
-            f_b_mps2=a[12:15],
-            airspeed_mps=airspeed,
-            beta_rad=beta,
-            alt_msl_m=alt_m,
-            agl_m=h_agl * FT_TO_M,
-            lat_deg=lat,
-            lon_deg=lon,
-            rotor_rpm=rpm,
-        )
+        return TruthState(  # positional, in the field order (13 keywords cost ~0.3 us a call)
+            f.get_sim_time() - self._t0_s, a[0:3], a[3:6], a[6:9], a[9:12], a[12:15], airspeed, beta, alt_m,
+            h_agl * FT_TO_M, lat, lon, rpm)
 
     # -- diagnostics ---------------------------------------------------------
     def property(self, name: str) -> float:
