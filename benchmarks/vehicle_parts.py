@@ -44,6 +44,7 @@ import numpy as np
 from _common import table, write_result
 
 from harness.sim import control as control_b
+from harness.sim import estimator as estimator_b
 from harness.sim import jsbsim_vehicle as vehicle_b
 from harness.sim import loop as loop_b
 from harness.sim import sensors as sensors_b
@@ -67,12 +68,15 @@ def _load(tree: Path, name: str) -> ModuleType:
 
 def capture(cfg: FlightConfig) -> dict[str, Any]:
     """Fly ``cfg`` on the direct link; return what each part was given and what the loop recorded."""
-    cap: dict[str, Any] = {"truth": [], "est": [], "cmd": [], "controller": None}
+    cap: dict[str, Any] = {"truth": [], "est": [], "cmd": [], "controller": None, "frames": [], "updates": [],
+                           "refs": []}
     sample, command, step = sensors_b.SensorModel.sample, control_b.TurnController.command, vehicle_b.JsbsimVehicle.step
 
     def cap_sample(self, truth):
         cap["truth"].append(truth)
-        return sample(self, truth)
+        frame = sample(self, truth)
+        cap["frames"].append(frame)
+        return frame
 
     def cap_command(self, est):
         if cap["controller"] is None:
@@ -80,17 +84,32 @@ def capture(cfg: FlightConfig) -> dict[str, Any]:
         cap["est"].append(est)
         return command(self, est)
 
+    update, reference_at = estimator_b.OnlineEstimator.update, control_b.TurnController.reference_at
+
+    def cap_update(self, frame):
+        est = update(self, frame)
+        cap["updates"].append(est)
+        return est
+
+    def cap_reference_at(self, t_s, engaged):
+        ref = reference_at(self, t_s, engaged)
+        cap["refs"].append(ref)
+        return ref
+
     def cap_step(self, cmd, dt_s):
         cap["cmd"].append(cmd)
         return step(self, cmd, dt_s)
 
     sensors_b.SensorModel.sample, control_b.TurnController.command = cap_sample, cap_command
     vehicle_b.JsbsimVehicle.step = cap_step
+    estimator_b.OnlineEstimator.update, control_b.TurnController.reference_at = cap_update, cap_reference_at
     try:
         r = run_flight(cfg, transport="direct")
     finally:
         sensors_b.SensorModel.sample, control_b.TurnController.command, vehicle_b.JsbsimVehicle.step = \
             sample, command, step
+        estimator_b.OnlineEstimator.update, control_b.TurnController.reference_at = update, reference_at
+    cap["engage_s"], cap["duration_s"], cap["trim_bank_rad"] = cfg.engage_s, r.metrics["sim_time_s"], 0.0
     assert r.ok, r.message
     return cap
 
@@ -147,6 +166,57 @@ def vehicle_pass(mod: ModuleType, cfg: FlightConfig, cmds: list) -> tuple[float,
     return (_clock() - t0) / len(cmds), out
 
 
+class _Replay:
+    """Stand-ins that hand back what the captured run's parts produced, in order (vehicle, sensors, estimator,
+    controller): :func:`fly` around them costs its own bookkeeping plus these trivial calls (the same for A and B)."""
+
+    def __init__(self, cap: dict[str, Any]) -> None:
+        self.cap = cap
+        self.trim_bank_rad, self.trim_ay_mps2, self.turn_start_s = 0.0, 0.0, math.nan
+        self._truth, self._frame, self._est = iter(cap["truth"]), iter(cap["frames"]), iter(cap["updates"])
+        self._cmd, self._ref = iter(cap["cmd"]), iter(cap["refs"])
+
+    # vehicle
+    def reset(self, airspeed_kt: float, altitude_ft: float, heading_deg: float) -> Any:
+        return next(self._truth)
+
+    def step(self, cmd: Any, dt_s: float) -> Any:
+        return next(self._truth)
+
+    def trim_command(self) -> Any:
+        return self.cap["cmd"][0]
+
+    # sensors, estimator
+    def sample(self, truth: Any) -> Any:
+        return next(self._frame)
+
+    def update(self, frame: Any) -> Any:
+        return next(self._est)
+
+    # controller
+    def command(self, est: Any) -> Any:
+        return next(self._cmd)
+
+    def reference_at(self, t_s: float, engaged: bool) -> Any:
+        return next(self._ref)
+
+    @property
+    def finished(self) -> bool:
+        return False
+
+
+def loop_pass(mod: ModuleType, cfg: FlightConfig, cap: dict[str, Any]) -> tuple[float, list]:
+    parts = _Replay(cap)
+    direct = mod.DirectLink()
+    computer = mod.FlightComputer(parts, lambda truth0: parts, cap["engage_s"])
+    t0 = _clock()
+    flown = mod.fly(vehicle=parts, sensors=parts, link=mod.LinkPair(direct, direct), computer=computer,
+                    air_start=mod.AirStart(cfg.airspeed_kt, cfg.altitude_ft, cfg.heading_deg),
+                    control_hz=cfg.control_hz, duration_s=cap["duration_s"])
+    t = _clock() - t0
+    return t / len(cap["truth"]), [flown.truth, flown.estimate, flown.sensors]
+
+
 def _same(a: Any, b: Any) -> bool:
     """Equal, bit for bit (NaN equal to NaN), through dataclasses, sequences and arrays."""
     if isinstance(a, np.ndarray) or isinstance(b, np.ndarray):
@@ -155,6 +225,8 @@ def _same(a: Any, b: Any) -> bool:
     if hasattr(a, "__dataclass_fields__"):
         return type(a).__name__ == type(b).__name__ and all(
             _same(getattr(a, k), getattr(b, k)) for k in a.__dataclass_fields__)
+    if isinstance(a, dict):
+        return isinstance(b, dict) and a.keys() == b.keys() and all(_same(a[k], b[k]) for k in a)
     if isinstance(a, (list, tuple)):
         return len(a) == len(b) and all(_same(x, y) for x, y in zip(a, b))
     if isinstance(a, float) and isinstance(b, float):
@@ -178,14 +250,15 @@ def main(argv: list[str] | None = None) -> int:
     cfg = FlightConfig()
     warm_up()
     cap = capture(cfg)
-    trees = {"B": {"sensors": sensors_b, "control": control_b, "vehicle": vehicle_b}}
+    trees = {"B": {"sensors": sensors_b, "control": control_b, "vehicle": vehicle_b, "loop": loop_b}}
     if base is not None:
         trees["A"] = {n: _load(base, m) for n, m in (("sensors", "sensors"), ("control", "control"),
-                                                     ("vehicle", "jsbsim_vehicle"))}
+                                                     ("vehicle", "jsbsim_vehicle"), ("loop", "loop"))}
     parts: dict[str, Callable[[dict], tuple[float, list]]] = {
         "sensors (SensorModel.sample)": lambda t: sensors_pass(t["sensors"], cfg, cap["truth"]),
         "control (TurnController.command)": lambda t: control_pass(t["control"], cap["controller"], cap["est"]),
         "vehicle adapter (step without JSBSim frames)": lambda t: vehicle_pass(t["vehicle"], cfg, cap["cmd"]),
+        "loop and FC node bookkeeping (fly on stand-ins)": lambda t: loop_pass(t["loop"], cfg, cap),
     }
     order = ["A", "B"] if base is not None else ["B"]
     times: dict[str, dict[str, list[float]]] = {p: {k: [] for k in order} for p in parts}

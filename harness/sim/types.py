@@ -31,9 +31,18 @@ def as_floats(a: Any) -> list[float]:
 
     The per-step code does its scalar arithmetic on Python floats: numpy
     scalars make every product and ``round()`` several times dearer, and
-    ``tolist`` is the cheapest way out of numpy.
+    ``tolist`` is the cheapest way out of numpy. A float64 array (the per-step case) goes straight to
+    ``tolist`` (~100 ns instead of ~150 ns through ``asarray``: it is called a dozen times a step).
     """
+    try:
+        if a.dtype is _F64:
+            return a.tolist()
+    except AttributeError:  # a list or tuple
+        pass
     return np.asarray(a, dtype=float).tolist()
+
+
+_F64 = np.dtype(np.float64)
 
 
 #: The one list of turbulence levels (scenarios, the CLI and the vehicle take it from here):
