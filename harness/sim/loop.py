@@ -206,11 +206,6 @@ _SENSOR_COLUMNS = (("t_s", 1.0), ("gyro_x_dps", _DEG), ("gyro_y_dps", _DEG), ("g
 _NAN3 = (math.nan, math.nan, math.nan)
 
 
-def _truth_xyz_euler_pqr(truth: TruthState) -> list[float]:
-    """Position, Euler angles and body rates of ``truth`` as nine Python floats."""
-    return as_floats(truth.p_ned_m) + as_floats(truth.euler_rad) + as_floats(truth.omega_b_rps)
-
-
 # ----------------------------------------------------------------------------- the flight-control node
 class FcNode:
     """The flight-control node's side of one control step, and what it saw.
@@ -253,9 +248,9 @@ class FcNode:
         self.link.send_actuators(k, t_fc, cmd)
         # -- record tick k (after the answer: in the forked node this is off the critical path)
         ref = controller.reference_at(t_fc, engaged)
-        self.ref.row((ref.tau_s, ref.plan_phi_rad, ref.plan_psi_rad, ref.ref_n_m, ref.ref_e_m, ref.bank_cmd_rad))
+        self.ref.rows.append((ref.tau_s, ref.plan_phi_rad, ref.plan_psi_rad, ref.ref_n_m, ref.ref_e_m, ref.bank_cmd_rad))
         pe, ve, ee = est.p_ned_m.tolist(), est.v_ned_mps.tolist(), est.euler_rad.tolist()
-        self.est.row((est.t_s, *pe, *ee, est.phi_dot_rps, est.airspeed_mps, est.ay_mps2, *ve))  # _EST_COLUMNS
+        self.est.rows.append((est.t_s, *pe, *ee, est.phi_dot_rps, est.airspeed_mps, est.ay_mps2, *ve))  # _EST_COLUMNS
         self.received.append(received)
 
     def payload(self, status: str | None, message: str | None, error: str | None) -> dict[str, Any]:
@@ -342,6 +337,7 @@ def fly(
 
         child = FcProcess(node, n, watchdog_s)
     applied = hold  # pipelined: the answer to the previous tick
+    truth_row, sensor_row = tr.rows.append, se.rows.append  # _Series.row without its call, on the hot path
     gc_was_enabled = gc.isenabled()
     gc.disable()  # the loop makes no reference cycles; the collector's passes over a large heap cost ~1-2 %
     interrupted = False
@@ -367,15 +363,17 @@ def fly(
                 if ahead_s > 0.0:
                     time.sleep(ahead_s)
             # -- record step k (truth at t, the command applied over [t, t + dt], the sample sent at t)
-            x_t, y_t, z_t, phi, theta, psi, p_b, q_b, r_b = _truth_xyz_euler_pqr(truth)
+            x_t, y_t, z_t = as_floats(truth.p_ned_m)
+            phi, theta, psi = as_floats(truth.euler_rad)
+            p_b, q_b, r_b = as_floats(truth.omega_b_rps)
             phi_dot_true = euler_roll_rate(p_b, q_b, r_b, phi, theta)
-            tr.row((  # raw values, in the order of _TRUTH_COLUMNS
+            truth_row((  # raw values, in the order of _TRUTH_COLUMNS
                 t, x_t, y_t, z_t, phi, theta, psi, phi_dot_true, p_b, q_b, r_b, truth.beta_rad, truth.alt_msl_m,
                 truth.airspeed_mps, truth.rotor_rpm, applied.collective, applied.lateral, applied.longitudinal,
                 applied.pedal,
             ))
             gps = frame.gps_p_ned_m
-            se.row((  # _SENSOR_COLUMNS
+            sensor_row((  # _SENSOR_COLUMNS
                 t, *frame.gyro_rps.tolist(), *frame.accel_mps2.tolist(), *(_NAN3 if gps is None else gps.tolist()),
                 math.nan if frame.baro_alt_m is None else frame.baro_alt_m,
                 math.nan if frame.airspeed_mps is None else frame.airspeed_mps,
