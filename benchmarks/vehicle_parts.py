@@ -18,7 +18,7 @@ then replayed on them, alone:
   does that).
 
 Times are this thread's CPU time (``time.thread_time``), the median over
-``--repeats`` passes; with ``--baseline DIR`` (a checkout of another commit,
+``--repeats`` passes, each started after a ``gc.collect()`` with the collector off; with ``--baseline DIR`` (a checkout of another commit,
 e.g. ``git archive BASE | tar -x -C DIR``) the same parts of that tree's
 ``harness/sim`` modules are loaded beside this tree's and the passes take turns
 (A, B, B, A, ...), so a slow spell of a shared host hits both alike; the
@@ -31,6 +31,7 @@ from __future__ import annotations
 
 import argparse
 import copy
+import gc
 import importlib.util
 import math
 import statistics
@@ -267,7 +268,13 @@ def main(argv: list[str] | None = None) -> int:
         for name, run in parts.items():
             outs = {}
             for k in (order if i % 2 == 0 else order[::-1]):
-                t, outs[k] = run(trees[k])
+                outs[k] = None
+                gc.collect()  # each pass starts from the same heap, without a collection inside it
+                gc.disable()
+                try:
+                    t, outs[k] = run(trees[k])
+                finally:
+                    gc.enable()
                 times[name][k].append(t)
             if i == 0 and base is not None:
                 identical[name] = _same(outs["A"], outs["B"])
