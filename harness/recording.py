@@ -216,7 +216,9 @@ def merge_rrd(inputs: list[str | Path], output: str | Path) -> Path:
 def _finite_rows(t: np.ndarray, *values: np.ndarray) -> np.ndarray:
     mask = np.isfinite(t)
     for v in values:
-        mask &= np.all(np.isfinite(v.reshape(v.shape[0], -1)), axis=1)
+        # columns spelled out, not -1: a run interrupted in its first step has no rows, and numpy cannot infer
+        # -1 from a size-0 array
+        mask &= np.all(np.isfinite(v.reshape(v.shape[0], math.prod(v.shape[1:]))), axis=1)
     return mask
 
 

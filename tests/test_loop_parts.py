@@ -126,3 +126,23 @@ def test_engage_holds_trim_then_a_finished_controller_ends_the_run():
     assert np.all(tr["phi_deg"][hold] == 0.0) and np.all(np.isnan(tr["bank_cmd_deg"][hold]))
     assert tr["phi_deg"][-1] > 10.0
     assert len(telemetry.times) == tr["t_s"].size
+
+
+def test_a_run_interrupted_in_its_first_step_is_kept_and_recorded(tmp_path, monkeypatch):
+    """Ctrl-C before the first row (the test_signals SIGTERM case when the signal lands that early): the run is
+    kept with no rows, and its recording is written (it once failed on numpy's reshape of a size-0 array)."""
+    from harness.sim.flight import FlightConfig, run_flight, write_recording
+    from harness.sim.sensors import SensorModel
+    from harness.sim.types import RunInterrupted
+
+    def interrupted(self, truth):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(SensorModel, "sample", interrupted)
+    with pytest.raises(RunInterrupted) as info:
+        run_flight(FlightConfig(heading_change_deg=30.0), transport="direct")
+    result = info.value.result
+    assert result is not None and result.status == ExitStatus.INTERRUPTED and len(result.truth["t_s"]) == 0
+    rrd = tmp_path / "first_step.rrd"
+    write_recording(result, rrd)
+    assert rrd.stat().st_size > 0

@@ -320,7 +320,7 @@ class JsbsimVehicle:
         run = fdm.run
         for _ in range(n):
             run()
-        truth = self._truth(fdm)
+        truth = self._truth()
         # Fast pre-check on the floats _truth just read, against bounds a hair inside the limits (in the
         # units _truth has them in); _check (exact, the one that words the error) only when it fails.
         v = self._last_floats
@@ -370,8 +370,8 @@ class JsbsimVehicle:
             raise SimulationDiverged(f"rotor rpm {s.rotor_rpm:.0f} outside [{lim.rotor_rpm_min:g}, "
                                      f"{lim.rotor_rpm_max:g}] at t={s.t_s:.2f} s", ExitStatus.ROTOR_RPM)
 
-    def _truth(self, fdm: jsbsim.FGFDMExec | None = None) -> TruthState:
-        f = self._require() if fdm is None else fdm
+    def _truth(self) -> TruthState:
+        f = self._require()
         if f is not self._node_cache[0]:
             self._nodes(f)
         (lat, lon, h_sl, psi_raw, vn, ve, vd, phi, theta, p, q, r, ax, ay, az, vt, beta, h_agl,
