@@ -136,27 +136,35 @@ def _u16(x: float) -> int:
 # Field tuples below are in WIRE order (pymavlink's ``ordered_fieldnames``,
 # arrays flattened), ready for ``FastCodec.pack`` / from ``FastCodec.unpack``.
 
+def _floats(a: Any) -> list[float]:
+    """``as_floats`` without its conversion for the arrays the per-step code holds (``tolist`` of a float
+    array gives the same Python floats)."""
+    return a.tolist() if type(a) is np.ndarray else as_floats(a)
+
+
 def hil_sensor_fields(time_usec: int, frame: SensorFrame | None) -> tuple:
     """HIL_SENSOR for one tick; ``frame=None`` gives ``fields_updated=0`` (tick without sample)."""
     if frame is None:
         return (time_usec, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0, 0)
     bits = IMU_BITS
-    a, g = as_floats(frame.accel_mps2), as_floats(frame.gyro_rps)
+    ax, ay, az = _floats(frame.accel_mps2)
+    gx, gy, gz = _floats(frame.gyro_rps)
     mx = my = mz = 0.0
     if frame.mag_b_gauss is not None:
-        mx, my, mz = as_floats(frame.mag_b_gauss)
+        mx, my, mz = _floats(frame.mag_b_gauss)
         bits |= MAG_BITS
     abs_p = alt = temp = 0.0
     if frame.baro_alt_m is not None:
         alt = float(frame.baro_alt_m)
-        abs_p, temp = isa_pressure_hpa(alt), isa_temperature_degc(alt)
+        abs_p = P0_PA * (1.0 - LAPSE_KPM * alt / T0_K) ** ISA_EXP / 100.0  # isa_pressure_hpa(alt)
+        temp = T0_K - LAPSE_KPM * alt - 273.15  # isa_temperature_degc(alt)
         bits |= BARO_BITS
     dp = 0.0
     if frame.airspeed_mps is not None:
         v = float(frame.airspeed_mps)
         dp = math.copysign(0.5 * RHO0_KGPM3 * v * v / 100.0, v)
         bits |= DIFF_PRESSURE_BIT
-    return (time_usec, a[0], a[1], a[2], g[0], g[1], g[2], mx, my, mz, abs_p, dp, alt, temp, bits, 0)
+    return (time_usec, ax, ay, az, gx, gy, gz, mx, my, mz, abs_p, dp, alt, temp, bits, 0)
 
 
 def hil_gps_fields(time_usec: int, p_ned_m: np.ndarray, v_ned_mps: np.ndarray, origin: GeoOrigin) -> tuple:
@@ -193,7 +201,7 @@ def sensor_frame_from_fields(sensor: tuple, gps: tuple | None, origin: GeoOrigin
 def hil_state_quaternion_fields(time_usec: int, truth: TruthState, origin: GeoOrigin) -> tuple:
     """HIL_STATE_QUATERNION from the truth (indicated airspeed = ISA equivalent airspeed)."""
     lat, lon, alt = origin.ned_to_geodetic(truth.p_ned_m)
-    w, v, f = as_floats(truth.omega_b_rps), as_floats(truth.v_ned_mps), as_floats(truth.f_b_mps2)
+    w, v, f = _floats(truth.omega_b_rps), _floats(truth.v_ned_mps), _floats(truth.f_b_mps2)
     sigma = max(0.0, 1.0 - LAPSE_KPM * truth.alt_msl_m / T0_K) ** (ISA_EXP - 1.0)
     mg = 1000.0 / G0_MPS2
     return (time_usec, *euler_to_quaternion(truth.euler_rad), w[0], w[1], w[2],
@@ -240,10 +248,11 @@ class CodecError(ValueError):
 _MCRF4XX = getattr(mavlink2, "mcrf4xx", None)
 
 
-_HEADER = struct.Struct("<BBBBBBBHB")
 _CRC = struct.Struct("<H")
-_SIGN_TS = struct.Struct("<BQ")
-_LAYOUTS: dict[int, tuple[struct.Struct, bytes]] = {}
+_SIGN_TAIL = struct.Struct("<HBQ")  # CRC, signing link id, timestamp (48 of its 64 bits go on the wire)
+_CRC_SIGN_TAIL_LEN = 9  # CRC (2) + link id (1) + timestamp (6)
+_LAYOUTS: dict[int, tuple[struct.Struct, bytes, int, str]] = {}
+_ZEROS = bytes(256)
 
 
 def _crc16_more(buf: bytes | memoryview, crc: int) -> int:
@@ -261,13 +270,18 @@ def _crc16_more(buf: bytes | memoryview, crc: int) -> int:
 _crc_more = _MCRF4XX if _MCRF4XX is not None else _crc16_more
 
 
-def _layout(msgid: int) -> tuple[struct.Struct, bytes]:
-    """(wire struct, CRC_EXTRA byte) of a message id, from pymavlink's message class (cached)."""
+def _layout(msgid: int) -> tuple[struct.Struct, bytes, int, str]:
+    """(wire struct, CRC_EXTRA byte, payload size, name) of a message id, from pymavlink's message class (cached);
+    KeyError for an id the dialect does not know."""
     got = _LAYOUTS.get(msgid)
     if got is None:
         cls = mavlink2.mavlink_map[msgid]
-        got = _LAYOUTS[msgid] = (cls.unpacker, bytes((cls.crc_extra,)))
+        got = _LAYOUTS[msgid] = (cls.unpacker, bytes((cls.crc_extra,)), cls.unpacker.size, cls.msgname)
     return got
+
+
+for _mid in (MSG_ID_HIL_SENSOR, MSG_ID_HIL_GPS, MSG_ID_HIL_STATE_QUATERNION, MSG_ID_HIL_ACTUATOR_CONTROLS):
+    _layout(_mid)  # the per-step messages are in the cache from the start
 
 
 class FastCodec:
@@ -287,54 +301,65 @@ class FastCodec:
         self.timestamp = timestamp0  # 10 us units since 2015-01-01
         self.seq = 0
         self._streams: dict[tuple[int, int, int], int] = {}
+        self._heads: dict[int, bytes] = {}  # msgid -> header bytes after the sequence number
 
     def pack(self, msgid: int, fields: tuple) -> bytes:
-        layout, extra = _LAYOUTS.get(msgid) or _layout(msgid)
+        layout, extra, _, _ = _LAYOUTS.get(msgid) or _layout(msgid)
         payload = layout.pack(*fields).rstrip(b"\0") or b"\0"
+        head = self._heads.get(msgid)
+        if head is None:
+            head = self._heads[msgid] = bytes((self.system_id, self.component_id, msgid & 0xFF, (msgid >> 8) & 0xFF,
+                                                msgid >> 16))
+        seq = self.seq
+        self.seq = (seq + 1) & 0xFF
         key = self.key
-        body = _HEADER.pack(0xFD, len(payload), 1 if key is not None else 0, 0, self.seq,
-                            self.system_id, self.component_id, msgid & 0xFFFF, msgid >> 16) + payload
-        self.seq = (self.seq + 1) & 0xFF
-        pkt = body + _CRC.pack(_crc_more(extra, _crc_more(memoryview(body)[1:], 0xFFFF)))  # CRC from len to payload
-        if key is not None:
-            pkt += _SIGN_TS.pack(self.link_id, self.timestamp)[:7]
-            pkt += hashlib.sha256(key + pkt).digest()[:6]
-            self.timestamp += 1
-        return pkt
+        # the CRC runs from the length byte to the end of the payload, then over CRC_EXTRA
+        body = bytes((len(payload), 1 if key is not None else 0, 0, seq)) + head + payload
+        crc = _crc_more(extra, _crc_more(body, 0xFFFF))
+        if key is None:
+            return b"\xfd" + body + _CRC.pack(crc)
+        ts = self.timestamp
+        self.timestamp = ts + 1
+        pkt = b"\xfd" + body + _SIGN_TAIL.pack(crc, self.link_id, ts)[:_CRC_SIGN_TAIL_LEN]
+        return pkt + hashlib.sha256(key + pkt).digest()[:6]
 
     def unpack(self, pkt: bytes) -> tuple[int, tuple]:
         """(msgid, wire-order fields) of one complete MAVLink 2 packet; raises CodecError."""
-        if len(pkt) < 12 or pkt[0] != 0xFD:
+        n = len(pkt)
+        if n < 12 or pkt[0] != 0xFD:
             raise CodecError("malformed", "mavlink_adapter: not a MAVLink 2 packet")
-        mlen, iflags = pkt[1], pkt[2]
-        signed = iflags & 0x01
+        mlen = pkt[1]
+        signed = pkt[2] & 0x01
         end = 10 + mlen
-        if len(pkt) != end + 2 + (13 if signed else 0):
-            raise CodecError("malformed", f"mavlink_adapter: packet length {len(pkt)} does not match header")
+        if n != end + (15 if signed else 2):
+            raise CodecError("malformed", f"mavlink_adapter: packet length {n} does not match header")
         msgid = pkt[7] | (pkt[8] << 8) | (pkt[9] << 16)
-        cls = mavlink2.mavlink_map.get(msgid)
-        if cls is None:
-            raise CodecError("unknown", f"mavlink_adapter: unknown message id {msgid}")
-        layout, extra = _LAYOUTS.get(msgid) or _layout(msgid)
-        if _crc_more(extra, _crc_more(memoryview(pkt)[1:end], 0xFFFF)) != (pkt[end] | (pkt[end + 1] << 8)):
-            raise CodecError("crc", f"mavlink_adapter: bad CRC in {cls.msgname}")
-        if self.key is not None:
+        got = _LAYOUTS.get(msgid)
+        if got is None:
+            try:
+                got = _layout(msgid)
+            except KeyError:
+                raise CodecError("unknown", f"mavlink_adapter: unknown message id {msgid}") from None
+        layout, extra, size, name = got
+        if _crc_more(extra, _crc_more(pkt[1:end], 0xFFFF)) != (pkt[end] | (pkt[end + 1] << 8)):
+            raise CodecError("crc", f"mavlink_adapter: bad CRC in {name}")
+        key = self.key
+        if key is not None:
             if not signed:
-                raise CodecError("unsigned", f"mavlink_adapter: unsigned {cls.msgname} rejected (signing is on)")
+                raise CodecError("unsigned", f"mavlink_adapter: unsigned {name} rejected (signing is on)")
             sig_start = end + 2
-            if hashlib.sha256(self.key + pkt[: sig_start + 7]).digest()[:6] != pkt[sig_start + 7 :]:
-                raise CodecError("bad_signature", f"mavlink_adapter: bad signature on {cls.msgname}")
+            if hashlib.sha256(key + pkt[: sig_start + 7]).digest()[:6] != pkt[sig_start + 7 :]:
+                raise CodecError("bad_signature", f"mavlink_adapter: bad signature on {name}")
             ts = int.from_bytes(pkt[sig_start + 1 : sig_start + 7], "little")
             stream = (pkt[sig_start], pkt[5], pkt[6])
             if ts <= self._streams.get(stream, -1):
-                raise CodecError("bad_signature", f"mavlink_adapter: replayed signature timestamp on {cls.msgname}")
+                raise CodecError("bad_signature", f"mavlink_adapter: replayed signature timestamp on {name}")
             self._streams[stream] = ts
-            self.timestamp = max(self.timestamp, ts)
-        payload = pkt[10:end]
-        size = layout.size
-        if len(payload) < size:
-            payload = payload + bytes(size - len(payload))
-        return msgid, layout.unpack(payload[:size])
+            if ts > self.timestamp:
+                self.timestamp = ts
+        if mlen < size:  # MAVLink 2 cut the payload's trailing zeros
+            return msgid, layout.unpack(pkt[10:end] + _ZEROS[: size - mlen])
+        return msgid, layout.unpack_from(pkt, 10)
 
 
 def split_packets(data: bytes) -> list[tuple[int, bytes]]:

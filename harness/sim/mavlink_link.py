@@ -34,9 +34,10 @@ Peers: each end knows its peer from setup, before the first tick -- its
 address and port (the UDP socket is ``connect``-ed to it, so the kernel does
 not even queue datagrams from anyone else: a flood from another address
 cannot fill the socket buffer and push a tick out) and its system and
-component ids. A packet from another address (counted ``rejected_wrong_peer``,
-where the kernel lets one through), with another system or component id
-(``rejected_wrong_system``), or a tick not newer than the last one
+component ids. The connected socket is read with ``recv``: the kernel hands it
+nothing but the peer's datagrams, so ``rejected_wrong_peer`` stays 0 for the
+link (the counter is the GCS endpoint's). A packet with another system or
+component id (``rejected_wrong_system``), or a tick not newer than the last one
 (``rejected_stale``) is dropped. Drops never extend the watchdog: a stream of
 rejected traffic ends the wait at ``watchdog_s`` like silence does.
 
@@ -51,7 +52,7 @@ timestamps start at ``epoch_unix_s``.
 The tlog (:class:`TlogWriter`) is written by the sim node: every packet it
 sends and every accepted packet it receives, stamped ``epoch_unix_s + t_s``.
 
-Size (~440 lines): the two link ends, their impairment schedule and the
+Size (~540 lines): the two link ends, their impairment schedule and the
 watchdog; the tlog writer is :mod:`.tlog`, the ground-station stream :mod:`.gcs`.
 """
 
@@ -145,7 +146,7 @@ class LinkStats:
     datagrams_received: int = 0
     rejected_unsigned: int = 0
     rejected_bad_signature: int = 0
-    rejected_wrong_peer: int = 0  # datagrams from an address that is not the peer's
+    rejected_wrong_peer: int = 0  # datagrams from an address that is not the peer's (the GCS's udpin)
     rejected_wrong_system: int = 0  # packets with a system/component id that is not the peer's
     rejected_stale: int = 0  # ticks not newer than the last one accepted
     parse_errors: int = 0
@@ -163,6 +164,18 @@ class PeerStopped(LinkTimeout):
 
 
 _NAMES: dict[int, str] = {mid: cls.msgname for mid, cls in ad.MAV.mavlink_map.items()}
+_HIL_SENSOR, _HIL_GPS = ad.MSG_ID_HIL_SENSOR, ad.MSG_ID_HIL_GPS
+_HIL_STATE_QUATERNION, _HIL_ACTUATOR_CONTROLS = ad.MSG_ID_HIL_STATE_QUATERNION, ad.MSG_ID_HIL_ACTUATOR_CONTROLS
+_NAME_HSQ = _NAMES[_HIL_STATE_QUATERNION]
+
+
+def _packets(data: bytes):
+    """``(msgid, packet)`` of each MAVLink 2 packet in a datagram (:func:`ad.split_packets`): a datagram that is
+    exactly one well-formed packet, the common case, without building the list."""
+    n = len(data)
+    if n >= 12 and data[0] == 0xFD and n == 12 + data[1] + (13 if data[2] & 0x01 else 0):
+        return ((data[7] | (data[8] << 8) | (data[9] << 16), data),)
+    return ad.split_packets(data)
 
 
 class _PacketSink:
@@ -182,7 +195,11 @@ class _Endpoint:
                  peer_ids: tuple[int, int]) -> None:
         self.config = config
         self.peer_ids = peer_ids  # (system id, component id) every accepted packet must carry
+        self._peer_sys, self._peer_comp = peer_ids
         self.stats = LinkStats()
+        st = self.stats  # the per-packet counters, bound once
+        self._sent_n, self._sent_b = st.sent_msgs_by_type, st.sent_bytes_by_type
+        self._recv_n, self._recv_b = st.recv_msgs_by_type, st.recv_bytes_by_type
         ts0 = int((config.epoch_unix_s - ad.SIGNING_EPOCH_UNIX_S) * 1e5)
         self.codec = ad.FastCodec(system_id, component_id, config.signing_key, config.signing_link_id, ts0)
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
@@ -214,16 +231,17 @@ class _Endpoint:
     def _pack(self, msgid: int, fields: tuple) -> bytes:
         pkt = self.codec.pack(msgid, fields)
         name = _NAMES[msgid]
-        st = self.stats
-        st.sent_msgs_by_type[name] = st.sent_msgs_by_type.get(name, 0) + 1
-        st.sent_bytes_by_type[name] = st.sent_bytes_by_type.get(name, 0) + len(pkt)
+        n, b = self._sent_n, self._sent_b
+        n[name] = n.get(name, 0) + 1
+        b[name] = b.get(name, 0) + len(pkt)
         return pkt
 
-    def _send_datagram(self, packets: list[bytes]) -> None:
+    def _send_datagram(self, data: bytes) -> None:
+        """Send one datagram (the packets of one step, joined) to the peer."""
         if self.peer is None:
             raise RuntimeError("mavlink_link: no peer set up (connect_peer)")
         try:
-            self.sock.send(b"".join(packets))
+            self.sock.send(data)
         except OSError:  # ICMP port unreachable from a dead peer: the watchdog reports it
             self.stats.send_errors += 1
             return
@@ -232,39 +250,37 @@ class _Endpoint:
     def _recv_datagram(self, deadline: float, waiting_for: str) -> bytes:
         """Next datagram, or LinkTimeout at ``deadline`` (time.monotonic()).
 
-        Polls for up to ``spin_s`` of wall time before it sleeps in ``select``
-        (a peer in another process answers within tens of microseconds, and
+        The socket is ``connect``-ed to the peer, so the kernel delivers only
+        the peer's datagrams (``recv``, no sender address to compare). Polls
+        for up to ``spin_s`` of wall time before it sleeps in ``select`` (a
+        peer in another process answers within tens of microseconds, and
         waking from ``select`` costs more than that on a VM). While asleep it
         also watches ``abort_fds``: one becoming readable raises
         :class:`PeerStopped`.
         """
         if self.peer is None:
             raise RuntimeError("mavlink_link: no peer set up (connect_peer) before the first tick")
-        spin_until = None
-        while True:
-            try:
-                data, addr = self.sock.recvfrom(_MAX_DATAGRAM)
-            except (BlockingIOError, ConnectionRefusedError):
-                if self.spin_s > 0.0:
-                    now = time.perf_counter()
-                    if spin_until is None:
-                        spin_until = now + self.spin_s
-                    if now < spin_until:
+        sock = self.sock
+        try:
+            data = sock.recv(_MAX_DATAGRAM)  # in the one-process loop the answer is always there already
+        except (BlockingIOError, ConnectionRefusedError):
+            spin_until = time.perf_counter() + self.spin_s if self.spin_s > 0.0 else None
+            while True:
+                try:
+                    data = sock.recv(_MAX_DATAGRAM)
+                    break
+                except (BlockingIOError, ConnectionRefusedError):
+                    if spin_until is not None and time.perf_counter() < spin_until:
                         continue
-                remaining = deadline - time.monotonic()
-                if remaining <= 0.0:
-                    self._timeout(waiting_for)
-                ready = select.select([self.sock, *self.abort_fds], [], [], remaining)[0]
-                if ready and self.sock not in ready:  # only an abort fd woke us
-                    raise PeerStopped(f"mavlink_link: the peer node stopped while this end waited for "
-                                      f"{waiting_for}") from None
-                continue
-            if addr != self.peer:  # the connected socket filters these; kept for sockets it cannot
-                self.stats.rejected_wrong_peer += 1
-                self.check_deadline(deadline, waiting_for)
-                continue
-            self.stats.datagrams_received += 1
-            return data
+                    remaining = deadline - time.monotonic()
+                    if remaining <= 0.0:
+                        self._timeout(waiting_for)
+                    ready = select.select([sock, *self.abort_fds], [], [], remaining)[0]
+                    if ready and sock not in ready:  # only an abort fd woke us
+                        raise PeerStopped(f"mavlink_link: the peer node stopped while this end waited for "
+                                          f"{waiting_for}") from None
+        self.stats.datagrams_received += 1
+        return data
 
     def check_deadline(self, deadline: float, waiting_for: str) -> None:
         """LinkTimeout if ``deadline`` has passed: rejected traffic must not keep a wait alive."""
@@ -280,20 +296,14 @@ class _Endpoint:
             f"stale={st.rejected_stale}, parse errors={st.parse_errors})"
         ) from None
 
-    def _from_peer(self, pkt: bytes) -> bool:
-        """True if the packet's header carries the peer's system and component id (else counted)."""
-        if (pkt[5], pkt[6]) == self.peer_ids:
-            return True
-        self.stats.rejected_wrong_system += 1
-        return False
-
     def _decode(self, msgid: int, pkt: bytes) -> tuple | None:
-        """Wire-order fields of one packet; None (and counted) if rejected by signing or malformed."""
+        """Wire-order fields of one packet; None (and counted) if rejected by its ids, signing or malformed."""
         st = self.stats
         if msgid < 0:
             st.parse_errors += 1
             return None
-        if not self._from_peer(pkt):
+        if pkt[5] != self._peer_sys or pkt[6] != self._peer_comp:
+            st.rejected_wrong_system += 1
             return None
         try:
             _, fields = self.codec.unpack(pkt)
@@ -305,14 +315,11 @@ class _Endpoint:
             else:
                 st.parse_errors += 1
             return None
-        self._count_recv(msgid, pkt)
-        return fields
-
-    def _count_recv(self, msgid: int, pkt: bytes) -> None:
         name = _NAMES.get(msgid, str(msgid))
-        st = self.stats
-        st.recv_msgs_by_type[name] = st.recv_msgs_by_type.get(name, 0) + 1
-        st.recv_bytes_by_type[name] = st.recv_bytes_by_type.get(name, 0) + len(pkt)
+        n, b = self._recv_n, self._recv_b
+        n[name] = n.get(name, 0) + 1
+        b[name] = b.get(name, 0) + len(pkt)
+        return fields
 
 
 class SimLink(_Endpoint):
@@ -344,25 +351,38 @@ class SimLink(_Endpoint):
         self._last_sensor_step = -1
         self._act_queue: list[tuple[int, int, ActuatorCommand]] = []
         self._last_act_step = -1
+        self._sensor_impaired = config.sensor_impairment.active
+        self._actuator_impaired = config.actuator_impairment.active
+        self._truth_every = config.truth_every_n_steps
+        self._origin = config.origin
 
     def send_step(self, step_index: int, t_s: float, frame: SensorFrame | None, truth: TruthState | None) -> None:
         """Send the tick of ``step_index`` at sim time ``t_s`` [s] with this step's sensor sample and truth."""
         if len(self._pending) >= self.max_outstanding:
             raise RuntimeError(f"SimLink.send_step({step_index}): step(s) {sorted(self._pending)} still await "
                                f"their actuators")
-        t_us = ad.t_to_usec(t_s)
-        frame = self._impair_sensor(step_index, frame)
-        origin = self.config.origin
-        packets = [self._pack(ad.MSG_ID_HIL_SENSOR, ad.hil_sensor_fields(t_us, frame))]
+        t_us = int(round(t_s * 1e6))  # ad.t_to_usec
+        if self._sensor_impaired:
+            frame = self._impair_sensor(step_index, frame)
+        pack = self._pack
+        sensor = pack(_HIL_SENSOR, ad.hil_sensor_fields(t_us, frame))
+        extra = None
         if frame is not None and frame.gps_p_ned_m is not None and frame.gps_v_ned_mps is not None:
-            packets.append(self._pack(ad.MSG_ID_HIL_GPS, ad.hil_gps_fields(t_us, frame.gps_p_ned_m, frame.gps_v_ned_mps, origin)))
-        n = self.config.truth_every_n_steps
+            extra = [pack(_HIL_GPS, ad.hil_gps_fields(t_us, frame.gps_p_ned_m, frame.gps_v_ned_mps, self._origin))]
+        n = self._truth_every
         if truth is not None and n and step_index % n == 0:
-            packets.append(self._pack(ad.MSG_ID_HIL_STATE_QUATERNION, ad.hil_state_quaternion_fields(t_us, truth, origin)))
-        self._send_datagram(packets)
+            truth_pkt = pack(_HIL_STATE_QUATERNION, ad.hil_state_quaternion_fields(t_us, truth, self._origin))
+            if extra is None:
+                extra = [truth_pkt]
+            else:
+                extra.append(truth_pkt)
+        if extra is None:
+            self._send_datagram(sensor)
+        else:
+            extra.insert(0, sensor)
+            self._send_datagram(b"".join(extra))
         if self.tlog is not None:
-            for pkt in packets:
-                self.tlog.write(self._epoch_us + t_us, pkt)
+            self.tlog.write_many(self._epoch_us + t_us, [sensor] if extra is None else extra)
         self._pending[step_index] = t_us
 
     def wait_actuators(self, step_index: int) -> ActuatorCommand:
@@ -377,20 +397,24 @@ class SimLink(_Endpoint):
         deadline = time.monotonic() + self.config.watchdog_s
         while True:
             data = self._recv_datagram(deadline, f"HIL_ACTUATOR_CONTROLS for step {step_index} (t={want_us} us)")
-            for msgid, pkt in ad.split_packets(data):
+            for msgid, pkt in _packets(data):
                 fields = self._decode(msgid, pkt)
                 if fields is None:
                     continue
                 if self.tlog is not None:
                     self.tlog.write(self._epoch_us + want_us, pkt)
-                if msgid != ad.MSG_ID_HIL_ACTUATOR_CONTROLS:
+                if msgid != _HIL_ACTUATOR_CONTROLS:
                     continue
                 if fields[0] != want_us:
                     self.stats.late["actuator"] += 1  # answer to an earlier tick (or garbage time)
                     self.check_deadline(deadline, f"HIL_ACTUATOR_CONTROLS for step {step_index}")
                     continue
                 del self._pending[step_index]
-                return self._impair_actuator(step_index, ad.command_from_fields(fields))
+                cmd = ActuatorCommand(fields[2], fields[3], fields[4], fields[5])  # ad.command_from_fields
+                if self._actuator_impaired:
+                    return self._impair_actuator(step_index, cmd)
+                self.hold_cmd = cmd
+                return cmd
 
     def _impair_sensor(self, step: int, frame: SensorFrame | None) -> SensorFrame | None:
         imp = self.config.sensor_impairment
@@ -454,6 +478,7 @@ class FcLink(_Endpoint):
         super().__init__(config, config.fc_port, FC_SYSTEM_ID, FC_COMPONENT_ID, (SIM_SYSTEM_ID, SIM_COMPONENT_ID))
         self._ticks = 0
         self._last_tick_us = -1
+        self._origin = config.origin
         if sim_address is not None:
             self.connect_peer(sim_address)
 
@@ -466,31 +491,36 @@ class FcLink(_Endpoint):
         while True:
             data = self._recv_datagram(deadline, "HIL_SENSOR tick from the sim node")
             sensor = gps = None
-            for msgid, pkt in ad.split_packets(data):
-                if msgid == ad.MSG_ID_HIL_STATE_QUATERNION:
-                    if self._from_peer(pkt):
-                        self._count_recv(msgid, pkt)  # truth is for the record: not decoded here
+            for msgid, pkt in _packets(data):
+                if msgid == _HIL_STATE_QUATERNION:  # truth is for the record: counted, not decoded here
+                    if pkt[5] == self._peer_sys and pkt[6] == self._peer_comp:
+                        n, b = self._recv_n, self._recv_b
+                        n[_NAME_HSQ] = n.get(_NAME_HSQ, 0) + 1
+                        b[_NAME_HSQ] = b.get(_NAME_HSQ, 0) + len(pkt)
+                    else:
+                        self.stats.rejected_wrong_system += 1
                     continue
                 msg = self._decode(msgid, pkt)
-                if msgid == ad.MSG_ID_HIL_SENSOR:
+                if msgid == _HIL_SENSOR:
                     sensor = msg
-                elif msgid == ad.MSG_ID_HIL_GPS:
+                elif msgid == _HIL_GPS:
                     gps = msg
             if sensor is None:
                 self.check_deadline(deadline, "HIL_SENSOR tick from the sim node")
                 continue
-            if sensor[0] <= self._last_tick_us:  # tick times only grow (k * dt): an old tick is a replay
+            t_us = sensor[0]
+            if t_us <= self._last_tick_us:  # tick times only grow (k * dt): an old tick is a replay
                 self.stats.rejected_stale += 1
                 self.check_deadline(deadline, "HIL_SENSOR tick from the sim node")
                 continue
-            self._last_tick_us = sensor[0]
+            self._last_tick_us = t_us
             step = self._ticks
-            self._ticks += 1
-            return step, sensor[0] * 1e-6, ad.sensor_frame_from_fields(sensor, gps, self.config.origin)
+            self._ticks = step + 1
+            return step, t_us * 1e-6, ad.sensor_frame_from_fields(sensor, gps, self._origin)
 
     def send_actuators(self, step_index: int, t_s: float, cmd: ActuatorCommand) -> None:
         """Answer the tick at ``t_s`` [s] (as returned by recv_step) with ``cmd``."""
-        self._send_datagram([self._pack(ad.MSG_ID_HIL_ACTUATOR_CONTROLS, ad.actuator_fields(ad.t_to_usec(t_s), cmd))])
+        self._send_datagram(self._pack(_HIL_ACTUATOR_CONTROLS, ad.actuator_fields(int(round(t_s * 1e6)), cmd)))
 
 
 def make_link_pair(config: LinkConfig | None = None, rng: np.random.Generator | None = None,

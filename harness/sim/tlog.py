@@ -63,6 +63,16 @@ class TlogWriter:
             self._fh.flush()
             self._next_flush = now + self._flush_interval_s
 
+    def write_many(self, time_unix_us: int, packets: list[bytes]) -> None:
+        """Several packets with the same record time, in order (what :meth:`write` would write one by one)."""
+        stamp = (time_unix_us + self.shift_us).to_bytes(8, "big")
+        self._fh.write(stamp + stamp.join(packets))
+        self.packets += len(packets)
+        now = time.monotonic()
+        if now >= self._next_flush:
+            self._fh.flush()
+            self._next_flush = now + self._flush_interval_s
+
     def close(self) -> None:
         """Flush, fsync and rename the file into place (idempotent)."""
         if self._fh.closed:
