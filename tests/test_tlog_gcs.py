@@ -105,3 +105,51 @@ def test_realtime_paces_the_loop_to_the_wall_clock():
 def test_realtime_factor_must_be_positive():
     with pytest.raises(ValueError, match="realtime_factor: expected a finite number > 0, got 0"):
         run_flight(replace(SHORT, realtime_factor=0.0))
+
+
+def test_ground_station_set_is_the_bytes_pymavlink_writes(tmp_path):
+    """GroundStationLog packs with FastCodec: the same bytes as pymavlink's encoders and MAVLink.send, message
+    for message, with the same sequence numbers (over more than 256 packets, so the sequence wraps)."""
+    import numpy as np
+
+    from harness.sim import mavlink_adapter as ad
+    from harness.sim.tlog import GroundStationLog, TlogWriter
+    from harness.sim.types import TruthState
+
+    class Sink:
+        def __init__(self):
+            self.packets = []
+
+        def write(self, b):
+            self.packets.append(bytes(b))
+
+    origin = ad.GeoOrigin(37.6, -122.4, 120.0)
+    path = tmp_path / "gs.tlog"
+    with TlogWriter(path) as tlog:
+        log = GroundStationLog(tlog, origin, epoch_unix_s=1.7e9)
+        sink = Sink()
+        mav = ad.MAV.MAVLink(sink, 1, 1)
+        rng = np.random.default_rng(4)
+        for k in range(800):
+            t = k * 0.02
+            s = TruthState(t, rng.normal(size=3) * 300.0, rng.normal(size=3) * 40.0, rng.normal(size=3),
+                           rng.normal(size=3), rng.normal(size=3), 35.0 + rng.normal(), 0.01, 300.0, 250.0, 37.6,
+                           -122.4, 323.0)
+            log.update(t, s)
+            ref = GroundStationLog._next_due  # the same schedule, from pymavlink messages
+            if k == 0 or t >= ref_hb:
+                for msg in (ad.encode_heartbeat(mav), ad.encode_sys_status(mav)):
+                    mav.send(msg)
+                ref_hb = ref(ref_hb if k else -float("inf"), 1.0, t)
+            if k == 0 or t >= ref_st:
+                for msg in ad.encode_gcs_state(mav, t, s, origin) + [ad.encode_gps_raw_int(mav, t, s, origin)]:
+                    mav.send(msg)
+                ref_st = ref(ref_st if k else -float("inf"), 0.1, t)
+    data = path.read_bytes()
+    got, i = [], 0
+    while i < len(data):
+        n = 8 + 12 + data[i + 9]
+        got.append(data[i + 8:i + n])
+        i += n
+    assert len(sink.packets) > 300
+    assert got == sink.packets

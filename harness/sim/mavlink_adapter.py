@@ -384,35 +384,63 @@ def split_packets(data: bytes) -> list[tuple[int, bytes]]:
     return out
 
 
-def encode_heartbeat(mav: mavlink2.MAVLink) -> mavlink2.MAVLink_heartbeat_message:
-    """HEARTBEAT of a helicopter in HIL, armed and active."""
-    return mav.heartbeat_encode(
-        mavlink2.MAV_TYPE_HELICOPTER, mavlink2.MAV_AUTOPILOT_GENERIC,
-        HIL_MODE | mavlink2.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, 0, mavlink2.MAV_STATE_ACTIVE,
-    )
+# The ground-station set. Each message has an ``*_args`` function giving its values in the order of
+# pymavlink's ``X_encode`` (extension fields written out), so that the same values make either a pymavlink
+# message (``encode_*``, the live GCS stream) or, through :func:`wire_order`, a FastCodec packet (the tlog's
+# ground-station set): the bytes are the same (tested).
+
+MSG_ID_HEARTBEAT = mavlink2.MAVLINK_MSG_ID_HEARTBEAT
+MSG_ID_SYS_STATUS = mavlink2.MAVLINK_MSG_ID_SYS_STATUS
+MSG_ID_ATTITUDE = mavlink2.MAVLINK_MSG_ID_ATTITUDE
+MSG_ID_GLOBAL_POSITION_INT = mavlink2.MAVLINK_MSG_ID_GLOBAL_POSITION_INT
+MSG_ID_VFR_HUD = mavlink2.MAVLINK_MSG_ID_VFR_HUD
+MSG_ID_GPS_RAW_INT = mavlink2.MAVLINK_MSG_ID_GPS_RAW_INT
+_WIRE_ORDER: dict[int, tuple[int, ...]] = {}
 
 
-def encode_sys_status(mav: mavlink2.MAVLink) -> mavlink2.MAVLink_sys_status_message:
+def wire_order(msgid: int, args: tuple) -> tuple:
+    """A message's values from encode order (all fields, extensions included) to wire order (FastCodec's)."""
+    perm = _WIRE_ORDER.get(msgid)
+    if perm is None:
+        cls = mavlink2.mavlink_map[msgid]
+        if any(cls.array_lengths):
+            raise ValueError(f"mavlink_adapter.wire_order: {cls.msgname} has array fields (not supported)")
+        perm = _WIRE_ORDER[msgid] = tuple(cls.fieldnames.index(name) for name in cls.ordered_fieldnames)
+    if len(args) != len(perm):
+        raise ValueError(f"mavlink_adapter.wire_order: message {msgid} has {len(perm)} fields, got {len(args)}")
+    return tuple([args[i] for i in perm])
+
+
+_SYS_STATUS_SENSORS = (mavlink2.MAV_SYS_STATUS_SENSOR_3D_GYRO | mavlink2.MAV_SYS_STATUS_SENSOR_3D_ACCEL
+                       | mavlink2.MAV_SYS_STATUS_SENSOR_ABSOLUTE_PRESSURE
+                       | mavlink2.MAV_SYS_STATUS_SENSOR_DIFFERENTIAL_PRESSURE | mavlink2.MAV_SYS_STATUS_SENSOR_GPS)
+
+
+def heartbeat_args() -> tuple:
+    """HEARTBEAT of a helicopter in HIL, armed and active (MAVLink version 3, pymavlink's default)."""
+    return (mavlink2.MAV_TYPE_HELICOPTER, mavlink2.MAV_AUTOPILOT_GENERIC,
+            HIL_MODE | mavlink2.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, 0, mavlink2.MAV_STATE_ACTIVE, 3)
+
+
+def sys_status_args() -> tuple:
     """SYS_STATUS of a simulated aircraft: sensors present and healthy, no battery model (unknown values)."""
-    sensors = (mavlink2.MAV_SYS_STATUS_SENSOR_3D_GYRO | mavlink2.MAV_SYS_STATUS_SENSOR_3D_ACCEL
-               | mavlink2.MAV_SYS_STATUS_SENSOR_ABSOLUTE_PRESSURE | mavlink2.MAV_SYS_STATUS_SENSOR_DIFFERENTIAL_PRESSURE
-               | mavlink2.MAV_SYS_STATUS_SENSOR_GPS)
+    sensors = _SYS_STATUS_SENSORS
     # voltage UINT16_MAX, current and remaining -1: "not sent" in the MAVLink definition
-    return mav.sys_status_encode(sensors, sensors, sensors, 0, 0xFFFF, -1, -1, 0, 0, 0, 0, 0, 0)
+    return (sensors, sensors, sensors, 0, 0xFFFF, -1, -1, 0, 0, 0, 0, 0, 0, 0, 0, 0)
 
 
-def encode_gps_raw_int(mav: mavlink2.MAVLink, t_s: float, state: TruthState, origin: GeoOrigin) -> Any:
+def gps_raw_int_args(t_s: float, state: TruthState, origin: GeoOrigin) -> tuple:
     """GPS_RAW_INT (3D fix) from a state at ``t_s`` [s]: what mavsummarize measures a flight's distance on."""
     lat, lon, alt = origin.ned_to_geodetic(state.p_ned_m)
     v = state.v_ned_mps
     cog_cdeg = int(round(math.degrees(math.atan2(float(v[1]), float(v[0]))) % 360.0 * 100.0)) % 36000
-    return mav.gps_raw_int_encode(t_to_usec(t_s), mavlink2.GPS_FIX_TYPE_3D_FIX, int(round(lat * 1e7)),
-                                  int(round(lon * 1e7)), int(round(alt * 1000.0)), 100, 150,
-                                  int(round(math.hypot(float(v[0]), float(v[1])) * 100.0)), cog_cdeg, 12)
+    return (t_to_usec(t_s), mavlink2.GPS_FIX_TYPE_3D_FIX, int(round(lat * 1e7)), int(round(lon * 1e7)),
+            int(round(alt * 1000.0)), 100, 150, int(round(math.hypot(float(v[0]), float(v[1])) * 100.0)), cog_cdeg, 12,
+            0, 0, 0, 0, 0, 0)
 
 
-def encode_gcs_state(mav: mavlink2.MAVLink, t_s: float, truth: TruthState, origin: GeoOrigin, throttle_pct: int = 0) -> list[Any]:
-    """ATTITUDE, GLOBAL_POSITION_INT and VFR_HUD for a ground station from a state at ``t_s`` [s].
+def gcs_state_args(t_s: float, truth: TruthState, origin: GeoOrigin, throttle_pct: int = 0) -> list[tuple[int, tuple]]:
+    """(msgid, values) of ATTITUDE, GLOBAL_POSITION_INT and VFR_HUD for a ground station from a state at ``t_s``.
 
     ``truth`` may be a TruthState or anything with the same ``p_ned_m``,
     ``v_ned_mps``, ``euler_rad``, ``omega_b_rps``, ``airspeed_mps`` (an
@@ -424,11 +452,36 @@ def encode_gcs_state(mav: mavlink2.MAVLink, t_s: float, truth: TruthState, origi
     agl = float(getattr(truth, "agl_m", -float(truth.p_ned_m[2])))
     hdg_deg = math.degrees(float(e[2])) % 360.0
     return [
-        mav.attitude_encode(t_ms, float(e[0]), float(e[1]), float(e[2]), float(w[0]), float(w[1]), float(w[2])),
-        mav.global_position_int_encode(
+        (MSG_ID_ATTITUDE, (t_ms, float(e[0]), float(e[1]), float(e[2]), float(w[0]), float(w[1]), float(w[2]))),
+        (MSG_ID_GLOBAL_POSITION_INT, (
             t_ms, int(round(lat * 1e7)), int(round(lon * 1e7)), int(round(alt * 1000.0)), int(round(agl * 1000.0)),
             _i16(v[0] * 100.0), _i16(v[1] * 100.0), _i16(v[2] * 100.0), int(round(hdg_deg * 100.0)) % 36000,
-        ),
-        mav.vfr_hud_encode(float(truth.airspeed_mps), math.hypot(float(v[0]), float(v[1])), int(round(hdg_deg)) % 360,
-                           int(throttle_pct), float(alt), -float(v[2])),
+        )),
+        (MSG_ID_VFR_HUD, (float(truth.airspeed_mps), math.hypot(float(v[0]), float(v[1])), int(round(hdg_deg)) % 360,
+                          int(throttle_pct), float(alt), -float(v[2]))),
     ]
+
+
+def encode_heartbeat(mav: mavlink2.MAVLink) -> mavlink2.MAVLink_heartbeat_message:
+    """HEARTBEAT of a helicopter in HIL, armed and active."""
+    return mav.heartbeat_encode(*heartbeat_args())
+
+
+def encode_sys_status(mav: mavlink2.MAVLink) -> mavlink2.MAVLink_sys_status_message:
+    """SYS_STATUS of a simulated aircraft (:func:`sys_status_args`)."""
+    return mav.sys_status_encode(*sys_status_args())
+
+
+def encode_gps_raw_int(mav: mavlink2.MAVLink, t_s: float, state: TruthState, origin: GeoOrigin) -> Any:
+    """GPS_RAW_INT (3D fix) from a state at ``t_s`` [s] (:func:`gps_raw_int_args`)."""
+    return mav.gps_raw_int_encode(*gps_raw_int_args(t_s, state, origin))
+
+
+_ENCODERS = {MSG_ID_ATTITUDE: "attitude_encode", MSG_ID_GLOBAL_POSITION_INT: "global_position_int_encode",
+             MSG_ID_VFR_HUD: "vfr_hud_encode"}
+
+
+def encode_gcs_state(mav: mavlink2.MAVLink, t_s: float, truth: TruthState, origin: GeoOrigin, throttle_pct: int = 0) -> list[Any]:
+    """ATTITUDE, GLOBAL_POSITION_INT and VFR_HUD for a ground station from a state at ``t_s`` [s]
+    (:func:`gcs_state_args`), as pymavlink messages."""
+    return [getattr(mav, _ENCODERS[msgid])(*args) for msgid, args in gcs_state_args(t_s, truth, origin, throttle_pct)]

@@ -115,14 +115,14 @@ class GroundStationLog:
         self.tlog = tlog
         self.origin = origin
         self._epoch_us = int(round(epoch_unix_s * 1e6))
-        self._packets: list[bytes] = []
-        self.mav = ad.MAV.MAVLink(self, system_id, component_id)
+        # unsigned, its own sequence: the bytes pymavlink's MAVLink.send would write for the same values (tested)
+        self.codec = ad.FastCodec(system_id, component_id)
+        self._names = {mid: ad.MAV.mavlink_map[mid].msgname for mid in (
+            ad.MSG_ID_HEARTBEAT, ad.MSG_ID_SYS_STATUS, ad.MSG_ID_ATTITUDE, ad.MSG_ID_GLOBAL_POSITION_INT,
+            ad.MSG_ID_VFR_HUD, ad.MSG_ID_GPS_RAW_INT)}
         self._hb_period_s, self._stream_period_s = 1.0 / heartbeat_hz, 1.0 / stream_hz
         self._next_hb_s = self._next_stream_s = -float("inf")
         self.sent_msgs_by_type: dict[str, int] = {}
-
-    def write(self, buf: bytes) -> None:  # pymavlink's output file: collect each packet
-        self._packets.append(bytes(buf))
 
     @staticmethod
     def _next_due(prev_s: float, period_s: float, t_s: float) -> float:
@@ -130,20 +130,22 @@ class GroundStationLog:
         return nxt if nxt > t_s else t_s + period_s
 
     def update(self, t_s: float, state: "TruthState") -> None:
+        if t_s < self._next_hb_s and t_s < self._next_stream_s:
+            return  # nothing due (4 steps in 5 at 50 Hz)
         ad = self._ad
-        msgs: list[Any] = []
+        msgs: list[tuple[int, tuple]] = []
         if t_s >= self._next_hb_s:
-            msgs += [ad.encode_heartbeat(self.mav), ad.encode_sys_status(self.mav)]
+            msgs += [(ad.MSG_ID_HEARTBEAT, ad.heartbeat_args()), (ad.MSG_ID_SYS_STATUS, ad.sys_status_args())]
             self._next_hb_s = self._next_due(self._next_hb_s, self._hb_period_s, t_s)
         if t_s >= self._next_stream_s:
-            msgs += ad.encode_gcs_state(self.mav, t_s, state, self.origin)
-            msgs.append(ad.encode_gps_raw_int(self.mav, t_s, state, self.origin))
+            msgs += ad.gcs_state_args(t_s, state, self.origin)
+            msgs.append((ad.MSG_ID_GPS_RAW_INT, ad.gps_raw_int_args(t_s, state, self.origin)))
             self._next_stream_s = self._next_due(self._next_stream_s, self._stream_period_s, t_s)
-        t_us = self._epoch_us + ad.t_to_usec(t_s)
-        for msg in msgs:
-            self.mav.send(msg)
-            self.tlog.write(t_us, self._packets.pop())
-            self.sent_msgs_by_type[msg.msgname] = self.sent_msgs_by_type.get(msg.msgname, 0) + 1
+        pack, wire, names, sent = self.codec.pack, ad.wire_order, self._names, self.sent_msgs_by_type
+        self.tlog.write_many(self._epoch_us + ad.t_to_usec(t_s), [pack(mid, wire(mid, args)) for mid, args in msgs])
+        for mid, _ in msgs:
+            name = names[mid]
+            sent[name] = sent.get(name, 0) + 1
 
     def close(self) -> None:
         """Nothing of its own to close: the tlog belongs to the run."""
