@@ -188,14 +188,13 @@ def sensor_frame_from_fields(sensor: tuple, gps: tuple | None, origin: GeoOrigin
     if bits & DIFF_PRESSURE_BIT:
         dp_pa = diff_p * 100.0
         airspeed = math.copysign(math.sqrt(2.0 * abs(dp_pa) / RHO0_KGPM3), dp_pa)
-    gps_p = gps_v = None
-    if gps is not None:
-        gps_p = origin.geodetic_to_ned(gps[1] * 1e-7, gps[2] * 1e-7, gps[3] * 1e-3)
-        gps_v = np.array([gps[7], gps[8], gps[9]]) * 0.01
-    return SensorFrame(
-        t_s=time_usec * 1e-6, gyro_rps=np.array([xgyro, ygyro, zgyro]), accel_mps2=np.array([xacc, yacc, zacc]),
-        mag_b_gauss=mag, baro_alt_m=baro, airspeed_mps=airspeed, gps_p_ned_m=gps_p, gps_v_ned_mps=gps_v,
-    )
+    if gps is None:  # (positional: SensorFrame's field order)
+        return SensorFrame(time_usec * 1e-6, np.array([xgyro, ygyro, zgyro]), np.array([xacc, yacc, zacc]), mag, baro,
+                           airspeed)
+    gps_p = origin.geodetic_to_ned(gps[1] * 1e-7, gps[2] * 1e-7, gps[3] * 1e-3)
+    gps_v = np.array([gps[7], gps[8], gps[9]]) * 0.01
+    return SensorFrame(time_usec * 1e-6, np.array([xgyro, ygyro, zgyro]), np.array([xacc, yacc, zacc]), mag, baro,
+                       airspeed, gps_p, gps_v)
 
 
 def hil_state_quaternion_fields(time_usec: int, truth: TruthState, origin: GeoOrigin) -> tuple:

@@ -169,6 +169,11 @@ _HIL_STATE_QUATERNION, _HIL_ACTUATOR_CONTROLS = ad.MSG_ID_HIL_STATE_QUATERNION, 
 _NAME_HSQ = _NAMES[_HIL_STATE_QUATERNION]
 
 
+def _what(waiting_for: str | tuple) -> str:
+    """What a wait was for: a string, or (format, *args) formatted only when a message needs it."""
+    return waiting_for if isinstance(waiting_for, str) else waiting_for[0].format(*waiting_for[1:])
+
+
 def _packets(data: bytes):
     """``(msgid, packet)`` of each MAVLink 2 packet in a datagram (:func:`ad.split_packets`): a datagram that is
     exactly one well-formed packet, the common case, without building the list."""
@@ -247,7 +252,7 @@ class _Endpoint:
             return
         self.stats.datagrams_sent += 1
 
-    def _recv_datagram(self, deadline: float, waiting_for: str) -> bytes:
+    def _recv_datagram(self, deadline: float, waiting_for: str | tuple) -> bytes:
         """Next datagram, or LinkTimeout at ``deadline`` (time.monotonic()).
 
         The socket is ``connect``-ed to the peer, so the kernel delivers only
@@ -278,19 +283,19 @@ class _Endpoint:
                     ready = select.select([sock, *self.abort_fds], [], [], remaining)[0]
                     if ready and sock not in ready:  # only an abort fd woke us
                         raise PeerStopped(f"mavlink_link: the peer node stopped while this end waited for "
-                                          f"{waiting_for}") from None
+                                          f"{_what(waiting_for)}") from None
         self.stats.datagrams_received += 1
         return data
 
-    def check_deadline(self, deadline: float, waiting_for: str) -> None:
+    def check_deadline(self, deadline: float, waiting_for: str | tuple) -> None:
         """LinkTimeout if ``deadline`` has passed: rejected traffic must not keep a wait alive."""
         if time.monotonic() > deadline:
             self._timeout(waiting_for)
 
-    def _timeout(self, waiting_for: str) -> None:
+    def _timeout(self, waiting_for: str | tuple) -> None:
         st = self.stats
         raise LinkTimeout(
-            f"mavlink_link: no {waiting_for} within watchdog_s={self.config.watchdog_s} s "
+            f"mavlink_link: no {_what(waiting_for)} within watchdog_s={self.config.watchdog_s} s "
             f"(rejected unsigned={st.rejected_unsigned}, bad signature={st.rejected_bad_signature}, "
             f"wrong peer={st.rejected_wrong_peer}, wrong system={st.rejected_wrong_system}, "
             f"stale={st.rejected_stale}, parse errors={st.parse_errors})"
@@ -396,7 +401,7 @@ class SimLink(_Endpoint):
                                f"(pending: {sorted(self._pending)})")
         deadline = time.monotonic() + self.config.watchdog_s
         while True:
-            data = self._recv_datagram(deadline, f"HIL_ACTUATOR_CONTROLS for step {step_index} (t={want_us} us)")
+            data = self._recv_datagram(deadline, ("HIL_ACTUATOR_CONTROLS for step {} (t={} us)", step_index, want_us))
             for msgid, pkt in _packets(data):
                 fields = self._decode(msgid, pkt)
                 if fields is None:
@@ -407,7 +412,7 @@ class SimLink(_Endpoint):
                     continue
                 if fields[0] != want_us:
                     self.stats.late["actuator"] += 1  # answer to an earlier tick (or garbage time)
-                    self.check_deadline(deadline, f"HIL_ACTUATOR_CONTROLS for step {step_index}")
+                    self.check_deadline(deadline, ("HIL_ACTUATOR_CONTROLS for step {}", step_index))
                     continue
                 del self._pending[step_index]
                 cmd = ActuatorCommand(fields[2], fields[3], fields[4], fields[5])  # ad.command_from_fields
