@@ -247,7 +247,9 @@ class CodecError(ValueError):
 _MCRF4XX = getattr(mavlink2, "mcrf4xx", None)
 
 
+_HEADER = struct.Struct("<BBBBBBBHB")  # magic, len, incompat, compat, seq, sysid, compid, msgid (24 bits)
 _CRC = struct.Struct("<H")
+_SIGN_TS = struct.Struct("<BIH")  # signing link id, timestamp (48 bits: low 32, high 16)
 _SIGN_TAIL = struct.Struct("<HBQ")  # CRC, signing link id, timestamp (48 of its 64 bits go on the wire)
 _CRC_SIGN_TAIL_LEN = 9  # CRC (2) + link id (1) + timestamp (6)
 _LAYOUTS: dict[int, tuple[struct.Struct, bytes, int, str]] = {}
@@ -327,12 +329,13 @@ class FastCodec:
         n = len(pkt)
         if n < 12 or pkt[0] != 0xFD:
             raise CodecError("malformed", "mavlink_adapter: not a MAVLink 2 packet")
-        mlen = pkt[1]
-        signed = pkt[2] & 0x01
+        _, mlen, iflags, _, _, sysid, compid, msgid, msgid_hi = _HEADER.unpack_from(pkt)
         end = 10 + mlen
+        signed = iflags & 0x01
         if n != end + (15 if signed else 2):
             raise CodecError("malformed", f"mavlink_adapter: packet length {n} does not match header")
-        msgid = pkt[7] | (pkt[8] << 8) | (pkt[9] << 16)
+        if msgid_hi:
+            msgid |= msgid_hi << 16
         got = _LAYOUTS.get(msgid)
         if got is None:
             try:
@@ -340,17 +343,17 @@ class FastCodec:
             except KeyError:
                 raise CodecError("unknown", f"mavlink_adapter: unknown message id {msgid}") from None
         layout, extra, size, name = got
-        if _crc_more(extra, _crc_more(pkt[1:end], 0xFFFF)) != (pkt[end] | (pkt[end + 1] << 8)):
+        if _crc_more(extra, _crc_more(pkt[1:end], 0xFFFF)) != _CRC.unpack_from(pkt, end)[0]:
             raise CodecError("crc", f"mavlink_adapter: bad CRC in {name}")
         key = self.key
         if key is not None:
             if not signed:
                 raise CodecError("unsigned", f"mavlink_adapter: unsigned {name} rejected (signing is on)")
-            sig_start = end + 2
-            if hashlib.sha256(key + pkt[: sig_start + 7]).digest()[:6] != pkt[sig_start + 7 :]:
+            if hashlib.sha256(key + pkt[:-6]).digest()[:6] != pkt[-6:]:
                 raise CodecError("bad_signature", f"mavlink_adapter: bad signature on {name}")
-            ts = int.from_bytes(pkt[sig_start + 1 : sig_start + 7], "little")
-            stream = (pkt[sig_start], pkt[5], pkt[6])
+            link_id, ts_lo, ts_hi = _SIGN_TS.unpack_from(pkt, end + 2)
+            ts = ts_lo | (ts_hi << 32)
+            stream = (link_id, sysid, compid)
             if ts <= self._streams.get(stream, -1):
                 raise CodecError("bad_signature", f"mavlink_adapter: replayed signature timestamp on {name}")
             self._streams[stream] = ts

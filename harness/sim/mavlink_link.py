@@ -201,6 +201,7 @@ class _Endpoint:
         self.config = config
         self.peer_ids = peer_ids  # (system id, component id) every accepted packet must carry
         self._peer_sys, self._peer_comp = peer_ids
+        self._peer_ids_bytes = bytes(peer_ids)  # header bytes 5 and 6 of every accepted packet
         self.stats = LinkStats()
         st = self.stats  # the per-packet counters, bound once
         self._sent_n, self._sent_b = st.sent_msgs_by_type, st.sent_bytes_by_type
@@ -307,7 +308,7 @@ class _Endpoint:
         if msgid < 0:
             st.parse_errors += 1
             return None
-        if pkt[5] != self._peer_sys or pkt[6] != self._peer_comp:
+        if pkt[5:7] != self._peer_ids_bytes:
             st.rejected_wrong_system += 1
             return None
         try:
@@ -498,7 +499,7 @@ class FcLink(_Endpoint):
             sensor = gps = None
             for msgid, pkt in _packets(data):
                 if msgid == _HIL_STATE_QUATERNION:  # truth is for the record: counted, not decoded here
-                    if pkt[5] == self._peer_sys and pkt[6] == self._peer_comp:
+                    if pkt[5:7] == self._peer_ids_bytes:
                         n, b = self._recv_n, self._recv_b
                         n[_NAME_HSQ] = n.get(_NAME_HSQ, 0) + 1
                         b[_NAME_HSQ] = b.get(_NAME_HSQ, 0) + len(pkt)

@@ -103,6 +103,9 @@ class GroundStationLog:
     Packets are stamped ``epoch_unix_s + t_s`` (the tlog writer may shift the
     record time, never the content). Sent as the flight controller (system 1,
     component 1) with its own MAVLink sequence, as a telemetry radio would see it.
+    Packed by :class:`~harness.sim.mavlink_adapter.FastCodec` from the values of
+    the adapter's ``*_args`` functions: the bytes pymavlink's encoders and
+    ``MAVLink.send`` would write (tested), at a fraction of their cost.
     """
 
     def __init__(self, tlog: TlogWriter, origin: "GeoOrigin", *, epoch_unix_s: float, heartbeat_hz: float = 1.0,
