@@ -136,27 +136,35 @@ def _u16(x: float) -> int:
 # Field tuples below are in WIRE order (pymavlink's ``ordered_fieldnames``,
 # arrays flattened), ready for ``FastCodec.pack`` / from ``FastCodec.unpack``.
 
+def _floats(a: Any) -> list[float]:
+    """``as_floats`` without its conversion for the arrays the per-step code holds (``tolist`` of a float
+    array gives the same Python floats)."""
+    return a.tolist() if type(a) is np.ndarray else as_floats(a)
+
+
 def hil_sensor_fields(time_usec: int, frame: SensorFrame | None) -> tuple:
     """HIL_SENSOR for one tick; ``frame=None`` gives ``fields_updated=0`` (tick without sample)."""
     if frame is None:
         return (time_usec, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0, 0)
     bits = IMU_BITS
-    a, g = as_floats(frame.accel_mps2), as_floats(frame.gyro_rps)
+    ax, ay, az = _floats(frame.accel_mps2)
+    gx, gy, gz = _floats(frame.gyro_rps)
     mx = my = mz = 0.0
     if frame.mag_b_gauss is not None:
-        mx, my, mz = as_floats(frame.mag_b_gauss)
+        mx, my, mz = _floats(frame.mag_b_gauss)
         bits |= MAG_BITS
     abs_p = alt = temp = 0.0
     if frame.baro_alt_m is not None:
         alt = float(frame.baro_alt_m)
-        abs_p, temp = isa_pressure_hpa(alt), isa_temperature_degc(alt)
+        abs_p = P0_PA * (1.0 - LAPSE_KPM * alt / T0_K) ** ISA_EXP / 100.0  # isa_pressure_hpa(alt)
+        temp = T0_K - LAPSE_KPM * alt - 273.15  # isa_temperature_degc(alt)
         bits |= BARO_BITS
     dp = 0.0
     if frame.airspeed_mps is not None:
         v = float(frame.airspeed_mps)
         dp = math.copysign(0.5 * RHO0_KGPM3 * v * v / 100.0, v)
         bits |= DIFF_PRESSURE_BIT
-    return (time_usec, a[0], a[1], a[2], g[0], g[1], g[2], mx, my, mz, abs_p, dp, alt, temp, bits, 0)
+    return (time_usec, ax, ay, az, gx, gy, gz, mx, my, mz, abs_p, dp, alt, temp, bits, 0)
 
 
 def hil_gps_fields(time_usec: int, p_ned_m: np.ndarray, v_ned_mps: np.ndarray, origin: GeoOrigin) -> tuple:
@@ -180,20 +188,19 @@ def sensor_frame_from_fields(sensor: tuple, gps: tuple | None, origin: GeoOrigin
     if bits & DIFF_PRESSURE_BIT:
         dp_pa = diff_p * 100.0
         airspeed = math.copysign(math.sqrt(2.0 * abs(dp_pa) / RHO0_KGPM3), dp_pa)
-    gps_p = gps_v = None
-    if gps is not None:
-        gps_p = origin.geodetic_to_ned(gps[1] * 1e-7, gps[2] * 1e-7, gps[3] * 1e-3)
-        gps_v = np.array([gps[7], gps[8], gps[9]]) * 0.01
-    return SensorFrame(
-        t_s=time_usec * 1e-6, gyro_rps=np.array([xgyro, ygyro, zgyro]), accel_mps2=np.array([xacc, yacc, zacc]),
-        mag_b_gauss=mag, baro_alt_m=baro, airspeed_mps=airspeed, gps_p_ned_m=gps_p, gps_v_ned_mps=gps_v,
-    )
+    if gps is None:  # (positional: SensorFrame's field order)
+        return SensorFrame(time_usec * 1e-6, np.array([xgyro, ygyro, zgyro]), np.array([xacc, yacc, zacc]), mag, baro,
+                           airspeed)
+    gps_p = origin.geodetic_to_ned(gps[1] * 1e-7, gps[2] * 1e-7, gps[3] * 1e-3)
+    gps_v = np.array([gps[7], gps[8], gps[9]]) * 0.01
+    return SensorFrame(time_usec * 1e-6, np.array([xgyro, ygyro, zgyro]), np.array([xacc, yacc, zacc]), mag, baro,
+                       airspeed, gps_p, gps_v)
 
 
 def hil_state_quaternion_fields(time_usec: int, truth: TruthState, origin: GeoOrigin) -> tuple:
     """HIL_STATE_QUATERNION from the truth (indicated airspeed = ISA equivalent airspeed)."""
     lat, lon, alt = origin.ned_to_geodetic(truth.p_ned_m)
-    w, v, f = as_floats(truth.omega_b_rps), as_floats(truth.v_ned_mps), as_floats(truth.f_b_mps2)
+    w, v, f = _floats(truth.omega_b_rps), _floats(truth.v_ned_mps), _floats(truth.f_b_mps2)
     sigma = max(0.0, 1.0 - LAPSE_KPM * truth.alt_msl_m / T0_K) ** (ISA_EXP - 1.0)
     mg = 1000.0 / G0_MPS2
     return (time_usec, *euler_to_quaternion(truth.euler_rad), w[0], w[1], w[2],
@@ -240,10 +247,13 @@ class CodecError(ValueError):
 _MCRF4XX = getattr(mavlink2, "mcrf4xx", None)
 
 
-_HEADER = struct.Struct("<BBBBBBBHB")
+_HEADER = struct.Struct("<BBBBBBBHB")  # magic, len, incompat, compat, seq, sysid, compid, msgid (24 bits)
 _CRC = struct.Struct("<H")
-_SIGN_TS = struct.Struct("<BQ")
-_LAYOUTS: dict[int, tuple[struct.Struct, bytes]] = {}
+_SIGN_TS = struct.Struct("<BIH")  # signing link id, timestamp (48 bits: low 32, high 16)
+_SIGN_TAIL = struct.Struct("<HBQ")  # CRC, signing link id, timestamp (48 of its 64 bits go on the wire)
+_CRC_SIGN_TAIL_LEN = 9  # CRC (2) + link id (1) + timestamp (6)
+_LAYOUTS: dict[int, tuple[struct.Struct, bytes, int, str]] = {}
+_ZEROS = bytes(256)
 
 
 def _crc16_more(buf: bytes | memoryview, crc: int) -> int:
@@ -261,13 +271,18 @@ def _crc16_more(buf: bytes | memoryview, crc: int) -> int:
 _crc_more = _MCRF4XX if _MCRF4XX is not None else _crc16_more
 
 
-def _layout(msgid: int) -> tuple[struct.Struct, bytes]:
-    """(wire struct, CRC_EXTRA byte) of a message id, from pymavlink's message class (cached)."""
+def _layout(msgid: int) -> tuple[struct.Struct, bytes, int, str]:
+    """(wire struct, CRC_EXTRA byte, payload size, name) of a message id, from pymavlink's message class (cached);
+    KeyError for an id the dialect does not know."""
     got = _LAYOUTS.get(msgid)
     if got is None:
         cls = mavlink2.mavlink_map[msgid]
-        got = _LAYOUTS[msgid] = (cls.unpacker, bytes((cls.crc_extra,)))
+        got = _LAYOUTS[msgid] = (cls.unpacker, bytes((cls.crc_extra,)), cls.unpacker.size, cls.msgname)
     return got
+
+
+for _mid in (MSG_ID_HIL_SENSOR, MSG_ID_HIL_GPS, MSG_ID_HIL_STATE_QUATERNION, MSG_ID_HIL_ACTUATOR_CONTROLS):
+    _layout(_mid)  # the per-step messages are in the cache from the start
 
 
 class FastCodec:
@@ -287,54 +302,66 @@ class FastCodec:
         self.timestamp = timestamp0  # 10 us units since 2015-01-01
         self.seq = 0
         self._streams: dict[tuple[int, int, int], int] = {}
+        self._heads: dict[int, bytes] = {}  # msgid -> header bytes after the sequence number
 
     def pack(self, msgid: int, fields: tuple) -> bytes:
-        layout, extra = _LAYOUTS.get(msgid) or _layout(msgid)
+        layout, extra, _, _ = _LAYOUTS.get(msgid) or _layout(msgid)
         payload = layout.pack(*fields).rstrip(b"\0") or b"\0"
+        head = self._heads.get(msgid)
+        if head is None:
+            head = self._heads[msgid] = bytes((self.system_id, self.component_id, msgid & 0xFF, (msgid >> 8) & 0xFF,
+                                                msgid >> 16))
+        seq = self.seq
+        self.seq = (seq + 1) & 0xFF
         key = self.key
-        body = _HEADER.pack(0xFD, len(payload), 1 if key is not None else 0, 0, self.seq,
-                            self.system_id, self.component_id, msgid & 0xFFFF, msgid >> 16) + payload
-        self.seq = (self.seq + 1) & 0xFF
-        pkt = body + _CRC.pack(_crc_more(extra, _crc_more(memoryview(body)[1:], 0xFFFF)))  # CRC from len to payload
-        if key is not None:
-            pkt += _SIGN_TS.pack(self.link_id, self.timestamp)[:7]
-            pkt += hashlib.sha256(key + pkt).digest()[:6]
-            self.timestamp += 1
-        return pkt
+        # the CRC runs from the length byte to the end of the payload, then over CRC_EXTRA
+        body = bytes((len(payload), 1 if key is not None else 0, 0, seq)) + head + payload
+        crc = _crc_more(extra, _crc_more(body, 0xFFFF))
+        if key is None:
+            return b"\xfd" + body + _CRC.pack(crc)
+        ts = self.timestamp
+        self.timestamp = ts + 1
+        pkt = b"\xfd" + body + _SIGN_TAIL.pack(crc, self.link_id, ts)[:_CRC_SIGN_TAIL_LEN]
+        return pkt + hashlib.sha256(key + pkt).digest()[:6]
 
     def unpack(self, pkt: bytes) -> tuple[int, tuple]:
         """(msgid, wire-order fields) of one complete MAVLink 2 packet; raises CodecError."""
-        if len(pkt) < 12 or pkt[0] != 0xFD:
+        n = len(pkt)
+        if n < 12 or pkt[0] != 0xFD:
             raise CodecError("malformed", "mavlink_adapter: not a MAVLink 2 packet")
-        mlen, iflags = pkt[1], pkt[2]
-        signed = iflags & 0x01
+        _, mlen, iflags, _, _, sysid, compid, msgid, msgid_hi = _HEADER.unpack_from(pkt)
         end = 10 + mlen
-        if len(pkt) != end + 2 + (13 if signed else 0):
-            raise CodecError("malformed", f"mavlink_adapter: packet length {len(pkt)} does not match header")
-        msgid = pkt[7] | (pkt[8] << 8) | (pkt[9] << 16)
-        cls = mavlink2.mavlink_map.get(msgid)
-        if cls is None:
-            raise CodecError("unknown", f"mavlink_adapter: unknown message id {msgid}")
-        layout, extra = _LAYOUTS.get(msgid) or _layout(msgid)
-        if _crc_more(extra, _crc_more(memoryview(pkt)[1:end], 0xFFFF)) != (pkt[end] | (pkt[end + 1] << 8)):
-            raise CodecError("crc", f"mavlink_adapter: bad CRC in {cls.msgname}")
-        if self.key is not None:
+        signed = iflags & 0x01
+        if n != end + (15 if signed else 2):
+            raise CodecError("malformed", f"mavlink_adapter: packet length {n} does not match header")
+        if msgid_hi:
+            msgid |= msgid_hi << 16
+        got = _LAYOUTS.get(msgid)
+        if got is None:
+            try:
+                got = _layout(msgid)
+            except KeyError:
+                raise CodecError("unknown", f"mavlink_adapter: unknown message id {msgid}") from None
+        layout, extra, size, name = got
+        if _crc_more(extra, _crc_more(pkt[1:end], 0xFFFF)) != _CRC.unpack_from(pkt, end)[0]:
+            raise CodecError("crc", f"mavlink_adapter: bad CRC in {name}")
+        key = self.key
+        if key is not None:
             if not signed:
-                raise CodecError("unsigned", f"mavlink_adapter: unsigned {cls.msgname} rejected (signing is on)")
-            sig_start = end + 2
-            if hashlib.sha256(self.key + pkt[: sig_start + 7]).digest()[:6] != pkt[sig_start + 7 :]:
-                raise CodecError("bad_signature", f"mavlink_adapter: bad signature on {cls.msgname}")
-            ts = int.from_bytes(pkt[sig_start + 1 : sig_start + 7], "little")
-            stream = (pkt[sig_start], pkt[5], pkt[6])
+                raise CodecError("unsigned", f"mavlink_adapter: unsigned {name} rejected (signing is on)")
+            if hashlib.sha256(key + pkt[:-6]).digest()[:6] != pkt[-6:]:
+                raise CodecError("bad_signature", f"mavlink_adapter: bad signature on {name}")
+            link_id, ts_lo, ts_hi = _SIGN_TS.unpack_from(pkt, end + 2)
+            ts = ts_lo | (ts_hi << 32)
+            stream = (link_id, sysid, compid)
             if ts <= self._streams.get(stream, -1):
-                raise CodecError("bad_signature", f"mavlink_adapter: replayed signature timestamp on {cls.msgname}")
+                raise CodecError("bad_signature", f"mavlink_adapter: replayed signature timestamp on {name}")
             self._streams[stream] = ts
-            self.timestamp = max(self.timestamp, ts)
-        payload = pkt[10:end]
-        size = layout.size
-        if len(payload) < size:
-            payload = payload + bytes(size - len(payload))
-        return msgid, layout.unpack(payload[:size])
+            if ts > self.timestamp:
+                self.timestamp = ts
+        if mlen < size:  # MAVLink 2 cut the payload's trailing zeros
+            return msgid, layout.unpack(pkt[10:end] + _ZEROS[: size - mlen])
+        return msgid, layout.unpack_from(pkt, 10)
 
 
 def split_packets(data: bytes) -> list[tuple[int, bytes]]:
@@ -359,35 +386,63 @@ def split_packets(data: bytes) -> list[tuple[int, bytes]]:
     return out
 
 
-def encode_heartbeat(mav: mavlink2.MAVLink) -> mavlink2.MAVLink_heartbeat_message:
-    """HEARTBEAT of a helicopter in HIL, armed and active."""
-    return mav.heartbeat_encode(
-        mavlink2.MAV_TYPE_HELICOPTER, mavlink2.MAV_AUTOPILOT_GENERIC,
-        HIL_MODE | mavlink2.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, 0, mavlink2.MAV_STATE_ACTIVE,
-    )
+# The ground-station set. Each message has an ``*_args`` function giving its values in the order of
+# pymavlink's ``X_encode`` (extension fields written out), so that the same values make either a pymavlink
+# message (``encode_*``, the live GCS stream) or, through :func:`wire_order`, a FastCodec packet (the tlog's
+# ground-station set): the bytes are the same (tested).
+
+MSG_ID_HEARTBEAT = mavlink2.MAVLINK_MSG_ID_HEARTBEAT
+MSG_ID_SYS_STATUS = mavlink2.MAVLINK_MSG_ID_SYS_STATUS
+MSG_ID_ATTITUDE = mavlink2.MAVLINK_MSG_ID_ATTITUDE
+MSG_ID_GLOBAL_POSITION_INT = mavlink2.MAVLINK_MSG_ID_GLOBAL_POSITION_INT
+MSG_ID_VFR_HUD = mavlink2.MAVLINK_MSG_ID_VFR_HUD
+MSG_ID_GPS_RAW_INT = mavlink2.MAVLINK_MSG_ID_GPS_RAW_INT
+_WIRE_ORDER: dict[int, tuple[int, ...]] = {}
 
 
-def encode_sys_status(mav: mavlink2.MAVLink) -> mavlink2.MAVLink_sys_status_message:
+def wire_order(msgid: int, args: tuple) -> tuple:
+    """A message's values from encode order (all fields, extensions included) to wire order (FastCodec's)."""
+    perm = _WIRE_ORDER.get(msgid)
+    if perm is None:
+        cls = mavlink2.mavlink_map[msgid]
+        if any(cls.array_lengths):
+            raise ValueError(f"mavlink_adapter.wire_order: {cls.msgname} has array fields (not supported)")
+        perm = _WIRE_ORDER[msgid] = tuple(cls.fieldnames.index(name) for name in cls.ordered_fieldnames)
+    if len(args) != len(perm):
+        raise ValueError(f"mavlink_adapter.wire_order: message {msgid} has {len(perm)} fields, got {len(args)}")
+    return tuple([args[i] for i in perm])
+
+
+_SYS_STATUS_SENSORS = (mavlink2.MAV_SYS_STATUS_SENSOR_3D_GYRO | mavlink2.MAV_SYS_STATUS_SENSOR_3D_ACCEL
+                       | mavlink2.MAV_SYS_STATUS_SENSOR_ABSOLUTE_PRESSURE
+                       | mavlink2.MAV_SYS_STATUS_SENSOR_DIFFERENTIAL_PRESSURE | mavlink2.MAV_SYS_STATUS_SENSOR_GPS)
+
+
+def heartbeat_args() -> tuple:
+    """HEARTBEAT of a helicopter in HIL, armed and active (MAVLink version 3, pymavlink's default)."""
+    return (mavlink2.MAV_TYPE_HELICOPTER, mavlink2.MAV_AUTOPILOT_GENERIC,
+            HIL_MODE | mavlink2.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, 0, mavlink2.MAV_STATE_ACTIVE, 3)
+
+
+def sys_status_args() -> tuple:
     """SYS_STATUS of a simulated aircraft: sensors present and healthy, no battery model (unknown values)."""
-    sensors = (mavlink2.MAV_SYS_STATUS_SENSOR_3D_GYRO | mavlink2.MAV_SYS_STATUS_SENSOR_3D_ACCEL
-               | mavlink2.MAV_SYS_STATUS_SENSOR_ABSOLUTE_PRESSURE | mavlink2.MAV_SYS_STATUS_SENSOR_DIFFERENTIAL_PRESSURE
-               | mavlink2.MAV_SYS_STATUS_SENSOR_GPS)
+    sensors = _SYS_STATUS_SENSORS
     # voltage UINT16_MAX, current and remaining -1: "not sent" in the MAVLink definition
-    return mav.sys_status_encode(sensors, sensors, sensors, 0, 0xFFFF, -1, -1, 0, 0, 0, 0, 0, 0)
+    return (sensors, sensors, sensors, 0, 0xFFFF, -1, -1, 0, 0, 0, 0, 0, 0, 0, 0, 0)
 
 
-def encode_gps_raw_int(mav: mavlink2.MAVLink, t_s: float, state: TruthState, origin: GeoOrigin) -> Any:
+def gps_raw_int_args(t_s: float, state: TruthState, origin: GeoOrigin) -> tuple:
     """GPS_RAW_INT (3D fix) from a state at ``t_s`` [s]: what mavsummarize measures a flight's distance on."""
     lat, lon, alt = origin.ned_to_geodetic(state.p_ned_m)
     v = state.v_ned_mps
     cog_cdeg = int(round(math.degrees(math.atan2(float(v[1]), float(v[0]))) % 360.0 * 100.0)) % 36000
-    return mav.gps_raw_int_encode(t_to_usec(t_s), mavlink2.GPS_FIX_TYPE_3D_FIX, int(round(lat * 1e7)),
-                                  int(round(lon * 1e7)), int(round(alt * 1000.0)), 100, 150,
-                                  int(round(math.hypot(float(v[0]), float(v[1])) * 100.0)), cog_cdeg, 12)
+    return (t_to_usec(t_s), mavlink2.GPS_FIX_TYPE_3D_FIX, int(round(lat * 1e7)), int(round(lon * 1e7)),
+            int(round(alt * 1000.0)), 100, 150, int(round(math.hypot(float(v[0]), float(v[1])) * 100.0)), cog_cdeg, 12,
+            0, 0, 0, 0, 0, 0)
 
 
-def encode_gcs_state(mav: mavlink2.MAVLink, t_s: float, truth: TruthState, origin: GeoOrigin, throttle_pct: int = 0) -> list[Any]:
-    """ATTITUDE, GLOBAL_POSITION_INT and VFR_HUD for a ground station from a state at ``t_s`` [s].
+def gcs_state_args(t_s: float, truth: TruthState, origin: GeoOrigin, throttle_pct: int = 0) -> list[tuple[int, tuple]]:
+    """(msgid, values) of ATTITUDE, GLOBAL_POSITION_INT and VFR_HUD for a ground station from a state at ``t_s``.
 
     ``truth`` may be a TruthState or anything with the same ``p_ned_m``,
     ``v_ned_mps``, ``euler_rad``, ``omega_b_rps``, ``airspeed_mps`` (an
@@ -399,11 +454,36 @@ def encode_gcs_state(mav: mavlink2.MAVLink, t_s: float, truth: TruthState, origi
     agl = float(getattr(truth, "agl_m", -float(truth.p_ned_m[2])))
     hdg_deg = math.degrees(float(e[2])) % 360.0
     return [
-        mav.attitude_encode(t_ms, float(e[0]), float(e[1]), float(e[2]), float(w[0]), float(w[1]), float(w[2])),
-        mav.global_position_int_encode(
+        (MSG_ID_ATTITUDE, (t_ms, float(e[0]), float(e[1]), float(e[2]), float(w[0]), float(w[1]), float(w[2]))),
+        (MSG_ID_GLOBAL_POSITION_INT, (
             t_ms, int(round(lat * 1e7)), int(round(lon * 1e7)), int(round(alt * 1000.0)), int(round(agl * 1000.0)),
             _i16(v[0] * 100.0), _i16(v[1] * 100.0), _i16(v[2] * 100.0), int(round(hdg_deg * 100.0)) % 36000,
-        ),
-        mav.vfr_hud_encode(float(truth.airspeed_mps), math.hypot(float(v[0]), float(v[1])), int(round(hdg_deg)) % 360,
-                           int(throttle_pct), float(alt), -float(v[2])),
+        )),
+        (MSG_ID_VFR_HUD, (float(truth.airspeed_mps), math.hypot(float(v[0]), float(v[1])), int(round(hdg_deg)) % 360,
+                          int(throttle_pct), float(alt), -float(v[2]))),
     ]
+
+
+def encode_heartbeat(mav: mavlink2.MAVLink) -> mavlink2.MAVLink_heartbeat_message:
+    """HEARTBEAT of a helicopter in HIL, armed and active."""
+    return mav.heartbeat_encode(*heartbeat_args())
+
+
+def encode_sys_status(mav: mavlink2.MAVLink) -> mavlink2.MAVLink_sys_status_message:
+    """SYS_STATUS of a simulated aircraft (:func:`sys_status_args`)."""
+    return mav.sys_status_encode(*sys_status_args())
+
+
+def encode_gps_raw_int(mav: mavlink2.MAVLink, t_s: float, state: TruthState, origin: GeoOrigin) -> Any:
+    """GPS_RAW_INT (3D fix) from a state at ``t_s`` [s] (:func:`gps_raw_int_args`)."""
+    return mav.gps_raw_int_encode(*gps_raw_int_args(t_s, state, origin))
+
+
+_ENCODERS = {MSG_ID_ATTITUDE: "attitude_encode", MSG_ID_GLOBAL_POSITION_INT: "global_position_int_encode",
+             MSG_ID_VFR_HUD: "vfr_hud_encode"}
+
+
+def encode_gcs_state(mav: mavlink2.MAVLink, t_s: float, truth: TruthState, origin: GeoOrigin, throttle_pct: int = 0) -> list[Any]:
+    """ATTITUDE, GLOBAL_POSITION_INT and VFR_HUD for a ground station from a state at ``t_s`` [s]
+    (:func:`gcs_state_args`), as pymavlink messages."""
+    return [getattr(mav, _ENCODERS[msgid])(*args) for msgid, args in gcs_state_args(t_s, truth, origin, throttle_pct)]
