@@ -335,6 +335,11 @@ class Recorder:
         except RuntimeError:
             pass
         rec.disconnect()
+        del rec
+        # rerun keeps a dropped stream's batcher and sink threads (and their memory) until a sweep, as rr.init
+        # does: a run's recording left 3.0 MB behind without it, 1.4 MB with it (measured, 40 in a row). The
+        # rest is the stream send_blueprint makes, which rerun 0.46 never frees: pool workers are recycled.
+        rr.bindings.flush_and_cleanup_orphaned_recordings()
         tmp, self._tmp_path = self._tmp_path, None
         if tmp is not None and self.save_path is not None:
             try:
