@@ -766,7 +766,11 @@ def cmd_demo(args: argparse.Namespace) -> int:
 def cmd_make_demos(args: argparse.Namespace) -> int:
     from harness.pilot.demos import generate_demo_logs
 
-    files = generate_demo_logs(args.out, seed=args.seed, n_flights=args.flights, turns_per_flight=args.turns)
+    from harness.ci.progress import Progress
+
+    with Progress(args.flights, "demonstration flights", enabled=not args.quiet) as bar:
+        files = generate_demo_logs(args.out, seed=args.seed, n_flights=args.flights, turns_per_flight=args.turns,
+                                   on_flight=lambda k: bar.advance())
     for f in files:
         print(f)
     if args.save or args.connect:  # the flights as extract --save shows them: each log whole, every candidate turn
@@ -1068,6 +1072,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=_bounded("seed"), default=7, help="the bundled set uses 7")
     p.add_argument("--flights", type=_bounded("flights"), default=3)
     p.add_argument("--turns", type=_bounded("turns"), default=6, help="complete turns per flight (each flight then ends mid-turn)")
+    p.add_argument("--quiet", action="store_true", help="no progress (flights done, ETA) on stderr")
     _add_rerun_args(p)  # the generated logs, as extract --save records them
     p.set_defaults(func=cmd_make_demos)
 

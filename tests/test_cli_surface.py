@@ -128,3 +128,23 @@ def test_make_demos_takes_save(tmp_path, capsys):
 def test_demo_takes_save_and_monte_carlo():
     args = build_parser().parse_args(["demo", "--save", "d.rrd", "--monte-carlo", "3"])
     assert args.save == "d.rrd" and args.monte_carlo == 3 and args.connect is False
+
+
+def test_make_demos_says_its_progress_off_a_terminal(tmp_path, capsys, monkeypatch):
+    import harness.ci.progress as progress
+
+    seen = []
+    real_advance = progress.Progress.advance
+
+    def advance(self, failed=False):  # each flight reported as it is written, not all at the end
+        seen.append(len(list((tmp_path / "logs").glob("flight_*.tlog"))))
+        real_advance(self, failed)
+
+    monkeypatch.setattr(progress.Progress, "advance", advance)
+    rc, out, err = run_cli(["make-demos", "--out", str(tmp_path / "logs"), "--flights", "2", "--turns", "1"], capsys)
+    assert rc == 0, err
+    assert seen == [1, 2]
+    assert "heliturn: demonstration flights 2/2 done, 0 failed" in err  # captured stderr: not a terminal
+    rc, _, err = run_cli(["make-demos", "--out", str(tmp_path / "q"), "--flights", "1", "--turns", "1", "--quiet"],
+                         capsys)
+    assert rc == 0 and "demonstration flights" not in err

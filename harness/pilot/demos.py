@@ -16,7 +16,7 @@ import hashlib
 import json
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, Callable
 
 import numpy as np
 from pymavlink.dialects.v20 import common as mavlink2
@@ -265,13 +265,15 @@ def turn_summary(result: FlightResult) -> list[dict[str, Any]]:
 
 def generate_demo_logs(out_dir: str | Path, seed: int = 7, n_flights: int = 3, turns_per_flight: int = 6,
                        settings: DemoSettings | None = None, epoch_unix_s: float = DEFAULT_EPOCH_UNIX_S,
-                       aircraft: str | Path = DEFAULT_AIRCRAFT) -> list[Path]:
+                       aircraft: str | Path = DEFAULT_AIRCRAFT,
+                       on_flight: Callable[[int], None] | None = None) -> list[Path]:
     """Fly ``n_flights`` seeded pilot flights and write ``flight_<k>.tlog`` + ``manifest.json`` into ``out_dir``.
 
     Deterministic: the same arguments give byte-identical files (tlog times are
     ``epoch_unix_s`` + one hour per flight + sim time; no wall clock). ``settings``
     overrides everything but ``n_flights``/``turns_per_flight`` when given.
-    Returns the tlog paths (the manifest is ``out_dir / "manifest.json"``).
+    Returns the tlog paths (the manifest is ``out_dir / "manifest.json"``). ``on_flight(k)`` is called as
+    flight ``k`` has been written (the CLI's progress: :mod:`harness.ci.progress`).
     """
     st = dataclasses.replace(settings or DemoSettings(), n_flights=int(n_flights), turns_per_flight=int(turns_per_flight))
     out = Path(out_dir)
@@ -292,6 +294,8 @@ def generate_demo_logs(out_dir: str | Path, seed: int = 7, n_flights: int = 3, t
                         "profile": {f.name: getattr(profile, f.name) for f in dataclasses.fields(profile)
                                     if f.name != "turns"},
                         "turns": turn_summary(res)})
+        if on_flight is not None:
+            on_flight(k)
     manifest = {"format": "heliturn-pilot-demos", "version": 1, "seed": int(seed), "generator": "harness.pilot",
                 "settings": dataclasses.asdict(st), "epoch_unix_s": epoch_unix_s,
                 "telemetry_rates_hz": dataclasses.asdict(TelemetryRates()), "aircraft": Path(str(aircraft)).stem,
