@@ -674,7 +674,7 @@ def cmd_regress(args: argparse.Namespace) -> int:
     if baseline and not args.update_baseline:  # applied to each outcome as it is read from results.jsonl
         outcomes = outcomes.with_transform(reporting.baseline_check(baseline))
     if args.update_baseline:
-        reporting.write_json(reporting.updated_baseline(outcomes, baseline), args.baseline)
+        reporting.write_updated_baseline(outcomes, baseline, args.baseline)
     if args.junit:
         reporting.write_junit(outcomes, args.junit, started_unix_s=started, wall_s=time.perf_counter() - t0)
     if args.json:

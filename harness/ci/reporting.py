@@ -344,16 +344,56 @@ def compare_baseline(outcomes: list[Outcome], baseline: Baseline) -> None:
         check(o)
 
 
-def updated_baseline(outcomes: Sequence[Outcome], old: Baseline) -> dict[str, Any]:
+def _baseline_entry(o: Outcome) -> dict[str, Any] | None:
+    """An outcome's metrics as its baseline entry, when its expectations held (else None)."""
+    if o.failures or o.status != "completed":
+        return None
+    return {k: o.metrics[k] for k in BASELINE_TOLERANCES if k in o.metrics}
+
+
+def updated_baseline(outcomes: Iterable[Outcome], old: Baseline) -> dict[str, Any]:
     """Baseline with the metrics of every outcome whose expectations held (a regression against the old
     baseline is accepted: that is what updating means); failing ones keep their old entry. The old
-    baseline's tolerances are kept."""
+    baseline's tolerances are kept. (:func:`write_updated_baseline` writes the same without holding it.)"""
     scen = dict(old.scenarios)
     for o in outcomes:
-        if not o.failures and o.status == "completed":
-            scen[o.name] = {k: o.metrics[k] for k in BASELINE_TOLERANCES if k in o.metrics}
+        entry = _baseline_entry(o)
+        if entry is not None:
+            scen[o.name] = entry
     return {"format": BASELINE_FORMAT, "version": 1, "tolerances": {k: list(v) for k, v in old.tolerances.items()},
             "scenarios": dict(sorted(scen.items()))}
+
+
+def write_updated_baseline(outcomes: Iterable[Outcome], old: Baseline, path: str | Path) -> Path:
+    """:func:`updated_baseline` written to ``path`` (atomically) as the outcomes are read, one at a time:
+    runs in suite order, then the old baseline's entries for runs not in this suite. Nothing proportional to
+    the run count is held beyond the old baseline itself (loaded already, for the comparison)."""
+    untouched = dict.fromkeys(old.scenarios)  # old entries no run of this suite replaces (yet)
+    head = {"format": BASELINE_FORMAT, "version": 1,
+            "tolerances": {k: list(v) for k, v in old.tolerances.items()}}
+
+    def entries():
+        for o in outcomes:
+            untouched.pop(o.name, None)
+            entry = _baseline_entry(o)
+            if entry is None:  # a failed run keeps its old entry, if it had one
+                entry = old.scenarios.get(o.name)
+            if entry is not None:
+                yield o.name, entry
+        for name in untouched:
+            yield name, old.scenarios[name]
+
+    with atomic_write(path) as fh:
+        fh.write("{\n")
+        for k, v in head.items():
+            fh.write(f"  {json.dumps(k)}: {json.dumps(v)},\n")
+        fh.write('  "scenarios": {')
+        sep = "\n    "
+        for name, entry in entries():
+            fh.write(f"{sep}{json.dumps(name)}: {json.dumps(entry, default=str)}")
+            sep = ",\n    "
+        fh.write("\n  }\n}\n")
+    return Path(path)
 
 
 def output_console(file: Any = None):
@@ -368,36 +408,134 @@ def output_console(file: Any = None):
     return Console(file=file, width=None if tty else 100_000, soft_wrap=not tty)
 
 
-def print_table(outcomes: Sequence[Outcome], console=None) -> None:
+TABLE_RUNS_MAX = 40  # up to this many runs: one row each; more: one row per scenario, plus the failed runs
+TABLE_FAILED_MAX = 40  # failed runs listed one per row under the per-scenario table (the rest are counted)
+_RUN_COLUMNS = ("scenario", "result", "bank rms/max deg", "sideslip rms/max deg", "alt dev ft", "hdg err deg",
+                "upsilon flown deg/s", "reason")
+
+
+def _run_row(o: Outcome) -> tuple[str, ...]:
     from rich.markup import escape
+
+    m = o.metrics
+
+    def f(key: str, fmt: str = ".2f") -> str:
+        v = m.get(key)
+        return "-" if v is None else format(v, fmt)
+
+    return (  # names and messages are text, not markup ("give [weights] or ...")
+        escape(o.name),
+        "[green]PASS[/green]" if o.passed else "[red]FAIL[/red]",
+        f"{f('bank_rms_err_deg')}/{f('bank_max_err_deg')}",
+        f"{f('sideslip_rms_deg')}/{f('sideslip_max_deg')}",
+        f("altitude_max_dev_ft", ".1f"),
+        f("heading_change_error_deg"),
+        f("upsilon_flown_deg_s"),
+        escape("; ".join(list(o.failures) + list(o.regressions))),
+    )
+
+
+def _scenario_of(o: Outcome) -> str:
+    """The scenario a run belongs to: its name without the Monte Carlo sample (``NAME#K`` -> ``NAME``)."""
+    return o.name.rpartition("#")[0] if "#" in o.name else o.name
+
+
+class _ScenarioStats:
+    """Running per-scenario figures for the summary table: counts, the worst of each error metric, and the
+    mean and range of the flown upsilon (constant memory per scenario)."""
+
+    WORST = ("bank_rms_err_deg", "bank_max_err_deg", "sideslip_rms_deg", "sideslip_max_deg",
+             "altitude_max_dev_ft", "heading_change_error_deg")
+
+    def __init__(self) -> None:
+        self.runs = self.failed = 0
+        self.worst: dict[str, float] = {}
+        self.u_sum, self.u_n, self.u_min, self.u_max = 0.0, 0, math.inf, -math.inf
+
+    def add(self, o: Outcome) -> None:
+        self.runs += 1
+        self.failed += not o.passed
+        for k in self.WORST:
+            v = o.metrics.get(k)
+            if isinstance(v, (int, float)) and math.isfinite(v):
+                self.worst[k] = max(self.worst.get(k, -math.inf), abs(float(v)))
+        u = o.metrics.get("upsilon_flown_deg_s")
+        if isinstance(u, (int, float)) and math.isfinite(u):
+            self.u_sum, self.u_n = self.u_sum + u, self.u_n + 1
+            self.u_min, self.u_max = min(self.u_min, u), max(self.u_max, u)
+
+    def row(self, name: str) -> tuple[str, ...]:
+        from rich.markup import escape
+
+        def w(key: str, fmt: str = ".2f") -> str:
+            v = self.worst.get(key)
+            return "-" if v is None else format(v, fmt)
+
+        ups = f"{self.u_sum / self.u_n:.2f} ({self.u_min:.2f}, {self.u_max:.2f})" if self.u_n else "-"
+        return (escape(name), str(self.runs), str(self.runs - self.failed),
+                f"[red]{self.failed}[/red]" if self.failed else "0",
+                f"{w('bank_rms_err_deg')}/{w('bank_max_err_deg')}", f"{w('sideslip_rms_deg')}/{w('sideslip_max_deg')}",
+                w("altitude_max_dev_ft", ".1f"), w("heading_change_error_deg"), escape(ups))
+
+
+def print_table(outcomes: Sequence[Outcome], console=None, *, runs_max: int = TABLE_RUNS_MAX,
+                failed_max: int = TABLE_FAILED_MAX) -> None:
+    """The suite on the terminal. Up to ``runs_max`` runs: a row per run. More: a row per scenario (runs,
+    passed, failed, the worst of each error metric, the flown upsilon's mean and range), then the first
+    ``failed_max`` failed runs a row each and the count of the others; made in one pass over ``outcomes``,
+    so that what is held does not grow with the run count. Then every shown failure's messages in full, and
+    the counts."""
     from rich.table import Table
 
     console = console or output_console()
-    t = Table(title="heliturn scenarios")
-    for col in ("scenario", "result", "bank rms/max deg", "sideslip rms/max deg", "alt dev ft", "hdg err deg",
-                "upsilon flown deg/s", "reason"):
-        t.add_column(col)
-    for o in outcomes:
-        m = o.metrics
-
-        def f(key: str, fmt: str = ".2f") -> str:
-            v = m.get(key)
-            return "-" if v is None else format(v, fmt)
-
-        reasons = list(o.failures) + list(o.regressions)
-        t.add_row(  # names and messages are text, not markup ("give [weights] or ...")
-            escape(o.name),
-            "[green]PASS[/green]" if o.passed else "[red]FAIL[/red]",
-            f"{f('bank_rms_err_deg')}/{f('bank_max_err_deg')}",
-            f"{f('sideslip_rms_deg')}/{f('sideslip_max_deg')}",
-            f("altitude_max_dev_ft", ".1f"),
-            f("heading_change_error_deg"),
-            f("upsilon_flown_deg_s"),
-            escape("; ".join(reasons)),
-        )
-    console.print(t)
-    for o in outcomes:
-        for msg in list(o.failures) + list(o.regressions):
-            console.print(f"FAIL {o.name}: {msg}", soft_wrap=True, highlight=False, markup=False)
-    n_fail = sum(not o.passed for o in outcomes)
-    console.print(f"{len(outcomes) - n_fail} passed, {n_fail} failed")
+    n_total = n_fail = 0
+    shown: list[tuple[str, list[str]]] = []  # (name, messages) of the runs with a row, for the FAIL lines
+    if len(outcomes) <= runs_max:
+        t = Table(title="heliturn scenarios")
+        for col in _RUN_COLUMNS:
+            t.add_column(col)
+        for o in outcomes:
+            n_total += 1
+            n_fail += not o.passed
+            t.add_row(*_run_row(o))
+            shown.append((o.name, list(o.failures) + list(o.regressions)))
+        console.print(t)
+        more_failed = 0
+    else:
+        stats: dict[str, _ScenarioStats] = {}
+        failed_rows: list[tuple[str, ...]] = []
+        more_failed = 0
+        for o in outcomes:
+            n_total += 1
+            stats.setdefault(_scenario_of(o), _ScenarioStats()).add(o)
+            if o.passed:
+                continue
+            n_fail += 1
+            if len(failed_rows) < failed_max:
+                failed_rows.append(_run_row(o))
+                shown.append((o.name, list(o.failures) + list(o.regressions)))
+            else:
+                more_failed += 1
+        t = Table(title=f"heliturn scenarios: {n_total} runs (worst of each metric over a scenario's runs)")
+        for col in ("scenario", "runs", "passed", "failed", "bank rms/max deg", "sideslip rms/max deg", "alt dev ft",
+                    "hdg err deg", "upsilon flown deg/s: mean (min, max)"):
+            t.add_column(col)
+        for name, st in stats.items():
+            t.add_row(*st.row(name))
+        console.print(t)
+        if failed_rows:
+            shown_n = len(failed_rows)
+            title = (f"failed runs ({shown_n} of {n_fail})" if more_failed else f"failed runs ({n_fail})")
+            ft = Table(title=title)
+            for col in _RUN_COLUMNS:
+                ft.add_column(col)
+            for row in failed_rows:
+                ft.add_row(*row)
+            console.print(ft)
+    for name, msgs in shown:
+        for msg in msgs:
+            console.print(f"FAIL {name}: {msg}", soft_wrap=True, highlight=False, markup=False)
+    if more_failed:
+        console.print(f"... and {more_failed} more failed runs, not shown (every run is in --json, --junit and the "
+                      "record folder's results.jsonl)", soft_wrap=True, highlight=False, markup=False)
+    console.print(f"{n_total - n_fail} passed, {n_fail} failed")
