@@ -12,7 +12,10 @@ expected failures and return them as data, so one bad job does not take the
 others down. Unexpected exceptions are returned as :class:`JobError`.
 ``warm_up`` is run once per worker before its first job (the pool's
 initializer; a Ray actor's constructor), so that start-up stays out of the
-runs. Ray runs on long-lived actors fed batches (:mod:`harness.ci.ray_pool`).
+runs. Ray runs on long-lived actors fed batches (:mod:`harness.ci.ray_pool`). The local
+pool's workers are forked processes that are replaced after
+:data:`RECYCLE_AFTER_JOBS` jobs (or above :data:`RECYCLE_ABOVE_RSS_MB`), so that
+a worker's memory does not grow with the run count.
 
 Ctrl-C (and SIGTERM, which the CLI turns into it) stops the work within
 about a second: the pool's workers ignore SIGINT and are killed by the
@@ -26,15 +29,19 @@ running).
 from __future__ import annotations
 
 import itertools
+import multiprocessing
 import os
 import traceback
-from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
-from dataclasses import dataclass
+from dataclasses import dataclass, field
+from multiprocessing.connection import Connection, wait as connection_wait
 from typing import Any, Callable, Iterable, Iterator
 
-from harness.sim.procs import kill_pool, worker_init
+from harness.sim.procs import worker_init
 
 IN_FLIGHT_PER_WORKER = 2  # jobs submitted ahead per worker: enough to keep it busy, few enough to stay lazy
+RECYCLE_AFTER_JOBS = 50  # a local pool worker is replaced after this many jobs (None: never)
+RECYCLE_ABOVE_RSS_MB = 600.0  # ... or as soon as its resident memory exceeds this (None: no limit)
+RETIRE_WAIT_S = 10.0  # a retired worker that has not exited by then is killed
 
 
 @dataclass(frozen=True)
@@ -77,13 +84,17 @@ def run_jobs(
     total: int | None = None,
     collect: bool = True,
     warm_up: Callable[[], None] | None = None,
+    recycle_after: int | None = RECYCLE_AFTER_JOBS,
+    recycle_rss_mb: float | None = RECYCLE_ABOVE_RSS_MB,
 ) -> list[Any]:
     """Results in job order (``collect=False``: an empty list). ``on_result(index, result)`` is called in the
     parent as each job finishes (progress is the caller's: :mod:`harness.ci.progress`). ``total``: the number
     of jobs, when ``jobs`` has no ``len``. ``warm_up``: a module-level function called once in each worker before its first job (the pool's
     initializer, a Ray actor's constructor; in this process when the jobs run here, on one worker), so that
     per-process start-up (imports, the planner build) is not paid inside a run, e.g.
-    :func:`harness.ci.warm.warm_up`."""
+    :func:`harness.ci.warm.warm_up`. ``recycle_after``, ``recycle_rss_mb``: a local pool worker is replaced
+    (and warmed up again) after that many jobs or above that RSS, so memory a run leaves behind in native
+    code stays bounded (None: never); on one worker the jobs run in this process and are not recycled."""
     if executor not in ("local", "ray"):
         raise ValueError(f"unknown executor {executor!r} (expected 'local' or 'ray')")
     workers = default_workers() if workers is None else workers
@@ -121,7 +132,8 @@ def run_jobs(
             for i, job in it:
                 done(*_call(fn, i, job))
         else:
-            _run_pool(fn, it, workers if total is None else min(workers, total), done, warm_up)
+            _run_pool(fn, it, workers if total is None else min(workers, total), done, warm_up, recycle_after,
+                      recycle_rss_mb)
     except KeyboardInterrupt:
         raise JobsInterrupted(_padded(results, total, collect), finished, total) from None
     return _padded(results, total, collect)
@@ -133,20 +145,158 @@ def _padded(results: list[Any], total: int | None, collect: bool) -> list[Any]:
     return results
 
 
-def _run_pool(fn: Callable[[Any], Any], jobs: Iterator[tuple[int, Any]], workers: int,
-              done: Callable[[int, Any], None], warm_up: Callable[[], None] | None = None) -> None:
-    pool = ProcessPoolExecutor(max_workers=workers, initializer=worker_init, initargs=(os.getpid(), warm_up))
+@dataclass(eq=False)  # hashed by identity (the wait loop keeps a set of ready workers)
+class _Worker:
+    """One forked worker of :func:`_run_pool`: its process, its end of the pipe, the jobs sent to it and not
+    answered (job index -> job), how many it was sent in all, and its resident memory after its last job."""
+
+    proc: Any
+    conn: Connection
+    in_flight: dict[int, Any] = field(default_factory=dict)
+    sent: int = 0
+    rss_mb: float = 0.0
+    retiring: bool = False
+
+
+def _rss_mb() -> float:
     try:
-        pending = {pool.submit(_call, fn, i, job) for i, job in itertools.islice(jobs, IN_FLIGHT_PER_WORKER * workers)}
-        while pending:
-            finished, pending = wait(pending, return_when=FIRST_COMPLETED)
-            for fut in finished:
-                done(*fut.result())
-            for i, job in itertools.islice(jobs, len(finished)):
-                pending.add(pool.submit(_call, fn, i, job))
-    except BaseException:
-        kill_pool(pool)
-        raise
-    pool.shutdown()
+        with open("/proc/self/statm") as fh:
+            return int(fh.read().split()[1]) * os.sysconf("SC_PAGE_SIZE") / 2**20
+    except (OSError, ValueError, IndexError):  # not Linux
+        return 0.0
 
 
+def _worker_main(conn: Connection, parent_pid: int, warm_up: Callable[[], None] | None,
+                 fn: Callable[[Any], Any], others: list[Connection]) -> None:
+    """A pool worker: die with the parent, warm up, then answer ``(index, job)`` messages with
+    ``(index, result, rss_mb)`` until it receives None."""
+    for c in others:  # the parent's ends of the other workers' pipes, inherited by the fork
+        c.close()
+    worker_init(parent_pid, warm_up)
+    while True:
+        msg = conn.recv()
+        if msg is None:
+            return
+        i, r = _call(fn, *msg)
+        try:
+            conn.send((i, r, _rss_mb()))
+        except Exception as exc:  # a result that does not pickle is the job's error, not the pool's
+            conn.send((i, JobError(i, f"result not picklable: {type(exc).__name__}: {exc}".splitlines()[0],
+                                   traceback.format_exc()), _rss_mb()))
+
+
+def _run_pool(fn: Callable[[Any], Any], jobs: Iterator[tuple[int, Any]], workers: int,
+              done: Callable[[int, Any], None], warm_up: Callable[[], None] | None = None,
+              recycle_after: int | None = RECYCLE_AFTER_JOBS,
+              recycle_rss_mb: float | None = RECYCLE_ABOVE_RSS_MB) -> None:
+    """Run ``jobs`` on ``workers`` forked processes, at most :data:`IN_FLIGHT_PER_WORKER` per worker in flight.
+
+    A worker is replaced by a fresh fork (its ``warm_up`` paid again) once it has been sent ``recycle_after``
+    jobs or its RSS went above ``recycle_rss_mb`` after a job: memory that a run leaves behind in native
+    code (rerun 0.46 keeps each recording's blueprint stream, ~1.4 MB a kept ``.rrd``) then stays bounded.
+    A worker that dies (a crash, the OOM killer) turns its unanswered jobs into :class:`JobError` and is
+    replaced.
+    Python 3.11's ``ProcessPoolExecutor(max_tasks_per_child=...)`` refuses the fork context, hence this pool.
+    """
+    ctx = multiprocessing.get_context("fork")
+    parent = os.getpid()
+    pool: list[_Worker] = []
+    ahead: list[tuple[int, Any]] = []  # a job taken to learn whether one is left, not yet sent
+
+    def take() -> tuple[int, Any] | None:
+        return ahead.pop() if ahead else next(jobs, None)
+
+    def jobs_left() -> bool:
+        if not ahead:
+            nxt = next(jobs, None)
+            if nxt is None:
+                return False
+            ahead.append(nxt)
+        return True
+
+    def start() -> None:
+        parent_end, child_end = ctx.Pipe(duplex=True)
+        proc = ctx.Process(target=_worker_main, daemon=True,
+                           args=(child_end, parent, warm_up, fn, [w.conn for w in pool] + [parent_end]))
+        proc.start()
+        child_end.close()
+        pool.append(_Worker(proc, parent_end))
+
+    def feed(w: _Worker) -> None:
+        while not w.retiring and len(w.in_flight) < IN_FLIGHT_PER_WORKER:
+            nxt = take()
+            if nxt is None:
+                return
+            w.in_flight[nxt[0]] = nxt[1]
+            try:
+                w.conn.send(nxt)
+            except (BrokenPipeError, ConnectionResetError):  # it died idle: its sentinel reports it below
+                w.retiring = True
+                return
+            w.sent += 1
+            if recycle_after is not None and w.sent >= recycle_after:
+                w.retiring = True
+
+    def retire(w: _Worker, died: bool) -> None:
+        pool.remove(w)
+        if not died:
+            w.conn.send(None)
+        w.proc.join(timeout=RETIRE_WAIT_S)
+        _kill_workers([w.proc])
+        w.conn.close()
+        if jobs_left():  # a replacement only when there is work for it
+            start()
+
+    try:
+        for _ in range(workers):
+            start()
+        while True:
+            for w in list(pool):
+                feed(w)
+            busy = [w for w in pool if w.in_flight]
+            if not busy:
+                break
+            by_handle: dict[Any, _Worker] = {}
+            for w in busy:
+                by_handle[w.conn] = by_handle[w.proc.sentinel] = w
+            ready = {by_handle[h] for h in connection_wait(list(by_handle))}
+            for w in ready:
+                died = False
+                while w.in_flight and (w.conn.poll() or not w.proc.is_alive()):
+                    try:
+                        i, r, w.rss_mb = w.conn.recv()
+                    except (EOFError, OSError):
+                        died = True
+                        break
+                    del w.in_flight[i]
+                    if recycle_rss_mb is not None and w.rss_mb > recycle_rss_mb:
+                        w.retiring = True
+                    done(i, r)
+                if died or not w.proc.is_alive():
+                    w.proc.join(timeout=5.0)
+                    for i in sorted(w.in_flight):
+                        done(i, JobError(i, f"the worker process died (exit code {w.proc.exitcode})", ""))
+                    w.in_flight.clear()
+                    retire(w, died=True)
+                elif w.retiring and not w.in_flight:
+                    retire(w, died=False)
+        for w in pool:  # all done: let the workers exit
+            try:
+                w.conn.send(None)
+            except OSError:  # one that died idle
+                pass
+        for w in pool:
+            w.proc.join(timeout=RETIRE_WAIT_S)
+    finally:  # also on Ctrl-C: kill what is left at once, a running job is not waited for
+        _kill_workers([w.proc for w in pool])
+        for w in pool:
+            w.conn.close()
+
+
+def _kill_workers(procs: list[Any]) -> None:
+    """Kill workers now (a running job is not waited for) and reap them."""
+    for p in procs:
+        if p.is_alive():
+            p.kill()
+    for p in procs:
+        p.join(timeout=5.0)

@@ -215,10 +215,13 @@ def run_suite(scenarios: Sequence[Scenario], *, record_dir: str | None = None, k
         bar.advance(failed=not out.passed)
 
     try:
+        from . import executor as ex
         from .warm import warm_up
 
+        # pool workers are replaced every ex.RECYCLE_AFTER_JOBS runs (read now: benchmarks/scale.py --recycle off)
         run_jobs(run_job, jobs(), executor=executor, workers=workers, ray_address=ray_address,
-                 on_result=on_result, total=total - already, collect=False, warm_up=warm_up)
+                 on_result=on_result, total=total - already, collect=False, warm_up=warm_up,
+                 recycle_after=ex.RECYCLE_AFTER_JOBS, recycle_rss_mb=ex.RECYCLE_ABOVE_RSS_MB)
     except JobsInterrupted:
         bar.close()
         raise SuiteInterrupted(store.outcomes(remove_when_done=temporary), total) from None

@@ -1,0 +1,113 @@
+"""The local pool replaces its workers after K jobs or above an RSS limit, and survives a worker that dies."""
+
+from __future__ import annotations
+
+import collections
+import multiprocessing
+import os
+
+import psutil
+import pytest
+
+from harness.ci.executor import JobError, JobsInterrupted, run_jobs
+
+_WARM_UPS = 0  # per process: how many times _count_warm_up ran in it
+
+
+def _count_warm_up() -> None:
+    global _WARM_UPS
+    _WARM_UPS += 1
+
+
+def _pid_and_warm_ups(x: int) -> tuple[int, int, int]:
+    return x, os.getpid(), _WARM_UPS
+
+
+def _live_children() -> list[psutil.Process]:
+    return [p for p in psutil.Process().children(recursive=True)
+            if p.is_running() and p.status() != psutil.STATUS_ZOMBIE]
+
+
+@pytest.mark.parametrize("after", [1, 3, 5])
+def test_workers_are_replaced_after_k_jobs_each_warmed_once(after):
+    global _WARM_UPS
+    _WARM_UPS = 0
+    out = run_jobs(_pid_and_warm_ups, list(range(23)), workers=2, warm_up=_count_warm_up, recycle_after=after)
+    assert [x for x, _, _ in out] == list(range(23))
+    per_pid = collections.Counter(pid for _, pid, _ in out)
+    assert max(per_pid.values()) <= after
+    assert len(per_pid) >= -(-23 // after)  # at least ceil(23 / K) processes did the work
+    assert os.getpid() not in per_pid
+    assert all(n == 1 for _, _, n in out)  # every replacement warmed up once, before its first job
+    assert not _live_children()
+
+
+def test_without_recycling_two_workers_do_everything():
+    out = run_jobs(_pid_and_warm_ups, list(range(30)), workers=2, recycle_after=None, recycle_rss_mb=None)
+    assert [x for x, _, _ in out] == list(range(30))
+    assert len({pid for _, pid, _ in out}) == 2
+
+
+def test_a_worker_above_the_rss_limit_is_replaced():
+    # every process is above 1 MB: each worker is retired after its first answer, and finishes only the one
+    # further job it had already been sent
+    out = run_jobs(_pid_and_warm_ups, list(range(12)), workers=2, recycle_after=None, recycle_rss_mb=1.0)
+    assert [x for x, _, _ in out] == list(range(12))
+    per_pid = collections.Counter(pid for _, pid, _ in out)
+    assert max(per_pid.values()) <= 2 and len(per_pid) >= 6
+
+
+def _die_at_five(x: int) -> int:
+    if x == 5:
+        os._exit(7)  # a crash in native code, or the OOM killer, as the parent sees it
+    return x * 10
+
+
+def test_a_worker_that_dies_fails_its_jobs_and_is_replaced():
+    out = run_jobs(_die_at_five, list(range(16)), workers=2)
+    assert isinstance(out[5], JobError) and "worker process died (exit code 7)" in out[5].message
+    errors = [i for i, r in enumerate(out) if isinstance(r, JobError)]
+    # the job it had queued behind job 5 (at most one) goes with it; every other job ran
+    assert 5 in errors and len(errors) <= 2
+    assert all(out[i] == i * 10 for i in range(16) if i not in errors)
+    assert not _live_children()
+
+
+def _slow_identity(x: int) -> int:
+    import time
+
+    time.sleep(0.05)
+    return x
+
+
+def test_an_interrupt_in_the_parent_kills_the_workers_and_keeps_the_results():
+    seen = []
+
+    def on_result(i, r):
+        seen.append(i)
+        if len(seen) == 4:
+            raise KeyboardInterrupt
+
+    with pytest.raises(JobsInterrupted) as info:
+        run_jobs(_slow_identity, list(range(40)), workers=2, on_result=on_result, recycle_after=3)
+    assert info.value.finished == 4
+    assert sorted(i for i, r in enumerate(info.value.results) if r is not None) == sorted(seen)
+    assert not _live_children()
+    assert not multiprocessing.active_children()
+
+
+_WARM_LOG: str | None = None  # a file each warm-up appends its pid to (set before the pool forks)
+
+
+def _log_warm_up() -> None:
+    with open(_WARM_LOG, "a") as fh:
+        fh.write(f"{os.getpid()}\n")
+
+
+def test_no_replacement_is_started_when_no_job_is_left(tmp_path):
+    global _WARM_LOG
+    _WARM_LOG = str(tmp_path / "warm.log")
+    out = run_jobs(_pid_and_warm_ups, list(range(4)), workers=2, warm_up=_log_warm_up, recycle_after=2)
+    assert [x for x, _, _ in out] == list(range(4))
+    started = (tmp_path / "warm.log").read_text().split()
+    assert len(started) == 2 and set(map(int, started)) == {pid for _, pid, _ in out}
