@@ -111,3 +111,13 @@ def test_no_replacement_is_started_when_no_job_is_left(tmp_path):
     assert [x for x, _, _ in out] == list(range(4))
     started = (tmp_path / "warm.log").read_text().split()
     assert len(started) == 2 and set(map(int, started)) == {pid for _, pid, _ in out}
+
+
+def _failing_warm_up() -> None:
+    raise OSError("no JSBSim model here")
+
+
+def test_a_warm_up_that_fails_stops_the_pool_in_one_error():
+    with pytest.raises(RuntimeError, match="a pool worker's warm-up failed: OSError: no JSBSim model here"):
+        run_jobs(_pid_and_warm_ups, list(range(50)), workers=2, warm_up=_failing_warm_up)
+    assert not _live_children()

@@ -172,7 +172,11 @@ def _worker_main(conn: Connection, parent_pid: int, warm_up: Callable[[], None] 
     ``(index, result, rss_mb)`` until it receives None."""
     for c in others:  # the parent's ends of the other workers' pipes, inherited by the fork
         c.close()
-    worker_init(parent_pid, warm_up)
+    try:
+        worker_init(parent_pid, warm_up)
+    except Exception as exc:  # the pool cannot work: say why, instead of failing every job one fork at a time
+        conn.send((None, f"{type(exc).__name__}: {exc}".splitlines()[0], 0.0))
+        return
     while True:
         msg = conn.recv()
         if msg is None:
@@ -268,6 +272,8 @@ def _run_pool(fn: Callable[[Any], Any], jobs: Iterator[tuple[int, Any]], workers
                     except (EOFError, OSError):
                         died = True
                         break
+                    if i is None:
+                        raise RuntimeError(f"a pool worker's warm-up failed: {r}")
                     del w.in_flight[i]
                     if recycle_rss_mb is not None and w.rss_mb > recycle_rss_mb:
                         w.retiring = True
