@@ -339,7 +339,10 @@ class Recorder:
         # rerun keeps a dropped stream's batcher and sink threads (and their memory) until a sweep, as rr.init
         # does: a run's recording left 3.0 MB behind without it, 1.4 MB with it (measured, 40 in a row). The
         # rest is the stream send_blueprint makes, which rerun 0.46 never frees: pool workers are recycled.
-        rr.bindings.flush_and_cleanup_orphaned_recordings()
+        try:
+            rr.bindings.flush_and_cleanup_orphaned_recordings()
+        except RuntimeError:  # "Fork detected during flush": a forked worker whose parent has a recording of
+            pass  # its own (the demo's) cannot sweep at all in rerun 0.46; its workers' recycling bounds that
         tmp, self._tmp_path = self._tmp_path, None
         if tmp is not None and self.save_path is not None:
             try:

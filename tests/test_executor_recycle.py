@@ -121,3 +121,24 @@ def test_a_warm_up_that_fails_stops_the_pool_in_one_error():
     with pytest.raises(RuntimeError, match="a pool worker's warm-up failed: OSError: no JSBSim model here"):
         run_jobs(_pid_and_warm_ups, list(range(50)), workers=2, warm_up=_failing_warm_up)
     assert not _live_children()
+
+
+def _write_a_recording(path: str) -> str:
+    from harness.recording import Recorder
+
+    import rerun as rr
+
+    with Recorder.open(save_path=path) as rec:
+        rec._log("runs/x/series/bank_deg/truth", rr.Scalars(1.0))  # any entity: close() sends its layout
+    return path
+
+
+def test_workers_write_recordings_while_the_parent_holds_one(tmp_path):
+    """A worker forked from a process with an open recording (the demo records while validating) closes its
+    own recordings without error: rerun cannot sweep orphaned streams in such a child."""
+    from harness.recording import Recorder, verify_rrd
+
+    with Recorder.open(save_path=tmp_path / "parent.rrd"):
+        out = run_jobs(_write_a_recording, [str(tmp_path / f"r{i}.rrd") for i in range(4)], workers=2)
+    assert not any(isinstance(r, JobError) for r in out), out
+    assert all(verify_rrd(p)[0] for p in out)
