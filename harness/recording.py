@@ -124,6 +124,16 @@ EULER_KEYS = ("phi_deg", "theta_deg", "psi_deg")
 _AXIS_KEY = re.compile(r"^(?P<name>[a-z0-9]+)_(?P<axis>[xyz])_(?P<unit>[a-z0-9_]+)$")
 
 
+def _first_fix_s(sens: dict[str, np.ndarray]) -> float | None:
+    """Sim time [s] of the first GNSS fix among the recorded sensor readings (None: no GNSS readings recorded)."""
+    t = sens.get("t_s")
+    x = sens.get("gps_x_m")
+    if t is None or x is None or x.shape != t.shape:
+        return None
+    fixed = np.flatnonzero(np.isfinite(x))
+    return float(t[fixed[0]]) if fixed.size else None
+
+
 class RerunNotFound(FileNotFoundError):
     """The ``rerun`` executable of the installed rerun-sdk wheel could not be found."""
 
@@ -455,12 +465,16 @@ class Recorder:
                              ("heading_deg", np.degrees(plan.psi)), ("airspeed_kt", plan.v / KT_TO_MPS)):
                 self._series(f"{prefix}/series/{group}/plan", SIM_TIME, tp, y, name="plan", color=COLORS["plan"])
 
+        t_fix = _first_fix_s(sens)
         for source, data in (("truth", truth), ("estimate", est)):
             t = data.get("t_s")
             if t is None:
                 continue
             if all(k in data for k in POSITION_KEYS):
                 xyz = np.stack([data[k] for k in POSITION_KEYS], axis=1)
+                if source == "estimate" and t_fix is not None:
+                    # The filter has no position before its first GNSS fix (it holds the origin): not drawn in 3-D.
+                    xyz = np.where((t >= t_fix - 1e-9)[:, None], xyz, np.nan)
                 self._path(f"{prefix}/path/{source}", xyz, COLORS[source], source)
                 if all(k in data for k in EULER_KEYS):
                     self._pose(f"{prefix}/{source}/body", t, xyz, np.stack([data[k] for k in EULER_KEYS], axis=1),

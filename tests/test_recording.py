@@ -645,3 +645,30 @@ def test_regress_save_merges_the_runs_with_one_tab_each(tmp_path, capsys):
     assert rc == 0, err
     assert_layout_shows_data(rrd)
     assert {"left90_70kt_calm", "right90_70kt_calm"} <= tab_names(rrd)
+
+
+def test_estimate_path_starts_at_the_first_gnss_fix(tmp_path, monkeypatch):
+    """Before its first GNSS fix the filter holds the origin: that point is not drawn as part of its 3-D path
+    (it drew a line from z = 0 up to the flight), while the truth's path and every time series keep all samples."""
+    run = synthetic_run(4.0)
+    t = run.truth["t_s"]
+    first_fix = 7
+    run.sensors["gps_x_m"][:first_fix] = np.nan
+    run.sensors["gps_x_m"][first_fix] = 1.0
+    run.sensors["t_s"] = t + 2e-15  # sensor and estimate clocks that differ by rounding only
+    for k in ("x_m", "y_m", "z_m"):
+        run.estimate[k][:first_fix] = 0.0
+    drawn: dict[str, np.ndarray] = {}
+    orig = Recorder._path
+
+    def spy(self, path, xyz, color, label):
+        drawn[path] = np.array(xyz)
+        return orig(self, path, xyz, color, label)
+
+    monkeypatch.setattr(Recorder, "_path", spy)
+    with Recorder.open(save_path=tmp_path / "run.rrd") as rec:
+        rec.log_run(run, prefix="runs/a")
+    est = drawn["runs/a/path/estimate"]
+    assert np.isnan(est[:first_fix]).all() and np.isfinite(est[first_fix:]).all()
+    assert np.isfinite(drawn["runs/a/path/truth"]).all()
+    _assert_verifies(tmp_path / "run.rrd")
