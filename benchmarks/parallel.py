@@ -1,19 +1,30 @@
 """Parallel efficiency of a Monte Carlo suite: the local pool at 1 and 2 workers, and Ray at 2 workers.
 
     python benchmarks/parallel.py [--runs 200] [--repeat 1] [--scenario right90_70kt_calm]
-                                  [--modes local1 local2 ray2 ray2-up] [--no-warm-up] [--out FILE]
+                                  [--modes local1 local2 ray2 ray2-up] [--no-warm-up] [--no-probe] [--out FILE]
 
 One shipped scenario dispersed into ``--runs`` samples (``with_monte_carlo``), flown through
 ``run_jobs(run_job, ...)`` in each mode; the modes run back to back and, with ``--repeat``, interleaved
 (A B C A B C), so that they see the same load on a shared machine. Modes: ``localN`` the local pool (1:
 in this process, which has warmed up before the first timing), ``rayN`` Ray started and stopped by
 ``run_jobs`` itself (what ``--executor ray`` does), ``rayN-up`` Ray already running (a cluster), so
-that its start-up is out of the figure. Reports runs/s, the parallel efficiency
+that its start-up is out of the figure (started here the way ``run_jobs`` starts it, and timed once its
+daemons have settled, as a running cluster's have), ``-raydefaults`` (``rayN-raydefaults``,
+``rayN-raydefaults-up``) with Ray's own defaults where heliturn changes them
+(:data:`harness.ci.ray_pool.RAY_SYSTEM_CONFIG`, the actors' task events), to see what those settings buy. Reports runs/s, the parallel efficiency
 (runs/s at 2 workers / (2 x runs/s at 1)), Ray's overhead against the local pool at equal workers, the
 busy fraction of the workers (sum of the runs' own wall times / (wall x workers)), the CPU time per run
 (this process and its reaped children, the pool's workers; not for Ray, whose workers are not), which the
 other load on a shared machine moves far less than wall time, the parent's CPU time, the load average,
 and a fresh process's start-up (imports, warm-up, first run against a warm run).
+
+Where Ray's time goes (second table): the CPU seconds of every process under this one during the mode,
+sampled with psutil every 0.2 s and grouped by role (our actors, Ray's GCS, raylet, dashboard head,
+dashboard and runtime-env agents, log monitor, autoscaler monitor, idle workers; the pool's workers), the
+driver's own CPU (the sampler's excluded), and from :mod:`harness.ci.ray_pool`'s DEBUG record: ``ray.init``
+and ``ray.shutdown`` wall time, the actors' warm-up, and the wall and CPU time the actors spent in their
+batches (per run: against the local pool's run, what Ray costs inside the worker itself). A process's CPU
+after its last sample is missed (at most 0.2 s of it).
 Results of every mode are checked identical (names, pass/fail, status, checks, every metric but the wall
 clock ones).
 """
@@ -22,11 +33,15 @@ from __future__ import annotations
 
 import argparse
 import json
+import logging
 import os
 import resource
 import subprocess
 import sys
+import threading
 import time
+
+import psutil
 
 from harness.sim.procs import one_blas_thread
 
@@ -84,47 +99,188 @@ def _fingerprint(outcomes) -> list:
              o.failures, o.checks) if not isinstance(o, JobError) else ("error", o.message) for o in outcomes]
 
 
-def _mode(name: str) -> tuple[str, int, bool]:
-    up = name.endswith("-up")
-    base = name[:-3] if up else name
+_FLAGS = ("raydefaults", "up")
+
+
+def _mode(name: str) -> tuple[str, int, set[str]]:
+    base, *flags = name.split("-")
     for ex in ("local", "ray"):
-        if base.startswith(ex) and base[len(ex):].isdigit():
-            return ex, int(base[len(ex):]), up
-    raise SystemExit(f"unknown mode {name!r} (expected localN, rayN or rayN-up)")
+        if (base.startswith(ex) and base[len(ex):].isdigit() and set(flags) <= set(_FLAGS)
+                and len(set(flags)) == len(flags) and (ex == "ray" or not flags)):
+            return ex, int(base[len(ex):]), set(flags)
+    raise SystemExit(f"unknown mode {name!r} (expected localN, rayN, rayN-up, rayN-raydefaults or "
+                     "rayN-raydefaults-up)")
+
+
+def _role(p: psutil.Process) -> str:
+    """What a process under this one is: Ray's process names and scripts as Ray 2.61 spells them."""
+    name = p.name()
+    if name.startswith("ray::"):
+        kind = name[5:].split(".")[0]
+        return {"_Worker": "actors", "IDLE": "idle workers"}.get(kind, kind)
+    if name in ("gcs_server", "raylet"):
+        return name
+    cmd = " ".join(p.cmdline())
+    for script, role in (("dashboard/dashboard.py", "dashboard head"), ("log_monitor.py", "log monitor"),
+                         ("autoscaler/_private/monitor.py", "autoscaler monitor"), ("default_worker.py", "ray worker"),
+                         ("ray_process_reaper", "reaper")):
+        if script in cmd:
+            return role
+    return "pool workers" if "multiprocessing" in cmd or name.startswith("python") else name
+
+
+class TreeCPU:
+    """CPU seconds of every process under this one, sampled in a thread; each process's last sample counts."""
+
+    def __init__(self, period_s: float = 0.2) -> None:
+        self.period_s, self.last, self.roles = period_s, {}, {}
+        self._base: dict[int, float] = {}
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._loop, daemon=True)
+        self.sampler_cpu_s = 0.0
+
+    def _sample(self) -> None:
+        for p in psutil.Process().children(recursive=True):
+            try:
+                t = p.cpu_times()
+                self.roles[p.pid] = _role(p)  # the latest: a Ray process renames itself once started
+                self.last[p.pid] = t.user + t.system
+            except psutil.Error:
+                pass
+
+    def _loop(self) -> None:
+        while not self._stop.wait(self.period_s):
+            self._sample()
+        self.sampler_cpu_s = time.thread_time()
+
+    def __enter__(self) -> "TreeCPU":
+        self._sample()
+        self._base = dict(self.last)  # processes already there (a running Ray): count from now
+        self._thread.start()
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self._sample()
+        self._stop.set()
+        self._thread.join()
+
+    def by_role(self) -> dict[str, float]:
+        out: dict[str, float] = {}
+        for pid, cpu in self.last.items():
+            role = self.roles[pid]
+            out[role] = out.get(role, 0.0) + cpu - self._base.get(pid, 0.0)
+        return dict(sorted(out.items(), key=lambda kv: -kv[1]))
+
+
+class _Phases(logging.Handler):
+    """Catches harness.ci.ray_pool's DEBUG record of where the time went."""
+
+    def __init__(self) -> None:
+        super().__init__(logging.DEBUG)
+        self.phases: dict | None = None
+
+    def emit(self, record: logging.LogRecord) -> None:
+        if hasattr(record, "ray_phases"):
+            self.phases = record.ray_phases
+
+
+def _settle(max_s: float = 30.0, quiet_cpu_s: float = 0.05, window_s: float = 1.0) -> float:
+    """Wait until the processes under this one used under ``quiet_cpu_s`` CPU seconds in ``window_s``: a Ray
+    just started has daemons still importing for a few seconds, which a running cluster's have done."""
+    t0 = time.perf_counter()
+    prev = None
+    while time.perf_counter() - t0 < max_s:
+        now = 0.0
+        for p in psutil.Process().children(recursive=True):
+            try:
+                t = p.cpu_times()
+                now += t.user + t.system
+            except psutil.Error:
+                pass
+        if prev is not None and now - prev < quiet_cpu_s:
+            break
+        prev = now
+        time.sleep(window_s)
+    return time.perf_counter() - t0
 
 
 def measure(mode: str, jobs: list[Job], use_warm_up: bool) -> dict:
-    executor, workers, up = _mode(mode)
-    ray = None
-    if up:
-        from harness.ci.ray_pool import import_ray
+    from harness.ci import ray_pool
 
-        ray = import_ray(None)
-        ray.init(num_cpus=workers, include_dashboard=False, log_to_driver=False, logging_level="WARNING")
+    executor, workers, flags = _mode(mode)
+    ray, settle_s, saved = None, None, None
+    if "raydefaults" in flags:
+        saved = dict(ray_pool.RAY_SYSTEM_CONFIG), dict(ray_pool.RAY_ACTOR_OPTIONS)
+        ray_pool.RAY_SYSTEM_CONFIG.clear()
+        ray_pool.RAY_ACTOR_OPTIONS.pop("enable_task_events", None)
+    if "up" in flags:
+        ray = ray_pool.import_ray(None)
+        ray_pool._init(ray, None, workers)  # as run_jobs would start it; run_jobs then finds it running
+        settle_s = _settle()
+    handler = _Phases()
+    pool_log = logging.getLogger(ray_pool.__name__)
+    pool_log.addHandler(handler)
+    pool_log.setLevel(logging.DEBUG)
     load0 = os.getloadavg()[0]
     self0, kids0 = resource.getrusage(resource.RUSAGE_SELF), resource.getrusage(resource.RUSAGE_CHILDREN)
+    tree = TreeCPU()
     t0 = time.perf_counter()
     try:
-        outcomes = run_jobs(run_job, jobs, executor=executor, workers=workers,
-                            warm_up=warm_up if use_warm_up else None)
+        with tree:
+            outcomes = run_jobs(run_job, jobs, executor=executor, workers=workers,
+                                warm_up=warm_up if use_warm_up else None)
     finally:
         wall = time.perf_counter() - t0
         self1 = resource.getrusage(resource.RUSAGE_SELF)
+        pool_log.removeHandler(handler)
+        pool_log.setLevel(logging.NOTSET)
         if ray is not None:
             ray.shutdown()
+        if saved is not None:
+            ray_pool.RAY_SYSTEM_CONFIG.update(saved[0])
+            ray_pool.RAY_ACTOR_OPTIONS.update(saved[1])
     kids1 = resource.getrusage(resource.RUSAGE_CHILDREN)  # workers (and Ray's processes) once reaped
 
     def cpu(a, b) -> float:
         return (b.ru_utime - a.ru_utime) + (b.ru_stime - a.ru_stime)
 
     busy = sum(o.wall_s for o in outcomes if not isinstance(o, JobError))
-    parent_cpu = None if executor == "local" and workers == 1 else cpu(self0, self1)  # None: the runs ran here
-    # Ray's workers are the raylet's children, killed at shutdown without being counted here: not measured
-    cpu_per_run = None if executor == "ray" else (cpu(self0, self1) + cpu(kids0, kids1)) / len(jobs)
-    return {"mode": mode, "executor": executor, "workers": workers, "ray_already_up": up, "runs": len(jobs),
+    # None: the runs ran here. The sampler thread's own CPU is not the driver's work.
+    parent_cpu = None if executor == "local" and workers == 1 else cpu(self0, self1) - tree.sampler_cpu_s
+    roles = tree.by_role()
+    phases = handler.phases
+    if executor == "ray":
+        # Ray's workers are the raylet's children, killed at shutdown without being counted by rusage: the
+        # psutil samples instead, everything under this process (actors with their warm-up, Ray's daemons)
+        cpu_per_run = (parent_cpu + sum(roles.values())) / len(jobs)
+    else:
+        cpu_per_run = (cpu(self0, self1) - tree.sampler_cpu_s + cpu(kids0, kids1)) / len(jobs)
+    return {"mode": mode, "executor": executor, "workers": workers, "ray_already_up": "up" in flags,
+            "ray_defaults": "raydefaults" in flags, "settle_s": settle_s, "runs": len(jobs),
             "wall_s": wall, "runs_per_s": len(jobs) / wall, "busy_fraction": busy / (wall * workers),
             "mean_run_s": busy / len(jobs), "parent_cpu_s": parent_cpu, "cpu_s_per_run": cpu_per_run,
+            "cpu_s_by_role": roles, "ray_phases": phases,
+            "actor_cpu_s_per_run": phases["run_cpu_s"] / len(jobs) if phases else None,
             "load_before": load0, "load_after": os.getloadavg()[0], "fingerprint": _fingerprint(outcomes)}
+
+
+def breakdown_table(res: list[dict]) -> str:
+    """Per mode and repeat: CPU seconds by process role, the driver's, and Ray's phases."""
+    roles = sorted({k for r in res for k in r["cpu_s_by_role"]},
+                   key=lambda k: -max(r["cpu_s_by_role"].get(k, 0.0) for r in res))
+    heads = ["mode", "rep", *[f"{k} cpu s" for k in roles], "driver cpu s", "init s", "warm-up s",
+             "actor run s", "actor cpu s/run", "shutdown s"]
+    rows = []
+    for r in res:
+        ph = r["ray_phases"] or {}
+        warm = ph.get("warm_up")
+        rows.append([r["mode"], r["repeat"], *[r["cpu_s_by_role"].get(k, 0.0) for k in roles],
+                     "-" if r["parent_cpu_s"] is None else r["parent_cpu_s"],
+                     ph.get("init_s", "-") if ph.get("started_ray") else "-",
+                     max(w for w, _ in warm) if warm else "-",
+                     ph["run_wall_s"] / r["runs"] if ph else "-",
+                     r["actor_cpu_s_per_run"] if ph else "-", ph.get("shutdown_s", "-")])
+    return table(heads, rows)
 
 
 def main(argv=None) -> int:
@@ -188,6 +344,8 @@ def main(argv=None) -> int:
                      "-" if r["parent_cpu_s"] is None else r["parent_cpu_s"], r["load_before"]])
     print(table(["mode", "rep", "runs", "wall s", "runs/s", "busy", "run s", "cpu s/run", "parent cpu s", "load"],
                 rows))
+    print()
+    print(breakdown_table(res))
     for k, v in summary.items():
         print(f"{k}: median {v['median']:.4f}  (per repeat: {', '.join(f'{x:.4f}' for x in v['per_repeat'])})")
     if probe:

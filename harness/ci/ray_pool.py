@@ -12,7 +12,8 @@ handed to ``done`` per run, in the order they arrive.
 
 Start-up of a Ray instance heliturn starts itself is kept small: no
 dashboard, no logs forwarded to the driver, ``num_cpus`` = workers, Ray's
-INFO lines off. It binds to 127.0.0.1 only (Ray binds every interface and
+INFO lines off; and its workers are not niced (:data:`RAY_SYSTEM_CONFIG`).
+Per actor, on any cluster: no task events, one BLAS thread. It binds to 127.0.0.1 only (Ray binds every interface and
 the machine's address otherwise, measured here); that needs the setting
 before Ray is imported (see :func:`_loopback_only`). A cluster given by
 address is used as Ray finds it: Ray 2.61 refuses a second node in its
@@ -34,24 +35,50 @@ import logging
 import os
 import signal
 import threading
+import time
 from typing import Any, Callable, Iterator
+
+from harness.sim.procs import one_blas_thread
+
+log = logging.getLogger(__name__)
 
 RAY_BATCH_MAX = 8  # runs per actor call, at most (~4 s of work): Ray's per-call cost is then well under 1 %
 RAY_BATCHES_PER_WORKER = 4  # batch size = what is left / (this x workers): batches shrink towards the end
 # Ray reads this at import: with it off, a Ray node takes 127.0.0.1 as its address and binds there
 # (meant for laptops; on Linux the default is the machine's own address and every interface).
 _RAY_LOOPBACK_VAR = "RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER"
+# Only for a Ray instance heliturn starts itself (a cluster's nodes have their own). Ray runs its workers at
+# nice 15 so that its daemons come first; our actors then also yield to every other process on the machine,
+# where the local pool's workers run at 0. Metrics are collected for a dashboard, which is not started: with
+# them off an idle instance took 0.040 instead of 0.044 CPU s/s here (measured: README, Ray section).
+RAY_SYSTEM_CONFIG: dict[str, Any] = {"worker_niceness": 0, "enable_metrics_collection": False}
+# Per actor, so also on a cluster: its calls report no task events to the GCS (nobody reads them: no
+# dashboard, no state API calls here).
+RAY_ACTOR_OPTIONS: dict[str, Any] = {"num_cpus": 1, "max_restarts": 0, "enable_task_events": False}
 
 
 class _Worker:
     """One Ray actor: warmed up once, then runs batches of jobs."""
 
     def __init__(self, warm_up: Callable[[], None] | None) -> None:
+        # as the CLI does for itself and its pool: before numpy loads (a Ray worker has not imported it yet)
+        # and whatever environment the node was started with
+        one_blas_thread()
+        t0, c0 = time.perf_counter(), time.process_time()
         if warm_up is not None:
             warm_up()
+        self._warm_up = (time.perf_counter() - t0, time.process_time() - c0)
 
-    def run(self, call: Callable, fn: Callable[[Any], Any], batch: list[tuple[int, Any]]) -> list[tuple[int, Any]]:
-        return [call(fn, i, job) for i, job in batch]
+    def run(self, call: Callable, fn: Callable[[Any], Any], batch: list[tuple[int, Any]]
+            ) -> tuple[list[tuple[int, Any]], tuple[float, float]]:
+        """The batch's results, and the wall and CPU seconds this process spent on it (its threads, Ray's
+        included)."""
+        t0, c0 = time.perf_counter(), time.process_time()
+        out = [call(fn, i, job) for i, job in batch]
+        return out, (time.perf_counter() - t0, time.process_time() - c0)
+
+    def warm_up_s(self) -> tuple[float, float]:
+        return self._warm_up
 
 
 def _loopback_only(address: str | None) -> None:
@@ -81,6 +108,7 @@ def _init(ray: Any, address: str | None, workers: int) -> bool:
         kw["address"] = address
     elif "RAY_ADDRESS" not in os.environ:  # with it, ray.init joins that cluster, which has its own CPUs
         kw["num_cpus"] = workers
+        kw["_system_config"] = dict(RAY_SYSTEM_CONFIG)
     main = threading.current_thread() is threading.main_thread()
     previous = signal.getsignal(signal.SIGTERM) if main else None
     try:
@@ -104,12 +132,20 @@ def run_on_ray(call: Callable, fn: Callable[[Any], Any], jobs: Iterator[tuple[in
                workers: int, done: Callable[[int, Any], None], warm_up: Callable[[], None] | None = None,
                total: int | None = None) -> None:
     """Run ``call(fn, i, job)`` for every ``(i, job)`` of ``jobs`` on ``workers`` actors; ``done(i, result)``
-    in this process as results come back."""
+    in this process as results come back.
+
+    Where the time went is logged at DEBUG on this module's logger when the work ends (the record's
+    ``ray_phases``: ``init_s``, ``shutdown_s``, the actors' ``warm_up`` wall and CPU seconds, and ``batches``,
+    ``run_wall_s`` and ``run_cpu_s`` summed over the actors' batches); benchmarks/parallel.py reads it."""
     ray = import_ray(address)
+    t0 = time.perf_counter()
     started = _init(ray, address, workers)
+    phases: dict[str, Any] = {"init_s": time.perf_counter() - t0, "started_ray": started, "batches": 0,
+                              "run_wall_s": 0.0, "run_cpu_s": 0.0}
     actors: list[Any] = []
+    finished = False
     try:
-        actor_cls = ray.remote(num_cpus=1, max_restarts=0)(_Worker)
+        actor_cls = ray.remote(**RAY_ACTOR_OPTIONS)(_Worker)
         actors = [actor_cls.remote(warm_up) for _ in range(workers)]
         pending: dict[Any, Any] = {}
         taken = 0
@@ -128,10 +164,16 @@ def run_on_ray(call: Callable, fn: Callable[[Any], Any], jobs: Iterator[tuple[in
             ready, _ = ray.wait(list(pending), num_returns=1)
             for ref in ready:
                 actor = pending.pop(ref)
-                results = ray.get(ref)
+                results, (wall_s, cpu_s) = ray.get(ref)
                 submit(actor)  # first, so that the actor works while the results are handled here
+                phases["batches"] += 1
+                phases["run_wall_s"] += wall_s
+                phases["run_cpu_s"] += cpu_s
                 for i, r in results:
                     done(i, r)
+        finished = True
+        if log.isEnabledFor(logging.DEBUG):  # one more call per actor, for the benchmark only
+            phases["warm_up"] = ray.get([a.warm_up_s.remote() for a in actors])
     finally:
         for a in actors:  # a given cluster keeps running; our actors (and their work) end here
             try:
@@ -139,4 +181,9 @@ def run_on_ray(call: Callable, fn: Callable[[Any], Any], jobs: Iterator[tuple[in
             except Exception:  # already gone with the cluster
                 pass
         if started:
+            t1 = time.perf_counter()
             ray.shutdown()
+            phases["shutdown_s"] = time.perf_counter() - t1
+        if finished:
+            log.debug("ray: init %.2f s, %d batches, shutdown %.2f s", phases["init_s"], phases["batches"],
+                      phases.get("shutdown_s", 0.0), extra={"ray_phases": phases})
