@@ -12,8 +12,9 @@ handed to ``done`` per run, in the order they arrive.
 
 Start-up of a Ray instance heliturn starts itself is kept small: no
 dashboard, no logs forwarded to the driver, ``num_cpus`` = workers, Ray's
-INFO lines off; and its workers are not niced (:data:`RAY_SYSTEM_CONFIG`).
-Per actor, on any cluster: no task events, one BLAS thread. It binds to 127.0.0.1 only (Ray binds every interface and
+INFO lines off; its workers are not niced and its metrics are off
+(:data:`RAY_SYSTEM_CONFIG`). Per actor, on any cluster: no task events, one
+BLAS thread. It binds to 127.0.0.1 only (Ray binds every interface and
 the machine's address otherwise, measured here); that needs the setting
 before Ray is imported (see :func:`_loopback_only`). A cluster given by
 address is used as Ray finds it: Ray 2.61 refuses a second node in its
@@ -47,9 +48,10 @@ RAY_BATCHES_PER_WORKER = 4  # batch size = what is left / (this x workers): batc
 # Ray reads this at import: with it off, a Ray node takes 127.0.0.1 as its address and binds there
 # (meant for laptops; on Linux the default is the machine's own address and every interface).
 _RAY_LOOPBACK_VAR = "RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER"
-# Only for a Ray instance heliturn starts itself (a cluster's nodes have their own). Ray runs its workers at
-# nice 15 so that its daemons come first; our actors then also yield to every other process on the machine,
-# where the local pool's workers run at 0. Metrics are collected for a dashboard, which is not started: with
+# Only for a Ray instance heliturn starts itself (a cluster's nodes have their own; Ray refuses a system
+# config from a driver that joins one). Ray runs its workers at nice 15 so that its daemons come first; our
+# actors then also yield to every other process of their scheduling group, where the local pool's workers
+# run at 0. Metrics are collected for a dashboard, which is not started: with
 # them off an idle instance took 0.040 instead of 0.044 CPU s/s here (measured: README, Ray section).
 RAY_SYSTEM_CONFIG: dict[str, Any] = {"worker_niceness": 0, "enable_metrics_collection": False}
 # Per actor, so also on a cluster: its calls report no task events to the GCS (nobody reads them: no
