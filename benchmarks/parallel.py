@@ -132,8 +132,8 @@ def _role(p: psutil.Process) -> str:
 class TreeCPU:
     """CPU seconds of every process under this one, sampled in a thread; each process's last sample counts."""
 
-    def __init__(self, period_s: float = 0.2) -> None:
-        self.period_s, self.last, self.roles = period_s, {}, {}
+    def __init__(self, period_s: float = 1.0, active: bool = True) -> None:
+        self.period_s, self.last, self.roles, self.active = period_s, {}, {}, active
         self._base: dict[int, float] = {}
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._loop, daemon=True)
@@ -154,12 +154,16 @@ class TreeCPU:
         self.sampler_cpu_s = time.thread_time()
 
     def __enter__(self) -> "TreeCPU":
+        if not self.active:
+            return self
         self._sample()
         self._base = dict(self.last)  # processes already there (a running Ray): count from now
         self._thread.start()
         return self
 
     def __exit__(self, *exc) -> None:
+        if not self.active:
+            return
         self._sample()
         self._stop.set()
         self._thread.join()
@@ -223,7 +227,9 @@ def measure(mode: str, jobs: list[Job], use_warm_up: bool) -> dict:
     pool_log.setLevel(logging.DEBUG)
     load0 = os.getloadavg()[0]
     self0, kids0 = resource.getrusage(resource.RUSAGE_SELF), resource.getrusage(resource.RUSAGE_CHILDREN)
-    tree = TreeCPU()
+    # Not when the runs fly in this process: there is nothing under it to sample, and the sampler thread's
+    # scans of /proc take the GIL from the runs (measured: 0.44 -> 0.49-0.54 s a run).
+    tree = TreeCPU(active=not (executor == "local" and workers == 1))
     t0 = time.perf_counter()
     try:
         with tree:

@@ -69,6 +69,8 @@ class _Worker:
         t0, c0 = time.perf_counter(), time.process_time()
         if warm_up is not None:
             warm_up()
+        import gc
+        gc.freeze()  # what warm-up built (Ray's modules, ours) is never collected: the collector skips it in every run
         self._warm_up = (time.perf_counter() - t0, time.process_time() - c0)
 
     def run(self, call: Callable, fn: Callable[[Any], Any], batch: list[tuple[int, Any]]
