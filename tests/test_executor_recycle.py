@@ -11,16 +11,8 @@ import pytest
 
 from harness.ci.executor import JobError, JobsInterrupted, run_jobs
 
-_WARM_UPS = 0  # per process: how many times _count_warm_up ran in it
-
-
-def _count_warm_up() -> None:
-    global _WARM_UPS
-    _WARM_UPS += 1
-
-
-def _pid_and_warm_ups(x: int) -> tuple[int, int, int]:
-    return x, os.getpid(), _WARM_UPS
+import tests.test_executor as shared
+from tests.test_executor import _count_warm_up, _pid_and_warm_ups  # (job, worker pid, warm-ups in that worker)
 
 
 def _live_children() -> list[psutil.Process]:
@@ -30,8 +22,7 @@ def _live_children() -> list[psutil.Process]:
 
 @pytest.mark.parametrize("after", [1, 3, 5])
 def test_workers_are_replaced_after_k_jobs_each_warmed_once(after):
-    global _WARM_UPS
-    _WARM_UPS = 0
+    shared._WARM_UPS = 0  # the count the forked workers start from
     out = run_jobs(_pid_and_warm_ups, list(range(23)), workers=2, warm_up=_count_warm_up, recycle_after=after)
     assert [x for x, _, _ in out] == list(range(23))
     per_pid = collections.Counter(pid for _, pid, _ in out)
