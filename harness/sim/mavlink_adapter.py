@@ -136,28 +136,21 @@ def _u16(x: float) -> int:
 # Field tuples below are in WIRE order (pymavlink's ``ordered_fieldnames``,
 # arrays flattened), ready for ``FastCodec.pack`` / from ``FastCodec.unpack``.
 
-def _floats(a: Any) -> list[float]:
-    """``as_floats`` without its conversion for the arrays the per-step code holds (``tolist`` of a float
-    array gives the same Python floats)."""
-    return a.tolist() if type(a) is np.ndarray else as_floats(a)
-
-
 def hil_sensor_fields(time_usec: int, frame: SensorFrame | None) -> tuple:
     """HIL_SENSOR for one tick; ``frame=None`` gives ``fields_updated=0`` (tick without sample)."""
     if frame is None:
         return (time_usec, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0, 0)
     bits = IMU_BITS
-    ax, ay, az = _floats(frame.accel_mps2)
-    gx, gy, gz = _floats(frame.gyro_rps)
+    ax, ay, az = as_floats(frame.accel_mps2)
+    gx, gy, gz = as_floats(frame.gyro_rps)
     mx = my = mz = 0.0
     if frame.mag_b_gauss is not None:
-        mx, my, mz = _floats(frame.mag_b_gauss)
+        mx, my, mz = as_floats(frame.mag_b_gauss)
         bits |= MAG_BITS
     abs_p = alt = temp = 0.0
     if frame.baro_alt_m is not None:
         alt = float(frame.baro_alt_m)
-        abs_p = P0_PA * (1.0 - LAPSE_KPM * alt / T0_K) ** ISA_EXP / 100.0  # isa_pressure_hpa(alt)
-        temp = T0_K - LAPSE_KPM * alt - 273.15  # isa_temperature_degc(alt)
+        abs_p, temp = isa_pressure_hpa(alt), isa_temperature_degc(alt)
         bits |= BARO_BITS
     dp = 0.0
     if frame.airspeed_mps is not None:
@@ -200,7 +193,7 @@ def sensor_frame_from_fields(sensor: tuple, gps: tuple | None, origin: GeoOrigin
 def hil_state_quaternion_fields(time_usec: int, truth: TruthState, origin: GeoOrigin) -> tuple:
     """HIL_STATE_QUATERNION from the truth (indicated airspeed = ISA equivalent airspeed)."""
     lat, lon, alt = origin.ned_to_geodetic(truth.p_ned_m)
-    w, v, f = _floats(truth.omega_b_rps), _floats(truth.v_ned_mps), _floats(truth.f_b_mps2)
+    w, v, f = as_floats(truth.omega_b_rps), as_floats(truth.v_ned_mps), as_floats(truth.f_b_mps2)
     sigma = max(0.0, 1.0 - LAPSE_KPM * truth.alt_msl_m / T0_K) ** (ISA_EXP - 1.0)
     mg = 1000.0 / G0_MPS2
     return (time_usec, *euler_to_quaternion(truth.euler_rad), w[0], w[1], w[2],

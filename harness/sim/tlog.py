@@ -57,17 +57,17 @@ class TlogWriter:
 
     def write(self, time_unix_us: int, packet: bytes) -> None:
         self._fh.write((time_unix_us + self.shift_us).to_bytes(8, "big") + packet)
-        self.packets += 1
-        now = time.monotonic()
-        if now >= self._next_flush:
-            self._fh.flush()
-            self._next_flush = now + self._flush_interval_s
+        self._written(1)
 
     def write_many(self, time_unix_us: int, packets: list[bytes]) -> None:
         """Several packets with the same record time, in order (what :meth:`write` would write one by one)."""
         stamp = (time_unix_us + self.shift_us).to_bytes(8, "big")
         self._fh.write(stamp + stamp.join(packets))
-        self.packets += len(packets)
+        self._written(len(packets))
+
+    def _written(self, n: int) -> None:
+        """Count ``n`` packets written; flush once the flush interval has passed."""
+        self.packets += n
         now = time.monotonic()
         if now >= self._next_flush:
             self._fh.flush()
