@@ -8,8 +8,8 @@ import weakref
 
 from rich.console import Console
 
-from harness.ci.reporting import (TABLE_FAILED_MAX, TABLE_RUNS_MAX, Baseline, Outcome, print_table,
-                                  updated_baseline, write_updated_baseline)
+from harness.ci.reporting import (BASELINE_FORMAT, BASELINE_TOLERANCES, TABLE_FAILED_MAX, TABLE_RUNS_MAX, Baseline,
+                                  Outcome, print_table, write_updated_baseline)
 
 
 class LiveCounted:
@@ -79,6 +79,17 @@ def test_a_large_suite_prints_scenarios_and_failed_runs_in_bounded_memory():
 def test_the_row_limit_is_a_parameter():
     text = _print(LiveCounted(10, fail_every=0), runs_max=5)
     assert "heliturn scenarios: 10 runs" in text and "failed runs" not in text and "10 passed, 0 failed" in text
+
+
+def updated_baseline(outcomes, old: Baseline) -> dict:
+    """The updated baseline built whole in a dict (what --update-baseline wrote before it was streamed): the
+    reference the streamed file must equal."""
+    scen = dict(old.scenarios)
+    for o in outcomes:
+        if not o.failures and o.status == "completed":
+            scen[o.name] = {k: o.metrics[k] for k in BASELINE_TOLERANCES if k in o.metrics}
+    return {"format": BASELINE_FORMAT, "version": 1, "tolerances": {k: list(v) for k, v in old.tolerances.items()},
+            "scenarios": dict(sorted(scen.items()))}
 
 
 def test_the_streamed_baseline_is_the_dict_baseline(tmp_path):

@@ -351,23 +351,13 @@ def _baseline_entry(o: Outcome) -> dict[str, Any] | None:
     return {k: o.metrics[k] for k in BASELINE_TOLERANCES if k in o.metrics}
 
 
-def updated_baseline(outcomes: Iterable[Outcome], old: Baseline) -> dict[str, Any]:
-    """Baseline with the metrics of every outcome whose expectations held (a regression against the old
-    baseline is accepted: that is what updating means); failing ones keep their old entry. The old
-    baseline's tolerances are kept. (:func:`write_updated_baseline` writes the same without holding it.)"""
-    scen = dict(old.scenarios)
-    for o in outcomes:
-        entry = _baseline_entry(o)
-        if entry is not None:
-            scen[o.name] = entry
-    return {"format": BASELINE_FORMAT, "version": 1, "tolerances": {k: list(v) for k, v in old.tolerances.items()},
-            "scenarios": dict(sorted(scen.items()))}
-
-
 def write_updated_baseline(outcomes: Iterable[Outcome], old: Baseline, path: str | Path) -> Path:
-    """:func:`updated_baseline` written to ``path`` (atomically) as the outcomes are read, one at a time:
-    runs in suite order, then the old baseline's entries for runs not in this suite. Nothing proportional to
-    the run count is held beyond the old baseline itself (loaded already, for the comparison)."""
+    """The baseline updated with the metrics of every outcome whose expectations held (a regression against
+    the old baseline is accepted: that is what updating means); failing ones keep their old entry, and the
+    old baseline's tolerances are kept. Written to ``path`` (atomically) as the outcomes are read, one at a
+    time: runs in suite order, then the old baseline's entries for runs not in this suite. Nothing
+    proportional to the run count is held beyond the old baseline itself (loaded already, for the
+    comparison)."""
     untouched = dict.fromkeys(old.scenarios)  # old entries no run of this suite replaces (yet)
     head = {"format": BASELINE_FORMAT, "version": 1,
             "tolerances": {k: list(v) for k, v in old.tolerances.items()}}
@@ -435,7 +425,7 @@ def _run_row(o: Outcome) -> tuple[str, ...]:
     )
 
 
-def _scenario_of(o: Outcome) -> str:
+def scenario_of(o: Outcome) -> str:
     """The scenario a run belongs to: its name without the Monte Carlo sample (``NAME#K`` -> ``NAME``)."""
     return o.name.rpartition("#")[0] if "#" in o.name else o.name
 
@@ -507,7 +497,7 @@ def print_table(outcomes: Sequence[Outcome], console=None, *, runs_max: int = TA
         more_failed = 0
         for o in outcomes:
             n_total += 1
-            stats.setdefault(_scenario_of(o), _ScenarioStats()).add(o)
+            stats.setdefault(scenario_of(o), _ScenarioStats()).add(o)
             if o.passed:
                 continue
             n_fail += 1

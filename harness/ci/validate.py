@@ -38,7 +38,7 @@ from tuning.method import interval_report
 from tuning.weights_file import bootstrap_section, check_aircraft, check_smoothness, load_weights
 
 from .regress import run_suite, validation_suite
-from .reporting import Outcome
+from .reporting import Outcome, scenario_of
 from .scenario import Scenario
 
 EPSILON_FLOOR_FRACTION = 0.05
@@ -208,7 +208,7 @@ def validate(weights_file: str | Path, *, demos_path: str | Path | None = None,
         if demos is not None else math.nan
     heading = {sc.name: sc.turn.heading_change_deg for sc in scenarios}
     for o in outcomes:  # one pass over the results file
-        base = o.name.split("#")[0]
+        base = scenario_of(o)
         seeds.setdefault(base, []).append(int(o.seed))
         if not o.passed:
             reasons.append(f"{o.name}: " + ("; ".join(o.failures) or o.status))
