@@ -204,7 +204,12 @@ class TurnDiagnostics:
     roll_held: float  # 1.0 when the roll-rate command was held at the envelope, else 0.0
 
 
-_TWO_PI = 2.0 * math.pi  # command() wraps an angle to [-pi, pi) as (a + pi) % _TWO_PI - pi
+_TWO_PI = 2.0 * math.pi
+
+
+def _wrap(a: float) -> float:
+    """An angle [rad] wrapped to [-pi, pi)."""
+    return (a + math.pi) % _TWO_PI - math.pi
 
 
 class TurnController:
@@ -321,10 +326,9 @@ class TurnController:
     def command(self, est: EstimateState) -> ActuatorCommand:
         """Stick commands for the estimate ``est``; also fills :attr:`diagnostics` (see the class docstring).
 
-        Plain-float arithmetic in one frame: the small helpers it once called (angle wrap, integrator
-        clips, the two complementary filters, the envelope test) are written out here with the same
-        operations in the same order (the same bits), which made the call ~20 % cheaper
-        (benchmarks/vehicle_parts.py).
+        Plain-float arithmetic in one frame: the two complementary filters and the envelope test are
+        written out here with the same operations in the same order (the same bits), which with
+        positional dataclasses made the call ~20 % cheaper (benchmarks/vehicle_parts.py).
         """
         g = self.g
         t_s = float(est.t_s)
@@ -371,8 +375,8 @@ class TurnController:
                 psi_fb = psi
             else:
                 pred = self._psi_b + (w_q * sf + w_r * cf) / max(ct, 0.1) * dt
-                d = (psi - pred + math.pi) % _TWO_PI - math.pi
-                psi_fb = (pred + dt / (tau_h + dt) * d + math.pi) % _TWO_PI - math.pi
+                d = _wrap(psi - pred)
+                psi_fb = _wrap(pred + dt / (tau_h + dt) * d)
         self._phi_b, self._psi_b = phi_fb, psi_fb
         m_env = g.roll_envelope_margin_s
         near_turn = -m_env <= tau <= self.duration_s + m_env
@@ -381,12 +385,11 @@ class TurnController:
         dx, dy = pn - x_r, pe - y_r
         e_ct = -dx * math.sin(psi_r) + dy * math.cos(psi_r)
         ct_corr = _clip(-g.cross_track_gain_deg_per_m * e_ct, g.cross_track_max_deg)
-        e_psi = (psi - psi_r + math.pi) % _TWO_PI - math.pi
-        d = (psi_fb - psi_r + math.pi) % _TWO_PI - math.pi
-        chi_err = (math.radians(ct_corr) - d + math.pi) % _TWO_PI - math.pi
+        e_psi = _wrap(psi - psi_r)
+        d = _wrap(psi_fb - psi_r)
+        chi_err = _wrap(math.radians(ct_corr) - d)
         lim = math.radians(g.bank_correction_max_deg)
-        raw = math.atan(v_air / G_MPS2 * g.course_gain_per_s * chi_err)
-        raw = -lim if raw < -lim else (lim if raw > lim else raw)
+        raw = _clip(math.atan(v_air / G_MPS2 * g.course_gain_per_s * chi_err), lim)
         bank_corr = self._smooth_correction(raw, dt, near_turn, phi_dot_ff)
         phi_cmd = self.trim_bank_rad + phi_ff + bank_corr
 
@@ -394,8 +397,7 @@ class TurnController:
         i_lim = g.integrator_limit
         e_phi = math.degrees(phi_cmd - phi_fb)
         e_p = math.degrees(phi_dot_ff - est_phi_dot)
-        i_roll = self._i_roll + g.roll_ki_per_deg_s * e_phi * dt
-        i_roll = -i_lim if i_roll < -i_lim else (i_lim if i_roll > i_lim else i_roll)
+        i_roll = _clip(self._i_roll + g.roll_ki_per_deg_s * e_phi * dt, i_lim)
         held = 0.0
         lateral = (g.roll_kp_per_deg * e_phi + i_roll + g.roll_rate_ff_per_deg_s * math.degrees(phi_dot_ff)
                    + g.roll_rate_kd_per_deg_s * e_p)
@@ -419,21 +421,21 @@ class TurnController:
         beta = math.asin(max(-1.0, min(1.0, (y_b[0] * van + y_b[1] * vae + y_b[2] * vd) / va))) if va > 1.0 else 0.0
         e_ay = float(est.ay_mps2) - self.trim_ay_mps2
         i_pedal = self._i_pedal - g.pedal_ki_per_deg_s * math.degrees(beta) * dt
-        i_pedal = self._i_pedal = -i_lim if i_pedal < -i_lim else (i_lim if i_pedal > i_lim else i_pedal)
+        i_pedal = self._i_pedal = _clip(i_pedal, i_lim)
         pedal = (g.pedal_kr_per_deg_s * math.degrees(w_r - r_ref) - g.pedal_kbeta_per_deg * math.degrees(beta)
                  + g.pedal_kay_per_mps2 * e_ay + i_pedal)
 
         # collective: altitude
         e_h = self.altitude_ref_m + pd  # reference - altitude
         i_coll = self._i_coll + g.coll_ki_per_m_s * e_h * dt
-        i_coll = self._i_coll = -i_lim if i_coll < -i_lim else (i_lim if i_coll > i_lim else i_coll)
+        i_coll = self._i_coll = _clip(i_coll, i_lim)
         cphi = max(math.cos(phi_rel), 0.5)
         collective = g.coll_kh_per_m * e_h + g.coll_kv_per_mps * vd + i_coll + g.coll_ff_per_g * (1.0 / cphi - 1.0)
 
         # longitudinal cyclic: airspeed
         e_v = self.airspeed_ref_mps - airspeed
         i_long = self._i_long + g.long_ki_per_m * e_v * dt
-        i_long = self._i_long = -i_lim if i_long < -i_lim else (i_lim if i_long > i_lim else i_long)
+        i_long = self._i_long = _clip(i_long, i_lim)
         # The AFCS pitch-rate damper opposes the pitch rate of a banked turn,
         # q = psi_dot sin(phi) cos(theta), and would push the nose down: cancel that part.
         q_turn = G_MPS2 * math.tan(phi_rel) / v_air * math.sin(phi_rel) * ct
