@@ -131,7 +131,6 @@ class JsbsimVehicle:
         self._node_cache: tuple = (None, (), ())  # (fdm, property getters, setters), rebuilt per FDM
         self._substeps_for: dict[float, int] = {}  # dt_s -> JSBSim frames (substeps, cached)
         self._fast_cache: tuple | None = None  # (limits, step's pre-check bounds)
-        self._last_agl_ft = math.nan
         self._last_floats: tuple[float, ...] = ()  # the last truth as plain floats (hot-path checks)
         self._t0_s = 0.0
 
@@ -322,17 +321,18 @@ class JsbsimVehicle:
             run()
         truth = self._truth()
         # Fast pre-check on the floats _truth just read, against bounds a hair inside the limits (in the
-        # units _truth has them in); _check (exact, the one that words the error) only when it fails.
+        # units of the TruthState and of _truth's floats); _check (exact, the one that words the error) only
+        # when it fails.
         v = self._last_floats
-        bank, pitch, rate, agl_ft, rpm_lo, rpm_hi = self._fast_limits()
+        bank, pitch, rate, agl_m, rpm_lo, rpm_hi = self._fast_limits()
         if not (math.isfinite(sum(v)) and abs(v[6]) < bank and abs(v[7]) < pitch
                 and abs(v[9]) < rate and abs(v[10]) < rate and abs(v[11]) < rate
-                and self._last_agl_ft > agl_ft and rpm_lo < v[16] < rpm_hi):
+                and truth.agl_m > agl_m and rpm_lo < v[16] < rpm_hi):
             self._check(truth)
         return truth
 
     def _fast_limits(self) -> tuple[float, float, float, float, float, float]:
-        """``self.limits`` as (bank, pitch [rad], rate [rad/s], AGL [ft], rpm low, rpm high), each moved
+        """``self.limits`` as (bank, pitch [rad], rate [rad/s], AGL [m], rpm low, rpm high), each moved
         inwards by a relative 1e-9 (far more than the rounding of a unit conversion), so that a state
         inside them is inside the limits as :meth:`_check` tests them; cached per limits object."""
         lim = self.limits
@@ -341,7 +341,8 @@ class JsbsimVehicle:
             e = 1e-9
             cache = self._fast_cache = (lim, (
                 math.radians(lim.bank_max_deg) * (1 - e), math.radians(lim.pitch_max_deg) * (1 - e),
-                math.radians(lim.rate_max_deg_s) * (1 - e), lim.agl_min_ft + e * max(1.0, abs(lim.agl_min_ft)),
+                math.radians(lim.rate_max_deg_s) * (1 - e),
+                (lim.agl_min_ft + e * max(1.0, abs(lim.agl_min_ft))) * FT_TO_M,
                 lim.rotor_rpm_min + e * max(1.0, abs(lim.rotor_rpm_min)),
                 lim.rotor_rpm_max - e * max(1.0, abs(lim.rotor_rpm_max))))
         return cache[1]
@@ -376,7 +377,6 @@ class JsbsimVehicle:
             self._nodes(f)
         (lat, lon, h_sl, psi_raw, vn, ve, vd, phi, theta, p, q, r, ax, ay, az, vt, beta, h_agl,
          rpm) = [g() for g in self._node_cache[1]]
-        self._last_agl_ft = h_agl
         north, east = self._origin.geodetic_to_ne(lat, lon)
         alt_m = h_sl * FT_TO_M
         psi = math.atan2(math.sin(psi_raw), math.cos(psi_raw))
