@@ -162,3 +162,25 @@ def test_weights_file_round_trip(tmp_path):
         load_weights(bad)
     with pytest.raises(ValueError, match=r"nope.toml: weights file not found"):
         load_weights(tmp_path / "nope.toml")
+
+
+def test_bracket_does_not_take_a_sources_error_for_brents(planner):
+    """A source's own RuntimeError (a flown evaluation that failed) stops the search in the Brent phase too,
+    instead of ending as "Brent did not converge" with the best point so far."""
+
+    class SourceFailed(RuntimeError):
+        pass
+
+    src = PlannerSource(planner, REQ)
+    target = src(Weights.from_log10_ratio(1.0)).upsilon
+    calls = []
+
+    def failing(w):
+        calls.append(w)
+        if len(calls) == 4:  # after the bracket (2-3 solves), inside brentq
+            raise SourceFailed("a flight did not complete")
+        return src(w)
+
+    with pytest.raises(SourceFailed):
+        bracket(target, failing)
+    assert len(calls) == 4

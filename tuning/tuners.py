@@ -319,6 +319,8 @@ def bracket(
     try:
         root = brentq(f, lo_lr, hi_lr, xtol=1e-10 if rtol < 1e-6 else rtol, rtol=rtol, maxiter=max_solves)
     except RuntimeError as exc:
+        if type(exc) not in (RuntimeError, _SolveBudgetSpent):  # the source's own error (a flight that failed)
+            raise
         best = min(cache, key=lambda k: abs(f(k)))
         return result(best, False, True, f"Brent did not converge: {exc}", cache[best].saturation)
     f(root)
