@@ -27,6 +27,8 @@ from planner import TurnPlanner, TurnRequest, Weights
 LOG10_RATIO_MIN = -8.0
 LOG10_RATIO_MAX = 8.0
 TOTAL_WEIGHT = 1000.0
+ALGORITHM1_MAX_ITER = 200  # algorithm1's default cap: at most this many source evaluations
+BRACKET_MAX_SOLVES = 40  # bracket's default budget: at most this many source evaluations
 
 
 @dataclass(frozen=True)
@@ -161,7 +163,7 @@ def algorithm1(
     initial: Weights = Weights(500.0, 500.0),
     scale: float | None = None,
     delta: float | None = None,
-    max_iter: int = 200,
+    max_iter: int = ALGORITHM1_MAX_ITER,
     on_iteration: Callable[[dict], None] | None = None,
 ) -> TuneResult:
     """The paper's Algorithm 1, read with its prose.
@@ -243,7 +245,7 @@ def bracket(
     initial: Weights = Weights(500.0, 500.0),
     rtol: float = 1e-8,
     slope_guess: float = 0.3,
-    max_solves: int = 40,
+    max_solves: int = BRACKET_MAX_SOLVES,
     on_iteration: Callable[[dict], None] | None = None,
 ) -> TuneResult:
     """Bracketing on ``log10(w_t/w_s)``, then Brent's method.
@@ -335,6 +337,9 @@ def bracket(
 
 
 METHODS = {"algorithm1": algorithm1, "bracket": bracket}
+# the most source evaluations (iterations) each method makes with its default budget: a flown tuning's
+# total is not known in advance, this bounds it
+EVALUATION_BUDGET = {"algorithm1": ALGORITHM1_MAX_ITER, "bracket": BRACKET_MAX_SOLVES}
 
 
 def tune(target_upsilon: float, source: TrajectorySource, method: str = "bracket", **kw: Any) -> TuneResult:
