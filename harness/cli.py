@@ -477,7 +477,6 @@ def _tune_one(args: argparse.Namespace, demos, label: str = ""):
         extra.update({"seeds": source.seeds, "scenario": args.scenario})
 
     done: list[dict] = []  # every finished iteration, written out if the run is interrupted
-    t0 = time.monotonic()
 
     def progress(row: dict) -> None:
         done.append(dict(row))
@@ -485,23 +484,38 @@ def _tune_one(args: argparse.Namespace, demos, label: str = ""):
             return
         flown = row.get("upsilon_flown_deg_s")
         rms = row.get("profile_rms")
-        # a search has no known end, so no ETA: its pace instead (flights so far, seconds per iteration)
-        pace = ""
-        if source is not None:
-            elapsed = time.monotonic() - t0
-            pace = (f"  [{source.flights} flights, {elapsed:.0f} s elapsed, "
-                    f"{elapsed / max(1, len(done)):.1f} s per iteration]")
         print(f"  {label}iteration {row['iteration']}: log10(w_t/w_s) {row['log10_ratio']:8.4f}  upsilon planned "
               f"{row['upsilon_planned_deg_s']:.4f}" + (f", flown {flown:.4f}" if flown is not None else "")
               + f" deg/s (target {row['upsilon_target_deg_s']:.4f})"
-              + (f"  profile RMS {rms:.5f}" if rms is not None else "") + pace, flush=True)
+              + (f"  profile RMS {rms:.5f}" if rms is not None else ""), flush=True)
 
+    # on stderr, unless --quiet: flights done (of at most the search's budget), failures, elapsed, ETA;
+    # bootstrap resamples done of N
+    from harness.ci.progress import Progress
+
+    flights_bar = boot_bar = None
+    if source is not None:
+        from harness.flown import TuningProgress
+        from tuning.tuners import EVALUATION_BUDGET
+
+        flights_bar = TuningProgress(len(source.seeds), EVALUATION_BUDGET[args.method], method=args.method,
+                                     label=f"{label}tuning flights", enabled=not args.quiet)
+        source.on_flight = flights_bar
+    if args.bootstrap:
+        boot_bar = Progress(args.bootstrap, "bootstrap resamples", enabled=not args.quiet,
+                            failed_label="not identifiable")
     try:
         res, sections = learn(demos, method=args.method, match=args.match, smoothness=args.smoothness,
                               bootstrap_n=args.bootstrap, seed=args.bootstrap_seed, source=source, request=request,
                               source_name=args.source, on_iteration=progress, extra_provenance=extra,
-                              aircraft=args.aircraft or demo_aircraft(demos))
+                              aircraft=args.aircraft or demo_aircraft(demos),
+                              on_resample=None if boot_bar is None else _resample_counter(boot_bar))
+        if flights_bar is not None:
+            flights_bar.finish(source.evaluations)
     except KeyboardInterrupt:
+        for bar in (flights_bar, boot_bar):  # the last progress line before the message
+            if bar is not None:
+                bar.close()
         # what finished is kept, marked incomplete, beside the weights file (which is left as it was)
         if done:
             from harness.ci import reporting
@@ -515,6 +529,9 @@ def _tune_one(args: argparse.Namespace, demos, label: str = ""):
                   f"iterations so far are in {path}", file=sys.stderr)
         raise
     finally:
+        for bar in (flights_bar, boot_bar):
+            if bar is not None:
+                bar.close()
         if source is not None:
             source.close()
     if source is not None:
@@ -525,6 +542,11 @@ def _tune_one(args: argparse.Namespace, demos, label: str = ""):
             sections["result"]["flight_floor_note"] = note
             print(f"heliturn tune: {label}{note}", file=sys.stderr)
     return res, sections
+
+
+def _resample_counter(bar):
+    """Bootstrap progress: one resample done, "not identifiable" counted as the bar's failures."""
+    return lambda r: bar.advance(failed=not r.identifiable)
 
 
 def _default_smoothness() -> str:
@@ -758,7 +780,7 @@ def cmd_demo(args: argparse.Namespace) -> int:
     from harness.demo import run_demo
 
     out = run_demo(args.out, quick=args.quick, seeds=args.seeds, workers=args.workers, connect=args.connect,
-                   monte_carlo=args.monte_carlo, save=args.save, **_signing(args))
+                   monte_carlo=args.monte_carlo, save=args.save, progress=not args.quiet, **_signing(args))
     # like validate: 0 only when the tuning worked and the learned weights are GO
     return EXIT_OK if out.ok and out.go else EXIT_FAIL
 
@@ -1005,6 +1027,9 @@ def build_parser() -> argparse.ArgumentParser:
                         f"demonstration set was extracted for, else {DEFAULT_AIRCRAFT})")
     p.add_argument("-o", "--output", required=True, metavar="weights.toml")
     p.add_argument("--json", action="store_true")
+    p.add_argument("--quiet", action="store_true",
+                   help="no progress on stderr (--source flown: flights done, failures, ETA; --bootstrap: "
+                        "resamples done)")
     _add_rerun_args(p)
     p.set_defaults(func=cmd_tune)
 
@@ -1063,6 +1088,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--quick", action="store_true", help="reduced mode (fewer runs), for tests")
     p.add_argument("--monte-carlo", type=_bounded("monte_carlo"), default=None, metavar="N",
                    help=f"dispersed validation runs per scenario (default: {VALIDATE_MONTE_CARLO}, 2 with --quick)")
+    p.add_argument("--quiet", action="store_true",
+                   help="no progress on stderr (the flown tuning's flights and the validation runs: done, failures, "
+                        "ETA)")
     _add_rerun_args(p)  # --save: a copy of DIR/heliturn.rrd
     _add_signing_args(p)
     p.set_defaults(func=cmd_demo)

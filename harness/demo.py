@@ -29,7 +29,7 @@ from rich.console import Console
 
 from tuning.pipeline import criterion_section, demo_request, extract_demos, learn_weights, save_learned
 
-from .flown import FlownSource
+from .flown import FlownSource, TuningProgress
 from harness.sim.flight import FlightConfig
 
 
@@ -65,9 +65,10 @@ class DemoResult:
 def run_demo(out_dir: str | Path = "heliturn-demo", *, quick: bool = False, seeds: int = 2,
              workers: int | None = None, connect: Any = False, console: Console | None = None,
              monte_carlo: int | None = None, save: str | Path | None = None,
-             signing_key_file: str | None = None, signing: bool = True) -> DemoResult:
+             signing_key_file: str | None = None, signing: bool = True, progress: bool = True) -> DemoResult:
     """``monte_carlo``: dispersed validation runs per scenario (default: validate's, or
-    :data:`QUICK_MONTE_CARLO` with ``quick``). ``save``: also copy ``heliturn.rrd`` there."""
+    :data:`QUICK_MONTE_CARLO` with ``quick``). ``save``: also copy ``heliturn.rrd`` there. ``progress``:
+    the flown tuning's and the validation's progress on stderr (:mod:`harness.ci.progress`)."""
     from .recording import Recorder
     from harness.ci.validate import DEFAULT_MONTE_CARLO, validate
 
@@ -108,7 +109,11 @@ def run_demo(out_dir: str | Path = "heliturn-demo", *, quick: bool = False, seed
         base = FlightConfig(airspeed_kt=request.airspeed_kt, heading_change_deg=request.heading_change_deg,
                             signing_key_file=signing_key_file, signing=signing)
         t0 = time.perf_counter()
-        with FlownSource(request, base, seeds=k, workers=min(k, workers or 2)) as src:
+        from tuning.tuners import EVALUATION_BUDGET
+
+        flights_bar = TuningProgress(k, EVALUATION_BUDGET["bracket"], enabled=progress)
+        with FlownSource(request, base, seeds=k, workers=min(k, workers or 2), on_flight=flights_bar) as src, \
+                flights_bar:
             def show(row: dict) -> None:
                 con.print(f"  iteration {row['iteration']}: log10 ratio {row['log10_ratio']:.3f}, upsilon planned "
                           f"{row['upsilon_planned_deg_s']:.3f}, flown {row['upsilon_flown_deg_s']:.3f}, target "
@@ -118,6 +123,7 @@ def run_demo(out_dir: str | Path = "heliturn-demo", *, quick: bool = False, seed
 
             res_f = bracket(res_p.upsilon_target, src, initial=res_p.weights, rtol=2e-3 if not quick else 1e-2,
                             on_iteration=show)
+            flights_bar.finish(src.evaluations)
             sec_f = dict(sec_p)
             sec_f["result"] = {kk: v for kk, v in res_f.summary().items() if v is not None} | {
                 "source": "flown", "seeds": k, "flights": src.flights,
@@ -140,7 +146,7 @@ def run_demo(out_dir: str | Path = "heliturn-demo", *, quick: bool = False, seed
         # the runs fly in worker processes and write their own .rrd files (same recording id); copied in
         # here, they get a tab each in heliturn.rrd's layout
         val = validate(weights_path, demos_path=demos_path, suite=suite, report_dir=out / "report",
-                       workers=workers, progress=True, recording_id=rec_id, monte_carlo=mc,
+                       workers=workers, progress=progress, recording_id=rec_id, monte_carlo=mc,
                        signing_key_file=signing_key_file, signing=signing)
         rec.include_rrd(o.files["rrd"] for o in val.outcomes if o.files.get("rrd"))
     elapsed = time.perf_counter() - t_start

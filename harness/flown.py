@@ -15,9 +15,9 @@ from __future__ import annotations
 
 import math
 import os
-from concurrent.futures import ProcessPoolExecutor
+from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import replace
-from typing import Any
+from typing import Any, Callable
 
 import numpy as np
 
@@ -43,6 +43,12 @@ def _fly_one(args: tuple[FlightConfig, Any]) -> dict[str, Any]:
             "bank_rms_err_deg": r.metrics.get("bank_rms_err_deg")}
 
 
+def _failed(o: dict[str, Any]) -> bool:
+    """A flight that did not complete or gave no finite upsilon (the tuner cannot use it)."""
+    u = o["upsilon_flown_deg_s"]
+    return o["status"] != "completed" or u is None or not math.isfinite(u)
+
+
 class FlownSource:
     """Plan with the weights, fly ``seeds`` closed-loop runs, return the reconstructed upsilon.
 
@@ -53,11 +59,14 @@ class FlownSource:
     seeds : how many seeded runs are averaged per weight pair.
     objective : "flown" or "planned".
     workers : processes flying the seeds in parallel (1 = in this process).
+    on_flight : called in this process as each flight finishes, with the evaluation's index (0, 1, ...: the
+        tuner's iteration), how many of its flights are done and whether this one failed (did not complete or
+        gave no finite upsilon); :class:`TuningProgress` is one.
     """
 
     def __init__(self, request: TurnRequest, base: FlightConfig | None = None, seeds: int = 2,
                  objective: str = "flown", workers: int = 1, aircraft: str = DEFAULT_AIRCRAFT, nodes: int = 100,
-                 first_seed: int = 1):
+                 first_seed: int = 1, on_flight: Callable[[int, int, bool], None] | None = None):
         if objective not in ("flown", "planned"):
             raise ValueError(f"objective must be 'flown' or 'planned', got {objective!r}")
         if seeds < 1:
@@ -70,6 +79,8 @@ class FlownSource:
         self.workers = workers
         self._pool: ProcessPoolExecutor | None = None
         self.flights = 0
+        self.evaluations = 0  # calls so far (each flies every seed once)
+        self.on_flight = on_flight
         self.runs: list[dict[str, Any]] = []
         # flown upsilon moves by ~1e-4 relative between nearby weights from discretisation alone
         # (measured); tuners stop refining below this
@@ -85,21 +96,33 @@ class FlownSource:
         res = self.planner.plan(self.request, weights)
         plan = res.trajectory
         jobs = [(c, plan) for c in self._configs(weights)]
+        evaluation = self.evaluations
+        self.evaluations += 1
+        outs: list[dict[str, Any]] = []
+
+        def finished(o: dict[str, Any]) -> None:
+            outs.append(o)
+            if self.on_flight is not None:
+                self.on_flight(evaluation, len(outs), _failed(o))
+
         if self.workers > 1 and len(jobs) > 1:
             if self._pool is None:
                 self._pool = ProcessPoolExecutor(max_workers=min(self.workers, len(jobs)), initializer=worker_init,
                                                  initargs=(os.getpid(),))
             try:
-                outs = list(self._pool.map(_fly_one, jobs))
+                futures = [self._pool.submit(_fly_one, j) for j in jobs]
+                for fut in as_completed(futures):  # each flight counted as it lands
+                    finished(fut.result())
             except BaseException:  # Ctrl-C: do not wait for the flights under way
                 kill_pool(self._pool)
                 self._pool = None
                 raise
+            outs = [f.result() for f in futures]  # in seed order, as before
         else:
-            outs = [_fly_one(j) for j in jobs]
+            for j in jobs:
+                finished(_fly_one(j))
         self.flights += len(outs)
-        bad = [o for o in outs if o["status"] != "completed" or o["upsilon_flown_deg_s"] is None
-               or not math.isfinite(o["upsilon_flown_deg_s"])]
+        bad = [o for o in outs if _failed(o)]
         if bad:
             raise FlownEvaluationFailed(f"a flown evaluation failed (seed {bad[0]['seed']}): {bad[0]['status']}: "
                                f"{bad[0]['message']}")
@@ -122,4 +145,48 @@ class FlownSource:
         return self
 
     def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+class TuningProgress:
+    """Progress of a tuning on flown turns: flights done, failures, elapsed and ETA (:mod:`harness.ci.progress`).
+
+    A search's number of iterations is not known in advance: the count is of
+    flights done *of at most* ``seeds * budget`` (``budget``: the most
+    iterations the tuner makes, :data:`tuning.tuners.EVALUATION_BUDGET`), the
+    ETA that bound's, and the current iteration with its flights is the
+    detail. Said once at the start; :meth:`finish` settles the total when the
+    search ends. Give it to :class:`FlownSource` as ``on_flight``.
+    """
+
+    def __init__(self, seeds: int, budget: int, *, label: str = "tuning flights", method: str = "bracket",
+                 enabled: bool = True, stream: Any = None, interval_s: float | None = None,
+                 tty: bool | None = None) -> None:
+        import sys
+
+        from harness.ci.progress import Progress
+
+        self.seeds, self.budget = seeds, budget
+        if enabled:
+            print(f"heliturn: {label}: {seeds} flight{'s' if seeds != 1 else ''} per iteration, at most {budget} "
+                  f"iterations (the {method} search's budget), so at most {seeds * budget} flights: the ETA is an "
+                  f"upper bound", file=stream or sys.stderr, flush=True)
+        self.bar = Progress(seeds * budget, label, at_most=True, enabled=enabled, stream=stream,
+                            interval_s=interval_s, tty=tty)
+
+    def __call__(self, iteration: int, flown: int, failed: bool) -> None:
+        self.bar.set_detail(f"iteration {iteration}, {flown}/{self.seeds} flown")
+        self.bar.advance(failed=failed)
+
+    def finish(self, iterations: int) -> None:
+        """The search ended after ``iterations`` (before its budget, as a search does)."""
+        self.bar.finish(f"the search ended after {iterations} iterations")
+
+    def close(self) -> None:
+        self.bar.close()
+
+    def __enter__(self) -> "TuningProgress":
+        return self
+
+    def __exit__(self, *exc: Any) -> None:
         self.close()

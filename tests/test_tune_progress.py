@@ -98,3 +98,97 @@ def test_evaluation_budget_is_the_tuners_own_cap():
         fn = bracket if method == "bracket" else algorithm1
         res = fn(math.radians(10.0), lambda w: calls.append(w) or step(w), **kw)
         assert 1 < len(calls) == res.solves <= next(iter(kw.values())), (method, res.message)
+
+
+# ------------------------------------------------------------------ tune --source flown
+def test_flown_tune_counts_its_flights_in_a_pipe_and_quiet_prints_none(demos, tmp_path, capsys, monkeypatch):
+    monkeypatch.setattr(progress, "PLAIN_INTERVAL_S", 0.0)  # a line per flight, to check every count
+    w = tmp_path / "w.toml"
+    rc, out, err = run_cli(["tune", demos, "--source", "flown", "--seeds", "1", "-o", str(w)], capsys)
+    assert rc == 0, err
+    learned = _learned(w)
+    n = learned["solves"]  # iterations = flown evaluations, one flight each
+    assert n >= 2 and out.count("  iteration ") == n
+    lines = [ln for ln in err.splitlines() if ln.startswith("heliturn: tuning flights")]
+    assert lines[0] == ("heliturn: tuning flights: 1 flight per iteration, at most 40 iterations (the bracket "
+                        "search's budget), so at most 40 flights: the ETA is an upper bound")
+    counts = [LINE.match(ln) for ln in lines[1:-1]]
+    assert all(counts), lines
+    assert [(int(m[1]), int(m[2]), int(m[3]), int(m[4]), int(m[6])) for m in counts] == \
+        [(k + 1, 40, k, 1, 0) for k in range(n)]
+    assert lines[-1].startswith(f"heliturn: tuning flights {n}/{n} done (the search ended after {n} iterations), "
+                                "0 failed, ")
+    wq = tmp_path / "wq.toml"
+    rc, out_q, err_q = run_cli(["tune", demos, "--source", "flown", "--seeds", "1", "-o", str(wq), "--quiet"],
+                               capsys)
+    assert rc == 0, err_q
+    assert "heliturn: tuning flights" not in err_q and "ETA" not in err_q
+    assert out_q.count("  iteration ") == n  # --quiet silences the progress, not the result
+    assert _learned(wq) == learned  # the same weights, bit for bit, with and without progress
+
+
+def test_flown_tune_counts_a_flight_that_did_not_complete(demos, tmp_path, capsys, monkeypatch):
+    """A flight that does not complete stops the tuning (exit 1): the last progress line counts it as failed."""
+    import harness.flown as flown
+
+    monkeypatch.setattr(progress, "PLAIN_INTERVAL_S", 3600.0)  # only the last line
+    flights = []
+
+    def fly(job):
+        cfg, plan = job
+        flights.append(cfg.seed)
+        ok = len(flights) < 3
+        return {"status": "completed" if ok else "diverged", "message": "" if ok else "test: the run diverged",
+                "upsilon_flown_deg_s": math.degrees(plan.upsilon) * 1.02 if ok else None,
+                "upsilon_true_deg_s": None, "seed": cfg.seed, "bank_rms_err_deg": None}
+
+    monkeypatch.setattr(flown, "_fly_one", fly)
+    rc, _, err = run_cli(["tune", demos, "--source", "flown", "--seeds", "1", "-o", str(tmp_path / "w.toml")], capsys)
+    assert rc == 1 and "a flown evaluation failed" in err and "test: the run diverged" in err, err
+    (last,) = [ln for ln in err.splitlines() if LINE.match(ln)]
+    assert LINE.match(last).groups()[:6] == ("3", "40", "2", "1", "1", "1"), last
+    assert not (tmp_path / "w.toml").exists()
+
+
+# ------------------------------------------------------------------ tune --bootstrap N
+def test_bootstrap_counts_its_resamples_to_n_and_quiet_prints_none(demos, tmp_path, capsys, monkeypatch):
+    monkeypatch.setattr(progress, "PLAIN_INTERVAL_S", 0.0)
+    w = tmp_path / "w.toml"
+    rc, _, err = run_cli(["tune", demos, "--bootstrap", "5", "-o", str(w)], capsys)
+    assert rc == 0, err
+    lines = [ln for ln in err.splitlines() if ln.startswith("heliturn: bootstrap resamples")]
+    assert [ln.split(" done")[0] for ln in lines] == [f"heliturn: bootstrap resamples {k}/5" for k in range(1, 6)] \
+        + ["heliturn: bootstrap resamples 5/5"]
+    assert all(", 0 not identifiable, " in ln and " elapsed, ETA " in ln for ln in lines)
+    assert lines[-1].endswith("ETA 0 s")
+    wq = tmp_path / "wq.toml"
+    rc, _, err_q = run_cli(["tune", demos, "--bootstrap", "5", "-o", str(wq), "--quiet"], capsys)
+    assert rc == 0 and "bootstrap resamples" not in err_q and "ETA" not in err_q
+    assert _learned(wq) == _learned(w) and _learned(w)["bootstrap"]["n"] == 5
+
+
+def test_planned_tune_without_bootstrap_prints_no_progress(demos, tmp_path, capsys, monkeypatch):
+    monkeypatch.setattr(progress, "PLAIN_INTERVAL_S", 0.0)
+    rc, _, err = run_cli(["tune", demos, "-o", str(tmp_path / "w.toml")], capsys)
+    assert rc == 0 and "ETA" not in err and "resamples" not in err and "flights" not in err, err
+
+
+# ------------------------------------------------------------------ demo
+@pytest.mark.slow
+def test_demo_quiet_prints_no_progress_and_learns_the_same(tmp_path, capsys):
+    from harness.cli import main
+
+    rc = main(["demo", "--out", str(tmp_path / "a"), "--quick", "--workers", "1"])
+    cap = capsys.readouterr()
+    assert rc == 0, cap.out + cap.err
+    flights = [ln for ln in cap.err.splitlines() if ln.startswith("heliturn: tuning flights ")]
+    m = re.match(r"heliturn: tuning flights (\d+)/(\d+) done \(the search ended after (\d+) iterations\), 0 failed",
+                 flights[-1])
+    assert m and m[1] == m[2] == m[3], flights  # --quick: one seed, a flight per iteration
+    assert int(m[1]) == _learned(tmp_path / "a" / "weights.toml")["solves"]
+    assert any(ln.startswith("heliturn: validation runs 2/2 done") for ln in cap.err.splitlines()), cap.err
+    rc = main(["demo", "--out", str(tmp_path / "b"), "--quick", "--workers", "1", "--quiet"])
+    cap = capsys.readouterr()
+    assert rc == 0, cap.out + cap.err
+    assert "ETA" not in cap.err and "tuning flights" not in cap.err and "validation runs" not in cap.err, cap.err
+    assert _learned(tmp_path / "b" / "weights.toml") == _learned(tmp_path / "a" / "weights.toml")

@@ -52,7 +52,8 @@ def fit_once(demos: Sequence[Trajectory], planner: TurnPlanner, request: TurnReq
 
 def bootstrap(demos: Sequence[Trajectory], planner: TurnPlanner, request: TurnRequest, n: int, *, seed: int = 0,
               method: str = "bracket", match: str = "upsilon", start: Weights | None = None,
-              confidence: float = CONFIDENCE) -> dict[str, Any]:
+              confidence: float = CONFIDENCE,
+              on_resample: Callable[[TuneResult], None] | None = None) -> dict[str, Any]:
     """Confidence interval of ``log10(w_t/w_s)`` and of the learned upsilon by resampling the demonstrations.
 
     Each of the ``n`` resamples draws ``len(demos)`` demonstrations with
@@ -62,7 +63,8 @@ def bootstrap(demos: Sequence[Trajectory], planner: TurnPlanner, request: TurnRe
     ``confidence``. When a resample's answer is not identifiable or the
     interval reaches an end of the ratio range, the result is *not
     identifiable* and ``saturated_end`` names the bound ("roll_rate",
-    "duration").
+    "duration"). ``on_resample`` is called with each resample's result as it
+    is done (the CLI's progress).
     """
     if not isinstance(n, int) or isinstance(n, bool) or n < 2:
         raise ValueError(f"bootstrap needs an integer number of resamples >= 2, got {n!r}")
@@ -80,6 +82,8 @@ def bootstrap(demos: Sequence[Trajectory], planner: TurnPlanner, request: TurnRe
         ups.append(r.upsilon_learned)
         if not r.identifiable:
             ends.append(r.saturation or "unknown")
+        if on_resample is not None:
+            on_resample(r)
     a = (1.0 - confidence) / 2.0
     lo, hi = (float(q) for q in np.quantile(lrs, [a, 1.0 - a]))
     u_lo, u_hi = (float(q) for q in np.quantile(ups, [a, 1.0 - a]))
@@ -106,8 +110,11 @@ def learn(demos: DemoSet, *, method: str = "bracket", match: str = "upsilon", sm
           bootstrap_n: int = 0, seed: int = 0, source: TrajectorySource | None = None,
           request: TurnRequest | None = None, aircraft: str = DEFAULT_AIRCRAFT, nodes: int = 100,
           source_name: str = "planned", on_iteration: Callable[[dict], None] | None = None,
-          extra_provenance: dict[str, Any] | None = None) -> tuple[TuneResult, dict[str, Any]]:
+          extra_provenance: dict[str, Any] | None = None,
+          on_resample: Callable[[TuneResult], None] | None = None) -> tuple[TuneResult, dict[str, Any]]:
     """Tune on ``demos``; returns the result and the learned-weights document sections (see the module docstring).
+
+    ``on_resample``: called after each bootstrap resample (see :func:`bootstrap`).
 
     ``source`` (a flown source) is only accepted with the default smoothness and
     match and without bootstrap: it flies turns planned with the default term
@@ -154,7 +161,7 @@ def learn(demos: DemoSet, *, method: str = "bracket", match: str = "upsilon", sm
     boot = None
     if bootstrap_n:
         boot = bootstrap(trajs, planner, request, bootstrap_n, seed=seed, method=method, match=match,
-                         start=res.weights)
+                         start=res.weights, on_resample=on_resample)
         if not boot["identifiable"]:
             res.identifiable = False
             res.converged = False
