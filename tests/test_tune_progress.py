@@ -127,6 +127,24 @@ def test_flown_tune_counts_its_flights_in_a_pipe_and_quiet_prints_none(demos, tm
     assert _learned(wq) == learned  # the same weights, bit for bit, with and without progress
 
 
+@pytest.mark.slow
+def test_flown_tune_in_worker_processes_counts_each_flight_as_it_lands(demos, tmp_path, capsys, monkeypatch):
+    """--seeds 2 flies each iteration's two flights in two processes: each is counted when it lands, and the
+    result is that of a --quiet run."""
+    monkeypatch.setattr(progress, "PLAIN_INTERVAL_S", 0.0)
+    w, wq = tmp_path / "w.toml", tmp_path / "wq.toml"
+    rc, _, err = run_cli(["tune", demos, "--source", "flown", "--seeds", "2", "-o", str(w)], capsys)
+    assert rc == 0, err
+    n = _learned(w)["solves"]
+    counts = [LINE.match(ln) for ln in err.splitlines() if LINE.match(ln)]
+    assert [(int(m[1]), int(m[2]), int(m[3]), int(m[4]), int(m[5])) for m in counts] == \
+        [(2 * k + j, 80, k, j, 2) for k in range(n) for j in (1, 2)]
+    assert f"heliturn: tuning flights {2 * n}/{2 * n} done (the search ended after {n} iterations), 0 failed" in err
+    rc, _, err_q = run_cli(["tune", demos, "--source", "flown", "--seeds", "2", "-o", str(wq), "--quiet"], capsys)
+    assert rc == 0 and "tuning flights" not in err_q, err_q
+    assert _learned(wq) == _learned(w)
+
+
 def test_flown_tune_counts_a_flight_that_did_not_complete(demos, tmp_path, capsys, monkeypatch):
     """A flight that does not complete stops the tuning (exit 1): the last progress line counts it as failed."""
     import harness.flown as flown
