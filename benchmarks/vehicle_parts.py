@@ -10,7 +10,8 @@ was before its first command) and the commands the vehicle flew. Each part is
 then replayed on them, alone:
 
 * ``sensors``: ``SensorModel.sample`` over the truths (a fresh model, the run's seed);
-* ``control``: ``TurnController.command`` over the estimates (a copy of the captured controller);
+* ``control``: ``TurnController.command`` over the estimates (a controller made afresh, in each tree, from the
+  arguments the run's controller was made with);
 * ``vehicle adapter``: ``JsbsimVehicle.step`` over the commands with JSBSim's frames left out: after the
   air start the vehicle's ``FGFDMExec`` is behind a proxy whose ``run`` does nothing, so what is timed
   is the adapter (commands, substeps, truth read, checks) on a real property tree (the state stands
@@ -72,6 +73,11 @@ def capture(cfg: FlightConfig) -> dict[str, Any]:
     cap: dict[str, Any] = {"truth": [], "est": [], "cmd": [], "controller": None, "frames": [], "updates": [],
                            "refs": []}
     sample, command, step = sensors_b.SensorModel.sample, control_b.TurnController.command, vehicle_b.JsbsimVehicle.step
+    init = control_b.TurnController.__init__
+
+    def cap_init(self, *args, **kwargs):
+        cap["controller_args"] = copy.deepcopy((args, kwargs))
+        init(self, *args, **kwargs)
 
     def cap_sample(self, truth):
         cap["truth"].append(truth)
@@ -81,7 +87,7 @@ def capture(cfg: FlightConfig) -> dict[str, Any]:
 
     def cap_command(self, est):
         if cap["controller"] is None:
-            cap["controller"] = copy.deepcopy(self)
+            cap["controller"] = cap["controller_args"]
         cap["est"].append(est)
         return command(self, est)
 
@@ -103,6 +109,7 @@ def capture(cfg: FlightConfig) -> dict[str, Any]:
 
     sensors_b.SensorModel.sample, control_b.TurnController.command = cap_sample, cap_command
     vehicle_b.JsbsimVehicle.step = cap_step
+    control_b.TurnController.__init__ = cap_init
     estimator_b.OnlineEstimator.update, control_b.TurnController.reference_at = cap_update, cap_reference_at
     try:
         r = run_flight(cfg, transport="direct")
@@ -110,6 +117,7 @@ def capture(cfg: FlightConfig) -> dict[str, Any]:
         sensors_b.SensorModel.sample, control_b.TurnController.command, vehicle_b.JsbsimVehicle.step = \
             sample, command, step
         estimator_b.OnlineEstimator.update, control_b.TurnController.reference_at = update, reference_at
+        control_b.TurnController.__init__ = init
     cap["engage_s"], cap["duration_s"], cap["trim_bank_rad"] = cfg.engage_s, r.metrics["sim_time_s"], 0.0
     assert r.ok, r.message
     return cap
@@ -127,12 +135,20 @@ def sensors_pass(mod: ModuleType, cfg: FlightConfig, truths: list) -> tuple[floa
 
 
 def control_pass(mod: ModuleType, captured: Any, ests: list) -> tuple[float, list]:
-    ctl = object.__new__(mod.TurnController)
-    ctl.__dict__.update(copy.deepcopy(captured.__dict__))
+    args, kwargs = copy.deepcopy(captured)
+    ctl = mod.TurnController(*args, **kwargs)
+    f = ctl.command
+
+    def step(e: Any) -> tuple[Any, Any]:
+        return f(e), ctl.diagnostics
+
+    out = [step(e) for e in ests]  # commands and diagnostics, compared (not timed); then a fresh controller, timed
+    ctl = mod.TurnController(*args, **kwargs)
     f = ctl.command
     t0 = _clock()
-    out = [f(e) for e in ests]
-    return (_clock() - t0) / len(ests), out
+    cmds = [f(e) for e in ests]
+    t = (_clock() - t0) / len(ests)
+    return t, [cmds, out]
 
 
 class _FramelessFdm:

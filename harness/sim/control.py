@@ -70,12 +70,14 @@ off, see :mod:`harness.sim.jsbsim_vehicle`):
   the steady pitch rate of a banked turn.
 
 Angles are relative to the trim bank: straight flight needs ~-1.5 deg.
-:meth:`TurnController.command` is plain-float arithmetic (no numpy per
-step): 7-9 us of CPU on one core here (``benchmarks/vehicle_parts.py``).
+:meth:`TurnController.command` is one call of a compiled kernel
+(:mod:`harness.sim.control_kernel`, numba) on the controller's state array:
+the same float operations, in the same order, as the plain-float Python it
+replaced (7 us of CPU a step, ``benchmarks/vehicle_parts.py``).
 
-Size (~500 lines): the gains, the diagnostics and the controller; the four
-control laws stay in one :meth:`TurnController.command` (per-step cost, and
-they share the wind estimate and reference of the same tick).
+The gains, the diagnostics and the controller are here; the four control laws
+stay in one step (the kernel's ``command``: per-step cost, and they share the
+wind estimate and reference of the same tick).
 """
 
 from __future__ import annotations
@@ -204,14 +206,6 @@ class TurnDiagnostics:
     roll_held: float  # 1.0 when the roll-rate command was held at the envelope, else 0.0
 
 
-_TWO_PI = 2.0 * math.pi
-
-
-def _wrap(a: float) -> float:
-    """An angle [rad] wrapped to [-pi, pi)."""
-    return (a + math.pi) % _TWO_PI - math.pi
-
-
 class TurnController:
     """Flies ``plan`` (a planner Trajectory, t = 0 at turn entry) from estimates only.
 
@@ -260,20 +254,33 @@ class TurnController:
         self.altitude_ref_m = float(altitude_ref_m)
         self.airspeed_ref_mps = float(plan.v[0] if airspeed_ref_mps is None else airspeed_ref_mps)
         self.trim_ay_mps2 = float(trim_ay_mps2)
-        self._i_roll = 0.0
-        self._i_pedal = 0.0
-        self._i_coll = 0.0
-        self._i_long = 0.0
-        self._t_prev: float | None = None
-        self._corr_f = 0.0  # low-passed bank correction [rad]
-        self._corr_rl: float | None = None  # ... then rate-limited [rad]; None until the first command
-        self._phi_b: float | None = None  # blended bank and heading fed back [rad]; None until the first command
-        self._psi_b = 0.0
-        self.wind_ned_mps: tuple[float, float] | None = None  # None until the first command
-        self._drift_n_m = 0.0
-        self._drift_e_m = 0.0
         self.air_mass_epoch_s = None if air_mass_epoch_s is None else float(air_mass_epoch_s)
-        self.diagnostics: TurnDiagnostics | None = None  # set by each command()
+        _load_kernel()
+        k = _k
+        # the compiled step's arrays (harness.sim.control_kernel): its state, the gains and references, the plan
+        self._s = np.zeros(k.N_STATE)
+        own = {"trim_bank_rad": self.trim_bank_rad, "turn_start_s": self.turn_start_s, "duration_s": self.duration_s,
+               "altitude_ref_m": self.altitude_ref_m, "airspeed_ref_mps": self.airspeed_ref_mps,
+               "trim_ay_mps2": self.trim_ay_mps2, "v_end_mps": self._v_end, "env_lo_rps": self._env_rps[0],
+               "env_hi_rps": self._env_rps[1], "has_epoch": 0.0 if air_mass_epoch_s is None else 1.0,
+               "air_mass_epoch_s": 0.0 if air_mass_epoch_s is None else self.air_mass_epoch_s}
+        self._prm = np.array([own[n] if n in own else getattr(gains, n) for n in k.PRM_NAMES], dtype=float)
+        self._plan = np.array([self._t, *self._cols], dtype=float)
+        self._r: tuple[float, ...] | None = None  # the last command's result (the command, then the diagnostics)
+
+    @property
+    def wind_ned_mps(self) -> tuple[float, float] | None:
+        """The wind estimate [m/s NED]; None until the first command."""
+        s = self._s
+        return None if s[_k.S_STARTED] == 0.0 else (float(s[_k.S_WN]), float(s[_k.S_WE]))
+
+    @property
+    def diagnostics(self) -> TurnDiagnostics | None:
+        """What the last :meth:`command` computed (None before the first)."""
+        r = self._r
+        if r is None:
+            return None
+        return TurnDiagnostics(r[4], bool(r[5]), *r[6:])
 
     # -- reference ------------------------------------------------------------
     def reference(self, tau_s: float) -> tuple[float, float, float, float, float]:
@@ -293,166 +300,27 @@ class TurnController:
         return (xs[i] + f * (xs[i + 1] - xs[i]), ys[i] + f * (ys[i + 1] - ys[i]), psis[i] + f * (psis[i + 1] - psis[i]),
                 phis[i] + f * (phis[i + 1] - phis[i]), pds[i] + f * (pds[i + 1] - pds[i]))
 
-    # -- wind -----------------------------------------------------------------
-    def _update_wind(self, tau: float, dt: float, vn: float, ve: float, vd: float, v_air: float,
-                     y_b: tuple[float, float, float]) -> tuple[float, float]:
-        """Wind estimate [m/s NED]: ground velocity minus the coordinated air velocity.
-
-        The coordinated air velocity is the one with zero sideslip: normal to
-        the body y axis ``y_b`` (in NED), of magnitude ``v_air``, with vertical
-        speed ``vd`` (no vertical wind); wings level it is
-        ``sqrt(v_air^2 - vd^2) (cos psi, sin psi)``. Filtered with
-        ``wind_filter_s`` during the lead-in (tau < 0), then held
-        (``wind_track_s`` = 0) or tracked with that (slower) time constant.
-        """
-        a, b, c = y_b
-        n_ab = math.hypot(a, b)
-        h_perp = -vd * c / n_ab
-        h_par = math.sqrt(max(v_air * v_air - vd * vd - h_perp * h_perp, 0.0))
-        sn = vn - (h_par * b + h_perp * a) / n_ab
-        se = ve - (-h_par * a + h_perp * b) / n_ab
-        if self.wind_ned_mps is None:
-            self.wind_ned_mps = (sn, se)
-            return sn, se
-        tc = self.g.wind_filter_s if tau < 0.0 else self.g.wind_track_s
-        wn, we = self.wind_ned_mps
-        if tc > 0.0 and dt > 0.0:
-            k = dt / (tc + dt)
-            wn, we = wn + k * (sn - wn), we + k * (se - we)
-            self.wind_ned_mps = (wn, we)
-        return wn, we
-
     # -- control ---------------------------------------------------------------
     def command(self, est: EstimateState) -> ActuatorCommand:
-        """Stick commands for the estimate ``est``; also fills :attr:`diagnostics` (see the class docstring).
+        """Stick commands for the estimate ``est``; also sets :attr:`diagnostics` (see the class docstring).
 
-        Plain-float arithmetic in one frame: the two complementary filters and the envelope test are
-        written out here with the same operations in the same order (the same bits), which with
-        positional dataclasses made the call ~20 % cheaper (benchmarks/vehicle_parts.py).
+        One call of the compiled step (:func:`harness.sim.control_kernel.command`: the four control laws,
+        the wind estimate, the complementary filters, the smoothing and the envelope, in plain floats in
+        one frame) on the controller's state array.
         """
-        g = self.g
-        t_s = float(est.t_s)
-        t_prev = self._t_prev
-        dt = 0.0 if t_prev is None else max(0.0, t_s - t_prev)
-        self._t_prev = t_s
-        tau = t_s - self.turn_start_s
-        x_r, y_r, psi_r, phi_ff, phi_dot_ff = self.reference(tau)
-        phi, theta, psi = as_floats(est.euler_rad)
-        vn, ve, vd = as_floats(est.v_ned_mps)
-        pn, pe, pd = as_floats(est.p_ned_m)
-        _, w_q, w_r = as_floats(est.omega_b_rps)
-        est_phi_dot = float(est.phi_dot_rps)
-        airspeed = float(est.airspeed_mps)
-        v_air = max(airspeed, 10.0)
-        sf, cf, st, ct, sp, cp = math.sin(phi), math.cos(phi), math.sin(theta), math.cos(theta), math.sin(psi), math.cos(psi)
-        y_b = (sf * st * cp - cf * sp, sf * st * sp + cf * cp, sf * ct)  # body y axis in NED
-        first = self.wind_ned_mps is None
-        wn, we = self._update_wind(tau, dt, vn, ve, vd, airspeed, y_b)
-        if first and self.air_mass_epoch_s is not None:  # drift before the first command, at the first estimate
-            self._drift_n_m = wn * (t_s - self.air_mass_epoch_s)
-            self._drift_e_m = we * (t_s - self.air_mass_epoch_s)
-        # the reference drifts with the air mass (integral of the wind estimate since the first command)
-        self._drift_n_m += wn * dt
-        self._drift_e_m += we * dt
-        x_r += self._drift_n_m
-        y_r += self._drift_e_m
-        phi_rel = phi - self.trim_bank_rad
-        # bank and heading fed back: complementary filters of the estimate (bank_blend_tau_s,
-        # heading_blend_tau_s; 0 = the estimate itself). The rate (gyro-based, no fusion steps) carries the
-        # previous value over dt and the result is pulled to the estimate with the time constant, so a step
-        # the filter's update injects is spread over it while the motion the rate carries passes unlagged.
-        if self._phi_b is None:
-            phi_fb, psi_fb = phi, psi
-        else:
-            tau_b = g.bank_blend_tau_s
-            if tau_b <= 0.0:
-                phi_fb = phi
-            else:
-                pred = self._phi_b + est_phi_dot * dt
-                phi_fb = pred + dt / (tau_b + dt) * (phi - pred)
-            tau_h = g.heading_blend_tau_s
-            if tau_h <= 0.0:
-                psi_fb = psi
-            else:
-                pred = self._psi_b + (w_q * sf + w_r * cf) / max(ct, 0.1) * dt
-                d = _wrap(psi - pred)
-                psi_fb = _wrap(pred + dt / (tau_h + dt) * d)
-        self._phi_b, self._psi_b = phi_fb, psi_fb
-        m_env = g.roll_envelope_margin_s
-        near_turn = -m_env <= tau <= self.duration_s + m_env
-
-        # guidance: cross-track (positive = right of the reference path), heading loop on psi
-        dx, dy = pn - x_r, pe - y_r
-        e_ct = -dx * math.sin(psi_r) + dy * math.cos(psi_r)
-        ct_corr = _clip(-g.cross_track_gain_deg_per_m * e_ct, g.cross_track_max_deg)
-        e_psi = _wrap(psi - psi_r)
-        d = _wrap(psi_fb - psi_r)
-        chi_err = _wrap(math.radians(ct_corr) - d)
-        lim = math.radians(g.bank_correction_max_deg)
-        raw = _clip(math.atan(v_air / G_MPS2 * g.course_gain_per_s * chi_err), lim)
-        bank_corr = self._smooth_correction(raw, dt, near_turn, phi_dot_ff)
-        phi_cmd = self.trim_bank_rad + phi_ff + bank_corr
-
-        # lateral cyclic: roll-rate command
-        i_lim = g.integrator_limit
-        e_phi = math.degrees(phi_cmd - phi_fb)
-        e_p = math.degrees(phi_dot_ff - est_phi_dot)
-        i_roll = _clip(self._i_roll + g.roll_ki_per_deg_s * e_phi * dt, i_lim)
-        held = 0.0
-        lateral = (g.roll_kp_per_deg * e_phi + i_roll + g.roll_rate_ff_per_deg_s * math.degrees(phi_dot_ff)
-                   + g.roll_rate_kd_per_deg_s * e_p)
-        if g.roll_envelope_clip_total and near_turn:
-            # the roll-rate command (stick / roll_rate_ff) stays inside the envelope; no integration while held
-            k = g.roll_rate_ff_per_deg_s * 180.0 / math.pi
-            lo, hi = k * self._env_rps[0], k * self._env_rps[1]
-            # a bank error beyond roll_envelope_error_deg (a gust, not tracking noise) is fought unheld
-            x = g.roll_kp_per_deg * max(0.0, abs(e_phi) - g.roll_envelope_error_deg)
-            lo, hi = (lo - x, hi) if e_phi < 0.0 else (lo, hi + x)
-            if lateral > hi or lateral < lo:
-                lateral = hi if lateral > hi else lo
-                i_roll = self._i_roll
-                held = 1.0
-        self._i_roll = i_roll
-
-        # pedal: coordination (positive pedal yaws the nose left); sideslip of the AIR-relative velocity
-        r_ref = G_MPS2 * math.sin(phi_rel) * ct / v_air
-        van, vae = vn - wn, ve - we
-        va = math.sqrt(van * van + vae * vae + vd * vd)
-        beta = math.asin(max(-1.0, min(1.0, (y_b[0] * van + y_b[1] * vae + y_b[2] * vd) / va))) if va > 1.0 else 0.0
-        e_ay = float(est.ay_mps2) - self.trim_ay_mps2
-        i_pedal = self._i_pedal - g.pedal_ki_per_deg_s * math.degrees(beta) * dt
-        i_pedal = self._i_pedal = _clip(i_pedal, i_lim)
-        pedal = (g.pedal_kr_per_deg_s * math.degrees(w_r - r_ref) - g.pedal_kbeta_per_deg * math.degrees(beta)
-                 + g.pedal_kay_per_mps2 * e_ay + i_pedal)
-
-        # collective: altitude
-        e_h = self.altitude_ref_m + pd  # reference - altitude
-        i_coll = self._i_coll + g.coll_ki_per_m_s * e_h * dt
-        i_coll = self._i_coll = _clip(i_coll, i_lim)
-        cphi = max(math.cos(phi_rel), 0.5)
-        collective = g.coll_kh_per_m * e_h + g.coll_kv_per_mps * vd + i_coll + g.coll_ff_per_g * (1.0 / cphi - 1.0)
-
-        # longitudinal cyclic: airspeed
-        e_v = self.airspeed_ref_mps - airspeed
-        i_long = self._i_long + g.long_ki_per_m * e_v * dt
-        i_long = self._i_long = _clip(i_long, i_lim)
-        # The AFCS pitch-rate damper opposes the pitch rate of a banked turn,
-        # q = psi_dot sin(phi) cos(theta), and would push the nose down: cancel that part.
-        q_turn = G_MPS2 * math.tan(phi_rel) / v_air * math.sin(phi_rel) * ct
-        longitudinal = g.long_kv_per_mps * e_v + i_long - g.long_q_ff_per_rad_s * q_turn
-
-        cmd = ActuatorCommand(_clip(collective, 1.0), _clip(lateral, 1.0), _clip(longitudinal, 1.0), _clip(pedal, 1.0))
-        self.diagnostics = TurnDiagnostics(  # positional, in the field order (keywords cost ~0.4 us a call)
-            tau, 0.0 <= tau <= self.duration_s, phi_cmd, phi_ff, psi_r, phi_rel - phi_ff, e_psi, e_ct, -e_h, -e_v,
-            chi_err, beta, wn, we, x_r, y_r, bank_corr, held)
-        return cmd
+        e, v, p, w = est.euler_rad, est.v_ned_mps, est.p_ned_m, est.omega_b_rps
+        if not (type(e) is _ND and type(v) is _ND and type(p) is _ND and type(w) is _ND):
+            e, v, p, w = (np.asarray(x, dtype=float) for x in (e, v, p, w))
+        r = self._r = _k.command(self._s, self._prm, self._plan, float(est.t_s), e, v, p, w,
+                                 float(est.phi_dot_rps), float(est.airspeed_mps), float(est.ay_mps2))
+        return ActuatorCommand(r[0], r[1], r[2], r[3])
 
     def reference_at(self, t_s: float, engaged: bool) -> ControlReference:
         """What the controller flew to at ``t_s``: its last command's reference when ``engaged``, else
         (holding trim before it engages) the plan's reference at that time."""
-        d = self.diagnostics
-        if engaged and d is not None:
-            return ControlReference(d.tau_s, d.plan_phi_rad, d.plan_psi_rad, d.ref_n_m, d.ref_e_m, d.bank_cmd_rad)
+        r = self._r
+        if engaged and r is not None:
+            return ControlReference(r[4], r[7], r[8], r[18], r[19], r[6])
         tau = t_s - self.turn_start_s
         x, y, psi, phi, _ = self.reference(tau)
         return ControlReference(tau, phi, psi, x, y, math.nan)
@@ -462,37 +330,6 @@ class TurnController:
         """A turn controller flies until the loop's duration ends."""
         return False
 
-    def _smooth_correction(self, raw: float, dt: float, near_turn: bool, phi_dot_ff: float) -> float:
-        """The bank correction ``raw`` [rad], low-passed then rate-limited (initialised to ``raw``).
-
-        The roll loop is fast (the roll rate follows the lateral cyclic within
-        ~0.06 s), so the flown roll rate is the bank command's: the plan's plus
-        the derivative of the correction. Estimate noise through the heading
-        and cross-track gains makes a jittery correction (roll-rate ripple),
-        and heading-timing errors in roll-in/out make corrections that add to
-        the plan's peak roll rates. Near the turn the correction's rate is
-        therefore held so that ``phi_dot_ff + d(correction)/dt`` stays inside
-        the plan's roll-rate range plus a margin (the roll-rate envelope).
-        """
-        g = self.g
-        if self._corr_rl is None:
-            self._corr_rl = self._corr_f = raw
-            return raw
-        if g.bank_correction_tau_s > 0.0:
-            self._corr_f += dt / (g.bank_correction_tau_s + dt) * (raw - self._corr_f)
-        else:
-            self._corr_f = raw
-        lo, hi = -math.inf, math.inf
-        if g.bank_correction_rate_max_deg_s > 0.0:
-            hi = math.radians(g.bank_correction_rate_max_deg_s)
-            lo = -hi
-        if g.roll_envelope_clip_correction and near_turn:
-            lo = max(lo, self._env_rps[0] - phi_dot_ff)
-            hi = min(hi, self._env_rps[1] - phi_dot_ff)
-        step = self._corr_f - self._corr_rl
-        self._corr_rl += min(max(step, lo * dt), hi * dt)
-        return self._corr_rl
-
     @staticmethod
     def sideslip_estimate(est: EstimateState, wind_ned_mps: tuple[float, float] = (0.0, 0.0)) -> float:
         """Sideslip [rad] from the air-relative velocity ``v_ned - wind`` in body axes (no vertical wind)."""
@@ -501,8 +338,17 @@ class TurnController:
         return _sideslip(phi, theta, psi, vn - wind_ned_mps[0], ve - wind_ned_mps[1], vd)
 
 
-def _clip(v: float, lim: float) -> float:
-    return -lim if v < -lim else (lim if v > lim else float(v))
+_ND = np.ndarray
+_k: Any = None  # harness.sim.control_kernel, imported when the first controller is made (numba is not
+# imported at CLI start-up)
+
+
+def _load_kernel() -> None:
+    global _k
+    if _k is None:
+        from harness.sim import control_kernel
+
+        _k = control_kernel
 
 
 def _sideslip(phi: float, theta: float, psi: float, vn: float, ve: float, vd: float) -> float:
