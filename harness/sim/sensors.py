@@ -31,7 +31,7 @@ from planner.kinematics import euler_roll_rate
 from planner.types import Trajectory
 from planner.units import G_MPS2
 
-from .types import SensorFrame, TruthState, as_floats
+from .types import SensorFrame, TruthState
 
 G_NED_MPS2 = np.array([0.0, 0.0, G_MPS2])
 
@@ -133,18 +133,6 @@ def euler_to_R_nb(euler_rad: np.ndarray) -> np.ndarray:
     ])
 
 
-def _ned_to_body(euler_rad: list[float], v_ned: list[float]) -> tuple[float, float, float]:
-    """``euler_to_R_nb(euler).T @ v_ned`` on Python floats (the sensor model's per-step magnetometer)."""
-    phi, theta, psi = euler_rad
-    x, y, z = v_ned
-    cf, sf, ct, st, cp, sp = math.cos(phi), math.sin(phi), math.cos(theta), math.sin(theta), math.cos(psi), math.sin(psi)
-    return (
-        ct * cp * x + ct * sp * y - st * z,
-        (sf * st * cp - cf * sp) * x + (sf * st * sp + cf * cp) * y + sf * ct * z,
-        (cf * st * cp + sf * sp) * x + (cf * st * sp - sf * cp) * y + cf * ct * z,
-    )
-
-
 def R_nb_to_euler(R_nb: np.ndarray) -> np.ndarray:
     """(phi, theta, psi) [rad] of a body-to-NED rotation; psi in (-pi, pi]."""
     return np.array([
@@ -208,6 +196,8 @@ class SensorModel:
     :data:`_BLOCK` at a time: ``standard_normal(n)`` gives the same values as ``n`` single draws
     (tested), so the noise is the one the draws one at a time gave, value for value; only ``rng`` is
     left further on at the end. The sensors' schedules are worked out :data:`_BLOCK` ticks at a time.
+    The per-sample arithmetic (biases, noise, the magnetometer's rotation) is one call of a compiled kernel
+    (:func:`harness.sim.sensors_kernel.sample`: the same operations in the same order, the same bits).
     """
 
     def __init__(self, config: SensorConfig, rng: np.random.Generator, imu_rate_hz: float):
@@ -221,82 +211,66 @@ class SensorModel:
                            _Schedule(c.baro_rate_hz, imu_rate_hz, "baro_rate_hz"),
                            _Schedule(c.mag_rate_hz, imu_rate_hz, "mag_rate_hz"),
                            _Schedule(c.airspeed_rate_hz, imu_rate_hz, "airspeed_rate_hz"))
-        self._due: list[tuple[bool, bool, bool, bool]] = []  # (gps, baro, mag, pitot) due, from tick _due_t0 on
+        self._due: list[int] = []  # the sensors due (sensors_kernel flags), from tick _due_t0 on
         self._due_t0 = 0
-        # biases as Python floats: the per-sample arithmetic on 3-vectors is cheaper so than in numpy
-        self._bg = rng.normal(0.0, math.radians(c.gyro_bias_init_dps), 3).tolist()
-        self._ba = rng.normal(0.0, c.accel_bias_init_mps2, 3).tolist()
-        self._z: list[float] = []  # standard normals drawn and not used yet, from index _zi on
+        from harness.sim import sensors_kernel as k  # numba: imported where a sensor model is made
+
+        self._k = k.sample
+        # the kernel's array: the biases (drawn here, gyro then accelerometer), then the sigmas per sample of:
+        # gyro and accel bias walk, gyro and accel white noise, GPS position, altitude, velocity, baro,
+        # magnetometer, pitot; then the earth field
+        st = self._st = np.empty(k.N_ST)
+        st[k.BG:k.BG + 3] = rng.normal(0.0, math.radians(c.gyro_bias_init_dps), 3)
+        st[k.BA:k.BA + 3] = rng.normal(0.0, c.accel_bias_init_mps2, 3)
+        st[k.S_BG:k.MAG_FIELD] = (math.radians(c.gyro_bias_walk_dps_rts) * math.sqrt(self.dt_s),
+                                  c.accel_bias_walk_mps2_rts * math.sqrt(self.dt_s),
+                                  math.radians(c.gyro_noise_dps), c.accel_noise_mps2,
+                                  c.gps_pos_sigma_m, c.gps_alt_sigma_m, c.gps_vel_sigma_mps, c.baro_sigma_m,
+                                  c.mag_sigma_gauss, c.airspeed_sigma_mps)
+        st[k.MAG_FIELD:k.MAG_FIELD + 3] = c.mag_field_ned_gauss
+        self._z = np.empty(0)  # standard normals drawn and not used yet, from index _zi on
         self._zi = 0
         self._tick = 0
-        # sigmas of: gyro and accel bias walk per sample, gyro and accel white noise
-        self._imu_sigmas = (math.radians(c.gyro_bias_walk_dps_rts) * math.sqrt(self.dt_s),
-                            c.accel_bias_walk_mps2_rts * math.sqrt(self.dt_s),
-                            math.radians(c.gyro_noise_dps), c.accel_noise_mps2)
-        self._mag_field_l = list(c.mag_field_ned_gauss)
         self._buffer: collections.deque[TruthState] = collections.deque(maxlen=int(math.ceil(c.gps_latency_s / self.dt_s)) + 2)
 
     def sample(self, truth: TruthState) -> SensorFrame:
         """The frame for this control step (IMU always; other sensors when due)."""
-        c = self.config
         tick = self._tick
         self._tick = tick + 1
         self._buffer.append(truth)
         due = self._due
         j = tick - self._due_t0
         if j >= len(due):
-            due = self._due = list(zip(*(s.due_block(tick, _BLOCK).tolist() for s in self._schedules)))
+            g, b, m, p = (s.due_block(tick, _BLOCK) for s in self._schedules)
+            due = self._due = (g * 1 + b * 2 + m * 4 + p * 8).tolist()  # sensors_kernel's GPS, BARO, MAG, PITOT
             self._due_t0, j = tick, 0
-        gps_due, baro_due, mag_due, pitot_due = due[j]
+        flags = due[j]
         z, i = self._z, self._zi
         if i + _MAX_DRAWS > len(z):
-            z = self._z = z[i:] + self.rng.standard_normal(_BLOCK).tolist()
+            z = self._z = np.concatenate((z[i:], self.rng.standard_normal(_BLOCK)))
             i = 0
-        z0, z1, z2, z3, z4, z5, z6, z7, z8, z9, z10, z11 = z[i:i + 12]
-        i += 12
-        s_bg, s_ba, s_g, s_a = self._imu_sigmas
-        # Bias random walks advance once per IMU sample.
-        bg, ba = self._bg, self._ba
-        bg = self._bg = [bg[0] + z0 * s_bg, bg[1] + z1 * s_bg, bg[2] + z2 * s_bg]
-        ba = self._ba = [ba[0] + z3 * s_ba, ba[1] + z4 * s_ba, ba[2] + z5 * s_ba]
-        w0, w1, w2 = as_floats(truth.omega_b_rps)
-        f0, f1, f2 = as_floats(truth.f_b_mps2)
-        gyro = np.array([w0 + bg[0] + z6 * s_g, w1 + bg[1] + z7 * s_g, w2 + bg[2] + z8 * s_g])
-        accel = np.array([f0 + ba[0] + z9 * s_a, f1 + ba[1] + z10 * s_a, f2 + ba[2] + z11 * s_a])
-        gps_p = gps_v = baro = mag = aspd = None
-        if gps_due:
-            old = self._delayed(truth.t_s - c.gps_latency_s)
-            if old is not None:  # no fix until the receiver has had its latency's worth of data
-                p0, p1, p2 = as_floats(old.p_ned_m)
-                v0, v1, v2 = as_floats(old.v_ned_mps)
-                s_p, s_h, s_v = c.gps_pos_sigma_m, c.gps_alt_sigma_m, c.gps_vel_sigma_mps
-                gps_p = np.array([p0 + s_p * z[i], p1 + s_p * z[i + 1], p2 + s_h * z[i + 2]])
-                gps_v = np.array([v0 + (0.0 + s_v * z[i + 3]), v1 + (0.0 + s_v * z[i + 4]),
-                                  v2 + (0.0 + s_v * z[i + 5])])
-                i += 6
-        if baro_due:
-            baro = float(truth.alt_msl_m + (0.0 + c.baro_sigma_m * z[i]))
-            i += 1
-        if mag_due:
-            m0, m1, m2 = _ned_to_body(as_floats(truth.euler_rad), self._mag_field_l)
-            s_m = c.mag_sigma_gauss
-            mag = np.array([m0 + (0.0 + s_m * z[i]), m1 + (0.0 + s_m * z[i + 1]), m2 + (0.0 + s_m * z[i + 2])])
-            i += 3
-        if pitot_due:
-            aspd = float(truth.airspeed_mps + (0.0 + c.airspeed_sigma_mps * z[i]))
-            i += 1
-        self._zi = i
-        return SensorFrame(truth.t_s, gyro, accel, mag, baro, aspd, gps_p, gps_v)
+        p_old = v_old = truth.p_ned_m  # not read unless GPS is due
+        if flags & 1:
+            old = self._delayed(truth.t_s - self.config.gps_latency_s)
+            if old is None:  # no fix until the receiver has had its latency's worth of data
+                flags -= 1
+            else:
+                p_old, v_old = old.p_ned_m, old.v_ned_mps
+        out, self._zi, baro, aspd = self._k(self._st, z, i, flags, truth.omega_b_rps, truth.f_b_mps2, p_old, v_old,
+                                            truth.euler_rad, truth.alt_msl_m, truth.airspeed_mps)
+        return SensorFrame(truth.t_s, out[0:3], out[3:6], out[12:15] if flags & 4 else None,
+                           baro if flags & 2 else None, aspd if flags & 8 else None,
+                           out[6:9] if flags & 1 else None, out[9:12] if flags & 1 else None)
 
     @property
     def gyro_bias_rps(self) -> np.ndarray:
         """The gyro bias now [rad/s, body] (initial draw plus its random walk)."""
-        return np.array(self._bg)
+        return self._st[0:3].copy()
 
     @property
     def accel_bias_mps2(self) -> np.ndarray:
         """The accelerometer bias now [m/s^2, body]."""
-        return np.array(self._ba)
+        return self._st[3:6].copy()
 
     def _delayed(self, t_s: float) -> TruthState | None:
         """Newest buffered truth at or before ``t_s``."""
