@@ -44,7 +44,7 @@ from planner.units import FT_TO_M, KT_TO_FPS
 
 
 _TURB_TYPE_MILSPEC = 3  # FGWinds::ttMilspec (Dryden spectrum)
-# Properties _truth reads (in its unpacking order) and _apply writes.
+# Properties _read reads (in its unpacking order) and _apply writes.
 _TRUTH_PROPS = ("position/lat-geod-deg", "position/long-gc-deg", "position/h-sl-ft", "attitude/psi-rad",
                 "velocities/v-north-fps", "velocities/v-east-fps", "velocities/v-down-fps", "attitude/phi-rad",
                 "attitude/theta-rad", "velocities/p-rad_sec", "velocities/q-rad_sec", "velocities/r-rad_sec",
@@ -131,7 +131,6 @@ class JsbsimVehicle:
         self._node_cache: tuple = (None, (), ())  # (fdm, property getters, setters), rebuilt per FDM
         self._substeps_for: dict[float, int] = {}  # dt_s -> JSBSim frames (substeps, cached)
         self._fast_cache: tuple | None = None  # (limits, step's pre-check bounds)
-        self._last_floats: tuple[float, ...] = ()  # the last truth as plain floats (hot-path checks)
         self._t0_s = 0.0
 
     @classmethod
@@ -306,9 +305,11 @@ class JsbsimVehicle:
             c = [c0, c1, c2, c3]
             if not all(math.isfinite(x) for x in c):
                 raise SimulationDiverged(f"actuator command is not finite: {c}", ExitStatus.DIVERGED)
-        if fdm is not self._node_cache[0]:
+        cache = self._node_cache
+        if fdm is not cache[0]:
             self._nodes(fdm)
-        w0, w1, w2, w3 = self._node_cache[2]
+            cache = self._node_cache
+        w0, w1, w2, w3 = cache[2]
         w0(min(1.0, max(-1.0, c0)))
         w1(min(1.0, max(-1.0, c1)))
         w2(min(1.0, max(-1.0, c2)))
@@ -319,12 +320,14 @@ class JsbsimVehicle:
         run = fdm.run
         for _ in range(n):
             run()
-        truth = self._truth()
-        # Fast pre-check on the floats _truth just read, against bounds a hair inside the limits (in the
-        # units of the TruthState and of _truth's floats); _check (exact, the one that words the error) only
-        # when it fails.
-        v = self._last_floats
-        bank, pitch, rate, agl_m, rpm_lo, rpm_hi = self._fast_limits()
+        truth, v = self._read(fdm, cache[1])
+        # Fast pre-check on the floats just read, against bounds a hair inside the limits (in the units of the
+        # TruthState and of those floats); _check (exact, the one that words the error) only when it fails.
+        fast = self._fast_cache
+        if fast is None or fast[0] is not self.limits:
+            self._fast_limits()
+            fast = self._fast_cache
+        _, (bank, pitch, rate, agl_m, rpm_lo, rpm_hi) = fast
         if not (math.isfinite(sum(v)) and abs(v[6]) < bank and abs(v[7]) < pitch
                 and abs(v[9]) < rate and abs(v[10]) < rate and abs(v[11]) < rate
                 and truth.agl_m > agl_m and rpm_lo < v[16] < rpm_hi):
@@ -375,20 +378,28 @@ class JsbsimVehicle:
         f = self._require()
         if f is not self._node_cache[0]:
             self._nodes(f)
-        (lat, lon, h_sl, psi_raw, vn, ve, vd, phi, theta, p, q, r, ax, ay, az, vt, beta, h_agl,
-         rpm) = [g() for g in self._node_cache[1]]
+        return self._read(f, self._node_cache[1])[0]
+
+    def _read(self, f: jsbsim.FGFDMExec, getters: tuple) -> tuple[TruthState, tuple[float, ...]]:
+        """The truth from ``f``'s property nodes (``getters``, of :data:`_TRUTH_PROPS`), and the floats of the
+        state that :meth:`_check`'s finiteness sum covers, in its order (for :meth:`step`'s fast check)."""
+        (g_lat, g_lon, g_h, g_psi, g_vn, g_ve, g_vd, g_phi, g_theta, g_p, g_q, g_r, g_ax, g_ay, g_az, g_vt, g_beta,
+         g_agl, g_rpm) = getters  # one call each, unrolled: a comprehension over them costs ~0.25 us more
+        lat, lon, h_sl, psi_raw = g_lat(), g_lon(), g_h(), g_psi()
+        vn, ve, vd, phi, theta = g_vn(), g_ve(), g_vd(), g_phi(), g_theta()
+        p, q, r, ax, ay, az = g_p(), g_q(), g_r(), g_ax(), g_ay(), g_az()
+        vt, beta, h_agl, rpm = g_vt(), g_beta(), g_agl(), g_rpm()
         north, east = self._origin.geodetic_to_ne(lat, lon)
         alt_m = h_sl * FT_TO_M
         psi = math.atan2(math.sin(psi_raw), math.cos(psi_raw))
         vn, ve, vd = vn * FT_TO_M, ve * FT_TO_M, vd * FT_TO_M
         ax, ay, az = ax * FT_TO_M, ay * FT_TO_M, az * FT_TO_M
         airspeed = vt * FT_TO_M
-        # the floats of the state _check's finiteness sum covers, in its order (for step's fast check)
-        self._last_floats = v = (north, east, -alt_m, vn, ve, vd, phi, theta, psi, p, q, r, ax, ay, az, airspeed, rpm)
+        v = (north, east, -alt_m, vn, ve, vd, phi, theta, psi, p, q, r, ax, ay, az, airspeed, rpm)
         a = np.array(v)  # one array, five (3,) views: np.array costs ~1 us a call here
         return TruthState(  # positional, in the field order (13 keywords cost ~0.3 us a call)
             f.get_sim_time() - self._t0_s, a[0:3], a[3:6], a[6:9], a[9:12], a[12:15], airspeed, beta, alt_m,
-            h_agl * FT_TO_M, lat, lon, rpm)
+            h_agl * FT_TO_M, lat, lon, rpm), v
 
     # -- diagnostics ---------------------------------------------------------
     def property(self, name: str) -> float:

@@ -43,7 +43,6 @@ from typing import Any
 
 import numpy as np
 
-from planner.kinematics import euler_roll_rate
 from planner.units import FT_TO_M, G_MPS2, KT_TO_MPS
 
 from .types import (
@@ -61,7 +60,6 @@ from .types import (
     Telemetry,
     TruthState,
     Vehicle,
-    as_floats,
 )
 
 
@@ -206,6 +204,31 @@ _SENSOR_COLUMNS = (("t_s", 1.0), ("gyro_x_dps", _DEG), ("gyro_y_dps", _DEG), ("g
 _NAN3 = (math.nan, math.nan, math.nan)
 
 
+class _TruthSeries(_Series):
+    """:class:`_Series` of :data:`_TRUTH_COLUMNS` whose rows leave out the true Euler roll rate: ``out()``
+    computes that column from the recorded bank, pitch and body rates at the end of the run (one compiled
+    pass, :mod:`harness.sim.loop_kernel`: the same operations and bits as the per-step ``math`` call, which
+    with its three floats out of each array cost the loop ~0.8 us a step)."""
+
+    _PHI_DOT = [k for k, _ in _TRUTH_COLUMNS].index("phi_dot_deg_s")
+
+    def __init__(self) -> None:
+        super().__init__(_TRUTH_COLUMNS)
+
+    def out(self, n_rows: int | None = None) -> dict[str, np.ndarray]:
+        rows = self.rows[:n_rows]
+        j = self._PHI_DOT
+        raw = np.array(rows, dtype=float).reshape(len(rows), len(self.keys) - 1)
+        m = np.empty((len(rows), len(self.keys)))
+        m[:, :j], m[:, j + 1:] = raw[:, :j], raw[:, j:]
+        if rows:
+            from .loop_kernel import euler_roll_rate  # numba: imported when a run's series are made
+
+            m[:, j] = euler_roll_rate(np.ascontiguousarray(raw[:, 4:7]), np.ascontiguousarray(raw[:, 7:10]))
+        m *= self.scale
+        return {k: m[:, i].copy() for i, k in enumerate(self.keys)}
+
+
 # ----------------------------------------------------------------------------- the flight-control node
 class FcNode:
     """The flight-control node's side of one control step, and what it saw.
@@ -320,7 +343,7 @@ def fly(
         raise ValueError("fc_process: the flight-control process needs the MAVLink transport, not 'direct'")
     dt = 1.0 / control_hz
     n = int(round(duration_s * control_hz)) + 1
-    tr = _Series(_TRUTH_COLUMNS)
+    tr = _TruthSeries()
     se = _Series(_SENSOR_COLUMNS)
     status, message = ExitStatus.COMPLETED, "turn flown to its end"
     wall_reset = time.perf_counter()
@@ -363,14 +386,10 @@ def fly(
                 if ahead_s > 0.0:
                     time.sleep(ahead_s)
             # -- record step k (truth at t, the command applied over [t, t + dt], the sample sent at t)
-            x_t, y_t, z_t = as_floats(truth.p_ned_m)
-            phi, theta, psi = as_floats(truth.euler_rad)
-            p_b, q_b, r_b = as_floats(truth.omega_b_rps)
-            phi_dot_true = euler_roll_rate(p_b, q_b, r_b, phi, theta)
-            truth_row((  # raw values, in the order of _TRUTH_COLUMNS
-                t, x_t, y_t, z_t, phi, theta, psi, phi_dot_true, p_b, q_b, r_b, truth.beta_rad, truth.alt_msl_m,
-                truth.airspeed_mps, truth.rotor_rpm, applied.collective, applied.lateral, applied.longitudinal,
-                applied.pedal,
+            truth_row((  # raw values, in the order of _TRUTH_COLUMNS without phi_dot_deg_s (_TruthSeries.out adds it)
+                t, *truth.p_ned_m.tolist(), *truth.euler_rad.tolist(), *truth.omega_b_rps.tolist(), truth.beta_rad,
+                truth.alt_msl_m, truth.airspeed_mps, truth.rotor_rpm, applied.collective, applied.lateral,
+                applied.longitudinal, applied.pedal,
             ))
             gps = frame.gps_p_ned_m
             sensor_row((  # _SENSOR_COLUMNS
