@@ -1,6 +1,6 @@
 """Where one default closed-loop run spends its time: perf_counter sections and a cProfile of the same run.
 
-    python benchmarks/loop_profile.py [--control-hz 50] [--repeats 3] [--top 20] [--out FILE]
+    python benchmarks/loop_profile.py [--control-hz 50] [--repeats 3] [--top 20] [--clock wall|cpu] [--out FILE]
 
 One default run (``FlightConfig()``: a 90 deg turn at 70 kt, MAVLink link,
 signed, the online filter) is flown once after ``warm_up()`` (imports, planner
@@ -16,6 +16,13 @@ frame, about 0.3-0.5 us per call here, ~25 000 calls a run): the sectioned
 runs are a few per cent slower than unprofiled ones, which is why the table
 also gives the unprofiled loop wall of the same process. JSBSim's frames are
 timed through a thin proxy around ``FGFDMExec.run``.
+
+``--clock cpu`` times the sections, the loop and the run with this thread's CPU time
+(``time.thread_time``) instead of the wall clock, as ``closed_loop.py --clock cpu`` does (the loop's and
+the evaluation's ``time`` module is swapped for one whose ``perf_counter`` is ``thread_time``): on a
+shared host it leaves out the time the process waited for a core. A CPU-time read is a system call
+(~0.3 us here, several times a vDSO wall-clock read), so the timers' own cost, which lands in the
+enclosing rows, is larger than with the wall clock: compare CPU rows with CPU rows.
 """
 
 from __future__ import annotations
@@ -43,8 +50,11 @@ from harness.sim.flight import FlightConfig, run_flight, warm_up
 from planner import nlp as planner_nlp
 
 
+_clock = time.perf_counter  # or time.thread_time (--clock cpu)
+
+
 class Sections:
-    """Exclusive wall time per section, from nested timers."""
+    """Exclusive wall (or CPU) time per section, from nested timers."""
 
     def __init__(self) -> None:
         self.excl: dict[str, float] = defaultdict(float)
@@ -52,7 +62,7 @@ class Sections:
         self._stack: list[list] = []  # [name, child time]
 
     def wrap(self, name: str, fn):
-        pc = time.perf_counter
+        pc = _clock
         stack = self._stack
         excl, calls = self.excl, self.calls
 
@@ -80,6 +90,9 @@ class _TimedFdm:
 
     def __init__(self, fdm, run) -> None:
         self._fdm, self.run = fdm, run
+        # what the adapter calls per step besides run, bound here: through __getattr__ each call would cost
+        # ~0.7 us, charged to the adapter's row
+        self.get_sim_time, self.get_property_manager = fdm.get_sim_time, fdm.get_property_manager
 
     def __getattr__(self, name):
         return getattr(self._fdm, name)
@@ -159,9 +172,9 @@ def sectioned_run(cfg: FlightConfig) -> tuple[dict[str, float], dict[str, int], 
     sec = Sections()
     saved = _install(sec)
     try:
-        t0 = time.perf_counter()
+        t0 = _clock()
         r = run_flight(cfg)
-        total = time.perf_counter() - t0
+        total = _clock() - t0
     finally:
         _restore(saved)
     assert r.ok, r.message
@@ -180,11 +193,21 @@ def main(argv=None) -> int:
     ap.add_argument("--control-hz", type=float, default=50.0)
     ap.add_argument("--repeats", type=int, default=3, help="sectioned runs (medians are reported; default 3)")
     ap.add_argument("--top", type=int, default=20, help="cProfile rows by own time (default 20)")
+    ap.add_argument("--clock", choices=("wall", "cpu"), default="wall",
+                    help="wall clock (default) or this thread's CPU time (see the module docstring)")
     ap.add_argument("--out")
     args = ap.parse_args(argv)
     if args.repeats < 1 or not args.control_hz > 0:
         print("loop_profile: --repeats must be >= 1 and --control-hz > 0", file=sys.stderr)
         return 2
+    if args.clock == "cpu":
+        global _clock
+        import types
+
+        _clock = time.thread_time
+        cpu_time = types.SimpleNamespace(perf_counter=time.thread_time, monotonic=time.monotonic, sleep=time.sleep,
+                                         time=time.time)
+        loop_mod.time = eval_mod.time = cpu_time
     cfg = FlightConfig(control_hz=args.control_hz)
     plain = []
     warm_up()
@@ -209,8 +232,9 @@ def main(argv=None) -> int:
     rec = excl["reconstruction: filter pass, arrays"] + excl["reconstruction: RTS smoother"]
     rows.append(["loop (sum of its rows)", "", loop_sum * 1e3, loop_sum / steps * 1e6, "100.0 %"])
     rows.append(["reconstruction (sum)", "", rec * 1e3, rec / steps * 1e6, f"{100 * rec / loop_wall:.1f} %"])
-    print(f"one default run at {args.control_hz:g} Hz ({sim_s:.1f} s sim, {steps} steps), medians of {args.repeats}; "
-          f"loop wall without timers {med(plain) * 1e3:.0f} ms, with {loop_wall * 1e3:.0f} ms")
+    what = "wall" if args.clock == "wall" else "CPU"
+    print(f"one default run at {args.control_hz:g} Hz ({sim_s:.1f} s sim, {steps} steps), medians of {args.repeats}, "
+          f"{what} time; loop {what} without timers {med(plain) * 1e3:.0f} ms, with {loop_wall * 1e3:.0f} ms")
     print(table(["section", "calls", "ms per run", "us per step", "of the loop"], rows))
     prof = cProfile.Profile()
     prof.enable()
@@ -222,8 +246,8 @@ def main(argv=None) -> int:
             for fn, v in top]
     print(f"\ncProfile of one run (own time; the profiler itself slows Python calls ~2-3x):")
     print(table(["function", "calls", "own ms", "cumulative ms"], prow))
-    write_result("loop_profile", {
-        "control_hz": args.control_hz, "repeats": args.repeats, "steps": steps, **info,
+    write_result("loop_profile" if args.clock == "wall" else "loop_profile_cpu", {
+        "control_hz": args.control_hz, "repeats": args.repeats, "clock": args.clock, "steps": steps, **info,
         "loop_wall_unprofiled_s": plain, "sections": [{"section": n, "calls": calls[n], "s_per_run": excl[n]}
                                                        for n in names],
         "cprofile_top": [{"function": r[0], "calls": r[1], "own_ms": r[2], "cumulative_ms": r[3]} for r in prow],

@@ -146,3 +146,26 @@ def test_a_run_interrupted_in_its_first_step_is_kept_and_recorded(tmp_path, monk
     rrd = tmp_path / "first_step.rrd"
     write_recording(result, rrd)
     assert rrd.stat().st_size > 0
+
+
+def test_control_sensor_and_recorder_kernels_come_from_the_disk_cache_in_a_new_process():
+    """numba's on-disk cache: after a first process (which compiles them if no cache is there), a second
+    process's warm-up loads the controller's, the sensors' and the recorder's kernels and compiles none, and a
+    default flight after it (its controller, sensors and records) compiles nothing more."""
+    import subprocess
+    import sys
+
+    code = ("from harness.sim import flight, control_kernel as c, sensors_kernel as s, loop_kernel as l\n"
+            "flight.warm_up_kernels()\n"
+            "ks = (c.command, s.sample, l.euler_roll_rate)\n"
+            "def counts():\n"
+            "    return [sum(sum(k.stats.cache_misses.values()) for k in ks),"
+            " sum(sum(k.stats.cache_hits.values()) for k in ks), sum(len(k.signatures) for k in ks)]\n"
+            "before = counts()\n"
+            "r = flight.run_flight(flight.FlightConfig(), transport='direct')\n"
+            "assert r.ok, r.message\n"
+            "print(*before, *counts())")
+    runs = [subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=600) for _ in range(2)]
+    for r in runs:
+        assert r.returncode == 0, r.stderr[-2000:]
+    assert runs[1].stdout.split() == ["0", "3", "3", "0", "3", "3"], runs[1].stdout  # all three from the cache, once

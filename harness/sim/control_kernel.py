@@ -288,3 +288,12 @@ def command(s, prm, plan, t_s, euler, v_ned, p_ned, omega, est_phi_dot, airspeed
     return (_clip(collective, 1.0), _clip(lateral, 1.0), _clip(longitudinal, 1.0), _clip(pedal, 1.0),
             tau, in_turn, phi_cmd, phi_ff, psi_r, phi_rel - phi_ff, e_psi, e_ct, -e_h, -e_v, chi_err, beta, wn, we,
             x_r, y_r, bank_corr, held)
+
+
+def warm() -> None:
+    """Compile :func:`command` (or load it from numba's disk cache) for the argument types a flight passes."""
+    import numpy as np
+
+    plan = np.array([[0.0, 1.0], [0.0, 36.0], [0.0, 0.0], [0.0, 0.0], [0.0, 0.0], [0.0, 0.0]])
+    a = np.zeros(12)
+    command(np.zeros(N_STATE), np.zeros(len(PRM_NAMES)), plan, 0.0, a[6:9], a[3:6], a[0:3], a[9:12], 0.0, 36.0, 0.0)

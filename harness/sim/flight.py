@@ -97,8 +97,9 @@ def warm_up(aircraft: str = DEFAULT_AIRCRAFT, nodes: int = 100) -> None:
     Imports what :func:`run_flight` imports on first use (the MAVLink link and its dialect, the tlog and
     ground-station writers), builds the planner's
     NLP for ``(aircraft, nodes)`` into the process-wide cache that :func:`plan_for` takes it from
-    (:func:`planner.get_planner`; 0.27 s at N = 100, measured), and loads the JSBSim model once (its first
-    load reads the XML from disk). Every run still builds its own JSBSim instance and plans cold, so a run's
+    (:func:`planner.get_planner`; 0.27 s at N = 100, measured), loads the JSBSim model once (its first
+    load reads the XML from disk) and the compiled kernels of the controller, sensors and recorder
+    (:func:`warm_up_kernels`). Every run still builds its own JSBSim instance and plans cold, so a run's
     numbers do not depend on what the process did before (tested: a run flown after ``warm_up`` and another
     run gives the same metrics, bit for bit, as the same run in a fresh process).
     """
@@ -106,6 +107,21 @@ def warm_up(aircraft: str = DEFAULT_AIRCRAFT, nodes: int = 100) -> None:
 
     get_planner(load_envelope(aircraft), nodes)
     JsbsimVehicle.from_profile(aircraft)._new_fdm()
+    warm_up_kernels()
+
+
+CONTROL_KERNELS = ("control_kernel", "sensors_kernel", "loop_kernel")
+"""The modules of the compiled kernels of the controller, the sensors and the loop's recorder (numba)."""
+
+
+def warm_up_kernels() -> None:
+    """Load the controller's, the sensors' and the recorder's compiled kernels (from numba's disk cache;
+    compiled there first on a machine that has none, ~1-2 s a kernel), so that a first run compiles nothing
+    (tested). Imported here, not at CLI start-up."""
+    import importlib
+
+    for name in CONTROL_KERNELS:
+        importlib.import_module(f"harness.sim.{name}").warm()
 
 
 def plan_for(cfg: FlightConfig, planner: TurnPlanner | None = None):

@@ -24,3 +24,8 @@ def euler_roll_rate(euler, omega):
         phi, theta = euler[k, 0], euler[k, 1]
         out[k] = omega[k, 0] + math.tan(theta) * (omega[k, 1] * math.sin(phi) + omega[k, 2] * math.cos(phi))
     return out
+
+
+def warm() -> None:
+    """Compile :func:`euler_roll_rate` (or load it from numba's disk cache) for the arrays the recorder passes."""
+    euler_roll_rate(np.zeros((2, 3)), np.zeros((2, 3)))

@@ -78,3 +78,10 @@ def sample(st, z, i, flags, w, f, p_old, v_old, euler, alt, airspeed):
         aspd = airspeed + (0.0 + st[S_ASPD] * z[i])
         i += 1
     return out, i, baro, aspd
+
+
+def warm() -> None:
+    """Compile :func:`sample` (or load it from numba's disk cache) for the argument types a flight passes."""
+    a = np.zeros(17)
+    sample(np.zeros(N_ST), np.zeros(64), 0, GPS | BARO | MAG | PITOT, a[9:12], a[12:15], a[0:3], a[3:6], a[6:9],
+           300.0, 36.0)
