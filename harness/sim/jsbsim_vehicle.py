@@ -310,10 +310,11 @@ class JsbsimVehicle:
             self._nodes(fdm)
             cache = self._node_cache
         w0, w1, w2, w3 = cache[2]
-        w0(min(1.0, max(-1.0, c0)))
-        w1(min(1.0, max(-1.0, c1)))
-        w2(min(1.0, max(-1.0, c2)))
-        w3(min(1.0, max(-1.0, c3)))
+        # clamped to [-1, 1] as min(1, max(-1, c)) does for finite c (the same value), without its two calls
+        w0(c0 if -1.0 <= c0 <= 1.0 else (1.0 if c0 > 1.0 else -1.0))
+        w1(c1 if -1.0 <= c1 <= 1.0 else (1.0 if c1 > 1.0 else -1.0))
+        w2(c2 if -1.0 <= c2 <= 1.0 else (1.0 if c2 > 1.0 else -1.0))
+        w3(c3 if -1.0 <= c3 <= 1.0 else (1.0 if c3 > 1.0 else -1.0))
         n = self._substeps_for.get(dt_s)
         if n is None:
             n = self._substeps_for[dt_s] = self.substeps(dt_s)

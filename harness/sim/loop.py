@@ -255,7 +255,8 @@ class FcNode:
     def step(self, k: int, fallback: SensorFrame | None = None) -> None:
         """One tick. A tick without a sample coasts on the last IMU sample (``fallback``, else level at rest,
         before the first one)."""
-        _, t_fc, rx = self.link.recv_step()
+        link = self.link
+        _, t_fc, rx = link.recv_step()
         received = rx is not None
         if rx is None:  # lost on the link: coast on the last IMU sample, no aiding
             base = self.last_imu or fallback or _AT_REST
@@ -267,13 +268,12 @@ class FcNode:
         est = self.estimator.update(rx)
         controller = self.controller
         engaged = t_fc >= self.t_engage_s
-        cmd = controller.command(est) if engaged else self.hold
-        self.link.send_actuators(k, t_fc, cmd)
+        link.send_actuators(k, t_fc, controller.command(est) if engaged else self.hold)
         # -- record tick k (after the answer: in the forked node this is off the critical path)
         ref = controller.reference_at(t_fc, engaged)
         self.ref.rows.append((ref.tau_s, ref.plan_phi_rad, ref.plan_psi_rad, ref.ref_n_m, ref.ref_e_m, ref.bank_cmd_rad))
-        pe, ve, ee = est.p_ned_m.tolist(), est.v_ned_mps.tolist(), est.euler_rad.tolist()
-        self.est.rows.append((est.t_s, *pe, *ee, est.phi_dot_rps, est.airspeed_mps, est.ay_mps2, *ve))  # _EST_COLUMNS
+        self.est.rows.append((est.t_s, *est.p_ned_m.tolist(), *est.euler_rad.tolist(), est.phi_dot_rps,  # _EST_COLUMNS
+                              est.airspeed_mps, est.ay_mps2, *est.v_ned_mps.tolist()))
         self.received.append(received)
 
     def payload(self, status: str | None, message: str | None, error: str | None) -> dict[str, Any]:
