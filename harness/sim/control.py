@@ -73,7 +73,7 @@ Angles are relative to the trim bank: straight flight needs ~-1.5 deg.
 :meth:`TurnController.command` is one call of a compiled kernel
 (:mod:`harness.sim.control_kernel`, numba) on the controller's state array:
 the same float operations, in the same order, as the plain-float Python it
-replaced (7 us of CPU a step, ``benchmarks/vehicle_parts.py``).
+replaced: 2.2 instead of 8.2 us of CPU a step (``benchmarks/vehicle_parts.py``).
 
 The gains, the diagnostics and the controller are here; the four control laws
 stay in one step (the kernel's ``command``: per-step cost, and they share the
