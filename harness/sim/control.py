@@ -94,7 +94,6 @@ import numpy as np
 from aircraft import DEFAULT_AIRCRAFT, ProfileError, profile_table
 from harness.sim.types import ActuatorCommand, ControlReference, EstimateState, SimulationDiverged, as_floats
 from planner.types import Trajectory
-from planner.units import G_MPS2
 
 
 
