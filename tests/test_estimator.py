@@ -203,13 +203,32 @@ def test_a_run_does_not_import_filterpy():
     assert out.stdout.strip() == "[]", out.stdout
 
 
-def test_smoother_inverse_is_numpys_bit_for_bit():
-    from harness.sim.smoother import _inv
+def test_smoother_kernels_3x3_inverse_is_numpys_to_round_off():
+    from harness.sim.smoother_kernels import _inv3
 
     rng = np.random.default_rng(3)
-    a = rng.standard_normal((10, 3, 3))
-    spd = a @ a.transpose(0, 2, 1) + 0.1 * np.eye(3)
-    assert np.array_equal(_inv(spd), np.linalg.inv(spd))
+    a = rng.standard_normal((50, 3, 3))
+    for m in a @ a.transpose(0, 2, 1) + 0.1 * np.eye(3):
+        out = np.empty((3, 3))
+        det = _inv3(m, out)
+        ref = np.linalg.inv(m)
+        np.testing.assert_allclose(out, ref, rtol=0, atol=1e-12 * np.abs(ref).max())
+        assert det == pytest.approx(np.linalg.det(m), rel=1e-12)
+
+
+def test_smoother_kernels_are_loaded_from_the_disk_cache_in_a_new_process():
+    """The compiled smoother is numba's on-disk cache: a second process loads it instead of compiling."""
+    import subprocess
+    import sys
+
+    code = ("import numpy as np; from harness.sim import smoother as s, smoother_kernels as sk\n"
+            "z = np.ones((20, 2, 3)); r = np.full((20, 2, 3), np.inf); r[:, :, 2] = 0.1; r[::5, :, 0] = 1.0\n"
+            "s.smooth_channels(0.02, np.array([0.5, 1.0]), z, r, loglik_from=5)\n"
+            "print(sum(sum(k.stats.cache_misses.values()) for k in (sk.forward, sk.backward)), "
+            "sum(sum(k.stats.cache_hits.values()) for k in (sk.forward, sk.backward)))")
+    runs = [subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300) for _ in range(2)]
+    assert all(o.returncode == 0 for o in runs), [o.stderr for o in runs]
+    assert runs[1].stdout.split() == ["0", "2"], runs[1].stdout  # no compile: both kernels from the cache
 
 
 def _filterpy_reference(dt, jerk, z, r, loglik_from):

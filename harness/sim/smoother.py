@@ -21,39 +21,6 @@ from .sensors import G_NED_MPS2, SensorConfig, euler_rates
 from .types import SensorFrame
 
 
-def _inv(a: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
-    """``np.linalg.inv`` of a stack of matrices, without its per-call wrapper (dtype checks, errstate context).
-
-    The same LAPACK gufunc and so the same result, bit for bit (tested), at 4.3 instead of 7.5 us per (10, 3, 3)
-    stack (measured): the covariance recursion below calls it twice per step. The matrices here are symmetric
-    positive definite, so the wrapper's singular-matrix error cannot occur.
-    """
-    if out is None:
-        return _INV_GUFUNC(a, signature="d->d")
-    return _INV_GUFUNC(a, signature="d->d", out=out)
-
-
-try:
-    from numpy.linalg import _umath_linalg
-
-    _INV_GUFUNC = _umath_linalg.inv
-except (ImportError, AttributeError):  # a numpy without the private module: its public wrapper
-    def _INV_GUFUNC(a: np.ndarray, signature: str, out: np.ndarray | None = None) -> np.ndarray:
-        if out is None:
-            return np.linalg.inv(a)
-        out[...] = np.linalg.inv(a)
-        return out
-
-
-def _det3(a: np.ndarray) -> np.ndarray:
-    """Determinants of a stack of 3x3 matrices (..., 3, 3), by cofactors: elementwise over the whole stack,
-    ~10x cheaper than ``np.linalg.slogdet``'s LU per matrix here (the matrices are covariances: positive)."""
-    a00, a01, a02 = a[..., 0, 0], a[..., 0, 1], a[..., 0, 2]
-    a10, a11, a12 = a[..., 1, 0], a[..., 1, 1], a[..., 1, 2]
-    a20, a21, a22 = a[..., 2, 0], a[..., 2, 1], a[..., 2, 2]
-    return a00 * (a11 * a22 - a12 * a21) - a01 * (a10 * a22 - a12 * a20) + a02 * (a10 * a21 - a11 * a20)
-
-
 def white_jerk_q(dt_s: float, var: float) -> np.ndarray:
     """Process noise (3, 3) of a (value, rate, acceleration) state driven by white jerk of variance ``var``,
     in the discrete white-noise form: ``Gamma Gamma^T var`` with ``Gamma = (dt^2/2, dt, 1)``."""
@@ -75,19 +42,18 @@ def smooth_channels(dt_s: float, jerk_sigma: np.ndarray, z: np.ndarray, r: np.nd
 
     How (filterpy's ``KalmanFilter`` + ``rts_smoother`` per channel cost ~0.1 s
     per channel per 35 s run in Python calls): the covariances do not depend on
-    the data, so they are computed first, batched over channels, with the
-    update in information form ``P+ = (P^-1 + W)^-1`` (W = diag(1/r), 0 where
-    unmeasured; equal to the stacked update with a diagonal R), and once per
-    distinct (``jerk_sigma``, ``r``) pair (the reconstruction's north and east
-    channels share theirs). All gains then come from batched products, and the
-    state recursions are ``x_k = G_k x_{k-1} + u_k`` forward and
-    ``xs_k = C_k xs_{k+1} + v_k`` backward (RTS), one small matmul per step each
-    (``[G_k u_k] @ (x, 1)``). The smoothed covariances are not computed (nothing
-    reads them). The per-step loops cost their numpy calls' overhead, so each
-    step makes as few as it can: 4 for the covariances, 1 per state recursion.
-    Against the plain products (``F P F^T + Q``, ``G x + u``) the sums are
-    associated differently: the results agree to ~1e-13 relative (tested
-    against filterpy's filter and smoother; measured on recorded runs).
+    the data, so they are computed once per distinct (``jerk_sigma``, ``r``) pair
+    (the reconstruction's north and east channels share theirs), with the update
+    in information form ``P+ = (P^-1 + W)^-1`` (W = diag(1/r), 0 where unmeasured;
+    equal to the stacked update with a diagonal R); the state recursion is
+    ``x_k = Pf_k (Pp_k^-1 F x_{k-1} + Wz_k)`` forward and RTS backward. Both run as
+    compiled kernels over the whole arrays (:mod:`.smoother_kernels`: two calls a
+    run, the per-step numpy calls of the earlier batched version cost ~37 ms a
+    37 s run at 50 Hz). The smoothed covariances are not computed (nothing reads
+    them). Against the plain products (``F P F^T + Q``, ``x + K y``) the sums are
+    associated differently: the results agree to ~1e-13 relative (tested against
+    filterpy's filter and smoother). Each channel is computed alone: its numbers
+    do not depend on the other channels of the call.
 
     Parameters
     ----------
@@ -106,12 +72,12 @@ def smooth_channels(dt_s: float, jerk_sigma: np.ndarray, z: np.ndarray, r: np.nd
         ``loglik_from``) that returns one, optional
         Smooth only these channels backward (the others cost their forward filter
         only) and return them alone, shape (n, len(rts_channels), 3), in that order; default all.
-        Channels of two or more distinct recursions give the all-channel call's numbers bit for
-        bit (tested); numpy's batched matmul rounds a stack of one matrix differently (last bits).
+        A channel's numbers are the all-channel call's, bit for bit (tested).
     """
+    from . import smoother_kernels as sk  # numba: imported where a run is evaluated, not at CLI start-up
+
     n, c, _ = z.shape
     F = np.array([[1.0, dt_s, 0.5 * dt_s * dt_s], [0.0, 1.0, dt_s], [0.0, 0.0, 1.0]])
-    FT = F.T
     seen = np.isfinite(r)
     w = np.where(seen, 1.0 / np.where(seen, r, 1.0), 0.0)  # information of each reading
     Wz = w * np.where(seen, z, 0.0)
@@ -119,76 +85,24 @@ def smooth_channels(dt_s: float, jerk_sigma: np.ndarray, z: np.ndarray, r: np.nd
     first_of: dict[tuple[float, bytes], int] = {}
     cov = np.array([first_of.setdefault((float(jerk_sigma[j]), r[:, j].tobytes()), len(first_of)) for j in range(c)])
     uniq = np.array([next(j for j in range(c) if cov[j] == u) for u in range(len(first_of))])
-    cu = len(uniq)
     Q = np.stack([white_jerk_q(dt_s, float(jerk_sigma[j]) ** 2) for j in uniq])
-    W = np.zeros((n, cu, 3, 3))
-    W[..., [0, 1, 2], [0, 1, 2]] = w[:, uniq]
     x = np.zeros((c, 3))
     for j in range(c):  # start at the first reading of each component
         for i in range(3):
             k = np.flatnonzero(seen[:, j, i])
             if k.size:
                 x[j, i] = z[k[0], j, i]
-    # -- covariances (data-independent)
-    # The prediction F P F^T + Q in one product: [vec P, 1] @ [kron(F, F)^T; vec Q] (P row-major), on a
-    # posterior stored with a 1 after its 9 entries. Four numpy calls a step instead of six (the loop's cost
-    # is their call overhead); the sums are associated differently, the results equal to ~1e-15 relative.
-    Pp = np.empty((n, cu, 3, 3))  # prior
-    Pf1 = np.ones((n, cu, 10))  # posterior, as (vec P, 1)
-    Pf = np.lib.stride_tricks.as_strided(Pf1, (n, cu, 3, 3), (Pf1.strides[0], Pf1.strides[1], 24, 8))
-    Ppi = np.empty((n, cu, 3, 3))  # the prior's inverse (the information form needs it anyway)
-    FQ = np.empty((cu, 10, 9))
-    FQ[:, :9] = np.kron(F, F).T
-    FQ[:, 9] = Q.reshape(cu, 9)
-    inv, matmul, add = _inv, np.matmul, np.add
-    Pp[0] = np.diag([1e4, 1e2, 1e2])
-    Pp_row, Pf1_row = Pp.reshape(n, cu, 1, 9), Pf1[:, :, None, :]
-    tmp = np.empty((cu, 3, 3))
-    for k in range(n):  # every result written in place (out=), no temporaries
-        if k:
-            matmul(Pf1_row[k - 1], FQ, out=Pp_row[k])
-        inv(Pp[k], out=Ppi[k])
-        inv(add(Ppi[k], W[k], out=tmp), out=Pf[k])
-    Pf = np.ascontiguousarray(Pf)
-    # -- states: x_k = Pf_k (Pp_k^-1 F x_{k-1} + Wz_k)
-    G = (Pf @ Ppi @ F)[:, cov]
-    Pfc = Pf[:, cov]
-    u = matmul(Pfc, Wz[..., None])[..., 0]  # (batched matmul: ~3x cheaper than the same einsum, measured)
-    # x_k = [G_k u_k] @ (x_{k-1}, 1): one matmul a step, on states stored with a 1 after their 3 entries
-    Gu = np.concatenate([G, u[..., None]], axis=-1)
-    xf1 = np.ones((n, c, 4, 1))
-    x_init = x
-    xf1[0, :, :3, 0] = np.einsum("cij,cj->ci", Pfc[0], np.einsum("cij,cj->ci", Ppi[0, cov], x) + Wz[0])
-    for k in range(1, n):
-        matmul(Gu[k], xf1[k - 1], out=xf1[k, :, :3])
-    xf = xf1[:, :, :3, 0]
-    ll = None
+    ll_chan = np.zeros(c, dtype=bool)
     if loglik_from is not None:
-        lc = np.arange(c) if loglik_channels is None else np.asarray(loglik_channels, dtype=int)
-        lcov = cov[lc]
-        xp = np.concatenate([x_init[None, lc], xf[:-1, lc] @ FT])
-        sl = seen[loglik_from:, lc]
-        e = np.where(sl, z[loglik_from:, lc] - xp[loglik_from:], 0.0)
-        We = w[loglik_from:, lc] * e
-        quad = np.sum(We * e, -1) - np.sum(We * matmul(Pf[loglik_from:, lcov], We[..., None])[..., 0], -1)
-        lu, lcu = np.unique(lcov, return_inverse=True)  # the determinants of the recursions these channels use
-        logdet = (np.sum(np.where(sl, np.log(np.where(sl, r[loglik_from:, lc], 1.0)), 0.0), -1)
-                  + np.log(_det3(Pp[loglik_from:, lu]) / _det3(Pf[loglik_from:, lu]))[:, lcu])
-        ll = np.full(c, np.nan)
-        ll[lc] = -0.5 * np.sum(logdet + quad, axis=0)
-    # -- RTS: xs_k = xf_k + C_k (xs_{k+1} - F xf_k), C_k = Pf_k F^T Pp_{k+1}^-1
+        ll_chan[np.arange(c) if loglik_channels is None else np.asarray(loglik_channels, dtype=int)] = True
+    Pf, Ppi, xf, ll = sk.forward(F, Q, w, Wz, np.diag([1e4, 1e2, 1e2]), x, cov, uniq,
+                                 -1 if loglik_from is None else int(loglik_from), ll_chan,
+                                 np.ascontiguousarray(z, dtype=float), seen, np.ascontiguousarray(r, dtype=float))
+    if loglik_from is None:
+        ll = None
     out = rts_channels(ll) if callable(rts_channels) else rts_channels
-    oc = np.arange(c) if out is None else np.asarray(out, dtype=int)
-    ou, ocu = np.unique(cov[oc], return_inverse=True)
-    C = (Pf[:-1, ou] @ FT @ Ppi[1:, ou])[:, ocu]
-    xfo = xf[:, oc]
-    v = xfo[:-1] - matmul(C, (xfo[:-1] @ FT)[..., None])[..., 0]
-    Cv = np.concatenate([C, v[..., None]], axis=-1)  # xs_k = [C_k v_k] @ (xs_{k+1}, 1), as forward
-    xs1 = np.ones((n, len(oc), 4, 1))
-    xs1[-1, :, :3, 0] = xfo[-1]
-    for k in range(n - 2, -1, -1):
-        matmul(Cv[k], xs1[k + 1], out=xs1[k, :, :3])
-    xs = np.ascontiguousarray(xs1[:, :, :3, 0])
+    oc = np.arange(c) if out is None else np.asarray(out, dtype=np.int64)
+    xs = sk.backward(F, Pf, Ppi, xf, cov, oc)
     return xs if ll is None else (xs, ll)
 
 
