@@ -10,7 +10,8 @@ taking turns, ``--repeats`` times each (``--current REF``: that commit's two fil
 to measure one step between two commits):
 
 * online filter: ``OnlineEstimator.update`` on every frame (what the loop's flight computer runs);
-* offline pass: the reconstruction's second causal pass (``_advance`` from the first pass's biases);
+* offline pass: the reconstruction's second causal pass (from the first pass's biases: ``_advance`` per frame,
+  or ``_run_pass`` on the packed frames where the filter is compiled, packing included);
 * smoother: ``smooth_channels`` as ``reconstruct`` calls it;
 * reconstruct: the whole of ``reconstruct(frames, ..., online=filter)``, as ``evaluate`` calls it.
 
@@ -102,8 +103,11 @@ class _Parts:
     def offline_pass(self, first):
         p = self.est_mod.OnlineEstimator(self.config, self.dt_s, initial_gyro_bias_rps=first.bg,
                                          initial_accel_bias_mps2=first.ba)
-        for f in self.frames:
-            p._advance(f, f.gyro_rps.tolist(), f.accel_mps2.tolist())
+        if hasattr(p, "_run_pass"):  # the compiled filter: the frames as arrays, one kernel call (as reconstruct)
+            p._run_pass(self.est_mod._pack(self.frames))
+        else:
+            for f in self.frames:
+                p._advance(f, f.gyro_rps.tolist(), f.accel_mps2.tolist())
         return p
 
     def reconstruct(self, first):

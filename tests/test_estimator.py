@@ -13,7 +13,7 @@ import pytest
 from filterpy.common import Q_discrete_white_noise
 from filterpy.kalman import KalmanFilter
 
-from harness.sim.estimator import EstimatorDiverged, OnlineEstimator
+from harness.sim.estimator import EstimatorDiverged, OnlineEstimator, warm_up_kernels
 from harness.sim.smoother import ROLL_JERK_GRID_DPS3, reconstruct, smooth_channels
 from harness.sim.sensors import SensorModel, load_sensor_config, synthetic_turn_truth, trajectory_from_truth
 from harness.sim.types import ExitStatus, SimulationDiverged
@@ -35,6 +35,7 @@ def run():
     config = load_sensor_config()
     model = SensorModel(config, np.random.default_rng(20240611), 1 / DT)
     frames = [model.sample(s) for s in truth]
+    warm_up_kernels()  # what a pool worker's warm-up does: the compiled kernels loaded (or compiled) before timing
     est = OnlineEstimator(config, DT)
     t0 = time.process_time()
     estimates = [est.update(f) for f in frames]
@@ -123,14 +124,15 @@ def test_online_filter_replaces_the_first_offline_pass_bit_for_bit(run, monkeypa
     assert est.is_fresh_pass_over(len(frames), config, DT)
     full = reconstruct(frames, config, DT)
     calls = []
-    advance = OnlineEstimator._advance
-    monkeypatch.setattr(OnlineEstimator, "_advance", lambda self, *a: (calls.append(1), advance(self, *a))[1])
+    run_pass = OnlineEstimator._run_pass
+    monkeypatch.setattr(OnlineEstimator, "_run_pass", lambda self, packed: (calls.append(len(packed[0])),
+                                                                            run_pass(self, packed))[1])
     reused = reconstruct(frames, config, DT, online=est)
-    assert len(calls) == len(frames)  # one causal pass instead of two
+    assert calls == [len(frames)]  # one causal pass over the frames instead of two
     assert _same_trajectory(full, reused)
     calls.clear()
     three = reconstruct(frames, config, DT, passes=3, online=est)
-    assert len(calls) == 2 * len(frames)
+    assert calls == [len(frames)] * 2
     monkeypatch.undo()
     assert _same_trajectory(three, reconstruct(frames, config, DT, passes=3))
 
@@ -216,19 +218,19 @@ def test_smoother_kernels_3x3_inverse_is_numpys_to_round_off():
         assert det == pytest.approx(np.linalg.det(m), rel=1e-12)
 
 
-def test_smoother_kernels_are_loaded_from_the_disk_cache_in_a_new_process():
-    """The compiled smoother is numba's on-disk cache: a second process loads it instead of compiling."""
+def test_kernels_are_loaded_from_the_disk_cache_in_a_new_process():
+    """The compiled filter and smoother are numba's on-disk cache: after a first process (which compiles them if
+    no cache is there), a second process's warm-up loads all four entry kernels and compiles none."""
     import subprocess
     import sys
 
-    code = ("import numpy as np; from harness.sim import smoother as s, smoother_kernels as sk\n"
-            "z = np.ones((20, 2, 3)); r = np.full((20, 2, 3), np.inf); r[:, :, 2] = 0.1; r[::5, :, 0] = 1.0\n"
-            "s.smooth_channels(0.02, np.array([0.5, 1.0]), z, r, loglik_from=5)\n"
-            "print(sum(sum(k.stats.cache_misses.values()) for k in (sk.forward, sk.backward)), "
-            "sum(sum(k.stats.cache_hits.values()) for k in (sk.forward, sk.backward)))")
-    runs = [subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300) for _ in range(2)]
+    code = ("from harness.sim.estimator import warm_up_kernels; warm_up_kernels()\n"
+            "from harness.sim import estimator_kernels as ek, smoother_kernels as sk\n"
+            "ks = (ek.update, ek.run_pass, sk.forward, sk.backward)\n"
+            "print(sum(sum(k.stats.cache_misses.values()) for k in ks), sum(sum(k.stats.cache_hits.values()) for k in ks))")
+    runs = [subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=600) for _ in range(2)]
     assert all(o.returncode == 0 for o in runs), [o.stderr for o in runs]
-    assert runs[1].stdout.split() == ["0", "2"], runs[1].stdout  # no compile: both kernels from the cache
+    assert runs[1].stdout.split() == ["0", "4"], runs[1].stdout  # no compile: every kernel from the cache
 
 
 def _filterpy_reference(dt, jerk, z, r, loglik_from):

@@ -27,3 +27,6 @@ def warm_up() -> None:
     from harness.sim import flight
 
     flight.warm_up(DEFAULT_AIRCRAFT)  # run_flight's lazy imports, the planner's NLP, a first JSBSim load
+    from harness.sim.estimator import warm_up_kernels
+
+    warm_up_kernels()  # the compiled filter and smoother (numba's disk cache; compiled the first time on a machine)

@@ -18,16 +18,15 @@ error, so the plain ``KalmanFilter`` with a per-step ``F`` *is* the EKF, with no
 Jacobian callbacks and no quaternion-in-the-state normalisation problems, and a
 UKF would need 33 sigma points per step (far over the loop's budget).
 
-Cost (the loop runs this at 50 Hz and wants >= 50x real time): the strapdown
-runs on Python floats (3-vectors are cheaper so than as numpy arrays); the
-covariance is propagated only at the fusion rate (10 Hz), with the transition
-matrix built from the error dynamics averaged over the interval; the
-measurements of one tick (GNSS position/velocity, baro and 3-axis
-magnetometer averaged since the last tick) are gated with one block-diagonal
-solve and fused with one ``KalmanFilter.update`` call on the stacked ``H``
-(cached per combination of sensors). About 18-20 us per step here at 50 Hz in CPU time
-(``benchmarks/estimator_ab.py``): half of it the per-step strapdown and estimate, half the 10 Hz
-fusion tick, whose numpy calls (~15 us of its ~45) are each already the cheapest tried.
+Cost (the loop runs this at 50 Hz and wants >= 50x real time): each frame goes through one compiled
+kernel (:mod:`.estimator_kernels`, numba): the strapdown, the aiding sums and, on fusion ticks (10 Hz, or a
+GNSS fix), the covariance prediction with the transition matrix built from the error dynamics averaged over
+the interval, the measurements of one tick (GNSS position/velocity, baro and 3-axis magnetometer averaged since
+the last tick) gated with one block-diagonal solve and fused with one stacked update, the injection and the
+health checks; the estimate comes from the same call. The equations and their order are
+:class:`_ReferenceEstimator`'s (Python floats and numpy, and with ``use_filterpy=True`` filterpy's own
+``KalmanFilter``): the same bits (tested). ~9-10 us per 50 Hz step in CPU time here against ~23 us for the
+Python filter (``benchmarks/estimator_ab.py``); an offline pass is one kernel call over all frames.
 
 Bank comes from the gyro, not the accelerometer (in a coordinated turn the
 accelerometer reads about ``(0, 0, -g / cos phi)``). It is held to truth by the
@@ -44,10 +43,10 @@ with), then smooths roll, heading and each position axis with 3-state
 channels batched in numpy (:func:`smooth_channels`). Roll rate is the one the
 tuner takes ``upsilon`` (max minus min) of.
 
-Size (~680 lines): one class, the filter. Its strapdown, covariance and update
-steps share the error-state layout (``DP``, ``DV``, ...) and run on Python
-floats inlined for the per-step budget above; split into modules they would
-need that layout in several places. The offline smoother is :mod:`.smoother`.
+Size (~1000 lines): the Python filter (:class:`_ReferenceEstimator`, the reference and the specification
+of the kernel) and :class:`OnlineEstimator`, which keeps its state in the kernel's arrays and does in Python
+what happens once a run (the first frame's alignment, by the reference's code) or rarely (the heading
+alignment, the SVD re-orthonormalisation, the error messages). The offline smoother is :mod:`.smoother`.
 """
 
 from __future__ import annotations
@@ -140,8 +139,12 @@ class _ErrorFilter:
         self.S = np.zeros((0, 0))
 
 
-class OnlineEstimator:
-    """Causal INS/GNSS/baro/magnetometer error-state Kalman filter.
+class _ReferenceEstimator:
+    """The filter on Python floats and numpy (what :class:`OnlineEstimator` compiles): what
+    ``OnlineEstimator(..., use_filterpy=True)`` builds, with filterpy's own ``KalmanFilter`` for the predict and
+    update steps (``use_filterpy=False`` here: the same equations on fixed-size numpy). The reference for tests.
+
+    Causal INS/GNSS/baro/magnetometer error-state Kalman filter.
 
     Parameters
     ----------
@@ -674,8 +677,321 @@ class OnlineEstimator:
                              phi_dot_rps=phi_dot, airspeed_mps=float(aspd), ay_mps2=self._ay)
 
 
-_DEFAULT_SETUP = tuple(inspect.signature(OnlineEstimator).parameters[k].default
+_DEFAULT_SETUP = tuple(inspect.signature(_ReferenceEstimator).parameters[k].default
                        for k in ("fusion_rate_hz", "gate_nis", "max_rejections")) + (True, True)
 
 
 # -- offline reconstruction ------------------------------------------------------
+
+
+_Z3 = np.zeros(3)
+_BLOCK_NAMES = ("mag", "baro", "gps")
+
+
+class _KernelErrorState:
+    """``OnlineEstimator.kf``: the error filter's ``P`` (the kernel's own array), last ``S`` and ``x`` (always 0
+    between steps), under filterpy's names."""
+
+    def __init__(self, est: "OnlineEstimator") -> None:
+        self._est = est
+
+    @property
+    def P(self) -> np.ndarray:
+        return self._est._P
+
+    @property
+    def S(self) -> np.ndarray:
+        m = int(self._est._is[14])
+        return self._est._S[:m, :m].copy()
+
+    @property
+    def x(self) -> np.ndarray:
+        return np.zeros((N_ERR, 1))
+
+
+class OnlineEstimator:
+    """Causal INS/GNSS/baro/magnetometer error-state Kalman filter: the equations of :class:`_ReferenceEstimator`
+    (its docstring has the parameters), each frame through one compiled kernel (:mod:`.estimator_kernels`).
+
+    ``use_filterpy=True`` builds the reference instead (Python floats and filterpy's own ``KalmanFilter``): the two
+    give the same estimates, covariance and NIS, bit for bit (tested). The first frame goes through the reference's
+    Python code (alignment; once a run), whose state the kernel's arrays then take over.
+    """
+
+    _SIGMA_MAX = _ReferenceEstimator._SIGMA_MAX
+
+    def __new__(cls, *args, use_filterpy: bool = False, **kwargs):
+        if use_filterpy:
+            return _ReferenceEstimator(*args, use_filterpy=True, **kwargs)
+        return super().__new__(cls)
+
+    def __init__(self, config: SensorConfig, dt_s: float, *, fusion_rate_hz: float = 10.0, gate_nis: float = 60.0,
+                 max_rejections: int = 25,
+                 initial_gyro_bias_rps: np.ndarray | None = None, initial_accel_bias_mps2: np.ndarray | None = None,
+                 use_filterpy: bool = False):
+        from . import estimator_kernels as ek  # numba: imported where a flight or its evaluation is set up
+
+        ref = _ReferenceEstimator(config, dt_s, fusion_rate_hz=fusion_rate_hz, gate_nis=gate_nis,
+                                  max_rejections=max_rejections, initial_gyro_bias_rps=initial_gyro_bias_rps,
+                                  initial_accel_bias_mps2=initial_accel_bias_mps2)
+        self._ref: _ReferenceEstimator | None = ref  # runs the first frame, then hands its state over
+        self._ek = ek
+        self.config, self.dt_s, self._setup = config, dt_s, ref._setup
+        self.gate_nis, self.max_rejections, self._lag_steps = gate_nis, max_rejections, ref._lag_steps
+        self.use_filterpy = False
+        self._mag_hdg = ref._mag_hdg
+        self._fs = np.zeros(ek.NF)
+        self._is = np.zeros(ek.NI, dtype=np.int64)
+        cs = self._cs = np.zeros(ek.NC)
+        cs[ek.C_DT], cs[ek.C_AGAIN], cs[ek.C_YGAIN] = dt_s, ref._airspeed_gain, ref._ay_gain
+        cs[ek.C_GATE], cs[ek.C_MAXREJ], cs[ek.C_FSTEPS] = gate_nis, max_rejections, ref._fusion_steps
+        cs[ek.C_RBARO], cs[ek.C_RMAG], cs[ek.C_LAT] = ref._r_baro, ref._r_mag, config.gps_latency_s
+        cs[ek.C_RGPS:ek.C_RGPS + 6] = ref._r_gps
+        cs[ek.C_MAGN:ek.C_MAGN + 3] = ref._mag_nl
+        self._P = np.array(ref.kf.P)
+        self._S = np.zeros((10, 10))
+        self._hist = np.zeros((ref._lag_steps + 1, 6))
+        self._Hall = np.vstack([ref._H[g] for g in _BLOCK_NAMES])
+        self._I = ref._I
+        self._F = ref._F
+        self._F_idx = ref._F_idx.astype(np.int64)
+        self._Q = ref._Q
+        self._sig = np.array([lim for _, lim in self._SIGMA_MAX.values()])
+        self._load(ref)
+        self.kf = _KernelErrorState(self)
+
+    # -- state hand-over from the Python filter (after the first frame) ---------------------------------------------
+    def _load(self, ref: _ReferenceEstimator) -> None:
+        ek, fs, is_ = self._ek, self._fs, self._is
+        fs[ek.P_:ek.P_ + 3], fs[ek.V_:ek.V_ + 3], fs[ek.R_:ek.R_ + 9] = ref._p, ref._v, ref._R
+        fs[ek.BG_:ek.BG_ + 3], fs[ek.BA_:ek.BA_ + 3], fs[ek.BB_] = ref._bg, ref._ba, ref.bb
+        fs[ek.PG_:ek.PG_ + 3], fs[ek.PA_:ek.PA_ + 3] = ref._prev_gyro, ref._prev_accel
+        fs[ek.FN_:ek.FN_ + 3], fs[ek.RS_:ek.RS_ + 9], fs[ek.MS_:ek.MS_ + 3] = ref._fn_sum, ref._R_sum, ref._mag_sum
+        fs[ek.BS_], fs[ek.ASPD_], fs[ek.AY_], fs[ek.T_] = ref._baro_sum, ref._airspeed, ref._ay, ref._t
+        fs[ek.BREF_] = math.nan if ref.baro_ref_m is None else ref.baro_ref_m
+        for i, g in enumerate(_BLOCK_NAMES):
+            fs[ek.NIS_ + i] = ref.last_nis.get(g, math.nan)
+            is_[ek.REJ + i] = ref._rejections[g]
+        is_[ek.STARTED], is_[ek.HDG_AL], is_[ek.GPS_AL] = ref._started, ref._heading_aligned, ref._gps_aligned
+        is_[ek.NPRED], is_[ek.NINJ], is_[ek.SSF] = ref._n_pred, ref._n_inject, ref._steps_since_fusion
+        is_[ek.MAGN], is_[ek.BARON], is_[ek.NFRAMES] = ref._mag_n_samples, ref._baro_n_samples, ref._n_frames
+        self._hist[:] = 0.0
+        for i, row in enumerate(ref._hist):
+            self._hist[i] = row
+        is_[ek.HCNT], is_[ek.HHEAD] = len(ref._hist), len(ref._hist) % len(self._hist)
+        self._P[:] = ref.kf.P
+        S = ref.kf.S
+        self._S[:len(S), :len(S)] = S
+        is_[ek.MS] = len(S)
+
+    # -- public --------------------------------------------------------------
+    def update(self, frame: SensorFrame) -> EstimateState:
+        """Propagate with this frame's IMU sample, fuse whatever aiding it carries, return the estimate."""
+        if self._ref is not None:
+            ref, self._ref = self._ref, None
+            try:
+                return ref.update(frame)
+            finally:
+                self._load(ref)
+        mag, baro, aspd, gp, gv = (frame.mag_b_gauss, frame.baro_alt_m, frame.airspeed_mps, frame.gps_p_ned_m,
+                                   frame.gps_v_ned_mps)
+        has = 0
+        if mag is None:
+            mag = _Z3
+        else:
+            has = 1
+        if baro is None:
+            baro = 0.0
+        else:
+            has |= 2
+        if aspd is None:
+            aspd = 0.0
+        else:
+            has |= 4
+        if gp is None:
+            gp = _Z3
+        else:
+            has |= 8
+        if gv is None:
+            gv = _Z3
+        else:
+            has |= 16
+        args = (self._fs, self._is, self._cs, self._P, self._S, self._hist, self._Hall, self._I, self._F, self._F_idx,
+                self._Q, self._sig, frame.t_s, frame.gyro_rps, frame.accel_mps2, mag, baro, aspd, gp, gv, has)
+        code, a = self._ek.update(*args, 0)
+        while code:  # rare: an alignment or re-orthonormalisation in Python, or an error
+            code, a = self._ek.update(*args, self._handle(code, frame, mag))
+        speed = a[13]
+        if speed != speed:  # no airspeed sample yet
+            speed = math.hypot(a[3], a[4])
+        return EstimateState(t_s=frame.t_s, p_ned_m=a[0:3], v_ned_mps=a[3:6], euler_rad=a[6:9], omega_b_rps=a[9:12],
+                             phi_dot_rps=float(a[12]), airspeed_mps=float(speed), ay_mps2=float(a[14]))
+
+    def _advance(self, frame: SensorFrame, gyro: list[float] | None = None, accel: list[float] | None = None) -> None:
+        """Everything :meth:`update` does but building the estimate (one frame of an offline pass)."""
+        self._run_pass(_pack([frame]))
+
+    def _run_pass(self, packed: tuple) -> np.ndarray:
+        """``packed`` (:func:`_pack` of some frames) through the filter, in one kernel call (a few more where
+        Python aligns or re-orthonormalises); returns, per frame, R_nb (9, row-major), gyro bias (3), accel bias
+        (3) and baro bias after it, shape (n, 16)."""
+        frames = packed[-1]
+        n = len(frames)
+        rec = np.empty((n, 16))
+        k = 0
+        if self._ref is not None and n:
+            ref, self._ref = self._ref, None
+            f = frames[0]
+            try:
+                ref._advance(f, f.gyro_rps.tolist(), f.accel_mps2.tolist())
+            finally:
+                self._load(ref)
+            rec[0] = ref._R + ref._bg + ref._ba + [ref.bb]
+            k = 1
+        args = (self._fs, self._is, self._cs, self._P, self._S, self._hist, self._Hall, self._I, self._F, self._F_idx,
+                self._Q, self._sig, *packed[:-1])
+        phase = 0
+        while k < n:
+            code, k = self._ek.run_pass(*args, k, phase, rec)
+            if code:
+                phase = self._handle(code, frames[k], frames[k].mag_b_gauss)
+        return rec
+
+    def _handle(self, code: int, frame: SensorFrame, mag: np.ndarray) -> int:
+        """What the kernel stopped for: align the heading or re-orthonormalise (returns the phase to resume at),
+        or raise the error."""
+        ek, fs, is_ = self._ek, self._fs, self._is
+        if code == ek.ALIGN_HEADING:
+            R = fs[ek.R_:ek.R_ + 9].reshape(3, 3)
+            phi, theta, _ = R_nb_to_euler(R)
+            m_h = euler_to_R_nb(np.array([phi, theta, 0.0])) @ mag
+            psi = self._mag_hdg - math.atan2(m_h[1], m_h[0])
+            fs[ek.R_:ek.R_ + 9] = euler_to_R_nb(np.array([phi, theta, psi])).ravel()
+            self._P[DTH, DTH] = np.diag([math.radians(3.0) ** 2] * 2 + [math.radians(5.0) ** 2])
+            is_[ek.HDG_AL] = 1
+            return 1
+        if code == ek.REORTHO:
+            u, _, vt = np.linalg.svd(fs[ek.R_:ek.R_ + 9].reshape(3, 3))
+            fs[ek.R_:ek.R_ + 9] = (u @ vt).ravel()
+            return 2
+        t = fs[ek.T_]
+        if code == ek.NON_FINITE:
+            _ReferenceEstimator._raise_non_finite(self, frame)
+        if code == ek.REJECTED:
+            g = _BLOCK_NAMES[is_[ek.ERRI]]
+            raise EstimatorDiverged(f"estimator: {is_[ek.REJ + is_[ek.ERRI]]} consecutive {g} updates rejected "
+                                    f"(normalised innovation {fs[ek.ERR_]:.3g}) at t={t:.3f} s")
+        if code == ek.COV_BAD:
+            raise EstimatorDiverged(f"estimator: covariance is not finite/positive at t={t:.3f} s")
+        if code == ek.SIGMA:
+            name, (_, limit) = list(self._SIGMA_MAX.items())[is_[ek.ERRI]]
+            raise EstimatorDiverged(f"estimator: {name} 1-sigma {fs[ek.ERR_]:.3g} exceeds {limit:.3g} at t={t:.3f} s")
+        if code == ek.STATE_BAD:
+            raise EstimatorDiverged(f"estimator: non-finite state at t={t:.3f} s")
+        raise AssertionError(f"estimator kernel: unknown code {code}")
+
+    def is_fresh_pass_over(self, n_frames: int, config: SensorConfig, dt_s: float) -> bool:
+        """As :meth:`_ReferenceEstimator.is_fresh_pass_over`."""
+        return (self._setup == _DEFAULT_SETUP and self.config is config and self.dt_s == dt_s
+                and self._n_frames == n_frames)
+
+    @property
+    def _n_frames(self) -> int:
+        return self._ref._n_frames if self._ref is not None else int(self._is[self._ek.NFRAMES])
+
+    def _vec(self, start: int, n: int) -> np.ndarray:
+        return self._fs[start:start + n].copy()
+
+    @property
+    def p(self) -> np.ndarray:
+        """Nominal position [m, NED]."""
+        return self._ref.p if self._ref is not None else self._vec(self._ek.P_, 3)
+
+    @property
+    def v(self) -> np.ndarray:
+        """Nominal velocity [m/s, NED]."""
+        return self._ref.v if self._ref is not None else self._vec(self._ek.V_, 3)
+
+    @property
+    def R_nb(self) -> np.ndarray:
+        """Nominal attitude, body (FRD) to NED, (3, 3)."""
+        return self._ref.R_nb if self._ref is not None else self._vec(self._ek.R_, 9).reshape(3, 3)
+
+    @property
+    def bg(self) -> np.ndarray:
+        """Gyro bias estimate [rad/s, body]."""
+        return self._ref.bg if self._ref is not None else self._vec(self._ek.BG_, 3)
+
+    @property
+    def ba(self) -> np.ndarray:
+        """Accelerometer bias estimate [m/s^2, body]."""
+        return self._ref.ba if self._ref is not None else self._vec(self._ek.BA_, 3)
+
+    @property
+    def bb(self) -> float:
+        """Baro bias estimate [m]."""
+        return self._ref.bb if self._ref is not None else float(self._fs[self._ek.BB_])
+
+    @property
+    def baro_ref_m(self) -> float | None:
+        """The baro reading's reference (taken at the first baro sample after the first fix), or None."""
+        if self._ref is not None:
+            return self._ref.baro_ref_m
+        v = float(self._fs[self._ek.BREF_])
+        return None if math.isnan(v) else v
+
+    @property
+    def last_nis(self) -> dict[str, float]:
+        """The last normalised innovation squared of each measurement group."""
+        if self._ref is not None:
+            return dict(self._ref.last_nis)
+        nis = self._fs[self._ek.NIS_:self._ek.NIS_ + 3].tolist()
+        return {g: v for g, v in zip(_BLOCK_NAMES, nis) if not math.isnan(v)}
+
+    @property
+    def _rejections(self) -> dict[str, int]:
+        if self._ref is not None:
+            return dict(self._ref._rejections)
+        return dict(zip(_BLOCK_NAMES, self._is[self._ek.REJ:self._ek.REJ + 3].tolist()))
+
+    @property
+    def sigmas(self) -> dict[str, np.ndarray]:
+        """1-sigma of the error state, by block (m, m/s, rad, rad/s, m/s^2, m)."""
+        return _ReferenceEstimator.sigmas.fget(self)
+
+
+def _pack(frames: list[SensorFrame]) -> tuple:
+    """Frames as the arrays :func:`.estimator_kernels.run_pass` takes (absent readings as zeros, flagged in
+    ``has``), and the frames."""
+    n = len(frames)
+    t = np.array([f.t_s for f in frames], dtype=float)
+    gyro = np.array([f.gyro_rps for f in frames], dtype=float).reshape(n, 3)
+    accel = np.array([f.accel_mps2 for f in frames], dtype=float).reshape(n, 3)
+    mag = np.array([_Z3 if f.mag_b_gauss is None else f.mag_b_gauss for f in frames], dtype=float).reshape(n, 3)
+    baro = np.array([0.0 if f.baro_alt_m is None else f.baro_alt_m for f in frames], dtype=float)
+    aspd = np.array([0.0 if f.airspeed_mps is None else f.airspeed_mps for f in frames], dtype=float)
+    gp = np.array([_Z3 if f.gps_p_ned_m is None else f.gps_p_ned_m for f in frames], dtype=float).reshape(n, 3)
+    gv = np.array([_Z3 if f.gps_v_ned_mps is None else f.gps_v_ned_mps for f in frames], dtype=float).reshape(n, 3)
+    has = np.array([(f.mag_b_gauss is not None) | (f.baro_alt_m is not None) << 1 | (f.airspeed_mps is not None) << 2
+                    | (f.gps_p_ned_m is not None) << 3 | (f.gps_v_ned_mps is not None) << 4 for f in frames],
+                   dtype=np.int64)
+    return t, gyro, accel, mag, baro, aspd, gp, gv, has, frames
+
+
+def warm_up_kernels() -> None:
+    """Load (the first time on a machine: compile, ~30 s of CPU) the compiled filter and smoother kernels in this
+    process, by running them on a few synthetic frames: what a pool worker's warm-up calls, so that its first run
+    costs what every later one does (~0.35 s to import numba and load the cached machine code, measured)."""
+    from .sensors import load_sensor_config
+    from .smoother import reconstruct
+
+    cfg = load_sensor_config()
+    dt = 0.02
+    frames = [SensorFrame(k * dt, np.zeros(3), np.array([0.0, 0.0, -G_MPS2]),
+                          cfg.mag_field_ned.copy() if k % 2 == 0 else None, 0.0 if k % 5 == 0 else None,
+                          30.0 if k % 5 == 0 else None, np.array([30.0 * k * dt, 0.0, 0.0]) if k % 10 == 5 else None,
+                          np.array([30.0, 0.0, 0.0]) if k % 10 == 5 else None) for k in range(40)]
+    est = OnlineEstimator(cfg, dt)
+    for f in frames:
+        est.update(f)
+    reconstruct(frames, cfg, dt, roll_jerk_dps3=None, online=est)

@@ -16,7 +16,7 @@ import numpy as np
 from planner.types import Trajectory
 from planner.units import G_MPS2
 
-from .estimator import OnlineEstimator
+from .estimator import OnlineEstimator, _pack
 from .sensors import G_NED_MPS2, SensorConfig, euler_rates
 from .types import SensorFrame
 
@@ -170,23 +170,19 @@ def reconstruct(frames: list[SensorFrame], config: SensorConfig, dt_s: float | N
     if pre_passes and online is not None and online.is_fresh_pass_over(n, config, dt_s):
         bg, ba = online.bg, online.ba
         pre_passes -= 1
+    packed = _pack(frames)  # the frames as arrays, for the compiled passes (one kernel call each)
     for _ in range(pre_passes):
         first = OnlineEstimator(config, dt_s, initial_gyro_bias_rps=bg, initial_accel_bias_mps2=ba)
-        for f in frames:
-            first._advance(f, f.gyro_rps.tolist(), f.accel_mps2.tolist())
+        first._run_pass(packed)
         bg, ba = first.bg, first.ba
     est = OnlineEstimator(config, dt_s, initial_gyro_bias_rps=bg, initial_accel_bias_mps2=ba)
-    hist = []  # per step: R_nb (9, row-major), gyro bias (3), accel bias (3), baro bias
-    for f in frames:
-        est._advance(f, f.gyro_rps.tolist(), f.accel_mps2.tolist())
-        hist.append(est._R + est._bg + est._ba + [est.bb])
-    h = np.array(hist)
+    h = est._run_pass(packed)  # per step: R_nb (9, row-major), gyro bias (3), accel bias (3), baro bias
     R_nb = h[:, 0:9].reshape(n, 3, 3)
     euler = np.stack([np.arctan2(R_nb[:, 2, 1], R_nb[:, 2, 2]), -np.arcsin(np.clip(R_nb[:, 2, 0], -1.0, 1.0)),
                       np.arctan2(R_nb[:, 1, 0], R_nb[:, 0, 0])], axis=1)
-    omega = np.array([f.gyro_rps for f in frames]) - h[:, 9:12]
+    omega = packed[1] - h[:, 9:12]
     baro_bias = h[:, 15]
-    accel = np.array([f.accel_mps2 for f in frames])
+    accel = packed[2]
     a_ned = np.einsum("kij,kj->ki", R_nb, accel - h[:, 12:15]) + G_NED_MPS2
     rates = euler_rates(euler, omega)
     roll_grid = ROLL_JERK_GRID_DPS3 if roll_jerk_dps3 is None else (roll_jerk_dps3,)
@@ -204,18 +200,19 @@ def reconstruct(frames: list[SensorFrame], config: SensorConfig, dt_s: float | N
     lag = est._lag_steps
     pos_var = np.maximum([config.gps_pos_sigma_m**2, config.gps_pos_sigma_m**2, config.gps_alt_sigma_m**2], 0.01)
     r_vel = max(config.gps_vel_sigma_mps, 0.01) ** 2
-    gk = np.array([k for k, f in enumerate(frames)
-                   if f.gps_p_ned_m is not None and f.gps_v_ned_mps is not None and k - lag >= 0], dtype=int)
+    has = packed[8]  # which readings each frame has (bits: mag 1, baro 2, airspeed 4, GNSS position 8, velocity 16)
+    gk = np.flatnonzero((has & 24) == 24)
+    gk = gk[gk >= lag]
     if gk.size:  # each fix at its time of validity
-        z[gk - lag, PN:, 0] = np.array([frames[k].gps_p_ned_m for k in gk])
+        z[gk - lag, PN:, 0] = packed[6][gk]
         r[gk - lag, PN:, 0] = pos_var
-        z[gk - lag, PN:, 1] = np.array([frames[k].gps_v_ned_mps for k in gk])
+        z[gk - lag, PN:, 1] = packed[7][gk]
         r[gk - lag, PN:, 1] = r_vel
-    bk = np.array([k for k, f in enumerate(frames) if f.baro_alt_m is not None], dtype=int)
+    bk = np.flatnonzero(has & 2)
     if est.baro_ref_m is not None and bk.size:  # baro height: fused with a GNSS height of the same step (information sum)
         r_baro = max(config.baro_sigma_m, 0.05) ** 2
         D = PN + 2
-        zb = -(np.array([frames[k].baro_alt_m for k in bk]) - est.baro_ref_m - baro_bias[bk])
+        zb = -(packed[4][bk] - est.baro_ref_m - baro_bias[bk])
         r0, z0 = r[bk, D, 0], z[bk, D, 0]
         alone = np.isinf(r0)
         r0 = np.where(alone, 1.0, r0)
