@@ -108,9 +108,8 @@ _TARGETS = (
     ("MAVLink transport (UDP, split, counters)", link_mod.SimLink, "wait_actuators"),
     ("MAVLink transport (UDP, split, counters)", link_mod.FcLink, "recv_step"),
     ("MAVLink transport (UDP, split, counters)", link_mod.FcLink, "send_actuators"),
-    ("estimator strapdown + bookkeeping", est_mod.OnlineEstimator, "update"),
-    ("estimator covariance predict", est_mod.OnlineEstimator, "_predict"),
-    ("estimator measurement update", est_mod.OnlineEstimator, "_update"),
+    # the filter's strapdown, covariance predict and measurement update are one compiled kernel call per update
+    ("estimator (one kernel: strapdown, predict, update)", est_mod.OnlineEstimator, "update"),
     ("control (TurnController.command)", control_mod.TurnController, "command"),
     ("control reference for the record", control_mod.TurnController, "reference_at"),
     ("FC node step (records, coasting)", loop_mod.FcNode, "step"),

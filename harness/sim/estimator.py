@@ -54,6 +54,7 @@ from __future__ import annotations
 import collections
 import inspect
 import math
+import os
 
 import numpy as np
 from scipy.linalg import lapack
@@ -686,6 +687,34 @@ _DEFAULT_SETUP = tuple(inspect.signature(_ReferenceEstimator).parameters[k].defa
 
 _Z3 = np.zeros(3)
 _BLOCK_NAMES = ("mag", "baro", "gps")
+_EK = None  # harness.sim.estimator_kernels, once imported (numba: where a flight or its evaluation is set up)
+_CHILD_ENV = "HELITURN_KERNEL_COMPILE_CHILD"
+
+
+def _kernels():
+    """:mod:`.estimator_kernels`, imported on first use; on a machine where numba's disk cache does not hold the
+    kernels yet, a child process compiles them first (~70 s of CPU and ~600 MB of LLVM memory that would
+    otherwise stay in this process: a pool parent's workers fork with it, above the executor's recycling
+    limit), and this process loads what it cached."""
+    global _EK
+    if _EK is None:
+        from . import estimator_kernels as ek
+        from . import smoother_kernels as sk
+
+        if not os.environ.get(_CHILD_ENV):
+            try:
+                cached = all(os.path.exists(k._cache._cache_file._index_path)
+                             for k in (ek.update, ek.run_pass, sk.forward, sk.backward))
+            except AttributeError:  # another numba's internals: compile here
+                cached = True
+            if not cached:
+                import subprocess
+                import sys
+
+                subprocess.run([sys.executable, "-c", "from harness.sim.estimator import warm_up_kernels as w; w()"],
+                               env={**os.environ, _CHILD_ENV: "1"}, capture_output=True, check=False)
+        _EK = ek
+    return _EK
 
 
 class _KernelErrorState:
@@ -729,40 +758,41 @@ class OnlineEstimator:
                  max_rejections: int = 25,
                  initial_gyro_bias_rps: np.ndarray | None = None, initial_accel_bias_mps2: np.ndarray | None = None,
                  use_filterpy: bool = False):
-        from . import estimator_kernels as ek  # numba: imported where a flight or its evaluation is set up
-
+        ek = _kernels()
         ref = _ReferenceEstimator(config, dt_s, fusion_rate_hz=fusion_rate_hz, gate_nis=gate_nis,
                                   max_rejections=max_rejections, initial_gyro_bias_rps=initial_gyro_bias_rps,
                                   initial_accel_bias_mps2=initial_accel_bias_mps2)
         self._ref: _ReferenceEstimator | None = ref  # runs the first frame, then hands its state over
-        self._ek = ek
         self.config, self.dt_s, self._setup = config, dt_s, ref._setup
         self.gate_nis, self.max_rejections, self._lag_steps = gate_nis, max_rejections, ref._lag_steps
         self.use_filterpy = False
         self._mag_hdg = ref._mag_hdg
-        self._fs = np.zeros(ek.NF)
-        self._is = np.zeros(ek.NI, dtype=np.int64)
-        cs = self._cs = np.zeros(ek.NC)
+        # the kernel's arrays (estimator_kernels.step): float state + constants + 1-sigma limits, int state + F's
+        # block indices, (P, F, S), (Q, I, H of all groups)
+        fs = self._fs = np.zeros(ek.NF + ek.NC + 3)
+        self._is = np.zeros(ek.NI + 57, dtype=np.int64)
+        self._is[ek.NI:] = ref._F_idx
+        cs = fs[ek.NF:ek.NF + ek.NC]
         cs[ek.C_DT], cs[ek.C_AGAIN], cs[ek.C_YGAIN] = dt_s, ref._airspeed_gain, ref._ay_gain
         cs[ek.C_GATE], cs[ek.C_MAXREJ], cs[ek.C_FSTEPS] = gate_nis, max_rejections, ref._fusion_steps
         cs[ek.C_RBARO], cs[ek.C_RMAG], cs[ek.C_LAT] = ref._r_baro, ref._r_mag, config.gps_latency_s
         cs[ek.C_RGPS:ek.C_RGPS + 6] = ref._r_gps
         cs[ek.C_MAGN:ek.C_MAGN + 3] = ref._mag_nl
-        self._P = np.array(ref.kf.P)
-        self._S = np.zeros((10, 10))
+        fs[ek.NF + ek.NC:] = [lim for _, lim in self._SIGMA_MAX.values()]
+        self._M = np.zeros((3, N_ERR, N_ERR))
+        self._P, self._S = self._M[0], self._M[2]
+        self._M[1] = ref._F
+        self._K = np.zeros((3, N_ERR, N_ERR))
+        self._K[0], self._K[1] = ref._Q, ref._I
+        self._K[2, :10] = np.vstack([ref._H[g] for g in _BLOCK_NAMES])
         self._hist = np.zeros((ref._lag_steps + 1, 6))
-        self._Hall = np.vstack([ref._H[g] for g in _BLOCK_NAMES])
-        self._I = ref._I
-        self._F = ref._F
-        self._F_idx = ref._F_idx.astype(np.int64)
-        self._Q = ref._Q
-        self._sig = np.array([lim for _, lim in self._SIGMA_MAX.values()])
+        self._state = (fs, self._is, self._M, self._K, self._hist)
         self._load(ref)
         self.kf = _KernelErrorState(self)
 
     # -- state hand-over from the Python filter (after the first frame) ---------------------------------------------
     def _load(self, ref: _ReferenceEstimator) -> None:
-        ek, fs, is_ = self._ek, self._fs, self._is
+        ek, fs, is_ = _EK, self._fs, self._is
         fs[ek.P_:ek.P_ + 3], fs[ek.V_:ek.V_ + 3], fs[ek.R_:ek.R_ + 9] = ref._p, ref._v, ref._R
         fs[ek.BG_:ek.BG_ + 3], fs[ek.BA_:ek.BA_ + 3], fs[ek.BB_] = ref._bg, ref._ba, ref.bb
         fs[ek.PG_:ek.PG_ + 3], fs[ek.PA_:ek.PA_ + 3] = ref._prev_gyro, ref._prev_accel
@@ -816,11 +846,10 @@ class OnlineEstimator:
             gv = _Z3
         else:
             has |= 16
-        args = (self._fs, self._is, self._cs, self._P, self._S, self._hist, self._Hall, self._I, self._F, self._F_idx,
-                self._Q, self._sig, frame.t_s, frame.gyro_rps, frame.accel_mps2, mag, baro, aspd, gp, gv, has)
-        code, a = self._ek.update(*args, 0)
+        args = (*self._state, frame.t_s, frame.gyro_rps, frame.accel_mps2, mag, baro, aspd, gp, gv, has)
+        code, a = _EK.update(*args, 0)
         while code:  # rare: an alignment or re-orthonormalisation in Python, or an error
-            code, a = self._ek.update(*args, self._handle(code, frame, mag))
+            code, a = _EK.update(*args, self._handle(code, frame, mag))
         speed = a[13]
         if speed != speed:  # no airspeed sample yet
             speed = math.hypot(a[3], a[4])
@@ -848,11 +877,10 @@ class OnlineEstimator:
                 self._load(ref)
             rec[0] = ref._R + ref._bg + ref._ba + [ref.bb]
             k = 1
-        args = (self._fs, self._is, self._cs, self._P, self._S, self._hist, self._Hall, self._I, self._F, self._F_idx,
-                self._Q, self._sig, *packed[:-1])
+        args = (*self._state, *packed[:-1])
         phase = 0
         while k < n:
-            code, k = self._ek.run_pass(*args, k, phase, rec)
+            code, k = _EK.run_pass(*args, k, phase, rec)
             if code:
                 phase = self._handle(code, frames[k], frames[k].mag_b_gauss)
         return rec
@@ -860,7 +888,7 @@ class OnlineEstimator:
     def _handle(self, code: int, frame: SensorFrame, mag: np.ndarray) -> int:
         """What the kernel stopped for: align the heading or re-orthonormalise (returns the phase to resume at),
         or raise the error."""
-        ek, fs, is_ = self._ek, self._fs, self._is
+        ek, fs, is_ = _EK, self._fs, self._is
         if code == ek.ALIGN_HEADING:
             R = fs[ek.R_:ek.R_ + 9].reshape(3, 3)
             phi, theta, _ = R_nb_to_euler(R)
@@ -897,7 +925,7 @@ class OnlineEstimator:
 
     @property
     def _n_frames(self) -> int:
-        return self._ref._n_frames if self._ref is not None else int(self._is[self._ek.NFRAMES])
+        return self._ref._n_frames if self._ref is not None else int(self._is[_EK.NFRAMES])
 
     def _vec(self, start: int, n: int) -> np.ndarray:
         return self._fs[start:start + n].copy()
@@ -905,39 +933,39 @@ class OnlineEstimator:
     @property
     def p(self) -> np.ndarray:
         """Nominal position [m, NED]."""
-        return self._ref.p if self._ref is not None else self._vec(self._ek.P_, 3)
+        return self._ref.p if self._ref is not None else self._vec(_EK.P_, 3)
 
     @property
     def v(self) -> np.ndarray:
         """Nominal velocity [m/s, NED]."""
-        return self._ref.v if self._ref is not None else self._vec(self._ek.V_, 3)
+        return self._ref.v if self._ref is not None else self._vec(_EK.V_, 3)
 
     @property
     def R_nb(self) -> np.ndarray:
         """Nominal attitude, body (FRD) to NED, (3, 3)."""
-        return self._ref.R_nb if self._ref is not None else self._vec(self._ek.R_, 9).reshape(3, 3)
+        return self._ref.R_nb if self._ref is not None else self._vec(_EK.R_, 9).reshape(3, 3)
 
     @property
     def bg(self) -> np.ndarray:
         """Gyro bias estimate [rad/s, body]."""
-        return self._ref.bg if self._ref is not None else self._vec(self._ek.BG_, 3)
+        return self._ref.bg if self._ref is not None else self._vec(_EK.BG_, 3)
 
     @property
     def ba(self) -> np.ndarray:
         """Accelerometer bias estimate [m/s^2, body]."""
-        return self._ref.ba if self._ref is not None else self._vec(self._ek.BA_, 3)
+        return self._ref.ba if self._ref is not None else self._vec(_EK.BA_, 3)
 
     @property
     def bb(self) -> float:
         """Baro bias estimate [m]."""
-        return self._ref.bb if self._ref is not None else float(self._fs[self._ek.BB_])
+        return self._ref.bb if self._ref is not None else float(self._fs[_EK.BB_])
 
     @property
     def baro_ref_m(self) -> float | None:
         """The baro reading's reference (taken at the first baro sample after the first fix), or None."""
         if self._ref is not None:
             return self._ref.baro_ref_m
-        v = float(self._fs[self._ek.BREF_])
+        v = float(self._fs[_EK.BREF_])
         return None if math.isnan(v) else v
 
     @property
@@ -945,14 +973,14 @@ class OnlineEstimator:
         """The last normalised innovation squared of each measurement group."""
         if self._ref is not None:
             return dict(self._ref.last_nis)
-        nis = self._fs[self._ek.NIS_:self._ek.NIS_ + 3].tolist()
+        nis = self._fs[_EK.NIS_:_EK.NIS_ + 3].tolist()
         return {g: v for g, v in zip(_BLOCK_NAMES, nis) if not math.isnan(v)}
 
     @property
     def _rejections(self) -> dict[str, int]:
         if self._ref is not None:
             return dict(self._ref._rejections)
-        return dict(zip(_BLOCK_NAMES, self._is[self._ek.REJ:self._ek.REJ + 3].tolist()))
+        return dict(zip(_BLOCK_NAMES, self._is[_EK.REJ:_EK.REJ + 3].tolist()))
 
     @property
     def sigmas(self) -> dict[str, np.ndarray]:
@@ -979,9 +1007,10 @@ def _pack(frames: list[SensorFrame]) -> tuple:
 
 
 def warm_up_kernels() -> None:
-    """Load (the first time on a machine: compile, ~30 s of CPU) the compiled filter and smoother kernels in this
-    process, by running them on a few synthetic frames: what a pool worker's warm-up calls, so that its first run
-    costs what every later one does (~0.35 s to import numba and load the cached machine code, measured)."""
+    """Load the compiled filter and smoother kernels in this process, by running them on a few synthetic frames:
+    what a pool worker's warm-up calls, so that its first run costs what every later one does (~0.5 s to import
+    numba and load the cached machine code, ~120 MB of memory, measured). The first time on a machine a child
+    process compiles them (:func:`_kernels`; ~70 s of CPU)."""
     from .sensors import load_sensor_config
     from .smoother import reconstruct
 

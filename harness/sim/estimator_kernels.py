@@ -152,7 +152,7 @@ def _kf_update(P, z, Rm, H, eye16):
     return x, Pn, S
 
 
-@kernel
+@kernel(inline="always")
 def _predict(fs, is_, cs, P, F, F_idx, Q):
     n = is_[NPRED]
     T = n * cs[C_DT]
@@ -194,7 +194,7 @@ def _predict(fs, is_, cs, P, F, F_idx, Q):
     is_[NPRED] = 0
 
 
-@kernel
+@kernel(inline="always")
 def _inject(fs, is_, hist, dx):
     for i in range(3):
         fs[P_ + i] = fs[P_ + i] + dx[i]
@@ -312,7 +312,7 @@ def _update(fs, is_, cs, P, S_out, hist, Hall, eye16, ys, rs, rows, ngroups, gro
     return _inject(fs, is_, hist, x[:, 0])
 
 
-@kernel
+@kernel(inline="always")
 def _health(fs, is_, P, sig_limits):
     total = 0.0
     for i in range(16):
@@ -341,10 +341,10 @@ def _health(fs, is_, P, sig_limits):
     return OK
 
 
-@kernel
-def step(fs, is_, cs, P, S_out, hist, Hall, eye16, F, F_idx, Q, sig_limits, t, gyro, accel, mag, baro, aspd,
-         gps_p, gps_v, has, phase):
-    """One frame through the filter (``OnlineEstimator._advance``), from ``phase`` (0 the start, 1 after the
+@kernel(inline="always")
+def _step(fs, is_, cs, P, S_out, hist, Hall, eye16, F, F_idx, Q, sig_limits, t, gyro, accel, mag, baro, aspd,
+          gps_p, gps_v, has, phase):
+    """One frame through the filter (``_ReferenceEstimator._advance``), from ``phase`` (0 the start, 1 after the
     heading alignment, 2 the health checks after a re-orthonormalisation). Returns a code (OK when the frame is
     done)."""
     if phase == 0:
@@ -427,7 +427,7 @@ def step(fs, is_, cs, P, S_out, hist, Hall, eye16, F, F_idx, Q, sig_limits, t, g
                            gps_p, gps_v, has, phase)
 
 
-@kernel
+@kernel(inline="always")
 def after_strapdown(fs, is_, cs, P, S_out, hist, Hall, eye16, F, F_idx, Q, sig_limits, mag, baro, gps_p, gps_v,
                     has, phase):
     """The rest of a frame after the strapdown (or the first frame's alignment): the delayed-fix history, the
@@ -472,7 +472,7 @@ def after_strapdown(fs, is_, cs, P, S_out, hist, Hall, eye16, F, F_idx, Q, sig_l
     return OK
 
 
-@kernel
+@kernel(inline="always")
 def _fuse(fs, is_, cs, P, S_out, hist, Hall, eye16, F, F_idx, Q, gps_p, gps_v, has):
     if is_[NPRED]:
         _predict(fs, is_, cs, P, F, F_idx, Q)
@@ -545,7 +545,7 @@ def _fuse(fs, is_, cs, P, S_out, hist, Hall, eye16, F, F_idx, Q, gps_p, gps_v, h
     return OK
 
 
-@kernel
+@kernel(inline="always")
 def estimate(fs, cs, t, gyro, accel, aspd, has):
     """The estimate after a frame: (p, v, euler, omega, phi_dot, airspeed (NaN: none yet), ay), 15 floats."""
     out = np.empty(15)
@@ -569,26 +569,33 @@ def estimate(fs, cs, t, gyro, accel, aspd, has):
     return out
 
 
+@kernel(inline="always")
+def step(fs, is_, M, K, hist, t, gyro, accel, mag, baro, aspd, gps_p, gps_v, has, phase):
+    """One frame through the filter (:func:`_step`) on the state as :class:`~harness.sim.estimator.OnlineEstimator`
+    keeps it, in few arrays (each argument costs the call ~0.1 us): ``fs`` the float state, then the constants
+    (``NC``) and the three 1-sigma limits; ``is_`` the int state, then the 57 indices of F's blocks; ``M`` (3, 16,
+    16) P, F and S (top-left block); ``K`` (3, 16, 16) Q, the identity and the stacked H of all groups (10 rows)."""
+    return _step(fs, is_, fs[NF:NF + NC], M[0], M[2], hist, K[2], K[1], M[1], is_[NI:NI + 57], K[0],
+                 fs[NF + NC:NF + NC + 3], t, gyro, accel, mag, baro, aspd, gps_p, gps_v, has, phase)
+
+
 @kernel
-def update(fs, is_, cs, P, S_out, hist, Hall, eye16, F, F_idx, Q, sig_limits, t, gyro, accel, mag, baro, aspd,
-           gps_p, gps_v, has, phase):
+def update(fs, is_, M, K, hist, t, gyro, accel, mag, baro, aspd, gps_p, gps_v, has, phase):
     """:func:`step`, then (when the frame is done) :func:`estimate`. Returns (code, estimate or an empty array)."""
-    code = step(fs, is_, cs, P, S_out, hist, Hall, eye16, F, F_idx, Q, sig_limits, t, gyro, accel, mag, baro, aspd,
-                gps_p, gps_v, has, phase)
+    code = step(fs, is_, M, K, hist, t, gyro, accel, mag, baro, aspd, gps_p, gps_v, has, phase)
     if code != OK:
         return code, np.empty(0)
-    return code, estimate(fs, cs, t, gyro, accel, aspd, has)
+    return code, estimate(fs, fs[NF:NF + NC], t, gyro, accel, aspd, has)
 
 
 @kernel
-def run_pass(fs, is_, cs, P, S_out, hist, Hall, eye16, F, F_idx, Q, sig_limits, t, gyro, accel, mag, baro, aspd,
-             gps_p, gps_v, has, k0, phase, rec):
+def run_pass(fs, is_, M, K, hist, t, gyro, accel, mag, baro, aspd, gps_p, gps_v, has, k0, phase, rec):
     """Frames ``k0`` on (arrays over all frames) through :func:`step`, from ``phase`` at frame ``k0``; after each
     frame ``rec[k]`` = (R_nb (9), gyro bias, accel bias, baro bias). Returns (code, frame it stopped at)."""
     n = t.shape[0]
     for k in range(k0, n):
-        code = step(fs, is_, cs, P, S_out, hist, Hall, eye16, F, F_idx, Q, sig_limits, t[k], gyro[k], accel[k],
-                    mag[k], baro[k], aspd[k], gps_p[k], gps_v[k], has[k], phase if k == k0 else 0)
+        code = step(fs, is_, M, K, hist, t[k], gyro[k], accel[k], mag[k], baro[k], aspd[k], gps_p[k], gps_v[k], has[k],
+                    phase if k == k0 else 0)
         if code != OK:
             return code, k
         for i in range(16):
