@@ -139,7 +139,7 @@ def reconstruct(frames: list[SensorFrame], config: SensorConfig, dt_s: float | N
         fixed value serves all three: 0.5 (the old default) under-reads
         ``upsilon`` by 9% in light turbulence, 8 over-reads calm turns by ~2%.
     passes : int
-        Causal filter passes (1 or more). Each pass costs ~30-60 ms per 35 s
+        Causal filter passes (1 or more). Each pass costs ~5-10 ms CPU per 37 s
         at 50 Hz; with one, the bank of the first half of the run is worse
         (0.15-0.3 deg RMS instead of 0.05-0.2: the biases become observable
         only in the turn).
