@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import hashlib
 import threading
 import time
 from pathlib import Path
@@ -173,6 +174,54 @@ def test_fast_codec_decodes_pymavlink_packets_and_rejects_corrupt_ones():
     with pytest.raises(ad.CodecError) as exc:
         codec.unpack(sink.last[:-3])
     assert exc.value.kind == "malformed"
+
+
+def test_actuator_payload_is_the_packed_actuator_fields():
+    wire = mavlink2.mavlink_map[ad.MSG_ID_HIL_ACTUATOR_CONTROLS].unpacker
+    for k in range(20):
+        cmd = ActuatorCommand(collective=0.1 * k, lateral=-0.3 + 0.07 * k, longitudinal=np.float64(0.05 * k),
+                              pedal=-1.0 if k % 3 else 1)
+        assert ad.actuator_payload(20000 * k, cmd) == wire.pack(*ad.actuator_fields(20000 * k, cmd))
+
+
+def test_fast_open_agrees_with_unpack_and_rejects_what_unpack_rejects():
+    """FastCodec.open (the link's per-packet path) gives unpack's fields for a sound signed packet, and None,
+    without advancing the stream's signing timestamp, for every packet unpack raises on."""
+    tx = ad.FastCodec(1, 200, KEY, 3, 1000)
+    wire = mavlink2.mavlink_map[ad.MSG_ID_HIL_SENSOR].unpacker
+    extra = bytes((mavlink2.mavlink_map[ad.MSG_ID_HIL_SENSOR].crc_extra,))
+    pkts = [tx.pack(ad.MSG_ID_HIL_SENSOR, ad.hil_sensor_fields(20000 * k, frame_at(0.02 * k) if k % 2 else None))
+            for k in range(1, 5)]
+    rx, ref = ad.FastCodec(1, 1, KEY), ad.FastCodec(1, 1, KEY)
+    for pkt in pkts:
+        # a flipped bit in the header, payload or CRC, a packet cut or lengthened: bad however signed
+        bad_cases = [pkt[:i] + bytes((pkt[i] ^ 0x10,)) + pkt[i + 1:] for i in (0, 1, 2, 4, 5, 10, len(pkt) - 15,
+                                                                               len(pkt) - 14)]
+        bad_cases += [pkt[:-1], pkt + b"\0"]
+        bad_cases += [b[:-6] + hashlib.sha256(KEY + b[:-6]).digest()[:6] for b in bad_cases]  # re-signed: the CRC,
+        # magic, length and flag checks alone must reject these; a flipped link id or timestamp, or another key:
+        bad_cases += [pkt[:i] + bytes((pkt[i] ^ 0x10,)) + pkt[i + 1:] for i in (len(pkt) - 13, len(pkt) - 8,
+                                                                                len(pkt) - 1)]
+        bad_cases.append(ad.FastCodec(1, 200, bytes(32), 3, 5000).pack(ad.MSG_ID_HIL_SENSOR, wire.unpack(bytes(65))))
+        for lie in (-1, 1):  # a length byte that lies, under a CRC and a signature that fit the bytes as they are
+            body = bytes((pkt[1] + lie,)) + pkt[2:-15]
+            crc = ad._crc16_more(extra, ad._crc16_more(body, 0xFFFF))
+            forged = b"\xfd" + body + crc.to_bytes(2, "little") + pkt[-13:-6]
+            bad_cases.append(forged + hashlib.sha256(KEY + forged).digest()[:6])
+        for bad in bad_cases:
+            if bad[7:10] != pkt[7:10]:
+                continue
+            assert rx.open(bad, extra, wire) is None
+            with pytest.raises(ad.CodecError):
+                ad.FastCodec(1, 1, KEY).unpack(bad)
+        got = rx.open(pkt, extra, wire)
+        assert got == ref.unpack(pkt)[1]
+        assert rx.timestamp == ref.timestamp and rx._streams == ref._streams
+        assert rx.open(pkt, extra, wire) is None  # replayed
+        with pytest.raises(ad.CodecError, match="replayed"):
+            ref.unpack(pkt)
+    assert ad.FastCodec(1, 1).open(ad.FastCodec(1, 200).pack(ad.MSG_ID_HIL_SENSOR, wire.unpack(bytes(65))), extra,
+                                   wire) is None  # an unsigned codec always takes unpack's way
 
 
 def test_crc_is_the_same_with_and_without_fastcrc(monkeypatch):

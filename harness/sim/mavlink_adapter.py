@@ -55,6 +55,7 @@ DIFF_PRESSURE_BIT = 0x400
 PRESSURE_ALT_BIT = 0x800
 TEMPERATURE_BIT = 0x1000
 BARO_BITS = ABS_PRESSURE_BIT | PRESSURE_ALT_BIT | TEMPERATURE_BIT
+_IMU_MAG_BITS = IMU_BITS | MAG_BITS
 
 LOCKSTEP_FLAG = mavlink2.HIL_ACTUATOR_CONTROLS_FLAGS_LOCKSTEP
 HIL_MODE = mavlink2.MAV_MODE_FLAG_SAFETY_ARMED | mavlink2.MAV_MODE_FLAG_HIL_ENABLED
@@ -137,36 +138,57 @@ def _u16(x: float) -> int:
 # arrays flattened), ready for ``FastCodec.pack`` / from ``FastCodec.unpack``.
 
 def hil_sensor_fields(time_usec: int, frame: SensorFrame | None) -> tuple:
-    """HIL_SENSOR for one tick; ``frame=None`` gives ``fields_updated=0`` (tick without sample)."""
+    """HIL_SENSOR for one tick; ``frame=None`` gives ``fields_updated=0`` (tick without sample).
+
+    (Per step: the ISA formulas of :func:`isa_pressure_hpa` and :func:`isa_temperature_degc` are written out,
+    the same operations.)"""
     if frame is None:
         return (time_usec, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0, 0)
-    bits = IMU_BITS
     ax, ay, az = as_floats(frame.accel_mps2)
     gx, gy, gz = as_floats(frame.gyro_rps)
-    mx = my = mz = 0.0
-    if frame.mag_b_gauss is not None:
-        mx, my, mz = as_floats(frame.mag_b_gauss)
-        bits |= MAG_BITS
-    abs_p = alt = temp = 0.0
-    if frame.baro_alt_m is not None:
-        alt = float(frame.baro_alt_m)
-        abs_p, temp = isa_pressure_hpa(alt), isa_temperature_degc(alt)
+    mag = frame.mag_b_gauss
+    if mag is None:
+        mx = my = mz = 0.0
+        bits = IMU_BITS
+    else:
+        mx, my, mz = as_floats(mag)
+        bits = _IMU_MAG_BITS
+    alt = frame.baro_alt_m
+    if alt is None:
+        abs_p = alt = temp = 0.0
+    else:
+        alt = float(alt)
+        abs_p = P0_PA * (1.0 - LAPSE_KPM * alt / T0_K) ** ISA_EXP / 100.0  # isa_pressure_hpa(alt)
+        temp = T0_K - LAPSE_KPM * alt - 273.15  # isa_temperature_degc(alt)
         bits |= BARO_BITS
-    dp = 0.0
-    if frame.airspeed_mps is not None:
-        v = float(frame.airspeed_mps)
+    v = frame.airspeed_mps
+    if v is None:
+        dp = 0.0
+    else:
+        v = float(v)
         dp = math.copysign(0.5 * RHO0_KGPM3 * v * v / 100.0, v)
         bits |= DIFF_PRESSURE_BIT
     return (time_usec, ax, ay, az, gx, gy, gz, mx, my, mz, abs_p, dp, alt, temp, bits, 0)
 
 
+def _ned_to_geodetic(origin: GeoOrigin, p_ned_m: np.ndarray) -> tuple[float, float, float]:
+    """``origin.ned_to_geodetic(p_ned_m)``, the same operations on the origin's radii computed once (its
+    ``_scale``, which :meth:`GeoOrigin.geodetic_to_ne` uses) instead of per call."""
+    n, e, d = as_floats(p_ned_m)
+    r_m, r_n_cos = origin._scale
+    return origin.lat_deg + math.degrees(n / r_m), origin.lon_deg + math.degrees(e / r_n_cos), origin.alt_msl_m - d
+
+
 def hil_gps_fields(time_usec: int, p_ned_m: np.ndarray, v_ned_mps: np.ndarray, origin: GeoOrigin) -> tuple:
     """HIL_GPS from a (delayed) GPS NED position [m] and velocity [m/s]; 3-D fix, HDOP/VDOP 1.0, 10 sats."""
-    lat, lon, alt = origin.ned_to_geodetic(p_ned_m)
-    vn, ve, vd = float(v_ned_mps[0]), float(v_ned_mps[1]), float(v_ned_mps[2])
+    lat, lon, alt = _ned_to_geodetic(origin, p_ned_m)
+    vn, ve, vd = as_floats(v_ned_mps)
     cog = int(round(math.degrees(math.atan2(ve, vn)) % 360.0 * 100.0)) % 36000
+    # _u16 and _i16 written out (the same clamps)
     return (time_usec, int(round(lat * 1e7)), int(round(lon * 1e7)), int(round(alt * 1000.0)), 100, 100,
-            _u16(math.hypot(vn, ve) * 100.0), _i16(vn * 100.0), _i16(ve * 100.0), _i16(vd * 100.0), cog, 3, 10, 0, 0)
+            max(0, min(65534, int(round(math.hypot(vn, ve) * 100.0)))), max(-32767, min(32767, int(round(vn * 100.0)))),
+            max(-32767, min(32767, int(round(ve * 100.0)))), max(-32767, min(32767, int(round(vd * 100.0)))), cog, 3,
+            10, 0, 0)
 
 
 def sensor_frame_from_fields(sensor: tuple, gps: tuple | None, origin: GeoOrigin) -> SensorFrame | None:
@@ -192,15 +214,21 @@ def sensor_frame_from_fields(sensor: tuple, gps: tuple | None, origin: GeoOrigin
 
 def hil_state_quaternion_fields(time_usec: int, truth: TruthState, origin: GeoOrigin) -> tuple:
     """HIL_STATE_QUATERNION from the truth (indicated airspeed = ISA equivalent airspeed)."""
-    lat, lon, alt = origin.ned_to_geodetic(truth.p_ned_m)
-    w, v, f = as_floats(truth.omega_b_rps), as_floats(truth.v_ned_mps), as_floats(truth.f_b_mps2)
+    lat, lon, alt = _ned_to_geodetic(origin, truth.p_ned_m)
+    w0, w1, w2 = as_floats(truth.omega_b_rps)
+    v0, v1, v2 = as_floats(truth.v_ned_mps)
+    f0, f1, f2 = as_floats(truth.f_b_mps2)
     sigma = max(0.0, 1.0 - LAPSE_KPM * truth.alt_msl_m / T0_K) ** (ISA_EXP - 1.0)
     mg = 1000.0 / G0_MPS2
-    return (time_usec, *euler_to_quaternion(truth.euler_rad), w[0], w[1], w[2],
+    tas = truth.airspeed_mps
+    # _i16 and _u16 written out (the same clamps)
+    return (time_usec, *euler_to_quaternion(truth.euler_rad), w0, w1, w2,
             int(round(lat * 1e7)), int(round(lon * 1e7)), int(round(alt * 1000.0)),
-            _i16(v[0] * 100.0), _i16(v[1] * 100.0), _i16(v[2] * 100.0),
-            _u16(truth.airspeed_mps * math.sqrt(sigma) * 100.0), _u16(truth.airspeed_mps * 100.0),
-            _i16(f[0] * mg), _i16(f[1] * mg), _i16(f[2] * mg))
+            max(-32767, min(32767, int(round(v0 * 100.0)))), max(-32767, min(32767, int(round(v1 * 100.0)))),
+            max(-32767, min(32767, int(round(v2 * 100.0)))),
+            max(0, min(65534, int(round(tas * math.sqrt(sigma) * 100.0)))), max(0, min(65534, int(round(tas * 100.0)))),
+            max(-32767, min(32767, int(round(f0 * mg)))), max(-32767, min(32767, int(round(f1 * mg)))),
+            max(-32767, min(32767, int(round(f2 * mg)))))
 
 
 def truth_from_state_quaternion(msg: Any, origin: GeoOrigin) -> dict[str, Any]:
@@ -225,6 +253,15 @@ def actuator_fields(time_usec: int, cmd: ActuatorCommand) -> tuple:
             float(cmd.pedal), *_ZERO12, HIL_MODE)
 
 
+_ACT_HEAD = struct.Struct("<QQffff")  # time_usec, flags, controls[0..3]
+_ACT_TAIL = bytes(48) + bytes((HIL_MODE,))  # controls[4..15] = 0, mode
+
+
+def actuator_payload(time_usec: int, cmd: ActuatorCommand) -> bytes:
+    """HIL_ACTUATOR_CONTROLS's wire payload: its ``unpacker.pack(*actuator_fields(time_usec, cmd))`` (tested)."""
+    return _ACT_HEAD.pack(time_usec, LOCKSTEP_FLAG, cmd.collective, cmd.lateral, cmd.longitudinal, cmd.pedal) + _ACT_TAIL
+
+
 def command_from_fields(fields: tuple) -> ActuatorCommand:
     return ActuatorCommand(collective=fields[2], lateral=fields[3], longitudinal=fields[4], pedal=fields[5])
 
@@ -240,8 +277,8 @@ class CodecError(ValueError):
 _MCRF4XX = getattr(mavlink2, "mcrf4xx", None)
 
 
-_HEADER = struct.Struct("<BBBBBBBHB")  # magic, len, incompat, compat, seq, sysid, compid, msgid (24 bits)
 _CRC = struct.Struct("<H")
+_LEN_FLAGS_SEQ = struct.Struct("<BBBB")  # payload length, incompat flags (1: signed), compat flags, sequence
 _SIGN_TS = struct.Struct("<BIH")  # signing link id, timestamp (48 bits: low 32, high 16)
 _SIGN_TAIL = struct.Struct("<HBQ")  # CRC, signing link id, timestamp (48 of its 64 bits go on the wire)
 _CRC_SIGN_TAIL_LEN = 9  # CRC (2) + link id (1) + timestamp (6)
@@ -286,6 +323,11 @@ class FastCodec:
     ``pymavlink.MAVLink.send`` output (tested). ``unsigned``/``bad signature``
     follow the MAVLink 2 rules: wrong HMAC, or a timestamp not newer than the
     last one of its (link, system, component) stream, is rejected.
+
+    :meth:`seal` frames an already packed payload (the link's per-step
+    messages are packed by the ``*_payload`` functions straight from the
+    frames); the signature hashes ``key + packet`` from a SHA-256 object that
+    has taken the key once (``copy`` per packet, the same digest).
     """
 
     def __init__(self, system_id: int, component_id: int, key: bytes | None = None, link_id: int = 0,
@@ -295,40 +337,79 @@ class FastCodec:
         self.timestamp = timestamp0  # 10 us units since 2015-01-01
         self.seq = 0
         self._streams: dict[tuple[int, int, int], int] = {}
-        self._heads: dict[int, bytes] = {}  # msgid -> header bytes after the sequence number
+        self._heads: dict[int, tuple[bytes, bytes]] = {}  # msgid -> (header bytes after the sequence number, CRC_EXTRA)
+
+    @property
+    def key(self) -> bytes | None:
+        return self._key
+
+    @key.setter
+    def key(self, key: bytes | None) -> None:
+        self._key = key
+        self._keyed = None if key is None else hashlib.sha256(key)  # copied per packet: sha256(key + packet)
+
+    def _head(self, msgid: int) -> tuple[bytes, bytes]:
+        head = self._heads[msgid] = (bytes((self.system_id, self.component_id, msgid & 0xFF, (msgid >> 8) & 0xFF,
+                                            msgid >> 16)), _layout(msgid)[1])
+        return head
 
     def pack(self, msgid: int, fields: tuple) -> bytes:
-        layout, extra, _, _ = _LAYOUTS.get(msgid) or _layout(msgid)
-        payload = layout.pack(*fields).rstrip(b"\0") or b"\0"
-        head = self._heads.get(msgid)
-        if head is None:
-            head = self._heads[msgid] = bytes((self.system_id, self.component_id, msgid & 0xFF, (msgid >> 8) & 0xFF,
-                                                msgid >> 16))
+        layout = (_LAYOUTS.get(msgid) or _layout(msgid))[0]
+        return self.seal(msgid, layout.pack(*fields))
+
+    def seal(self, msgid: int, payload: bytes) -> bytes:
+        """The packet of message ``msgid`` around ``payload`` (its full-length wire payload, as its
+        ``unpacker`` packs it): trailing zeros cut, header, CRC and, with a key, the signature."""
+        head, extra = self._heads.get(msgid) or self._head(msgid)
+        payload = payload.rstrip(b"\0") or b"\0"
         seq = self.seq
         self.seq = (seq + 1) & 0xFF
-        key = self.key
+        keyed = self._keyed
         # the CRC runs from the length byte to the end of the payload, then over CRC_EXTRA
-        body = bytes((len(payload), 1 if key is not None else 0, 0, seq)) + head + payload
-        crc = _crc_more(extra, _crc_more(body, 0xFFFF))
-        if key is None:
-            return b"\xfd" + body + _CRC.pack(crc)
+        if keyed is None:
+            body = _LEN_FLAGS_SEQ.pack(len(payload), 0, 0, seq) + head + payload
+            return b"\xfd" + body + _CRC.pack(_crc_more(extra, _crc_more(body, 0xFFFF)))
+        body = _LEN_FLAGS_SEQ.pack(len(payload), 1, 0, seq) + head + payload
         ts = self.timestamp
         self.timestamp = ts + 1
-        pkt = b"\xfd" + body + _SIGN_TAIL.pack(crc, self.link_id, ts)[:_CRC_SIGN_TAIL_LEN]
-        return pkt + hashlib.sha256(key + pkt).digest()[:6]
+        pkt = b"\xfd" + body + _SIGN_TAIL.pack(_crc_more(extra, _crc_more(body, 0xFFFF)), self.link_id, ts)[:9]
+        h = keyed.copy()
+        h.update(pkt)
+        return pkt + h.digest()[:6]
+
+    def open(self, pkt: bytes, extra: bytes, wire: struct.Struct) -> tuple | None:
+        """The link's per-packet path: ``wire.unpack_from`` of the payload (trailing zeros put back) of ``pkt``
+        if it is exactly one sound, signed packet of the message whose CRC_EXTRA is ``extra`` (the caller has
+        checked its id); None if anything is off or the codec does not sign (then :meth:`unpack` says what:
+        it raises). Every check of :meth:`unpack` at once, in as few steps as can be; the stream's signing
+        timestamp advances only when all passed."""
+        keyed = self._keyed
+        end = len(pkt) - 15
+        if keyed is None or pkt[1] != end - 10 or pkt[0] != 0xFD or pkt[2] != 0x01:
+            return None
+        h = keyed.copy()
+        h.update(pkt[:-6])
+        ts = int.from_bytes(pkt[end + 3:end + 9], "little")
+        stream = (pkt[end + 2], pkt[5], pkt[6])
+        streams = self._streams
+        if (h.digest()[:6] != pkt[-6:] or ts <= streams.get(stream, -1)
+                or _crc_more(extra, _crc_more(pkt[1:end], 0xFFFF)) != pkt[end] | (pkt[end + 1] << 8)):
+            return None
+        streams[stream] = ts
+        if ts > self.timestamp:
+            self.timestamp = ts
+        return wire.unpack_from(pkt[10:end] + _ZEROS)
 
     def unpack(self, pkt: bytes) -> tuple[int, tuple]:
         """(msgid, wire-order fields) of one complete MAVLink 2 packet; raises CodecError."""
         n = len(pkt)
         if n < 12 or pkt[0] != 0xFD:
             raise CodecError("malformed", "mavlink_adapter: not a MAVLink 2 packet")
-        _, mlen, iflags, _, _, sysid, compid, msgid, msgid_hi = _HEADER.unpack_from(pkt)
-        end = 10 + mlen
-        signed = iflags & 0x01
+        end = 10 + pkt[1]
+        signed = pkt[2] & 0x01
         if n != end + (15 if signed else 2):
             raise CodecError("malformed", f"mavlink_adapter: packet length {n} does not match header")
-        if msgid_hi:
-            msgid |= msgid_hi << 16
+        msgid = pkt[7] | (pkt[8] << 8) | (pkt[9] << 16)
         got = _LAYOUTS.get(msgid)
         if got is None:
             try:
@@ -336,24 +417,27 @@ class FastCodec:
             except KeyError:
                 raise CodecError("unknown", f"mavlink_adapter: unknown message id {msgid}") from None
         layout, extra, size, name = got
-        if _crc_more(extra, _crc_more(pkt[1:end], 0xFFFF)) != _CRC.unpack_from(pkt, end)[0]:
+        if _crc_more(extra, _crc_more(pkt[1:end], 0xFFFF)) != pkt[end] | (pkt[end + 1] << 8):
             raise CodecError("crc", f"mavlink_adapter: bad CRC in {name}")
-        key = self.key
-        if key is not None:
+        keyed = self._keyed
+        if keyed is not None:
             if not signed:
                 raise CodecError("unsigned", f"mavlink_adapter: unsigned {name} rejected (signing is on)")
-            if hashlib.sha256(key + pkt[:-6]).digest()[:6] != pkt[-6:]:
+            h = keyed.copy()
+            h.update(pkt[:-6])
+            if h.digest()[:6] != pkt[-6:]:
                 raise CodecError("bad_signature", f"mavlink_adapter: bad signature on {name}")
             link_id, ts_lo, ts_hi = _SIGN_TS.unpack_from(pkt, end + 2)
             ts = ts_lo | (ts_hi << 32)
-            stream = (link_id, sysid, compid)
-            if ts <= self._streams.get(stream, -1):
+            stream = (link_id, pkt[5], pkt[6])
+            streams = self._streams
+            if ts <= streams.get(stream, -1):
                 raise CodecError("bad_signature", f"mavlink_adapter: replayed signature timestamp on {name}")
-            self._streams[stream] = ts
+            streams[stream] = ts
             if ts > self.timestamp:
                 self.timestamp = ts
-        if mlen < size:  # MAVLink 2 cut the payload's trailing zeros
-            return msgid, layout.unpack(pkt[10:end] + _ZEROS[: size - mlen])
+        if end - 10 < size:  # MAVLink 2 cut the payload's trailing zeros
+            return msgid, layout.unpack(pkt[10:end] + _ZEROS[: size + 10 - end])
         return msgid, layout.unpack_from(pkt, 10)
 
 

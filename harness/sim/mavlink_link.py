@@ -62,6 +62,7 @@ import math
 import secrets
 import select
 import socket
+import struct
 import time
 from dataclasses import dataclass, field
 from typing import Any
@@ -166,7 +167,16 @@ class PeerStopped(LinkTimeout):
 _NAMES: dict[int, str] = {mid: cls.msgname for mid, cls in ad.MAV.mavlink_map.items()}
 _HIL_SENSOR, _HIL_GPS = ad.MSG_ID_HIL_SENSOR, ad.MSG_ID_HIL_GPS
 _HIL_STATE_QUATERNION, _HIL_ACTUATOR_CONTROLS = ad.MSG_ID_HIL_STATE_QUATERNION, ad.MSG_ID_HIL_ACTUATOR_CONTROLS
-_NAME_HSQ = _NAMES[_HIL_STATE_QUATERNION]
+_NAME_HSQ, _NAME_HS = _NAMES[_HIL_STATE_QUATERNION], _NAMES[_HIL_SENSOR]
+_NAME_HAC = _NAMES[_HIL_ACTUATOR_CONTROLS]
+_ID_HS, _ID_HAC = _HIL_SENSOR.to_bytes(3, "little"), _HIL_ACTUATOR_CONTROLS.to_bytes(3, "little")  # header bytes 7..9
+_WIRE_HS = ad.MAV.mavlink_map[_HIL_SENSOR].unpacker
+_EXTRA_HS, _EXTRA_HAC = (bytes((ad.MAV.mavlink_map[mid].crc_extra,)) for mid in (_HIL_SENSOR, _HIL_ACTUATOR_CONTROLS))
+_WIRE_HAC_USED = struct.Struct("<Q8xffff")  # HIL_ACTUATOR_CONTROLS's time_usec and controls[0..3], what the sim uses
+_OPEN = {mid: (bytes((ad.MAV.mavlink_map[mid].crc_extra,)), ad.MAV.mavlink_map[mid].unpacker)
+         for mid in (_HIL_SENSOR, _HIL_GPS, _HIL_ACTUATOR_CONTROLS)}  # FastCodec.open's arguments: the full fields
+_PACK_HIL_SENSOR, _PACK_HIL_GPS, _PACK_HIL_STATE_QUATERNION = (
+    ad.MAV.mavlink_map[mid].unpacker.pack for mid in (_HIL_SENSOR, _HIL_GPS, _HIL_STATE_QUATERNION))
 
 
 def _what(waiting_for: str | tuple) -> str:
@@ -208,6 +218,7 @@ class _Endpoint:
         self._recv_n, self._recv_b = st.recv_msgs_by_type, st.recv_bytes_by_type
         ts0 = int((config.epoch_unix_s - ad.SIGNING_EPOCH_UNIX_S) * 1e5)
         self.codec = ad.FastCodec(system_id, component_id, config.signing_key, config.signing_link_id, ts0)
+        self._seal, self._unpack, self._open = self.codec.seal, self.codec.unpack, self.codec.open  # bound once
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 20)
         self.sock.bind((config.host, port))
@@ -234,12 +245,17 @@ class _Endpoint:
     def __exit__(self, *exc: object) -> None:
         self.close()
 
-    def _pack(self, msgid: int, fields: tuple) -> bytes:
-        pkt = self.codec.pack(msgid, fields)
+    def _sealed(self, msgid: int, payload: bytes) -> bytes:
+        """The packet around a packed payload (:meth:`FastCodec.seal`), counted as sent."""
+        pkt = self._seal(msgid, payload)
         name = _NAMES[msgid]
-        n, b = self._sent_n, self._sent_b
-        n[name] = n.get(name, 0) + 1
-        b[name] = b.get(name, 0) + len(pkt)
+        n = self._sent_n
+        if name in n:
+            n[name] += 1
+            self._sent_b[name] += len(pkt)
+        else:
+            n[name] = 1
+            self._sent_b[name] = len(pkt)
         return pkt
 
     def _send_datagram(self, data: bytes) -> None:
@@ -304,27 +320,34 @@ class _Endpoint:
 
     def _decode(self, msgid: int, pkt: bytes) -> tuple | None:
         """Wire-order fields of one packet; None (and counted) if rejected by its ids, signing or malformed."""
-        st = self.stats
         if msgid < 0:
-            st.parse_errors += 1
+            self.stats.parse_errors += 1
             return None
         if pkt[5:7] != self._peer_ids_bytes:
-            st.rejected_wrong_system += 1
+            self.stats.rejected_wrong_system += 1
             return None
-        try:
-            _, fields = self.codec.unpack(pkt)
-        except ad.CodecError as exc:
-            if exc.kind == "unsigned":
-                st.rejected_unsigned += 1
-            elif exc.kind == "bad_signature":
-                st.rejected_bad_signature += 1
-            else:
-                st.parse_errors += 1
-            return None
-        name = _NAMES.get(msgid, str(msgid))
-        n, b = self._recv_n, self._recv_b
-        n[name] = n.get(name, 0) + 1
-        b[name] = b.get(name, 0) + len(pkt)
+        per_step = _OPEN.get(msgid)
+        fields = None if per_step is None else self._open(pkt, *per_step)  # the sound packet's short way
+        if fields is None:  # anything else, or what is wrong with it
+            try:
+                fields = self._unpack(pkt)[1]
+            except ad.CodecError as exc:
+                st = self.stats
+                if exc.kind == "unsigned":
+                    st.rejected_unsigned += 1
+                elif exc.kind == "bad_signature":
+                    st.rejected_bad_signature += 1
+                else:
+                    st.parse_errors += 1
+                return None
+        name = _NAMES[msgid]  # unpack knows only the dialect's ids
+        n = self._recv_n
+        if name in n:
+            n[name] += 1
+            self._recv_b[name] += len(pkt)
+        else:
+            n[name] = 1
+            self._recv_b[name] = len(pkt)
         return fields
 
 
@@ -364,32 +387,42 @@ class SimLink(_Endpoint):
 
     def send_step(self, step_index: int, t_s: float, frame: SensorFrame | None, truth: TruthState | None) -> None:
         """Send the tick of ``step_index`` at sim time ``t_s`` [s] with this step's sensor sample and truth."""
-        if len(self._pending) >= self.max_outstanding:
-            raise RuntimeError(f"SimLink.send_step({step_index}): step(s) {sorted(self._pending)} still await "
+        pending = self._pending
+        if len(pending) >= self.max_outstanding:
+            raise RuntimeError(f"SimLink.send_step({step_index}): step(s) {sorted(pending)} still await "
                                f"their actuators")
         t_us = int(round(t_s * 1e6))  # ad.t_to_usec
         if self._sensor_impaired:
             frame = self._impair_sensor(step_index, frame)
-        pack = self._pack
-        sensor = pack(_HIL_SENSOR, ad.hil_sensor_fields(t_us, frame))
-        extra = None
-        if frame is not None and frame.gps_p_ned_m is not None and frame.gps_v_ned_mps is not None:
-            extra = [pack(_HIL_GPS, ad.hil_gps_fields(t_us, frame.gps_p_ned_m, frame.gps_v_ned_mps, self._origin))]
-        n = self._truth_every
-        if truth is not None and n and step_index % n == 0:
-            truth_pkt = pack(_HIL_STATE_QUATERNION, ad.hil_state_quaternion_fields(t_us, truth, self._origin))
-            if extra is None:
-                extra = [truth_pkt]
-            else:
-                extra.append(truth_pkt)
-        if extra is None:
-            self._send_datagram(sensor)
+        sensor = self._seal(_HIL_SENSOR, _PACK_HIL_SENSOR(*ad.hil_sensor_fields(t_us, frame)))
+        n = self._sent_n  # counted as _sealed counts
+        if _NAME_HS in n:
+            n[_NAME_HS] += 1
+            self._sent_b[_NAME_HS] += len(sensor)
         else:
-            extra.insert(0, sensor)
-            self._send_datagram(b"".join(extra))
+            n[_NAME_HS] = 1
+            self._sent_b[_NAME_HS] = len(sensor)
+        packets = None
+        if frame is not None and frame.gps_p_ned_m is not None and frame.gps_v_ned_mps is not None:
+            packets = [sensor, self._sealed(_HIL_GPS, _PACK_HIL_GPS(
+                *ad.hil_gps_fields(t_us, frame.gps_p_ned_m, frame.gps_v_ned_mps, self._origin)))]
+        every = self._truth_every
+        if truth is not None and every and step_index % every == 0:
+            truth_pkt = self._sealed(_HIL_STATE_QUATERNION, _PACK_HIL_STATE_QUATERNION(
+                *ad.hil_state_quaternion_fields(t_us, truth, self._origin)))
+            if packets is None:
+                packets = [sensor, truth_pkt]
+            else:
+                packets.append(truth_pkt)
+        try:  # _send_datagram, written out (the socket is connected in __init__)
+            self.sock.send(sensor if packets is None else b"".join(packets))
+        except OSError:  # ICMP port unreachable from a dead peer: the watchdog reports it
+            self.stats.send_errors += 1
+        else:
+            self.stats.datagrams_sent += 1
         if self.tlog is not None:
-            self.tlog.write_many(self._epoch_us + t_us, [sensor] if extra is None else extra)
-        self._pending[step_index] = t_us
+            self.tlog.write_many(self._epoch_us + t_us, [sensor] if packets is None else packets)
+        pending[step_index] = t_us
 
     def wait_actuators(self, step_index: int) -> ActuatorCommand:
         """Block until the FC answers ``step_index``; return the command to apply this step.
@@ -401,8 +434,37 @@ class SimLink(_Endpoint):
             raise RuntimeError(f"SimLink.wait_actuators({step_index}): no tick awaits its answer there "
                                f"(pending: {sorted(self._pending)})")
         deadline = time.monotonic() + self.config.watchdog_s
+        sock = self.sock
         while True:
-            data = self._recv_datagram(deadline, ("HIL_ACTUATOR_CONTROLS for step {} (t={} us)", step_index, want_us))
+            try:  # in the one-process loop the answer is always there already
+                data = sock.recv(_MAX_DATAGRAM)
+            except (BlockingIOError, ConnectionRefusedError):
+                data = self._recv_datagram(deadline, ("HIL_ACTUATOR_CONTROLS for step {} (t={} us)", step_index,
+                                                      want_us))
+            else:
+                self.stats.datagrams_received += 1
+            if data[7:10] == _ID_HAC and data[5:7] == self._peer_ids_bytes:  # the common answer: one, signed
+                got = self._open(data, _EXTRA_HAC, _WIRE_HAC_USED)
+                if got is not None:  # accepted: counted as _decode counts, logged, checked as below
+                    n = self._recv_n
+                    if _NAME_HAC in n:
+                        n[_NAME_HAC] += 1
+                        self._recv_b[_NAME_HAC] += len(data)
+                    else:
+                        n[_NAME_HAC] = 1
+                        self._recv_b[_NAME_HAC] = len(data)
+                    if self.tlog is not None:
+                        self.tlog.write(self._epoch_us + want_us, data)
+                    if got[0] != want_us:
+                        self.stats.late["actuator"] += 1  # answer to an earlier tick (or garbage time)
+                        self.check_deadline(deadline, ("HIL_ACTUATOR_CONTROLS for step {}", step_index))
+                        continue
+                    del self._pending[step_index]
+                    cmd = ActuatorCommand(got[1], got[2], got[3], got[4])  # ad.command_from_fields
+                    if self._actuator_impaired:
+                        return self._impair_actuator(step_index, cmd)
+                    self.hold_cmd = cmd
+                    return cmd
             for msgid, pkt in _packets(data):
                 fields = self._decode(msgid, pkt)
                 if fields is None:
@@ -494,23 +556,42 @@ class FcLink(_Endpoint):
         Raises LinkTimeout after ``timeout_s`` (default ``watchdog_s``) without a valid tick.
         """
         deadline = time.monotonic() + (self.config.watchdog_s if timeout_s is None else timeout_s)
+        sock = self.sock
         while True:
-            data = self._recv_datagram(deadline, "HIL_SENSOR tick from the sim node")
+            if self.peer is None:
+                raise RuntimeError("mavlink_link: no peer set up (connect_peer) before the first tick")
+            try:  # in the one-process loop the tick is always there already
+                data = sock.recv(_MAX_DATAGRAM)
+            except (BlockingIOError, ConnectionRefusedError):
+                data = self._recv_datagram(deadline, "HIL_SENSOR tick from the sim node")
+            else:
+                self.stats.datagrams_received += 1
             sensor = gps = None
-            for msgid, pkt in _packets(data):
-                if msgid == _HIL_STATE_QUATERNION:  # truth is for the record: counted, not decoded here
-                    if pkt[5:7] == self._peer_ids_bytes:
-                        n, b = self._recv_n, self._recv_b
-                        n[_NAME_HSQ] = n.get(_NAME_HSQ, 0) + 1
-                        b[_NAME_HSQ] = b.get(_NAME_HSQ, 0) + len(pkt)
-                    else:
-                        self.stats.rejected_wrong_system += 1
-                    continue
-                msg = self._decode(msgid, pkt)
-                if msgid == _HIL_SENSOR:
-                    sensor = msg
-                elif msgid == _HIL_GPS:
-                    gps = msg
+            if data[7:10] == _ID_HS and data[5:7] == self._peer_ids_bytes:  # the common tick: one signed HIL_SENSOR
+                sensor = self._open(data, _EXTRA_HS, _WIRE_HS)
+            if sensor is not None:  # (counted as _decode counts)
+                n = self._recv_n
+                if _NAME_HS in n:
+                    n[_NAME_HS] += 1
+                    self._recv_b[_NAME_HS] += len(data)
+                else:
+                    n[_NAME_HS] = 1
+                    self._recv_b[_NAME_HS] = len(data)
+            else:
+                for msgid, pkt in _packets(data):
+                    if msgid == _HIL_STATE_QUATERNION:  # truth is for the record: counted, not decoded here
+                        if pkt[5:7] == self._peer_ids_bytes:
+                            n, b = self._recv_n, self._recv_b
+                            n[_NAME_HSQ] = n.get(_NAME_HSQ, 0) + 1
+                            b[_NAME_HSQ] = b.get(_NAME_HSQ, 0) + len(pkt)
+                        else:
+                            self.stats.rejected_wrong_system += 1
+                        continue
+                    msg = self._decode(msgid, pkt)
+                    if msgid == _HIL_SENSOR:
+                        sensor = msg
+                    elif msgid == _HIL_GPS:
+                        gps = msg
             if sensor is None:
                 self.check_deadline(deadline, "HIL_SENSOR tick from the sim node")
                 continue
@@ -526,7 +607,7 @@ class FcLink(_Endpoint):
 
     def send_actuators(self, step_index: int, t_s: float, cmd: ActuatorCommand) -> None:
         """Answer the tick at ``t_s`` [s] (as returned by recv_step) with ``cmd``."""
-        self._send_datagram(self._pack(_HIL_ACTUATOR_CONTROLS, ad.actuator_fields(int(round(t_s * 1e6)), cmd)))
+        self._send_datagram(self._sealed(_HIL_ACTUATOR_CONTROLS, ad.actuator_payload(int(round(t_s * 1e6)), cmd)))
 
 
 def make_link_pair(config: LinkConfig | None = None, rng: np.random.Generator | None = None,
