@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 import hashlib
+import struct
 import threading
 import time
 from pathlib import Path
@@ -222,6 +223,10 @@ def test_fast_open_agrees_with_unpack_and_rejects_what_unpack_rejects():
             ref.unpack(pkt)
     assert ad.FastCodec(1, 1).open(ad.FastCodec(1, 200).pack(ad.MSG_ID_HIL_SENSOR, wire.unpack(bytes(65))), extra,
                                    wire) is None  # an unsigned codec always takes unpack's way
+    act = tx.seal(ad.MSG_ID_HIL_ACTUATOR_CONTROLS, ad.actuator_payload(40000, cmd_at(5)))  # a struct of the
+    act_extra = bytes((mavlink2.mavlink_map[ad.MSG_ID_HIL_ACTUATOR_CONTROLS].crc_extra,))  # fields the sim uses
+    full = ref.unpack(act)[1]
+    assert rx.open(act, act_extra, struct.Struct("<Q8xffff")) == (full[0], *full[2:6])
 
 
 def test_crc_is_the_same_with_and_without_fastcrc(monkeypatch):

@@ -278,7 +278,8 @@ _MCRF4XX = getattr(mavlink2, "mcrf4xx", None)
 
 
 _CRC = struct.Struct("<H")
-_LEN_FLAGS_SEQ = struct.Struct("<BBBB")  # payload length, incompat flags (1: signed), compat flags, sequence
+_LEN_FLAGS_SEQ = struct.Struct("<BBBB5s")  # payload length, incompat flags (1: signed), compat flags, sequence,
+# then system, component and message ids (FastCodec._heads)
 _SIGN_TS = struct.Struct("<BIH")  # signing link id, timestamp (48 bits: low 32, high 16)
 _SIGN_TAIL = struct.Struct("<HBQ")  # CRC, signing link id, timestamp (48 of its 64 bits go on the wire)
 _CRC_SIGN_TAIL_LEN = 9  # CRC (2) + link id (1) + timestamp (6)
@@ -367,9 +368,9 @@ class FastCodec:
         keyed = self._keyed
         # the CRC runs from the length byte to the end of the payload, then over CRC_EXTRA
         if keyed is None:
-            body = _LEN_FLAGS_SEQ.pack(len(payload), 0, 0, seq) + head + payload
+            body = _LEN_FLAGS_SEQ.pack(len(payload), 0, 0, seq, head) + payload
             return b"\xfd" + body + _CRC.pack(_crc_more(extra, _crc_more(body, 0xFFFF)))
-        body = _LEN_FLAGS_SEQ.pack(len(payload), 1, 0, seq) + head + payload
+        body = _LEN_FLAGS_SEQ.pack(len(payload), 1, 0, seq, head) + payload
         ts = self.timestamp
         self.timestamp = ts + 1
         pkt = b"\xfd" + body + _SIGN_TAIL.pack(_crc_more(extra, _crc_more(body, 0xFFFF)), self.link_id, ts)[:9]
@@ -398,7 +399,9 @@ class FastCodec:
         streams[stream] = ts
         if ts > self.timestamp:
             self.timestamp = ts
-        return wire.unpack_from(pkt[10:end] + _ZEROS)
+        if end - 10 >= wire.size:
+            return wire.unpack_from(pkt, 10)
+        return wire.unpack_from(pkt[10:end] + _ZEROS)  # MAVLink 2 cut the payload's trailing zeros: put back
 
     def unpack(self, pkt: bytes) -> tuple[int, tuple]:
         """(msgid, wire-order fields) of one complete MAVLink 2 packet; raises CodecError."""

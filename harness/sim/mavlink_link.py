@@ -212,6 +212,7 @@ class _Endpoint:
         self.peer_ids = peer_ids  # (system id, component id) every accepted packet must carry
         self._peer_sys, self._peer_comp = peer_ids
         self._peer_ids_bytes = bytes(peer_ids)  # header bytes 5 and 6 of every accepted packet
+        self._head_hs, self._head_hac = self._peer_ids_bytes + _ID_HS, self._peer_ids_bytes + _ID_HAC  # bytes 5..9
         self.stats = LinkStats()
         st = self.stats  # the per-packet counters, bound once
         self._sent_n, self._sent_b = st.sent_msgs_by_type, st.sent_bytes_by_type
@@ -443,7 +444,7 @@ class SimLink(_Endpoint):
                                                       want_us))
             else:
                 self.stats.datagrams_received += 1
-            if data[7:10] == _ID_HAC and data[5:7] == self._peer_ids_bytes:  # the common answer: one, signed
+            if data[5:10] == self._head_hac:  # the common answer, one signed HIL_ACTUATOR_CONTROLS from the peer's ids
                 got = self._open(data, _EXTRA_HAC, _WIRE_HAC_USED)
                 if got is not None:  # accepted: counted as _decode counts, logged, checked as below
                     n = self._recv_n
@@ -567,7 +568,7 @@ class FcLink(_Endpoint):
             else:
                 self.stats.datagrams_received += 1
             sensor = gps = None
-            if data[7:10] == _ID_HS and data[5:7] == self._peer_ids_bytes:  # the common tick: one signed HIL_SENSOR
+            if data[5:10] == self._head_hs:  # the common tick, one signed HIL_SENSOR from the peer's ids
                 sensor = self._open(data, _EXTRA_HS, _WIRE_HS)
             if sensor is not None:  # (counted as _decode counts)
                 n = self._recv_n
@@ -607,7 +608,22 @@ class FcLink(_Endpoint):
 
     def send_actuators(self, step_index: int, t_s: float, cmd: ActuatorCommand) -> None:
         """Answer the tick at ``t_s`` [s] (as returned by recv_step) with ``cmd``."""
-        self._send_datagram(self._sealed(_HIL_ACTUATOR_CONTROLS, ad.actuator_payload(int(round(t_s * 1e6)), cmd)))
+        if self.peer is None:  # (_send_datagram and _sealed, written out)
+            raise RuntimeError("mavlink_link: no peer set up (connect_peer)")
+        pkt = self._seal(_HIL_ACTUATOR_CONTROLS, ad.actuator_payload(int(round(t_s * 1e6)), cmd))
+        n = self._sent_n
+        if _NAME_HAC in n:
+            n[_NAME_HAC] += 1
+            self._sent_b[_NAME_HAC] += len(pkt)
+        else:
+            n[_NAME_HAC] = 1
+            self._sent_b[_NAME_HAC] = len(pkt)
+        try:
+            self.sock.send(pkt)
+        except OSError:  # ICMP port unreachable from a dead peer: the watchdog reports it
+            self.stats.send_errors += 1
+        else:
+            self.stats.datagrams_sent += 1
 
 
 def make_link_pair(config: LinkConfig | None = None, rng: np.random.Generator | None = None,
