@@ -28,6 +28,7 @@ from __future__ import annotations
 
 import hashlib
 import math
+import operator
 import struct
 from pathlib import Path
 from typing import Any
@@ -477,20 +478,24 @@ MSG_ID_ATTITUDE = mavlink2.MAVLINK_MSG_ID_ATTITUDE
 MSG_ID_GLOBAL_POSITION_INT = mavlink2.MAVLINK_MSG_ID_GLOBAL_POSITION_INT
 MSG_ID_VFR_HUD = mavlink2.MAVLINK_MSG_ID_VFR_HUD
 MSG_ID_GPS_RAW_INT = mavlink2.MAVLINK_MSG_ID_GPS_RAW_INT
-_WIRE_ORDER: dict[int, tuple[int, ...]] = {}
+_WIRE_ORDER: dict[int, tuple[int, Any]] = {}  # msgid -> (field count, encode order -> wire order)
 
 
 def wire_order(msgid: int, args: tuple) -> tuple:
     """A message's values from encode order (all fields, extensions included) to wire order (FastCodec's)."""
-    perm = _WIRE_ORDER.get(msgid)
-    if perm is None:
+    got = _WIRE_ORDER.get(msgid)
+    if got is None:
         cls = mavlink2.mavlink_map[msgid]
         if any(cls.array_lengths):
             raise ValueError(f"mavlink_adapter.wire_order: {cls.msgname} has array fields (not supported)")
-        perm = _WIRE_ORDER[msgid] = tuple(cls.fieldnames.index(name) for name in cls.ordered_fieldnames)
-    if len(args) != len(perm):
-        raise ValueError(f"mavlink_adapter.wire_order: message {msgid} has {len(perm)} fields, got {len(args)}")
-    return tuple([args[i] for i in perm])
+        perm = tuple(cls.fieldnames.index(name) for name in cls.ordered_fieldnames)
+        # the permutation as one C call (itemgetter of one index would give the value, not a 1-tuple)
+        got = _WIRE_ORDER[msgid] = (len(perm), operator.itemgetter(*perm) if len(perm) > 1
+                                    else (lambda a, i=perm[0]: (a[i],)))
+    n, permute = got
+    if len(args) != n:
+        raise ValueError(f"mavlink_adapter.wire_order: message {msgid} has {n} fields, got {len(args)}")
+    return permute(args)
 
 
 _SYS_STATUS_SENSORS = (mavlink2.MAV_SYS_STATUS_SENSOR_3D_GYRO | mavlink2.MAV_SYS_STATUS_SENSOR_3D_ACCEL
@@ -513,7 +518,7 @@ def sys_status_args() -> tuple:
 
 def gps_raw_int_args(t_s: float, state: TruthState, origin: GeoOrigin) -> tuple:
     """GPS_RAW_INT (3D fix) from a state at ``t_s`` [s]: what mavsummarize measures a flight's distance on."""
-    lat, lon, alt = origin.ned_to_geodetic(state.p_ned_m)
+    lat, lon, alt = _ned_to_geodetic(origin, state.p_ned_m)
     v = state.v_ned_mps
     cog_cdeg = int(round(math.degrees(math.atan2(float(v[1]), float(v[0]))) % 360.0 * 100.0)) % 36000
     return (t_to_usec(t_s), mavlink2.GPS_FIX_TYPE_3D_FIX, int(round(lat * 1e7)), int(round(lon * 1e7)),
@@ -530,7 +535,7 @@ def gcs_state_args(t_s: float, truth: TruthState, origin: GeoOrigin, throttle_pc
     """
     t_ms = int(t_s * 1000.0) & 0xFFFFFFFF
     e, w, v = truth.euler_rad, truth.omega_b_rps, truth.v_ned_mps
-    lat, lon, alt = origin.ned_to_geodetic(truth.p_ned_m)
+    lat, lon, alt = _ned_to_geodetic(origin, truth.p_ned_m)
     agl = float(getattr(truth, "agl_m", -float(truth.p_ned_m[2])))
     hdg_deg = math.degrees(float(e[2])) % 360.0
     return [

@@ -57,7 +57,11 @@ class TlogWriter:
 
     def write(self, time_unix_us: int, packet: bytes) -> None:
         self._fh.write((time_unix_us + self.shift_us).to_bytes(8, "big") + packet)
-        self._written(1)
+        self.packets += 1  # _written(1), written out (a call per packet of the run)
+        now = time.monotonic()
+        if now >= self._next_flush:
+            self._fh.flush()
+            self._next_flush = now + self._flush_interval_s
 
     def write_many(self, time_unix_us: int, packets: list[bytes]) -> None:
         """Several packets with the same record time, in order (what :meth:`write` would write one by one)."""
