@@ -223,6 +223,7 @@ def test_fast_open_agrees_with_unpack_and_rejects_what_unpack_rejects():
             ref.unpack(pkt)
     assert ad.FastCodec(1, 1).open(ad.FastCodec(1, 200).pack(ad.MSG_ID_HIL_SENSOR, wire.unpack(bytes(65))), extra,
                                    wire) is None  # an unsigned codec always takes unpack's way
+    assert all(rx.open(pkts[0][:n], extra, wire) is None for n in range(25))  # too short for any packet
     act = tx.seal(ad.MSG_ID_HIL_ACTUATOR_CONTROLS, ad.actuator_payload(40000, cmd_at(5)))  # a struct of the
     act_extra = bytes((mavlink2.mavlink_map[ad.MSG_ID_HIL_ACTUATOR_CONTROLS].crc_extra,))  # fields the sim uses
     full = ref.unpack(act)[1]

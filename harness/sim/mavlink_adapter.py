@@ -387,7 +387,7 @@ class FastCodec:
         timestamp advances only when all passed."""
         keyed = self._keyed
         end = len(pkt) - 15
-        if keyed is None or pkt[1] != end - 10 or pkt[0] != 0xFD or pkt[2] != 0x01:
+        if keyed is None or end < 10 or pkt[1] != end - 10 or pkt[0] != 0xFD or pkt[2] != 0x01:
             return None
         h = keyed.copy()
         h.update(pkt[:-6])
