@@ -326,10 +326,11 @@ class FastCodec:
     follow the MAVLink 2 rules: wrong HMAC, or a timestamp not newer than the
     last one of its (link, system, component) stream, is rejected.
 
-    :meth:`seal` frames an already packed payload (the link's per-step
-    messages are packed by the ``*_payload`` functions straight from the
-    frames); the signature hashes ``key + packet`` from a SHA-256 object that
-    has taken the key once (``copy`` per packet, the same digest).
+    :meth:`seal` frames an already packed payload (the link packs its
+    per-step payloads itself: ``unpacker.pack`` of the ``*_fields``,
+    :func:`actuator_payload`), :meth:`open` is the link's one-pass check of a
+    received one; the signature hashes ``key + packet`` from a SHA-256 object
+    that has taken the key once (``copy`` per packet, the same digest).
     """
 
     def __init__(self, system_id: int, component_id: int, key: bytes | None = None, link_id: int = 0,
@@ -374,7 +375,8 @@ class FastCodec:
         body = _LEN_FLAGS_SEQ.pack(len(payload), 1, 0, seq, head) + payload
         ts = self.timestamp
         self.timestamp = ts + 1
-        pkt = b"\xfd" + body + _SIGN_TAIL.pack(_crc_more(extra, _crc_more(body, 0xFFFF)), self.link_id, ts)[:9]
+        tail = _SIGN_TAIL.pack(_crc_more(extra, _crc_more(body, 0xFFFF)), self.link_id, ts)[:_CRC_SIGN_TAIL_LEN]
+        pkt = b"\xfd" + body + tail
         h = keyed.copy()
         h.update(pkt)
         return pkt + h.digest()[:6]
