@@ -275,7 +275,7 @@ def breakdown_table(res: list[dict]) -> str:
     roles = sorted({k for r in res for k in r["cpu_s_by_role"]},
                    key=lambda k: -max(r["cpu_s_by_role"].get(k, 0.0) for r in res))
     heads = ["mode", "rep", *[f"{k} cpu s" for k in roles], "driver cpu s", "init s", "warm-up s",
-             "actor run s", "actor cpu s/run", "shutdown s"]
+             "actor run s", "actor cpu s/run", "its thread", "actors", "shutdown s"]
     rows = []
     for r in res:
         ph = r["ray_phases"] or {}
@@ -285,7 +285,9 @@ def breakdown_table(res: list[dict]) -> str:
                      ph.get("init_s", "-") if ph.get("started_ray") else "-",
                      max(w for w, _ in warm) if warm else "-",
                      ph["run_wall_s"] / r["runs"] if ph else "-",
-                     r["actor_cpu_s_per_run"] if ph else "-", ph.get("shutdown_s", "-")])
+                     r["actor_cpu_s_per_run"] if ph else "-",
+                     ph["run_thread_cpu_s"] / r["runs"] if ph else "-", ph.get("actors", "-") if ph else "-",
+                     ph.get("shutdown_s", "-")])
     return table(heads, rows)
 
 

@@ -37,3 +37,44 @@ def test_actors_run_at_the_pools_priority_with_one_blas_thread_and_the_time_is_l
     assert 2 <= ph["batches"] <= 10  # every run in some batch, one batch at least per actor
     assert 0 < ph["run_wall_s"] and 0 <= ph["run_cpu_s"]
     assert len(ph["warm_up"]) == 2 and all(w >= 0 and c >= 0 for w, c in ph["warm_up"])
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("limits", [{"recycle_after": 3}, {"recycle_rss_mb": 1.0}], ids=["after_3", "rss"])
+def test_actors_are_replaced_past_either_limit_and_every_run_is_flown_once(monkeypatch, caplog, limits):
+    """As the local pool's workers: an actor that has had ``recycle_after`` runs, or whose RSS after a batch is
+    above ``recycle_rss_mb`` (every process is above 1 MB: each actor goes after its first batch), is replaced
+    between batches by a fresh actor that warms up again; no run is lost or flown twice."""
+    pytest.importorskip("ray")
+    import collections
+
+    import tests.test_executor as shared
+
+    monkeypatch.delenv("RAY_ADDRESS", raising=False)
+    shared._WARM_UPS = 0
+    calls: list[int] = []
+    with caplog.at_level(logging.DEBUG, logger="harness.ci.ray_pool"):
+        out = run_jobs(shared._pid_and_warm_ups, list(range(13)), executor="ray", workers=2,
+                       warm_up=shared._count_warm_up, on_result=lambda i, r: calls.append(i),
+                       **{"recycle_after": None, "recycle_rss_mb": None, **limits})
+    assert [x for x, _, _ in out] == list(range(13))
+    assert sorted(calls) == list(range(13))  # each result handed back once
+    assert all(n == 1 for _, _, n in out)  # every actor warmed up once, before its first run
+    per_pid = collections.Counter(pid for _, pid, _ in out)
+    ph = next(r.ray_phases for r in caplog.records if hasattr(r, "ray_phases"))
+    assert len(per_pid) == ph["actors"] == len(ph["warm_up"]) and ph["recycled"] == ph["actors"] - 2
+    if "recycle_after" in limits:
+        assert max(per_pid.values()) <= 3 and len(per_pid) >= 5  # ceil(13 / 3) actors at least
+    else:
+        assert len(per_pid) == ph["batches"]  # one batch per actor
+
+
+@pytest.mark.slow
+def test_without_limits_two_actors_do_everything(monkeypatch):
+    pytest.importorskip("ray")
+    import tests.test_executor as shared
+
+    monkeypatch.delenv("RAY_ADDRESS", raising=False)
+    out = run_jobs(shared._pid_and_warm_ups, list(range(20)), executor="ray", workers=2, recycle_after=None,
+                   recycle_rss_mb=None)
+    assert [x for x, _, _ in out] == list(range(20)) and len({pid for _, pid, _ in out}) == 2

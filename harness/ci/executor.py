@@ -15,7 +15,8 @@ initializer; a Ray actor's constructor), so that start-up stays out of the
 runs. Ray runs on long-lived actors fed batches (:mod:`harness.ci.ray_pool`). The local
 pool's workers are forked processes that are replaced after
 :data:`RECYCLE_AFTER_JOBS` jobs (or above :data:`RECYCLE_ABOVE_RSS_MB`), so that
-a worker's memory does not grow with the run count.
+a worker's memory does not grow with the run count; Ray's actors are replaced
+by fresh ones on the same limits, between their batches.
 
 Ctrl-C (and SIGTERM, which the CLI turns into it) stops the work within
 about a second: the pool's workers ignore SIGINT and are killed by the
@@ -92,9 +93,10 @@ def run_jobs(
     of jobs, when ``jobs`` has no ``len``. ``warm_up``: a module-level function called once in each worker before its first job (the pool's
     initializer, a Ray actor's constructor; in this process when the jobs run here, on one worker), so that
     per-process start-up (imports, the planner build) is not paid inside a run, e.g.
-    :func:`harness.ci.warm.warm_up`. ``recycle_after``, ``recycle_rss_mb``: a local pool worker is replaced
-    (and warmed up again) after that many jobs or above that RSS, so memory a run leaves behind in native
-    code stays bounded (None: never); on one worker the jobs run in this process and are not recycled."""
+    :func:`harness.ci.warm.warm_up`. ``recycle_after``, ``recycle_rss_mb``: a local pool worker or a Ray actor
+    is replaced (and warmed up again) after that many jobs or above that RSS, so memory a run leaves behind in
+    native code stays bounded (None: never); on one worker the jobs run in this process and are not
+    recycled."""
     if executor not in ("local", "ray"):
         raise ValueError(f"unknown executor {executor!r} (expected 'local' or 'ray')")
     workers = default_workers() if workers is None else workers
@@ -125,7 +127,7 @@ def run_jobs(
             from .ray_pool import run_on_ray
 
             run_on_ray(_call, fn, it, ray_address, workers if total is None else min(workers, total), done, warm_up,
-                       total)
+                       total, recycle_after, recycle_rss_mb)
         elif workers == 1 or total == 1:
             if warm_up is not None:
                 warm_up()

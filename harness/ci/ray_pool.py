@@ -31,12 +31,16 @@ handler is put back.
 
 from __future__ import annotations
 
+import contextlib
+import functools
+import inspect
 import itertools
 import logging
 import os
 import signal
 import threading
 import time
+from dataclasses import dataclass
 from typing import Any, Callable, Iterator
 
 from harness.sim.procs import one_blas_thread
@@ -54,6 +58,12 @@ _RAY_LOOPBACK_VAR = "RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER"
 # run at 0. Metrics are collected for a dashboard, which is not started: with
 # them off an idle instance took 0.040 instead of 0.044 CPU s/s here (measured: README, Ray section).
 RAY_SYSTEM_CONFIG: dict[str, Any] = {"worker_niceness": 0, "enable_metrics_collection": False}
+# Also only for a Ray instance heliturn starts: two of its processes that nothing here uses, which ray.init
+# starts and has no option for (its RayParams has: ``ray start --no-monitor --include-log-monitor=False``
+# sets the same). The autoscaler monitor (a Ray started here never scales; it took 0.5 CPU s to start and
+# made ray.shutdown wait its 1 s SIGTERM grace) and the log monitor (it forwards the workers' logs to a
+# driver, which log_to_driver=False turns off; 0.5-0.7 CPU s to start, 0.005-0.007 CPU s/s after).
+RAY_NODE_PARAMS: dict[str, Any] = {"no_monitor": True, "include_log_monitor": False}
 # Per actor, so also on a cluster: its calls report no task events to the GCS (nobody reads them: no
 # dashboard, no state API calls here).
 RAY_ACTOR_OPTIONS: dict[str, Any] = {"num_cpus": 1, "max_restarts": 0, "enable_task_events": False}
@@ -74,15 +84,16 @@ class _Worker:
         self._warm_up = (time.perf_counter() - t0, time.process_time() - c0)
 
     def run(self, call: Callable, fn: Callable[[Any], Any], batch: list[tuple[int, Any]]
-            ) -> tuple[list[tuple[int, Any]], tuple[float, float]]:
-        """The batch's results, and the wall and CPU seconds this process spent on it (its threads, Ray's
-        included)."""
-        t0, c0 = time.perf_counter(), time.process_time()
-        out = [call(fn, i, job) for i, job in batch]
-        return out, (time.perf_counter() - t0, time.process_time() - c0)
+            ) -> tuple[list[tuple[int, Any]], dict[str, Any]]:
+        """The batch's results, and what it cost: the wall and CPU seconds this process spent on it (all its
+        threads, Ray's included; ``thread_cpu_s``: the runs' own thread only), its resident memory after it
+        (MB), and the warm-up's wall and CPU seconds."""
+        from .executor import _rss_mb
 
-    def warm_up_s(self) -> tuple[float, float]:
-        return self._warm_up
+        t0, c0, tc0 = time.perf_counter(), time.process_time(), time.thread_time()
+        out = [call(fn, i, job) for i, job in batch]
+        return out, {"wall_s": time.perf_counter() - t0, "cpu_s": time.process_time() - c0,
+                     "thread_cpu_s": time.thread_time() - tc0, "rss_mb": _rss_mb(), "warm_up": self._warm_up}
 
 
 def _loopback_only(address: str | None) -> None:
@@ -116,7 +127,8 @@ def _init(ray: Any, address: str | None, workers: int) -> bool:
     main = threading.current_thread() is threading.main_thread()
     previous = signal.getsignal(signal.SIGTERM) if main else None
     try:
-        ray.init(**kw)
+        with _node_params(RAY_NODE_PARAMS if "_system_config" in kw else {}):
+            ray.init(**kw)
     except BaseException:
         ray.shutdown()  # a start-up cut short (Ctrl-C) leaves no half-started node behind
         raise
@@ -126,62 +138,141 @@ def _init(ray: Any, address: str | None, workers: int) -> bool:
     return True
 
 
+@contextlib.contextmanager
+def _node_params(params: dict[str, Any]) -> Iterator[None]:
+    """While ``ray.init`` starts a node: ``params`` as defaults of the node's ``RayParams`` (Ray's private
+    class; ray.init passes neither of :data:`RAY_NODE_PARAMS`, so they reach the node as given). A Ray
+    without that class, or whose class does not take them, starts as ray.init alone starts it."""
+    try:
+        from ray._private import parameter
+        cls = parameter.RayParams
+        known = set(inspect.signature(cls.__init__).parameters)
+    except (ImportError, AttributeError, TypeError, ValueError):
+        params, cls = {}, None
+    params = {k: v for k, v in params.items() if k in known} if params else {}
+    if not params:
+        yield
+        return
+    original = cls.__dict__["__init__"]
+
+    @functools.wraps(original)
+    def init(self, *args: Any, **kwargs: Any) -> None:
+        for k, v in params.items():
+            kwargs.setdefault(k, v)
+        original(self, *args, **kwargs)
+
+    cls.__init__ = init
+    try:
+        yield
+    finally:
+        cls.__init__ = original
+
+
 def _batch_size(remaining: int | None, workers: int) -> int:
     if remaining is None:
         return 2
     return max(1, min(RAY_BATCH_MAX, remaining // (RAY_BATCHES_PER_WORKER * workers)))
 
 
+@dataclass(eq=False)
+class _Actor:
+    """One of our actors, as the driver sees it: its handle, the runs sent to it, its RSS after its last batch."""
+
+    handle: Any
+    sent: int = 0
+    rss_mb: float = 0.0
+    warm_up: tuple[float, float] | None = None
+
+
 def run_on_ray(call: Callable, fn: Callable[[Any], Any], jobs: Iterator[tuple[int, Any]], address: str | None,
                workers: int, done: Callable[[int, Any], None], warm_up: Callable[[], None] | None = None,
-               total: int | None = None) -> None:
+               total: int | None = None, recycle_after: int | None = None,
+               recycle_rss_mb: float | None = None) -> None:
     """Run ``call(fn, i, job)`` for every ``(i, job)`` of ``jobs`` on ``workers`` actors; ``done(i, result)``
     in this process as results come back.
 
+    Recycling, as the local pool's: an actor is sent at most ``recycle_after`` runs (its last batch is cut to
+    fit), and once it has had them, or its RSS after a batch is above ``recycle_rss_mb``, it is killed
+    between batches (none of its runs in flight: each run is flown once) and a fresh actor, warmed up
+    again, takes the next batch. None: no limit.
+
     Where the time went is logged at DEBUG on this module's logger when the work ends (the record's
-    ``ray_phases``: ``init_s``, ``shutdown_s``, the actors' ``warm_up`` wall and CPU seconds, and ``batches``,
-    ``run_wall_s`` and ``run_cpu_s`` summed over the actors' batches); benchmarks/parallel.py reads it."""
+    ``ray_phases``: ``init_s``, ``shutdown_s``, every actor's ``warm_up`` wall and CPU seconds, ``batches``,
+    ``run_wall_s``, ``run_cpu_s`` and ``run_thread_cpu_s`` (the runs' thread alone) summed over the actors'
+    batches, ``actors`` started, ``recycled``);
+    benchmarks/parallel.py reads it."""
     ray = import_ray(address)
     t0 = time.perf_counter()
     started = _init(ray, address, workers)
     phases: dict[str, Any] = {"init_s": time.perf_counter() - t0, "started_ray": started, "batches": 0,
-                              "run_wall_s": 0.0, "run_cpu_s": 0.0}
-    actors: list[Any] = []
+                              "run_wall_s": 0.0, "run_cpu_s": 0.0, "run_thread_cpu_s": 0.0, "actors": 0,
+                              "recycled": 0, "warm_up": []}
+    live: list[_Actor] = []
     finished = False
     try:
         actor_cls = ray.remote(**RAY_ACTOR_OPTIONS)(_Worker)
-        actors = [actor_cls.remote(warm_up) for _ in range(workers)]
-        pending: dict[Any, Any] = {}
+
+        def new_actor() -> _Actor:
+            a = _Actor(actor_cls.remote(warm_up))
+            live.append(a)
+            phases["actors"] += 1
+            return a
+
+        def retire(a: _Actor) -> None:
+            live.remove(a)
+            ray.kill(a.handle, no_restart=True)
+            phases["recycled"] += 1
+
+        def used_up(a: _Actor) -> bool:
+            return ((recycle_after is not None and a.sent >= recycle_after)
+                    or (recycle_rss_mb is not None and a.rss_mb > recycle_rss_mb))
+
+        pending: dict[Any, _Actor] = {}
         taken = 0
 
-        def submit(actor: Any) -> None:
+        def submit(a: _Actor) -> None:
+            """The next batch to ``a``, or to a fresh actor in its place if ``a`` is used up (a replacement only
+            when there is work for it)."""
             nonlocal taken
+            fresh = used_up(a)
             n = _batch_size(None if total is None else total - taken, workers)
+            if recycle_after is not None:
+                n = min(n, recycle_after - (0 if fresh else a.sent))
             batch = list(itertools.islice(jobs, n))
-            if batch:
-                taken += len(batch)
-                pending[actor.run.remote(call, fn, batch)] = actor
+            if not batch:
+                return
+            if fresh:
+                retire(a)
+                a = new_actor()
+            taken += len(batch)
+            a.sent += len(batch)
+            pending[a.handle.run.remote(call, fn, batch)] = a
 
-        for a in actors:
+        for _ in range(workers):
+            new_actor()
+        for a in list(live):
             submit(a)
         while pending:
             ready, _ = ray.wait(list(pending), num_returns=1)
             for ref in ready:
-                actor = pending.pop(ref)
-                results, (wall_s, cpu_s) = ray.get(ref)
-                submit(actor)  # first, so that the actor works while the results are handled here
+                a = pending.pop(ref)
+                results, stats = ray.get(ref)
+                a.rss_mb = stats["rss_mb"]
+                if a.warm_up is None:
+                    a.warm_up = stats["warm_up"]
+                    phases["warm_up"].append(a.warm_up)
+                submit(a)  # first, so that the actor works while the results are handled here
                 phases["batches"] += 1
-                phases["run_wall_s"] += wall_s
-                phases["run_cpu_s"] += cpu_s
+                phases["run_wall_s"] += stats["wall_s"]
+                phases["run_cpu_s"] += stats["cpu_s"]
+                phases["run_thread_cpu_s"] += stats["thread_cpu_s"]
                 for i, r in results:
                     done(i, r)
         finished = True
-        if log.isEnabledFor(logging.DEBUG):  # one more call per actor, for the benchmark only
-            phases["warm_up"] = ray.get([a.warm_up_s.remote() for a in actors])
     finally:
-        for a in actors:  # a given cluster keeps running; our actors (and their work) end here
+        for a in live:  # a given cluster keeps running; our actors (and their work) end here
             try:
-                ray.kill(a, no_restart=True)
+                ray.kill(a.handle, no_restart=True)
             except Exception:  # already gone with the cluster
                 pass
         if started:
@@ -189,5 +280,6 @@ def run_on_ray(call: Callable, fn: Callable[[Any], Any], jobs: Iterator[tuple[in
             ray.shutdown()
             phases["shutdown_s"] = time.perf_counter() - t1
         if finished:
-            log.debug("ray: init %.2f s, %d batches, shutdown %.2f s", phases["init_s"], phases["batches"],
-                      phases.get("shutdown_s", 0.0), extra={"ray_phases": phases})
+            log.debug("ray: init %.2f s, %d batches, %d actors (%d recycled), shutdown %.2f s", phases["init_s"],
+                      phases["batches"], phases["actors"], phases["recycled"], phases.get("shutdown_s", 0.0),
+                      extra={"ray_phases": phases})
