@@ -2,6 +2,7 @@
 
     python benchmarks/parallel.py [--runs 200] [--repeat 1] [--scenario right90_70kt_calm]
                                   [--modes local1 local2 ray2 ray2-up] [--no-warm-up] [--no-probe] [--out FILE]
+    python benchmarks/parallel.py --idle-ray 60 [--repeat 2] [--out FILE]
 
 One shipped scenario dispersed into ``--runs`` samples (``with_monte_carlo``), flown through
 ``run_jobs(run_job, ...)`` in each mode; the modes run back to back and, with ``--repeat``, interleaved
@@ -22,8 +23,10 @@ Where Ray's time goes (second table): the CPU seconds of every process under thi
 sampled with psutil every 0.2 s and grouped by role (our actors, Ray's GCS, raylet, dashboard head,
 dashboard and runtime-env agents, log monitor, autoscaler monitor, idle workers; the pool's workers), the
 driver's own CPU (the sampler's excluded), and from :mod:`harness.ci.ray_pool`'s DEBUG record: ``ray.init``
-and ``ray.shutdown`` wall time, the actors' warm-up, and the wall and CPU time the actors spent in their
-batches (per run: against the local pool's run, what Ray costs inside the worker itself). A process's CPU
+and ``ray.shutdown`` wall time, the actors' warm-up (the slowest of them), and the wall and CPU time the
+actors spent in their batches (per run: against the local pool's run, what Ray costs inside the worker
+itself; ``its thread``: the runs' own thread, without Ray's threads in the actor), and how many actors
+were started (more than the workers when actors were recycled: ``run_jobs``' ``recycle_after``). A process's CPU
 after its last sample is missed (at most 0.2 s of it).
 Results of every mode are checked identical (names, pass/fail, status, checks, every metric but the wall
 clock ones).
@@ -208,6 +211,42 @@ def _settle(max_s: float = 30.0, quiet_cpu_s: float = 0.05, window_s: float = 1.
     return time.perf_counter() - t0
 
 
+def idle_ray(seconds: float, defaults: bool = False) -> dict:
+    """Ray started as ``run_jobs`` starts it (``defaults``: without :data:`harness.ci.ray_pool.RAY_NODE_PARAMS`,
+    so with Ray's autoscaler monitor and log monitor), then left idle: the CPU seconds of its processes by
+    role at the end of ``ray.init`` and after ``seconds``, the rate of each after its first 10 s (what a
+    running Ray takes from the runs once its start-up has settled), ``ray.init`` and ``ray.shutdown`` wall."""
+    from harness.ci import ray_pool
+
+    saved = dict(ray_pool.RAY_NODE_PARAMS)
+    if defaults:
+        ray_pool.RAY_NODE_PARAMS.clear()
+    ray = ray_pool.import_ray(None)
+    try:
+        t0 = time.perf_counter()
+        ray_pool._init(ray, None, 2)
+        init_s = time.perf_counter() - t0
+        tree = TreeCPU()
+        tree._sample()
+        at_init = tree.by_role()
+        at_10 = None
+        while time.perf_counter() - t0 < seconds:
+            time.sleep(1.0)
+            tree._sample()
+            if at_10 is None and time.perf_counter() - t0 >= 10.0:
+                at_10, t10 = tree.by_role(), time.perf_counter() - t0
+        end, t_end = tree.by_role(), time.perf_counter() - t0
+        t1 = time.perf_counter()
+        ray.shutdown()
+        shutdown_s = time.perf_counter() - t1
+    finally:
+        ray_pool.RAY_NODE_PARAMS.update(saved)
+    rate = {k: (v - (at_10 or {}).get(k, 0.0)) / (t_end - t10) for k, v in end.items()} if at_10 else {}
+    return {"ray_defaults_for_node": defaults, "init_s": init_s, "shutdown_s": shutdown_s, "seconds": t_end,
+            "cpu_s_at_init": at_init, "cpu_s": end, "cpu_s_per_s_after_10s": rate,
+            "load_before": os.getloadavg()[0]}
+
+
 def measure(mode: str, jobs: list[Job], use_warm_up: bool) -> dict:
     from harness.ci import ray_pool
 
@@ -299,8 +338,25 @@ def main(argv=None) -> int:
     ap.add_argument("--modes", nargs="+", default=["local1", "local2", "ray2", "ray2-up"])
     ap.add_argument("--no-warm-up", action="store_true", help="run_jobs without warm_up (the start-up in run 1)")
     ap.add_argument("--no-probe", action="store_true", help="skip the fresh-process start-up probe")
+    ap.add_argument("--idle-ray", type=float, metavar="S",
+                    help="instead: Ray's processes' CPU in the S s after ray.init, idle, with heliturn's node "
+                         "settings and with Ray's (autoscaler and log monitors), interleaved --repeat times")
     ap.add_argument("--out")
     args = ap.parse_args(argv)
+    if args.idle_ray:
+        out = []
+        for rep in range(args.repeat):
+            for defaults in (False, True):
+                r = idle_ray(args.idle_ray, defaults)
+                out.append(r)
+                tot = sum(v for k, v in r["cpu_s"].items() if k not in ("actors", "idle workers"))
+                rate = sum(v for k, v in r["cpu_s_per_s_after_10s"].items() if k not in ("actors", "idle workers"))
+                print(f"{'ray defaults' if defaults else 'heliturn':>12} rep {rep}: init {r['init_s']:.2f} s, "
+                      f"daemons {tot:.2f} CPU s in {r['seconds']:.0f} s, {rate:.4f} CPU s/s after 10 s, "
+                      f"shutdown {r['shutdown_s']:.2f} s, load {r['load_before']:.2f}; by role: "
+                      + ", ".join(f"{k} {v:.2f}" for k, v in r["cpu_s"].items()), flush=True)
+        write_result("parallel_idle_ray", {"seconds": args.idle_ray, "results": out}, args.out)
+        return 0
     for m in args.modes:
         _mode(m)
     found = [s for s in load_scenarios([shipped_dir()]) if s.path.stem == args.scenario]

@@ -78,3 +78,34 @@ def test_without_limits_two_actors_do_everything(monkeypatch):
     out = run_jobs(shared._pid_and_warm_ups, list(range(20)), executor="ray", workers=2, recycle_after=None,
                    recycle_rss_mb=None)
     assert [x for x, _, _ in out] == list(range(20)) and len({pid for _, pid, _ in out}) == 2
+
+
+@pytest.mark.slow
+def test_a_ray_started_here_has_no_autoscaler_monitor_nor_log_monitor(monkeypatch):
+    """RAY_NODE_PARAMS reach the node that ray.init starts (Ray's RayParams is patched only while it does), and
+    the rest of Ray's processes are there and work."""
+    pytest.importorskip("ray")
+    import psutil
+
+    from harness.ci import ray_pool
+
+    monkeypatch.delenv("RAY_ADDRESS", raising=False)
+    ray = ray_pool.import_ray(None)
+    from ray._private.parameter import RayParams
+
+    before = RayParams.__init__
+    assert not ray.is_initialized()
+    assert ray_pool._init(ray, None, 2) is True
+    try:
+        assert RayParams.__init__ is before
+        cmds = []
+        for p in psutil.Process().children(recursive=True):
+            try:
+                cmds.append(" ".join(p.cmdline()) or p.name())
+            except psutil.Error:
+                pass
+        assert any("raylet" in c for c in cmds) and any("gcs_server" in c for c in cmds), cmds
+        assert not [c for c in cmds if "log_monitor.py" in c or "autoscaler/_private/monitor.py" in c], cmds
+        assert ray.get(ray.remote(lambda: 7).remote()) == 7
+    finally:
+        ray.shutdown()
