@@ -8,12 +8,14 @@ that a worker that finishes early takes the next batch instead of waiting
 behind a queue of its own. Batches shrink towards the end of a suite of
 known length, so the last runs spread over all workers. The jobs iterator
 is read lazily, a batch at a time. Results come back per batch and are
-handed to ``done`` per run, in the order they arrive.
+handed to ``done`` per run, in the order they arrive. Actors are recycled on
+the local pool's limits (runs sent, RSS), between batches.
 
 Start-up of a Ray instance heliturn starts itself is kept small: no
 dashboard, no logs forwarded to the driver, ``num_cpus`` = workers, Ray's
 INFO lines off; its workers are not niced and its metrics are off
-(:data:`RAY_SYSTEM_CONFIG`). Per actor, on any cluster: no task events, one
+(:data:`RAY_SYSTEM_CONFIG`); no autoscaler monitor and no log monitor
+(:data:`RAY_NODE_PARAMS`). Per actor, on any cluster: no task events, one
 BLAS thread. It binds to 127.0.0.1 only (Ray binds every interface and
 the machine's address otherwise, measured here); that needs the setting
 before Ray is imported (see :func:`_loopback_only`). A cluster given by
@@ -153,7 +155,8 @@ def _node_params(params: dict[str, Any]) -> Iterator[None]:
     if not params:
         yield
         return
-    original = cls.__dict__["__init__"]
+    own = cls.__dict__.get("__init__")  # None: inherited, and put back by removing ours
+    original = cls.__init__
 
     @functools.wraps(original)
     def init(self, *args: Any, **kwargs: Any) -> None:
@@ -165,7 +168,10 @@ def _node_params(params: dict[str, Any]) -> Iterator[None]:
     try:
         yield
     finally:
-        cls.__init__ = original
+        if own is None:
+            del cls.__init__
+        else:
+            cls.__init__ = own
 
 
 def _batch_size(remaining: int | None, workers: int) -> int:
