@@ -62,11 +62,14 @@ def test_actors_are_replaced_past_either_limit_and_every_run_is_flown_once(monke
     assert all(n == 1 for _, _, n in out)  # every actor warmed up once, before its first run
     per_pid = collections.Counter(pid for _, pid, _ in out)
     ph = next(r.ray_phases for r in caplog.records if hasattr(r, "ray_phases"))
-    assert len(per_pid) == ph["actors"] == len(ph["warm_up"]) and ph["recycled"] == ph["actors"] - 2
+    # every actor that flew reported its warm-up once; each replaced one went (a replacement started ahead
+    # may have found no work left: started, never used)
+    assert len(per_pid) == len(ph["warm_up"]) == ph["recycled"] + 2 <= ph["actors"]
     if "recycle_after" in limits:
         assert max(per_pid.values()) <= 3 and len(per_pid) >= 5  # ceil(13 / 3) actors at least
+        assert ph["prewarmed"] >= 1  # a Ray started here: replacements started while their predecessor flew
     else:
-        assert len(per_pid) == ph["batches"]  # one batch per actor
+        assert len(per_pid) == ph["batches"] and ph["prewarmed"] == 0  # one batch per actor; RSS: known after it
 
 
 @pytest.mark.slow

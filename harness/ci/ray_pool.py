@@ -50,6 +50,13 @@ from harness.sim.procs import one_blas_thread
 log = logging.getLogger(__name__)
 
 RAY_BATCH_MAX = 8  # runs per actor call, at most (~4 s of work): Ray's per-call cost is then well under 1 %
+# On a Ray heliturn started: an actor's replacement is created (with no CPU of Ray's accounting, which the actor
+# it replaces still holds) when that actor is sent its last batch, so that the new Ray worker's start and
+# warm-up overlap that batch instead of leaving a CPU idle between the two: measured, 2 workers, recycled every
+# 10 runs, load 3.4-4.8, the time from an actor's retirement to its replacement's first results, less that
+# batch's own time, went from 1.3-2.3 s to 0.02-0.14 s per replacement. Not on a cluster given by address
+# (an actor holding no CPU could be placed on a node with none free).
+RAY_PREWARM_REPLACEMENTS = True
 RAY_BATCHES_PER_WORKER = 4  # batch size = what is left / (this x workers): batches shrink towards the end
 # Ray reads this at import: with it off, a Ray node takes 127.0.0.1 as its address and binds there
 # (meant for laptops; on Linux the default is the machine's own address and every interface).
@@ -188,6 +195,8 @@ class _Actor:
     sent: int = 0
     rss_mb: float = 0.0
     warm_up: tuple[float, float] | None = None
+    successor: "_Actor | None" = None  # its replacement, already started
+    since: float = 0.0  # when it was needed (created, or its predecessor retired): perf_counter
 
 
 def run_on_ray(call: Callable, fn: Callable[[Any], Any], jobs: Iterator[tuple[int, Any]], address: str | None,
@@ -200,28 +209,33 @@ def run_on_ray(call: Callable, fn: Callable[[Any], Any], jobs: Iterator[tuple[in
     Recycling, as the local pool's: an actor is sent at most ``recycle_after`` runs (its last batch is cut to
     fit), and once it has had them, or its RSS after a batch is above ``recycle_rss_mb``, it is killed
     between batches (none of its runs in flight: each run is flown once) and a fresh actor, warmed up
-    again, takes the next batch. None: no limit.
+    again, takes the next batch (on a Ray started here, started when the actor it replaces was sent its last
+    batch). None: no limit.
 
     Where the time went is logged at DEBUG on this module's logger when the work ends (the record's
     ``ray_phases``: ``init_s``, ``shutdown_s``, every actor's ``warm_up`` wall and CPU seconds, ``batches``,
     ``run_wall_s``, ``run_cpu_s`` and ``run_thread_cpu_s`` (the runs' thread alone) summed over the actors'
-    batches, ``actors`` started, ``recycled``);
+    batches, ``start_gap_s`` per actor (from when it was needed to its first results, less its first batch's
+    time), ``prewarmed`` (replacements started ahead: :data:`RAY_PREWARM_REPLACEMENTS`), ``actors`` started, ``recycled``);
     benchmarks/parallel.py reads it."""
     ray = import_ray(address)
     t0 = time.perf_counter()
     started = _init(ray, address, workers)
     phases: dict[str, Any] = {"init_s": time.perf_counter() - t0, "started_ray": started, "batches": 0,
                               "run_wall_s": 0.0, "run_cpu_s": 0.0, "run_thread_cpu_s": 0.0, "actors": 0,
-                              "recycled": 0, "warm_up": []}
+                              "recycled": 0, "prewarmed": 0, "warm_up": [], "start_gap_s": []}
+    prewarm = started and RAY_PREWARM_REPLACEMENTS
     live: list[_Actor] = []
     finished = False
     try:
         actor_cls = ray.remote(**RAY_ACTOR_OPTIONS)(_Worker)
 
-        def new_actor() -> _Actor:
-            a = _Actor(actor_cls.remote(warm_up))
+        def new_actor(prewarm: bool = False) -> _Actor:
+            cls = actor_cls.options(num_cpus=0) if prewarm else actor_cls
+            a = _Actor(cls.remote(warm_up), since=time.perf_counter())
             live.append(a)
             phases["actors"] += 1
+            phases["prewarmed"] += prewarm
             return a
 
         def retire(a: _Actor) -> None:
@@ -248,11 +262,21 @@ def run_on_ray(call: Callable, fn: Callable[[Any], Any], jobs: Iterator[tuple[in
             if not batch:
                 return
             if fresh:
+                nxt = a.successor
                 retire(a)
-                a = new_actor()
+                if nxt is None:
+                    nxt = new_actor()
+                else:
+                    nxt.since = time.perf_counter()
+                a = nxt
             taken += len(batch)
             a.sent += len(batch)
             pending[a.handle.run.remote(call, fn, batch)] = a
+            # its replacement now, if there will be work for it: more runs left than the workers are likely to
+            # take while this batch flies (a replacement not needed in the end costs a warm-up for nothing)
+            if (prewarm and recycle_after is not None and a.sent >= recycle_after and a.successor is None
+                    and (total is None or total - taken >= workers * len(batch))):
+                a.successor = new_actor(prewarm=True)
 
         for _ in range(workers):
             new_actor()
@@ -267,6 +291,8 @@ def run_on_ray(call: Callable, fn: Callable[[Any], Any], jobs: Iterator[tuple[in
                 if a.warm_up is None:
                     a.warm_up = stats["warm_up"]
                     phases["warm_up"].append(a.warm_up)
+                    # from when it was needed to its first results, less its first batch's own time
+                    phases["start_gap_s"].append(time.perf_counter() - a.since - stats["wall_s"])
                 submit(a)  # first, so that the actor works while the results are handled here
                 phases["batches"] += 1
                 phases["run_wall_s"] += stats["wall_s"]
