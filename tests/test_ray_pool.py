@@ -37,3 +37,78 @@ def test_actors_run_at_the_pools_priority_with_one_blas_thread_and_the_time_is_l
     assert 2 <= ph["batches"] <= 10  # every run in some batch, one batch at least per actor
     assert 0 < ph["run_wall_s"] and 0 <= ph["run_cpu_s"]
     assert len(ph["warm_up"]) == 2 and all(w >= 0 and c >= 0 for w, c in ph["warm_up"])
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("limits", [{"recycle_after": 3}, {"recycle_rss_mb": 1.0}], ids=["after_3", "rss"])
+def test_actors_are_replaced_past_either_limit_and_every_run_is_flown_once(monkeypatch, caplog, limits):
+    """As the local pool's workers: an actor that has had ``recycle_after`` runs, or whose RSS after a batch is
+    above ``recycle_rss_mb`` (every process is above 1 MB: each actor goes after its first batch), is replaced
+    between batches by a fresh actor that warms up again; no run is lost or flown twice."""
+    pytest.importorskip("ray")
+    import collections
+
+    import tests.test_executor as shared
+
+    monkeypatch.delenv("RAY_ADDRESS", raising=False)
+    shared._WARM_UPS = 0
+    calls: list[int] = []
+    with caplog.at_level(logging.DEBUG, logger="harness.ci.ray_pool"):
+        out = run_jobs(shared._pid_and_warm_ups, list(range(13)), executor="ray", workers=2,
+                       warm_up=shared._count_warm_up, on_result=lambda i, r: calls.append(i),
+                       **{"recycle_after": None, "recycle_rss_mb": None, **limits})
+    assert [x for x, _, _ in out] == list(range(13))
+    assert sorted(calls) == list(range(13))  # each result handed back once
+    assert all(n == 1 for _, _, n in out)  # every actor warmed up once, before its first run
+    per_pid = collections.Counter(pid for _, pid, _ in out)
+    ph = next(r.ray_phases for r in caplog.records if hasattr(r, "ray_phases"))
+    # every actor that flew reported its warm-up once; each replaced one went (a replacement started ahead
+    # may have found no work left: started, never used)
+    assert len(per_pid) == len(ph["warm_up"]) == ph["recycled"] + 2 <= ph["actors"]
+    if "recycle_after" in limits:
+        assert max(per_pid.values()) <= 3 and len(per_pid) >= 5  # ceil(13 / 3) actors at least
+        assert ph["prewarmed"] >= 1  # a Ray started here: replacements started while their predecessor flew
+    else:
+        assert len(per_pid) == ph["batches"] and ph["prewarmed"] == 0  # one batch per actor; RSS: known after it
+
+
+@pytest.mark.slow
+def test_without_limits_two_actors_do_everything(monkeypatch):
+    pytest.importorskip("ray")
+    import tests.test_executor as shared
+
+    monkeypatch.delenv("RAY_ADDRESS", raising=False)
+    out = run_jobs(shared._pid_and_warm_ups, list(range(20)), executor="ray", workers=2, recycle_after=None,
+                   recycle_rss_mb=None)
+    assert [x for x, _, _ in out] == list(range(20)) and len({pid for _, pid, _ in out}) == 2
+
+
+@pytest.mark.slow
+def test_a_ray_started_here_has_no_autoscaler_monitor_nor_log_monitor(monkeypatch):
+    """RAY_NODE_PARAMS reach the node that ray.init starts (Ray's RayParams is patched only while it does), and
+    the rest of Ray's processes are there and work."""
+    pytest.importorskip("ray")
+    import psutil
+
+    from harness.ci import ray_pool
+
+    monkeypatch.delenv("RAY_ADDRESS", raising=False)
+    ray = ray_pool.import_ray(None)
+    from ray._private.parameter import RayParams
+
+    before = RayParams.__init__
+    assert not ray.is_initialized()
+    assert ray_pool._init(ray, None, 2) is True
+    try:
+        assert RayParams.__init__ is before
+        cmds = []
+        for p in psutil.Process().children(recursive=True):
+            try:
+                cmds.append(" ".join(p.cmdline()) or p.name())
+            except psutil.Error:
+                pass
+        assert any("raylet" in c for c in cmds) and any("gcs_server" in c for c in cmds), cmds
+        assert not [c for c in cmds if "log_monitor.py" in c or "autoscaler/_private/monitor.py" in c], cmds
+        assert ray.get(ray.remote(lambda: 7).remote()) == 7
+    finally:
+        ray.shutdown()
