@@ -195,6 +195,21 @@ def _predict(fs, is_, cs, P, F, F_idx, Q):
 
 
 @kernel(inline="always")
+def _expm_so3(x, y, z):
+    """exp([x, y, z]x) by Rodrigues, row-major: :func:`harness.sim.estimator._expm_so3_list`'s operations, for
+    the injection (R <- exp(dtheta) R) and the strapdown (R <- R exp(w dt)); inlined, so the same bits."""
+    th2 = x * x + y * y + z * z
+    if th2 < 1e-16:
+        a, b = 1.0, 0.5
+    else:
+        th = math.sqrt(th2)
+        a, b = math.sin(th) / th, (1.0 - math.cos(th)) / th2
+    return (1.0 - b * (y * y + z * z), -a * z + b * x * y, a * y + b * x * z,
+            a * z + b * x * y, 1.0 - b * (x * x + z * z), -a * x + b * y * z,
+            -a * y + b * x * z, a * x + b * y * z, 1.0 - b * (x * x + y * y))
+
+
+@kernel(inline="always")
 def _inject(fs, is_, hist, dx):
     for i in range(3):
         fs[P_ + i] = fs[P_ + i] + dx[i]
@@ -205,16 +220,7 @@ def _inject(fs, is_, hist, dx):
         row = (is_[HHEAD] - is_[HCNT] + c) % L
         for i in range(6):
             hist[row, i] += dx[i]
-    x, y, z = dx[6], dx[7], dx[8]
-    th2 = x * x + y * y + z * z
-    if th2 < 1e-16:
-        a, b = 1.0, 0.5
-    else:
-        th = math.sqrt(th2)
-        a, b = math.sin(th) / th, (1.0 - math.cos(th)) / th2
-    a0, a1, a2 = 1.0 - b * (y * y + z * z), -a * z + b * x * y, a * y + b * x * z
-    a3, a4, a5 = a * z + b * x * y, 1.0 - b * (x * x + z * z), -a * x + b * y * z
-    a6, a7, a8 = -a * y + b * x * z, a * x + b * y * z, 1.0 - b * (x * x + y * y)
+    a0, a1, a2, a3, a4, a5, a6, a7, a8 = _expm_so3(dx[6], dx[7], dx[8])
     b0, b1, b2, b3, b4, b5, b6, b7, b8 = (fs[R_], fs[R_ + 1], fs[R_ + 2], fs[R_ + 3], fs[R_ + 4], fs[R_ + 5],
                                           fs[R_ + 6], fs[R_ + 7], fs[R_ + 8])
     fs[R_] = a0 * b0 + a1 * b3 + a2 * b6
@@ -389,16 +395,7 @@ def _step(fs, is_, cs, P, S_out, hist, Hall, eye16, F, F_idx, Q, sig_limits, t, 
         fs[V_] = v0 + fn0 * dt
         fs[V_ + 1] = v1 + fn1 * dt
         fs[V_ + 2] = v2 + a2 * dt
-        x, y, z = wx * dt, wy * dt, wz * dt
-        th2 = x * x + y * y + z * z
-        if th2 < 1e-16:
-            a, b = 1.0, 0.5
-        else:
-            th = math.sqrt(th2)
-            a, b = math.sin(th) / th, (1.0 - math.cos(th)) / th2
-        e0, e1, e2 = 1.0 - b * (y * y + z * z), -a * z + b * x * y, a * y + b * x * z
-        e3, e4, e5 = a * z + b * x * y, 1.0 - b * (x * x + z * z), -a * x + b * y * z
-        e6, e7, e8 = -a * y + b * x * z, a * x + b * y * z, 1.0 - b * (x * x + y * y)
+        e0, e1, e2, e3, e4, e5, e6, e7, e8 = _expm_so3(wx * dt, wy * dt, wz * dt)
         fs[R_] = r0 * e0 + r1 * e3 + r2 * e6
         fs[R_ + 1] = r0 * e1 + r1 * e4 + r2 * e7
         fs[R_ + 2] = r0 * e2 + r1 * e5 + r2 * e8
