@@ -14,6 +14,20 @@ if str(ROOT) not in sys.path:
 RESULTS = Path(__file__).parent / "results"
 
 
+def cpu_clock_for_the_loop():
+    """``--clock cpu``: swap the loop's and the evaluation's ``time`` module, in this process only, for one whose
+    ``perf_counter`` is this thread's CPU time (``time.thread_time``), and return that clock for the caller's
+    own spans: the waits for a core on a shared host are left out of every figure."""
+    import time
+    import types
+
+    from harness.sim import evaluation, loop
+
+    loop.time = evaluation.time = types.SimpleNamespace(perf_counter=time.thread_time, monotonic=time.monotonic,
+                                                        sleep=time.sleep, time=time.time)
+    return time.thread_time
+
+
 def write_result(name: str, payload: dict, out: str | None = None) -> Path:
     path = Path(out) if out else RESULTS / f"{name}.json"
     path.parent.mkdir(parents=True, exist_ok=True)

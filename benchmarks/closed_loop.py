@@ -34,9 +34,8 @@ import math
 import statistics
 import sys
 import time
-import types
 
-from _common import table, write_result
+from _common import cpu_clock_for_the_loop, table, write_result
 
 from harness.sim.jsbsim_vehicle import JsbsimVehicle
 from harness.sim.flight import FlightConfig, run_flight, sim_rate_for, warm_up
@@ -84,12 +83,7 @@ def main(argv=None) -> int:
     cases_run = tuple(c for c in CASES if not (skip_fc and c[0] == "mavlink_fc_process"))
     if args.clock == "cpu":
         global _clock
-        from harness.sim import evaluation, loop
-
-        _clock = time.thread_time
-        cpu_time = types.SimpleNamespace(perf_counter=time.thread_time, monotonic=time.monotonic, sleep=time.sleep,
-                                         time=time.time)
-        loop.time = evaluation.time = cpu_time
+        _clock = cpu_clock_for_the_loop()
     warm_up()
     rows, res = [], []
     med = statistics.median

@@ -35,7 +35,7 @@ import sys
 import time
 from collections import defaultdict
 
-from _common import table, write_result
+from _common import cpu_clock_for_the_loop, table, write_result
 
 from harness.sim import estimator as est_mod
 from harness.sim import evaluation as eval_mod
@@ -201,12 +201,7 @@ def main(argv=None) -> int:
         return 2
     if args.clock == "cpu":
         global _clock
-        import types
-
-        _clock = time.thread_time
-        cpu_time = types.SimpleNamespace(perf_counter=time.thread_time, monotonic=time.monotonic, sleep=time.sleep,
-                                         time=time.time)
-        loop_mod.time = eval_mod.time = cpu_time
+        _clock = cpu_clock_for_the_loop()
     cfg = FlightConfig(control_hz=args.control_hz)
     plain = []
     warm_up()
