@@ -26,7 +26,6 @@ def warm_up() -> None:
     import harness.ci.regress  # noqa: F401  (the job function's module and everything a run imports)
     from harness.sim import flight
 
-    flight.warm_up(DEFAULT_AIRCRAFT)  # run_flight's lazy imports, the planner's NLP, a first JSBSim load
-    from harness.sim.estimator import warm_up_kernels
-
-    warm_up_kernels()  # the compiled filter and smoother (numba's disk cache; compiled the first time on a machine)
+    # run_flight's lazy imports, the planner's NLP, a first JSBSim load, every compiled kernel (numba's disk
+    # cache; compiled the first time on a machine)
+    flight.warm_up(DEFAULT_AIRCRAFT)

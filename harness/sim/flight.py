@@ -116,12 +116,16 @@ CONTROL_KERNELS = ("control_kernel", "sensors_kernel", "loop_kernel")
 
 def warm_up_kernels() -> None:
     """Load the controller's, the sensors' and the recorder's compiled kernels (from numba's disk cache;
-    compiled there first on a machine that has none, ~1-2 s a kernel), so that a first run compiles nothing
-    (tested). Imported here, not at CLI start-up."""
+    compiled there first on a machine that has none, ~1-2 s a kernel), and the filter's and smoother's
+    (:func:`harness.sim.estimator.warm_up_kernels`), so that a first run compiles nothing (tested). Imported
+    here, not at CLI start-up."""
     import importlib
+
+    from .estimator import warm_up_kernels as warm_up_filter_kernels
 
     for name in CONTROL_KERNELS:
         importlib.import_module(f"harness.sim.{name}").warm()
+    warm_up_filter_kernels()
 
 
 def plan_for(cfg: FlightConfig, planner: TurnPlanner | None = None):
