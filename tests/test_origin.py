@@ -36,12 +36,12 @@ def _distance_m(lat1: float, lon1: float, lat2: float, lon2: float) -> float:
 def flown(tmp_path_factory):
     """A short turn over MAVLink with a tlog and a ground-station stream; JSBSim's own lat/lon at every step."""
     where: dict[float, tuple[float, float]] = {}
-    original = JsbsimVehicle._truth
+    original = JsbsimVehicle._read  # every truth the vehicle makes (reset, _truth and step) is read here
 
-    def recording_truth(self):
-        s = original(self)
+    def recording_read(self, *args):
+        s, v = original(self, *args)
         where[round(s.t_s, 6)] = (s.lat_deg, s.lon_deg)
-        return s
+        return s, v
 
     gcs = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     gcs.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 22)
@@ -52,7 +52,7 @@ def flown(tmp_path_factory):
                        gcs_url=f"udpout:127.0.0.1:{gcs.getsockname()[1]}",
                        sensor_overrides={"gps_pos_sigma_m": 0.1, "gps_alt_sigma_m": 0.1, "gps_latency_s": 0.0})
     mp = pytest.MonkeyPatch()
-    mp.setattr(JsbsimVehicle, "_truth", recording_truth)
+    mp.setattr(JsbsimVehicle, "_read", recording_read)
     try:
         res = run_flight(cfg)
     finally:
@@ -69,6 +69,7 @@ def flown(tmp_path_factory):
         gcs_msgs.extend(m for m in (parser.parse_buffer(data) or []) if m.get_type() == "GLOBAL_POSITION_INT")
     gcs.close()
     assert res.ok, res.message
+    assert len(where) > 100, "the hook saw too few truths: it no longer sits where the vehicle reads them"
     return res, tlog, where, gcs_msgs
 
 

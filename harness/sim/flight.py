@@ -114,11 +114,18 @@ CONTROL_KERNELS = ("control_kernel", "sensors_kernel", "loop_kernel")
 """The modules of the compiled kernels of the controller, the sensors and the loop's recorder (numba)."""
 
 
+_kernels_loaded = False
+
+
 def warm_up_kernels() -> None:
     """Load the controller's, the sensors' and the recorder's compiled kernels (from numba's disk cache;
     compiled there first on a machine that has none, ~1-2 s a kernel), and the filter's and smoother's
     (:func:`harness.sim.estimator.warm_up_kernels`), so that a first run compiles nothing (tested). Imported
-    here, not at CLI start-up."""
+    here, not at CLI start-up. Once per process: :func:`run_flight` calls it before it opens the link, so that
+    a run's sockets and files are open only while it flies (not for the ~0.5 s a first load takes)."""
+    global _kernels_loaded
+    if _kernels_loaded:
+        return
     import importlib
 
     from .estimator import warm_up_kernels as warm_up_filter_kernels
@@ -126,6 +133,7 @@ def warm_up_kernels() -> None:
     for name in CONTROL_KERNELS:
         importlib.import_module(f"harness.sim.{name}").warm()
     warm_up_filter_kernels()
+    _kernels_loaded = True
 
 
 def plan_for(cfg: FlightConfig, planner: TurnPlanner | None = None):
@@ -143,6 +151,7 @@ def run_flight(cfg: FlightConfig, plan: Trajectory | None = None, planner: TurnP
     from .mavlink_link import Impairment, LinkConfig, make_link_pair, new_signing_key
     from .tlog import GroundStationLog, TlogWriter
 
+    warm_up_kernels()  # (once per process)
     if plan is None:
         plan = plan_for(cfg, planner).trajectory
     sensor_cfg = scaled_sensor_config(cfg.aircraft, cfg.sensor_overrides, cfg.sensor_noise_scale)
