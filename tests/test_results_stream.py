@@ -183,6 +183,7 @@ def test_progress_off_a_tty_prints_plain_lines_with_failures_and_eta():
     assert lines[0].startswith("heliturn: validation runs 1/4 done, 0 failed")
     assert lines[1].startswith("heliturn: validation runs 2/4 done, 1 failed") and "ETA" in lines[1]
     assert lines[-1].startswith("heliturn: validation runs 2/4 done, 1 failed")  # the last line at the end
+    assert len(lines) == 2  # ... said once: the last run's own line is not repeated by close()
     quiet = io.StringIO()
     p = Progress(4, "x", stream=quiet, interval_s=3600.0)
     p.advance()

@@ -175,8 +175,8 @@ def test_bootstrap_counts_its_resamples_to_n_and_quiet_prints_none(demos, tmp_pa
     rc, _, err = run_cli(["tune", demos, "--bootstrap", "5", "-o", str(w)], capsys)
     assert rc == 0, err
     lines = [ln for ln in err.splitlines() if ln.startswith("heliturn: bootstrap resamples")]
-    assert [ln.split(" done")[0] for ln in lines] == [f"heliturn: bootstrap resamples {k}/5" for k in range(1, 6)] \
-        + ["heliturn: bootstrap resamples 5/5"]
+    # one line per resample at this period, the last one not repeated at the end
+    assert [ln.split(" done")[0] for ln in lines] == [f"heliturn: bootstrap resamples {k}/5" for k in range(1, 6)]
     assert all(", 0 not identifiable, " in ln and " elapsed, ETA " in ln for ln in lines)
     assert lines[-1].endswith("ETA 0 s")
     wq = tmp_path / "wq.toml"

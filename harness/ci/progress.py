@@ -134,7 +134,11 @@ class Progress:
         now = time.monotonic()
         if now - self._last_line >= self.interval_s:
             self._last_line = now
-            print(self.line(), file=self.stream, flush=True)
+            self._print_line()
+
+    def _print_line(self) -> None:
+        print(self.line(), file=self.stream, flush=True)
+        self._printed = (self.done, self.failed, self.total, self.detail)
 
     def close(self) -> None:
         if not self.enabled:
@@ -142,8 +146,9 @@ class Progress:
         if self._bar is not None:
             self._bar.stop()
             self._bar = None
-        elif self.done > self._start_done or self.total == 0:
-            print(self.line(), file=self.stream, flush=True)
+        elif ((self.done > self._start_done or self.total == 0)
+              and getattr(self, "_printed", None) != (self.done, self.failed, self.total, self.detail)):
+            self._print_line()  # the last line, unless the last run's own line already said it
         self.enabled = False
 
     def __enter__(self) -> "Progress":
