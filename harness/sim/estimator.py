@@ -856,10 +856,6 @@ class OnlineEstimator:
         return EstimateState(t_s=frame.t_s, p_ned_m=a[0:3], v_ned_mps=a[3:6], euler_rad=a[6:9], omega_b_rps=a[9:12],
                              phi_dot_rps=float(a[12]), airspeed_mps=float(speed), ay_mps2=float(a[14]))
 
-    def _advance(self, frame: SensorFrame, gyro: list[float] | None = None, accel: list[float] | None = None) -> None:
-        """Everything :meth:`update` does but building the estimate (one frame of an offline pass)."""
-        self._run_pass(_pack([frame]))
-
     def _run_pass(self, packed: tuple) -> np.ndarray:
         """``packed`` (:func:`_pack` of some frames) through the filter, in one kernel call (a few more where
         Python aligns or re-orthonormalises); returns, per frame, R_nb (9, row-major), gyro bias (3), accel bias
