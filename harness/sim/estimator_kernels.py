@@ -210,6 +210,24 @@ def _expm_so3(x, y, z):
 
 
 @kernel(inline="always")
+def _mul33(a, b):
+    """The 3x3 product a b of two row-major 9-tuples, each entry summed left to right (as :func:`harness.sim.
+    estimator._mul33`)."""
+    return (a[0] * b[0] + a[1] * b[3] + a[2] * b[6], a[0] * b[1] + a[1] * b[4] + a[2] * b[7],
+            a[0] * b[2] + a[1] * b[5] + a[2] * b[8], a[3] * b[0] + a[4] * b[3] + a[5] * b[6],
+            a[3] * b[1] + a[4] * b[4] + a[5] * b[7], a[3] * b[2] + a[4] * b[5] + a[5] * b[8],
+            a[6] * b[0] + a[7] * b[3] + a[8] * b[6], a[6] * b[1] + a[7] * b[4] + a[8] * b[7],
+            a[6] * b[2] + a[7] * b[5] + a[8] * b[8])
+
+
+@kernel(inline="always")
+def _set_R(fs, m):
+    """The attitude R_nb (row-major) in the state array from a 9-tuple."""
+    for i in range(9):
+        fs[R_ + i] = m[i]
+
+
+@kernel(inline="always")
 def _inject(fs, is_, hist, dx):
     for i in range(3):
         fs[P_ + i] = fs[P_ + i] + dx[i]
@@ -220,18 +238,8 @@ def _inject(fs, is_, hist, dx):
         row = (is_[HHEAD] - is_[HCNT] + c) % L
         for i in range(6):
             hist[row, i] += dx[i]
-    a0, a1, a2, a3, a4, a5, a6, a7, a8 = _expm_so3(dx[6], dx[7], dx[8])
-    b0, b1, b2, b3, b4, b5, b6, b7, b8 = (fs[R_], fs[R_ + 1], fs[R_ + 2], fs[R_ + 3], fs[R_ + 4], fs[R_ + 5],
-                                          fs[R_ + 6], fs[R_ + 7], fs[R_ + 8])
-    fs[R_] = a0 * b0 + a1 * b3 + a2 * b6
-    fs[R_ + 1] = a0 * b1 + a1 * b4 + a2 * b7
-    fs[R_ + 2] = a0 * b2 + a1 * b5 + a2 * b8
-    fs[R_ + 3] = a3 * b0 + a4 * b3 + a5 * b6
-    fs[R_ + 4] = a3 * b1 + a4 * b4 + a5 * b7
-    fs[R_ + 5] = a3 * b2 + a4 * b5 + a5 * b8
-    fs[R_ + 6] = a6 * b0 + a7 * b3 + a8 * b6
-    fs[R_ + 7] = a6 * b1 + a7 * b4 + a8 * b7
-    fs[R_ + 8] = a6 * b2 + a7 * b5 + a8 * b8
+    _set_R(fs, _mul33(_expm_so3(dx[6], dx[7], dx[8]), (fs[R_], fs[R_ + 1], fs[R_ + 2], fs[R_ + 3], fs[R_ + 4],
+                                                       fs[R_ + 5], fs[R_ + 6], fs[R_ + 7], fs[R_ + 8])))
     is_[NINJ] += 1
     for i in range(3):
         fs[BG_ + i] = fs[BG_ + i] + dx[9 + i]
@@ -395,16 +403,7 @@ def _step(fs, is_, cs, P, S_out, hist, Hall, eye16, F, F_idx, Q, sig_limits, t, 
         fs[V_] = v0 + fn0 * dt
         fs[V_ + 1] = v1 + fn1 * dt
         fs[V_ + 2] = v2 + a2 * dt
-        e0, e1, e2, e3, e4, e5, e6, e7, e8 = _expm_so3(wx * dt, wy * dt, wz * dt)
-        fs[R_] = r0 * e0 + r1 * e3 + r2 * e6
-        fs[R_ + 1] = r0 * e1 + r1 * e4 + r2 * e7
-        fs[R_ + 2] = r0 * e2 + r1 * e5 + r2 * e8
-        fs[R_ + 3] = r3 * e0 + r4 * e3 + r5 * e6
-        fs[R_ + 4] = r3 * e1 + r4 * e4 + r5 * e7
-        fs[R_ + 5] = r3 * e2 + r4 * e5 + r5 * e8
-        fs[R_ + 6] = r6 * e0 + r7 * e3 + r8 * e6
-        fs[R_ + 7] = r6 * e1 + r7 * e4 + r8 * e7
-        fs[R_ + 8] = r6 * e2 + r7 * e5 + r8 * e8
+        _set_R(fs, _mul33((r0, r1, r2, r3, r4, r5, r6, r7, r8), _expm_so3(wx * dt, wy * dt, wz * dt)))
         fs[FN_] += fn0
         fs[FN_ + 1] += fn1
         fs[FN_ + 2] += fn2
