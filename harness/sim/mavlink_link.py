@@ -460,12 +460,7 @@ class SimLink(_Endpoint):
                         self.stats.late["actuator"] += 1  # answer to an earlier tick (or garbage time)
                         self.check_deadline(deadline, ("HIL_ACTUATOR_CONTROLS for step {}", step_index))
                         continue
-                    del self._pending[step_index]
-                    cmd = ActuatorCommand(got[1], got[2], got[3], got[4])  # ad.command_from_fields
-                    if self._actuator_impaired:
-                        return self._impair_actuator(step_index, cmd)
-                    self.hold_cmd = cmd
-                    return cmd
+                    return self._take_answer(step_index, ActuatorCommand(got[1], got[2], got[3], got[4]))
             for msgid, pkt in _packets(data):
                 fields = self._decode(msgid, pkt)
                 if fields is None:
@@ -478,12 +473,17 @@ class SimLink(_Endpoint):
                     self.stats.late["actuator"] += 1  # answer to an earlier tick (or garbage time)
                     self.check_deadline(deadline, ("HIL_ACTUATOR_CONTROLS for step {}", step_index))
                     continue
-                del self._pending[step_index]
-                cmd = ActuatorCommand(fields[2], fields[3], fields[4], fields[5])  # ad.command_from_fields
-                if self._actuator_impaired:
-                    return self._impair_actuator(step_index, cmd)
-                self.hold_cmd = cmd
-                return cmd
+                return self._take_answer(step_index, ActuatorCommand(fields[2], fields[3], fields[4], fields[5]))
+
+    def _take_answer(self, step_index: int, cmd: ActuatorCommand) -> ActuatorCommand:
+        """The answer to tick ``step_index`` arrived (``cmd``, as :func:`ad.command_from_fields` gives it, from the
+        one-pass fast path or a decoded packet): no longer pending; the command flown, through the actuator
+        impairment if there is one, else held for the ticks whose answer is lost."""
+        del self._pending[step_index]
+        if self._actuator_impaired:
+            return self._impair_actuator(step_index, cmd)
+        self.hold_cmd = cmd
+        return cmd
 
     def _impair_sensor(self, step: int, frame: SensorFrame | None) -> SensorFrame | None:
         imp = self.config.sensor_impairment
