@@ -12,7 +12,10 @@ in this process, which has warmed up before the first timing), ``rayN`` Ray star
 that its start-up is out of the figure (started here the way ``run_jobs`` starts it, and timed once its
 daemons have settled, as a running cluster's have), ``-raydefaults`` (``rayN-raydefaults``,
 ``rayN-raydefaults-up``) with Ray's own defaults where heliturn changes them
-(:data:`harness.ci.ray_pool.RAY_SYSTEM_CONFIG`, the actors' task events), to see what those settings buy. Reports runs/s, the parallel efficiency
+(:data:`harness.ci.ray_pool.RAY_SYSTEM_CONFIG`, the actors' task events), to see what those settings buy;
+``-dashhead``: with Ray's dashboard head process (not :data:`harness.ci.ray_pool.RAY_NO_DASHBOARD_HEAD`),
+``-recycle50``: actors recycled every 50 runs as the local pool's workers (not
+:data:`harness.ci.ray_pool.RAY_RECYCLE_AFTER_JOBS`, what regress/validate use on Ray; the local modes use the pool's limits). Reports runs/s, the parallel efficiency
 (runs/s at 2 workers / (2 x runs/s at 1)), Ray's overhead against the local pool at equal workers, the
 busy fraction of the workers (sum of the runs' own wall times / (wall x workers)), the CPU time per run
 (this process and its reaped children, the pool's workers; not for Ray, whose workers are not), which the
@@ -102,7 +105,7 @@ def _fingerprint(outcomes) -> list:
              o.failures, o.checks) if not isinstance(o, JobError) else ("error", o.message) for o in outcomes]
 
 
-_FLAGS = ("raydefaults", "up")
+_FLAGS = ("raydefaults", "up", "dashhead", "recycle50")
 
 
 def _mode(name: str) -> tuple[str, int, set[str]]:
@@ -112,7 +115,7 @@ def _mode(name: str) -> tuple[str, int, set[str]]:
                 and len(set(flags)) == len(flags) and (ex == "ray" or not flags)):
             return ex, int(base[len(ex):]), set(flags)
     raise SystemExit(f"unknown mode {name!r} (expected localN, rayN, rayN-up, rayN-raydefaults or "
-                     "rayN-raydefaults-up)")
+                     "rayN-raydefaults-up, rayN-dashhead, rayN-recycle50)")
 
 
 def _role(p: psutil.Process) -> str:
@@ -256,6 +259,9 @@ def measure(mode: str, jobs: list[Job], use_warm_up: bool) -> dict:
         saved = dict(ray_pool.RAY_SYSTEM_CONFIG), dict(ray_pool.RAY_ACTOR_OPTIONS)
         ray_pool.RAY_SYSTEM_CONFIG.clear()
         ray_pool.RAY_ACTOR_OPTIONS.pop("enable_task_events", None)
+    saved_head = ray_pool.RAY_NO_DASHBOARD_HEAD
+    if "dashhead" in flags:
+        ray_pool.RAY_NO_DASHBOARD_HEAD = False
     if "up" in flags:
         ray = ray_pool.import_ray(None)
         ray_pool._init(ray, None, workers)  # as run_jobs would start it; run_jobs then finds it running
@@ -272,8 +278,11 @@ def measure(mode: str, jobs: list[Job], use_warm_up: bool) -> dict:
     t0 = time.perf_counter()
     try:
         with tree:
+            # the recycling limits regress/validate use for this executor (run_suite)
+            limits = {"recycle_after": 50 if "recycle50" in flags else ray_pool.RAY_RECYCLE_AFTER_JOBS} \
+                if executor == "ray" else {}
             outcomes = run_jobs(run_job, jobs, executor=executor, workers=workers,
-                                warm_up=warm_up if use_warm_up else None)
+                                warm_up=warm_up if use_warm_up else None, **limits)
     finally:
         wall = time.perf_counter() - t0
         self1 = resource.getrusage(resource.RUSAGE_SELF)
@@ -281,6 +290,7 @@ def measure(mode: str, jobs: list[Job], use_warm_up: bool) -> dict:
         pool_log.setLevel(logging.NOTSET)
         if ray is not None:
             ray.shutdown()
+        ray_pool.RAY_NO_DASHBOARD_HEAD = saved_head
         if saved is not None:
             ray_pool.RAY_SYSTEM_CONFIG.update(saved[0])
             ray_pool.RAY_ACTOR_OPTIONS.update(saved[1])

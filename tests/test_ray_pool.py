@@ -84,7 +84,7 @@ def test_without_limits_two_actors_do_everything(monkeypatch):
 
 
 @pytest.mark.slow
-def test_a_ray_started_here_has_no_autoscaler_monitor_nor_log_monitor(monkeypatch):
+def test_a_ray_started_here_has_no_autoscaler_monitor_nor_log_monitor_nor_dashboard_head(monkeypatch):
     """RAY_NODE_PARAMS reach the node that ray.init starts (Ray's RayParams is patched only while it does), and
     the rest of Ray's processes are there and work."""
     pytest.importorskip("ray")
@@ -96,11 +96,14 @@ def test_a_ray_started_here_has_no_autoscaler_monitor_nor_log_monitor(monkeypatc
     ray = ray_pool.import_ray(None)
     from ray._private.parameter import RayParams
 
-    before = RayParams.__init__
+    from ray._private.node import Node
+
+    before, api_before, raylet_before = RayParams.__init__, Node.start_api_server, Node.start_raylet
     assert not ray.is_initialized()
     assert ray_pool._init(ray, None, 2) is True
     try:
-        assert RayParams.__init__ is before
+        assert RayParams.__init__ is before and Node.start_api_server is api_before
+        assert Node.start_raylet is raylet_before
         cmds = []
         for p in psutil.Process().children(recursive=True):
             try:
@@ -109,6 +112,38 @@ def test_a_ray_started_here_has_no_autoscaler_monitor_nor_log_monitor(monkeypatc
                 pass
         assert any("raylet" in c for c in cmds) and any("gcs_server" in c for c in cmds), cmds
         assert not [c for c in cmds if "log_monitor.py" in c or "autoscaler/_private/monitor.py" in c], cmds
+        # nor a dashboard head (RAY_NO_DASHBOARD_HEAD); the raylet's two agents are still there
+        assert not [c for c in cmds if "dashboard/dashboard.py" in c], cmds
+        assert any("dashboard/agent.py" in c or "DashboardAgent" in c for c in cmds), cmds
         assert ray.get(ray.remote(lambda: 7).remote()) == 7
+        # the runtime-env agent answers on the port written ahead (RAY_AGENT_PORTS_AHEAD): a task with a runtime
+        # env of its own runs
+        env_task = ray.remote(lambda: os.environ.get("HELITURN_RAY_TEST"))
+        assert ray.get(env_task.options(runtime_env={"env_vars": {"HELITURN_RAY_TEST": "1"}}).remote()) == "1"
     finally:
         ray.shutdown()
+
+
+def test_regress_recycles_ray_actors_on_rss_only_and_pool_workers_after_a_count(monkeypatch, tmp_path):
+    """run_suite hands run_jobs the Ray limits (ray_pool.RAY_RECYCLE_AFTER_JOBS: no run count, the RSS limit
+    kept) for --executor ray and the pool's for the local pool."""
+    from harness.ci import executor as ex
+    from harness.ci import ray_pool, regress
+    from scenarios import shipped_dir
+
+    seen: dict[str, dict] = {}
+
+    def fake_run_jobs(fn, jobs, executor="local", **kw):
+        seen[executor] = kw
+        for _ in jobs:
+            pass
+        return []
+
+    monkeypatch.setattr(regress, "run_jobs", fake_run_jobs)
+    sc = regress.load_scenarios([shipped_dir()])[:1]
+    for executor in ("local", "ray"):
+        regress.run_suite(sc, executor=executor, progress=False, record_dir=str(tmp_path / executor))
+    assert ray_pool.RAY_RECYCLE_AFTER_JOBS is None
+    assert seen["ray"]["recycle_after"] is None and seen["ray"]["recycle_rss_mb"] == ex.RECYCLE_ABOVE_RSS_MB
+    assert seen["local"]["recycle_after"] == ex.RECYCLE_AFTER_JOBS
+    assert seen["local"]["recycle_rss_mb"] == ex.RECYCLE_ABOVE_RSS_MB

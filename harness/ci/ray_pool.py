@@ -73,6 +73,28 @@ RAY_SYSTEM_CONFIG: dict[str, Any] = {"worker_niceness": 0, "enable_metrics_colle
 # made ray.shutdown wait its 1 s SIGTERM grace) and the log monitor (it forwards the workers' logs to a
 # driver, which log_to_driver=False turns off; 0.5-0.7 CPU s to start, 0.005-0.007 CPU s/s after).
 RAY_NODE_PARAMS: dict[str, Any] = {"no_monitor": True, "include_log_monitor": False}
+# Also only for a Ray instance heliturn starts: no dashboard head process. With include_dashboard=False Ray 2.61
+# still starts it (dashboard.py, loading only its usage-stats module, which reports nothing here with usage stats
+# off), and ray.init waits until it has registered its address before it starts the raylet: measured, ray.init
+# 2.53-2.64 -> 1.79-1.88 s and 0.7 CPU s less (2 actors ready, 2 repeats each). Nothing here uses what it serves
+# (job submission, the state API, the dashboard); Ray's own code has that case (a passive head: no dashboard
+# address). The dashboard agent then finds no dashboard address to report events to and retries once a second
+# (an ERROR line in its log each time, ~0.001 CPU s/s).
+RAY_NO_DASHBOARD_HEAD = True
+# Also only for a Ray instance heliturn starts: the raylet registers its node (and ray.init returns) only once
+# its two agents have written their ports into the session folder, which the dashboard agent does after
+# importing and starting all its modules (~0.7-1 s on the shared 2 cores). Written here instead, before the
+# raylet starts: -1 ("not available", what the agent itself writes when it serves none) for the dashboard
+# agent's metrics, metrics-export and HTTP ports (no metrics are collected, nothing here calls the agent), and
+# for the runtime-env agent a port picked free here and handed to it as ``ray start --runtime-env-agent-port``
+# does (the raylet would ask it to build a runtime env; heliturn's actors have none). The agents still start and
+# run as before. Measured: ray.init 1.95-3.19 -> 1.34-1.43 s (2 repeats each, 2 actors ready 0.2-0.3 s later).
+RAY_AGENT_PORTS_AHEAD = True
+# An actor is recycled on RSS alone (run_jobs' recycle_rss_mb), not after a number of runs as a local pool worker
+# is (executor.RECYCLE_AFTER_JOBS): a replacement on Ray is a new Ray worker process plus a full warm-up
+# (~1.2-1.6 CPU s, against a fork of the pool), and memory stays flat (issue-16 scale benchmark: workers
+# <= 334 MB, under the 600 MB limit). What regress/validate pass for --executor ray; an explicit count still works.
+RAY_RECYCLE_AFTER_JOBS: int | None = None
 # Per actor, so also on a cluster: its calls report no task events to the GCS (nobody reads them: no
 # dashboard, no state API calls here).
 RAY_ACTOR_OPTIONS: dict[str, Any] = {"num_cpus": 1, "max_restarts": 0, "enable_task_events": False}
@@ -135,8 +157,10 @@ def _init(ray: Any, address: str | None, workers: int) -> bool:
         kw["_system_config"] = dict(RAY_SYSTEM_CONFIG)
     main = threading.current_thread() is threading.main_thread()
     previous = signal.getsignal(signal.SIGTERM) if main else None
+    own = "_system_config" in kw
     try:
-        with _node_params(RAY_NODE_PARAMS if "_system_config" in kw else {}):
+        with (_node_params(RAY_NODE_PARAMS if own else {}), _no_dashboard_head(own and RAY_NO_DASHBOARD_HEAD),
+              _agent_ports_ahead(own and RAY_AGENT_PORTS_AHEAD)):
             ray.init(**kw)
     except BaseException:
         ray.shutdown()  # a start-up cut short (Ctrl-C) leaves no half-started node behind
@@ -179,6 +203,73 @@ def _node_params(params: dict[str, Any]) -> Iterator[None]:
             del cls.__init__
         else:
             cls.__init__ = own
+
+
+@contextlib.contextmanager
+def _no_dashboard_head(active: bool) -> Iterator[None]:
+    """While ``ray.init`` starts a node: its head starts no dashboard process (:data:`RAY_NO_DASHBOARD_HEAD`).
+    Ray's private ``Node.start_api_server`` is replaced by one that records no dashboard address; a Ray without
+    that method starts as ray.init alone starts it."""
+    try:
+        from ray._private.node import Node
+        original = Node.__dict__["start_api_server"]
+    except (ImportError, AttributeError, KeyError):
+        active = False
+    if not active:
+        yield
+        return
+
+    def start_api_server(self: Any, *args: Any, **kwargs: Any) -> None:
+        self._webui_url = None
+
+    Node.start_api_server = start_api_server
+    try:
+        yield
+    finally:
+        Node.start_api_server = original
+
+
+def _free_port() -> int:
+    import socket
+
+    with socket.socket() as sock:
+        sock.bind(("127.0.0.1", 0))
+        return sock.getsockname()[1]
+
+
+@contextlib.contextmanager
+def _agent_ports_ahead(active: bool) -> Iterator[None]:
+    """While ``ray.init`` starts a node: the agents' ports written before its raylet starts
+    (:data:`RAY_AGENT_PORTS_AHEAD`), through Ray's private ``Node.start_raylet`` and ``ray._raylet.persist_port``;
+    a Ray without them starts as ray.init alone starts it."""
+    try:
+        from ray import _raylet
+        from ray._private.node import Node
+        original = Node.__dict__["start_raylet"]
+        unused = (_raylet.METRICS_AGENT_PORT_NAME, _raylet.METRICS_EXPORT_PORT_NAME,
+                  _raylet.DASHBOARD_AGENT_LISTEN_PORT_NAME)
+        runtime_env = _raylet.RUNTIME_ENV_AGENT_PORT_NAME
+        persist = _raylet.persist_port
+    except (ImportError, AttributeError, KeyError):
+        active = False
+    if not active:
+        yield
+        return
+
+    def start_raylet(self: Any, *args: Any, **kwargs: Any) -> Any:
+        params = self._ray_params
+        if not params.runtime_env_agent_port:
+            params.runtime_env_agent_port = _free_port()
+        for name in unused:
+            persist(self._session_dir, self._node_id, name, -1)
+        persist(self._session_dir, self._node_id, runtime_env, params.runtime_env_agent_port)
+        return original(self, *args, **kwargs)
+
+    Node.start_raylet = start_raylet
+    try:
+        yield
+    finally:
+        Node.start_raylet = original
 
 
 def _batch_size(remaining: int | None, workers: int) -> int:

@@ -218,10 +218,14 @@ def run_suite(scenarios: Sequence[Scenario], *, record_dir: str | None = None, k
         from . import executor as ex
         from .warm import warm_up
 
-        # pool workers are replaced every ex.RECYCLE_AFTER_JOBS runs (read now: benchmarks/scale.py --recycle off)
+        # pool workers are replaced every ex.RECYCLE_AFTER_JOBS runs (read now: benchmarks/scale.py --recycle off),
+        # Ray actors on RSS only (ray_pool.RAY_RECYCLE_AFTER_JOBS)
+        recycle_after = ex.RECYCLE_AFTER_JOBS
+        if executor == "ray":
+            from .ray_pool import RAY_RECYCLE_AFTER_JOBS as recycle_after
         run_jobs(run_job, jobs(), executor=executor, workers=workers, ray_address=ray_address,
                  on_result=on_result, total=total - already, collect=False, warm_up=warm_up,
-                 recycle_after=ex.RECYCLE_AFTER_JOBS, recycle_rss_mb=ex.RECYCLE_ABOVE_RSS_MB)
+                 recycle_after=recycle_after, recycle_rss_mb=ex.RECYCLE_ABOVE_RSS_MB)
     except JobsInterrupted:
         bar.close()
         raise SuiteInterrupted(store.outcomes(remove_when_done=temporary), total) from None
