@@ -9,13 +9,15 @@ behind a queue of its own. Batches shrink towards the end of a suite of
 known length, so the last runs spread over all workers. The jobs iterator
 is read lazily, a batch at a time. Results come back per batch and are
 handed to ``done`` per run, in the order they arrive. Actors are recycled on
-the local pool's limits (runs sent, RSS), between batches.
+the limits given (runs sent, RSS), between batches; regress/validate give Ray
+the RSS limit only (:data:`RAY_RECYCLE_AFTER_JOBS`).
 
 Start-up of a Ray instance heliturn starts itself is kept small: no
 dashboard, no logs forwarded to the driver, ``num_cpus`` = workers, Ray's
 INFO lines off; its workers are not niced and its metrics are off
 (:data:`RAY_SYSTEM_CONFIG`); no autoscaler monitor and no log monitor
-(:data:`RAY_NODE_PARAMS`). Per actor, on any cluster: no task events, one
+(:data:`RAY_NODE_PARAMS`), no dashboard head process (:data:`RAY_NO_DASHBOARD_HEAD`), and the raylet does
+not wait for its agents to start (:data:`RAY_AGENT_PORTS_AHEAD`). Per actor, on any cluster: no task events, one
 BLAS thread. It binds to 127.0.0.1 only (Ray binds every interface and
 the machine's address otherwise, measured here); that needs the setting
 before Ray is imported (see :func:`_loopback_only`). A cluster given by
