@@ -167,3 +167,26 @@ def test_ray_actors_warm_up_once_and_take_jobs_lazily():
     run_jobs(_identity, gen(), executor="ray", workers=2, collect=False,
              on_result=lambda i, r: seen.append(len(taken) - len(seen)))
     assert len(taken) == 30 and max(seen) <= 2 * RAY_BATCH_MAX + 1
+
+
+def test_a_local_pool_keeps_its_workers_between_runs():
+    import os
+
+    from harness.ci.executor import LocalPool
+
+    global _WARM_UPS
+    _WARM_UPS = 0
+    got: dict[int, tuple] = {}
+    with LocalPool(_pid_and_warm_ups, 2, _count_warm_up, recycle_after=None, recycle_rss_mb=None) as pool:
+        pool.run(iter(enumerate(range(6))), got.__setitem__, 6)
+        first = {pid for _, pid, _ in got.values()}
+        got.clear()
+        pool.run(iter(enumerate(range(10, 16))), got.__setitem__)
+        assert [got[i][0] for i in range(6)] == list(range(10, 16))
+        assert {pid for _, pid, _ in got.values()} <= first and len(first) == 2  # the same two processes
+        assert all(n == 1 for _, _, n in got.values())  # warmed up once each, not again for the second run
+        assert pool.started == 2
+        assert os.getpid() not in first
+    import multiprocessing
+
+    assert not multiprocessing.active_children()

@@ -133,3 +133,18 @@ def test_workers_write_recordings_while_the_parent_holds_one(tmp_path):
         out = run_jobs(_write_a_recording, [str(tmp_path / f"r{i}.rrd") for i in range(4)], workers=2)
     assert not any(isinstance(r, JobError) for r in out), out
     assert all(verify_rrd(p)[0] for p in out)
+
+
+def _sleep_for(s: float) -> tuple[float, int]:
+    import time
+
+    time.sleep(s)
+    return s, os.getpid()
+
+
+def test_the_last_jobs_go_to_the_worker_that_is_free():
+    """With the job count known, the jobs at the end are not queued behind a long one: the short ones all run
+    on the other worker while the long one runs."""
+    out = run_jobs(_sleep_for, [1.5, 0.05, 0.05, 0.05], workers=2, recycle_after=None)
+    pids = [pid for _, pid in out]
+    assert pids[1] == pids[2] == pids[3] != pids[0]

@@ -135,7 +135,7 @@ def run_jobs(
                 done(*_call(fn, i, job))
         else:
             _run_pool(fn, it, workers if total is None else min(workers, total), done, warm_up, recycle_after,
-                      recycle_rss_mb)
+                      recycle_rss_mb, total)
     except KeyboardInterrupt:
         raise JobsInterrupted(_padded(results, total, collect), finished, total) from None
     return _padded(results, total, collect)
@@ -194,9 +194,17 @@ def _worker_main(conn: Connection, parent_pid: int, warm_up: Callable[[], None] 
 def _run_pool(fn: Callable[[Any], Any], jobs: Iterator[tuple[int, Any]], workers: int,
               done: Callable[[int, Any], None], warm_up: Callable[[], None] | None = None,
               recycle_after: int | None = RECYCLE_AFTER_JOBS,
-              recycle_rss_mb: float | None = RECYCLE_ABOVE_RSS_MB) -> None:
-    """Run ``jobs`` on ``workers`` forked processes, at most :data:`IN_FLIGHT_PER_WORKER` per worker in flight.
+              recycle_rss_mb: float | None = RECYCLE_ABOVE_RSS_MB, total: int | None = None) -> None:
+    """Run ``jobs`` on ``workers`` forked processes (a :class:`LocalPool` for these jobs only)."""
+    with LocalPool(fn, workers, warm_up, recycle_after, recycle_rss_mb) as pool:
+        pool.run(jobs, done, total)
 
+
+class LocalPool:
+    """``workers`` forked processes that run ``fn``, at most :data:`IN_FLIGHT_PER_WORKER` jobs per worker in flight.
+
+    :meth:`run` may be called more than once: the workers (and what they warmed up) stay between the calls
+    until :meth:`close` (or the end of a ``with`` block; an exception there kills them at once).
     A worker is replaced by a fresh fork (its ``warm_up`` paid again) once it has been sent ``recycle_after``
     jobs or its RSS went above ``recycle_rss_mb`` after a job: memory that a run leaves behind in native
     code (rerun 0.46 keeps each recording's blueprint stream, ~1.4 MB a kept ``.rrd``) then stays bounded.
@@ -204,101 +212,156 @@ def _run_pool(fn: Callable[[Any], Any], jobs: Iterator[tuple[int, Any]], workers
     replaced.
     Python 3.11's ``ProcessPoolExecutor(max_tasks_per_child=...)`` refuses the fork context, hence this pool.
     """
-    ctx = multiprocessing.get_context("fork")
-    parent = os.getpid()
-    pool: list[_Worker] = []
-    ahead: list[tuple[int, Any]] = []  # a job taken to learn whether one is left, not yet sent
 
-    def take() -> tuple[int, Any] | None:
-        return ahead.pop() if ahead else next(jobs, None)
+    def __init__(self, fn: Callable[[Any], Any], workers: int, warm_up: Callable[[], None] | None = None,
+                 recycle_after: int | None = RECYCLE_AFTER_JOBS,
+                 recycle_rss_mb: float | None = RECYCLE_ABOVE_RSS_MB) -> None:
+        self.fn, self.workers, self.warm_up = fn, workers, warm_up
+        self.recycle_after, self.recycle_rss_mb = recycle_after, recycle_rss_mb
+        self._ctx = multiprocessing.get_context("fork")
+        self._parent = os.getpid()
+        self._pool: list[_Worker] = []
+        self.started = 0  # worker processes forked so far (replacements included)
 
-    def jobs_left() -> bool:
-        if not ahead:
-            nxt = next(jobs, None)
-            if nxt is None:
-                return False
-            ahead.append(nxt)
-        return True
+    def __enter__(self) -> "LocalPool":
+        return self
 
-    def start() -> None:
-        parent_end, child_end = ctx.Pipe(duplex=True)
-        proc = ctx.Process(target=_worker_main, daemon=True,
-                           args=(child_end, parent, warm_up, fn, [w.conn for w in pool] + [parent_end]))
+    def __exit__(self, exc_type: Any, *_: Any) -> None:
+        self.close(kill=exc_type is not None)
+
+    def _start(self) -> None:
+        parent_end, child_end = self._ctx.Pipe(duplex=True)
+        proc = self._ctx.Process(target=_worker_main, daemon=True,
+                                 args=(child_end, self._parent, self.warm_up, self.fn,
+                                       [w.conn for w in self._pool] + [parent_end]))
         proc.start()
         child_end.close()
-        pool.append(_Worker(proc, parent_end))
+        self._pool.append(_Worker(proc, parent_end))
+        self.started += 1
 
-    def feed(w: _Worker) -> None:
-        while not w.retiring and len(w.in_flight) < IN_FLIGHT_PER_WORKER:
-            nxt = take()
-            if nxt is None:
-                return
-            w.in_flight[nxt[0]] = nxt[1]
-            try:
-                w.conn.send(nxt)
-            except (BrokenPipeError, ConnectionResetError):  # it died idle: its sentinel reports it below
-                w.retiring = True
-                return
-            w.sent += 1
-            if recycle_after is not None and w.sent >= recycle_after:
-                w.retiring = True
+    def run(self, jobs: Iterator[tuple[int, Any]], done: Callable[[int, Any], None],
+            total: int | None = None) -> None:
+        """Run ``(index, job)`` pairs, calling ``done(index, result)`` in this process as each finishes.
 
-    def retire(w: _Worker, died: bool) -> None:
-        pool.remove(w)
-        if not died:
-            w.conn.send(None)
-        w.proc.join(timeout=RETIRE_WAIT_S)
-        _kill_workers([w.proc])
-        w.conn.close()
-        if jobs_left():  # a replacement only when there is work for it
-            start()
+        ``total``: how many pairs ``jobs`` holds, if known. Then the last jobs (no more than there are workers)
+        are not queued behind a running job but each sent to the first worker that is free, so that the end of
+        the work does not wait on a job queued behind a slower one while another worker idles."""
+        pool = self._pool
+        recycle_after, recycle_rss_mb = self.recycle_after, self.recycle_rss_mb
+        ahead: list[tuple[int, Any]] = []  # a job taken to learn whether one is left, not yet sent
+        taken = 0  # jobs taken from `jobs`
 
-    try:
-        for _ in range(workers):
-            start()
-        while True:
-            for w in list(pool):
-                feed(w)
-            busy = [w for w in pool if w.in_flight]
-            if not busy:
-                break
-            by_handle: dict[Any, _Worker] = {}
-            for w in busy:
-                by_handle[w.conn] = by_handle[w.proc.sentinel] = w
-            ready = {by_handle[h] for h in connection_wait(list(by_handle))}
-            for w in ready:
-                died = False
-                while w.in_flight and (w.conn.poll() or not w.proc.is_alive()):
-                    try:
-                        i, r, w.rss_mb = w.conn.recv()
-                    except (EOFError, OSError):
-                        died = True
-                        break
-                    if i is None:
-                        raise RuntimeError(f"a pool worker's warm-up failed: {r}")
-                    del w.in_flight[i]
-                    if recycle_rss_mb is not None and w.rss_mb > recycle_rss_mb:
-                        w.retiring = True
-                    done(i, r)
-                if died or not w.proc.is_alive():
-                    w.proc.join(timeout=5.0)
-                    for i in sorted(w.in_flight):
-                        done(i, JobError(i, f"the worker process died (exit code {w.proc.exitcode})", ""))
-                    w.in_flight.clear()
-                    retire(w, died=True)
-                elif w.retiring and not w.in_flight:
-                    retire(w, died=False)
-        for w in pool:  # all done: let the workers exit
-            try:
+        def pull() -> tuple[int, Any] | None:
+            nonlocal taken
+            nxt = next(jobs, None)
+            taken += nxt is not None
+            return nxt
+
+        def take() -> tuple[int, Any] | None:
+            return ahead.pop() if ahead else pull()
+
+        def jobs_left() -> bool:
+            if not ahead:
+                nxt = pull()
+                if nxt is None:
+                    return False
+                ahead.append(nxt)
+            return True
+
+        def unsent() -> int:  # with total: jobs not yet sent
+            return total - taken + len(ahead)  # type: ignore[operator]
+
+        def near_the_end() -> bool:  # no more jobs left to send than workers to run them
+            return total is not None and unsent() <= len(pool)
+
+        def feed(w: _Worker, up_to: int = IN_FLIGHT_PER_WORKER) -> None:
+            while not w.retiring and len(w.in_flight) < up_to:
+                if w.in_flight and near_the_end():
+                    return
+                nxt = take()
+                if nxt is None:
+                    return
+                w.in_flight[nxt[0]] = nxt[1]
+                try:
+                    w.conn.send(nxt)
+                except (BrokenPipeError, ConnectionResetError):  # it died idle: its sentinel reports it below
+                    w.retiring = True
+                    return
+                w.sent += 1
+                if recycle_after is not None and w.sent >= recycle_after:
+                    w.retiring = True
+
+        def retire(w: _Worker, died: bool) -> None:
+            pool.remove(w)
+            if not died:
                 w.conn.send(None)
-            except OSError:  # one that died idle
-                pass
-        for w in pool:
             w.proc.join(timeout=RETIRE_WAIT_S)
-    finally:  # also on Ctrl-C: kill what is left at once, a running job is not waited for
-        _kill_workers([w.proc for w in pool])
-        for w in pool:
+            _kill_workers([w.proc])
             w.conn.close()
+            # a replacement only when there is work for it that the other workers will not take (near the end,
+            # each of the last jobs goes to the first worker that is free)
+            if jobs_left() and (total is None or unsent() > sum(not o.retiring for o in pool)):
+                self._start()
+
+        try:
+            if jobs_left():  # workers retired at the end of an earlier run were not replaced then
+                while len(pool) < self.workers:
+                    self._start()
+            while True:
+                for level in range(1, IN_FLIGHT_PER_WORKER + 1):  # a job for every idle worker before a queued one
+                    for w in list(pool):
+                        feed(w, level)
+                busy = [w for w in pool if w.in_flight]
+                if not busy:
+                    break
+                by_handle: dict[Any, _Worker] = {}
+                for w in busy:
+                    by_handle[w.conn] = by_handle[w.proc.sentinel] = w
+                ready = {by_handle[h] for h in connection_wait(list(by_handle))}
+                for w in ready:
+                    died = False
+                    while w.in_flight and (w.conn.poll() or not w.proc.is_alive()):
+                        try:
+                            i, r, w.rss_mb = w.conn.recv()
+                        except (EOFError, OSError):
+                            died = True
+                            break
+                        if i is None:
+                            raise RuntimeError(f"a pool worker's warm-up failed: {r}")
+                        del w.in_flight[i]
+                        if recycle_rss_mb is not None and w.rss_mb > recycle_rss_mb:
+                            w.retiring = True
+                        feed(w)  # its next job before this process spends time on the result
+                        done(i, r)
+                    if died or not w.proc.is_alive():
+                        w.proc.join(timeout=5.0)
+                        for i in sorted(w.in_flight):
+                            done(i, JobError(i, f"the worker process died (exit code {w.proc.exitcode})", ""))
+                        w.in_flight.clear()
+                        retire(w, died=True)
+                    elif w.retiring and not w.in_flight:
+                        retire(w, died=False)
+        except BaseException:  # also on Ctrl-C: kill what is left at once, a running job is not waited for
+            self.close(kill=True)
+            raise
+
+    def close(self, kill: bool = False) -> None:
+        """Let the workers exit (``kill``: kill them now) and reap them."""
+        pool = self._pool
+        try:
+            if not kill:
+                for w in pool:  # all done: let the workers exit
+                    try:
+                        w.conn.send(None)
+                    except OSError:  # one that died idle
+                        pass
+                for w in pool:
+                    w.proc.join(timeout=RETIRE_WAIT_S)
+        finally:
+            _kill_workers([w.proc for w in pool])
+            for w in pool:
+                w.conn.close()
+            pool.clear()
 
 
 def _kill_workers(procs: list[Any]) -> None:
