@@ -135,6 +135,72 @@ def test_workers_write_recordings_while_the_parent_holds_one(tmp_path):
     assert all(verify_rrd(p)[0] for p in out)
 
 
+_PARENT_WARM = False  # set by _warm_once in the process that did the work; a fork inherits it
+
+
+def _warm_once() -> None:
+    """A warm-up whose work a fork inherits: it logs the pid that did the work, once per process image."""
+    global _PARENT_WARM
+    if _PARENT_WARM:
+        return
+    with open(_WARM_LOG, "a") as fh:
+        fh.write(f"{os.getpid()}\n")
+    _PARENT_WARM = True
+
+
+_warm_once.inherited_by_forks = True
+
+
+def _pid_and_warm(x: int) -> tuple[int, int, bool]:
+    return x, os.getpid(), _PARENT_WARM
+
+
+def test_an_inherited_warm_up_is_done_once_in_the_parent_and_not_again_in_replacements(tmp_path, monkeypatch):
+    global _WARM_LOG
+    _WARM_LOG = str(tmp_path / "warm.log")
+    monkeypatch.setattr(f"{__name__}._PARENT_WARM", False)
+    out = run_jobs(_pid_and_warm, list(range(12)), workers=2, warm_up=_warm_once, recycle_after=2)
+    assert [x for x, _, _ in out] == list(range(12))
+    assert len({pid for _, pid, _ in out}) >= 6  # recycled: at least 6 workers, each forked warm
+    assert all(warm for _, _, warm in out)
+    assert (tmp_path / "warm.log").read_text().split() == [str(os.getpid())]  # the work, once, here
+    assert not _live_children()
+
+
+def _failing_inherited_warm_up() -> None:
+    raise OSError("no JSBSim model here")
+
+
+_failing_inherited_warm_up.inherited_by_forks = True
+
+
+def test_an_inherited_warm_up_that_fails_stops_the_pool_in_one_error_before_any_fork():
+    before = len(_live_children())
+    with pytest.raises(RuntimeError, match="a pool worker's warm-up failed: OSError: no JSBSim model here"):
+        run_jobs(_pid_and_warm_ups, list(range(50)), workers=2, warm_up=_failing_inherited_warm_up)
+    assert len(_live_children()) == before == 0
+
+
+def test_the_scenario_warm_up_is_inherited_by_forks():
+    """harness.ci.warm.warm_up is run in the pool's parent (marked inherited_by_forks), and a second call in a
+    warm process (a forked worker) does nothing."""
+    from harness.ci import warm
+
+    assert warm.warm_up.inherited_by_forks is True
+    warm.warm_up()
+    assert warm._warm
+    from harness.sim import flight
+
+    calls = []
+    orig = flight.warm_up
+    flight.warm_up = lambda *a, **k: calls.append(a)
+    try:
+        warm.warm_up()
+    finally:
+        flight.warm_up = orig
+    assert calls == []
+
+
 def _sleep_for(s: float) -> tuple[float, int]:
     import time
 

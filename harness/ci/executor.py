@@ -12,7 +12,8 @@ expected failures and return them as data, so one bad job does not take the
 others down. Unexpected exceptions are returned as :class:`JobError`.
 ``warm_up`` is run once per worker before its first job (the pool's
 initializer; a Ray actor's constructor), so that start-up stays out of the
-runs. Ray runs on long-lived actors fed batches (:mod:`harness.ci.ray_pool`). The local
+runs; one marked ``inherited_by_forks`` (:func:`harness.ci.warm.warm_up`) is run once in this process
+before the local pool forks, so that its workers and their replacements start warm. Ray runs on long-lived actors fed batches (:mod:`harness.ci.ray_pool`). The local
 pool's workers are forked processes that are replaced after
 :data:`RECYCLE_AFTER_JOBS` jobs (or above :data:`RECYCLE_ABOVE_RSS_MB`), so that
 a worker's memory does not grow with the run count; Ray's actors are replaced
@@ -222,6 +223,7 @@ class LocalPool:
         self._parent = os.getpid()
         self._pool: list[_Worker] = []
         self.started = 0  # worker processes forked so far (replacements included)
+        self._parent_warm = False
 
     def __enter__(self) -> "LocalPool":
         return self
@@ -229,7 +231,21 @@ class LocalPool:
     def __exit__(self, exc_type: Any, *_: Any) -> None:
         self.close(kill=exc_type is not None)
 
+    def _warm_parent(self) -> None:
+        """Before the first fork: a ``warm_up`` marked ``inherited_by_forks`` (what it loads, a fork inherits, and
+        a second call in a warm process returns at once: :func:`harness.ci.warm.warm_up`) is run here once, so
+        that every worker, each replacement of a recycled one included, is forked warm."""
+        if self._parent_warm or not getattr(self.warm_up, "inherited_by_forks", False):
+            return
+        try:
+            self.warm_up()  # type: ignore[misc]
+        except Exception as exc:  # as a worker's would: one error, no worker started
+            raise RuntimeError(f"a pool worker's warm-up failed: {type(exc).__name__}: {exc}".splitlines()[0]) \
+                from exc
+        self._parent_warm = True
+
     def _start(self) -> None:
+        self._warm_parent()
         parent_end, child_end = self._ctx.Pipe(duplex=True)
         proc = self._ctx.Process(target=_worker_main, daemon=True,
                                  args=(child_end, self._parent, self.warm_up, self.fn,
