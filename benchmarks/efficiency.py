@@ -29,14 +29,18 @@ says what the pool costs in CPU.
 
 Control (``--control-rounds``, 0 or ``--no-control`` to skip): the host's own 2-process scaling for plain
 CPU-bound work, in the same ABBA rounds on two pools of their own (1 and 2 workers, never recycled, nothing
-to warm up): ``jsbsim`` (JSBSim's own frames, straight flight after the air start, no Python around them)
-and ``python`` (a pure-Python arithmetic loop), each job sized to about one run's CPU time. Their
+to warm up): ``jsbsim`` (JSBSim's own frames, straight flight after the air start, no Python around them),
+``python`` (a pure-Python arithmetic loop) and ``numpy`` (memory streamed: a sum over three 16 MB arrays),
+each job sized to about one run's CPU time. Their
 ``run part`` (a task's wall time alone against two at once) is the ceiling this machine allows two
 processes, whatever the pool does; their efficiency adds the pool's dispatch and each round's tail.
 
 ``200-run`` columns: each B round starts and ends once per ``2 x --round-runs`` runs, where a 200-run suite
 does so once; this figure counts the B round's start gap and tail at that rate (``efficiency_200``), the raw
 one as measured.
+
+``--compare-pinned``: a mode D, a 2-worker pool like B whose workers each pin themselves to a CPU of their own
+(``os.sched_setaffinity``; a replacement takes the CPU its predecessor held), interleaved like C.
 
 ``--compare-no-total``: a third mode C, the same 2-worker pool not told how many jobs a round has (as for a
 generator without ``total``: every job queued behind a running one as it comes, none held back for the first
@@ -51,6 +55,7 @@ about; CPU time for the per-run costs.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import os
 import pickle
 import resource
@@ -96,6 +101,41 @@ def _python_loop(n: int) -> int:
     return acc
 
 
+_ARRAYS = None  # the memory control's arrays, one set per worker
+
+
+def _numpy_stream(n: int) -> None:
+    """Stream memory: z = x + y over three 16 MB arrays (far more than a core's 2 MB L2), ``n`` times."""
+    global _ARRAYS
+    import numpy as np
+
+    if _ARRAYS is None:
+        _ARRAYS = [np.full(2_000_000, 1.0 + k) for k in range(3)]
+    x, y, z = _ARRAYS
+    for _ in range(n):
+        np.add(x, y, out=z)
+
+
+_SLOTS = None  # --compare-pinned: the pid pinned to each CPU (a shared array, made before the pinned pool forks)
+
+
+def _pinned_warm_up() -> None:
+    """The scenario warm-up, then pin this worker to a CPU no live worker of the pinned pool holds."""
+    warm_up()
+    with _SLOTS.get_lock():
+        for cpu in range(len(_SLOTS)):
+            pid = _SLOTS[cpu]
+            try:
+                if pid:
+                    os.kill(pid, 0)
+                    continue
+            except ProcessLookupError:
+                pass
+            _SLOTS[cpu] = os.getpid()
+            os.sched_setaffinity(0, {sorted(os.sched_getaffinity(0))[cpu]})
+            return
+
+
 def work(task: tuple) -> tuple:
     """One task in a pool worker, with its own timing: ``(kind, payload)`` -> ``(result, stats)``."""
     kind, payload = task
@@ -107,11 +147,14 @@ def work(task: tuple) -> tuple:
         r = _jsbsim_frames(payload)
     elif kind == "python":
         r = _python_loop(payload)
+    elif kind == "numpy":
+        r = _numpy_stream(payload)
     elif kind == "calibrate":  # units of each control a second of CPU, after one untimed go
-        _jsbsim_frames(2000), _python_loop(100_000)
+        _jsbsim_frames(2000), _python_loop(100_000), _numpy_stream(5)
         a = time.thread_time(); _jsbsim_frames(20_000); jsb = 20_000 / (time.thread_time() - a)
         a = time.thread_time(); _python_loop(2_000_000); py = 2_000_000 / (time.thread_time() - a)
-        r = {"jsbsim": jsb, "python": py}
+        a = time.thread_time(); _numpy_stream(100); npy = 100 / (time.thread_time() - a)
+        r = {"jsbsim": jsb, "python": py, "numpy": npy}
     else:
         raise ValueError(kind)
     t1, c1, th1 = time.monotonic(), time.process_time(), time.thread_time()
@@ -256,6 +299,8 @@ def main(argv=None) -> int:
     ap.add_argument("--scenario", default="right90_70kt_calm", help="a shipped scenario's file name (no .toml)")
     ap.add_argument("--control-rounds", type=int, default=4, help="rounds of each control on each pool (default 4)")
     ap.add_argument("--no-control", action="store_true")
+    ap.add_argument("--compare-pinned", action="store_true",
+                    help="a mode D, interleaved: a 2-worker pool whose workers pin themselves to one CPU each")
     ap.add_argument("--compare-no-total", action="store_true",
                     help="a third mode C, interleaved: the 2-worker pool not told the round's job count")
     ap.add_argument("--out")
@@ -285,10 +330,20 @@ def main(argv=None) -> int:
     modes = {"A": (a, True), "B": (b, True)}
     if args.compare_no_total:
         modes["C"] = (b, False)  # the same pool, not told how many jobs: every job queued as it comes
-    with a, b:
+    d = None
+    if args.compare_pinned:
+        global _SLOTS
+        import multiprocessing
+
+        _SLOTS = multiprocessing.get_context("fork").Array("i", 2)
+        d = LocalPool(work, 2, _pinned_warm_up, ex.RECYCLE_AFTER_JOBS, ex.RECYCLE_ABOVE_RSS_MB)
+        modes["D"] = (d, True)
+    with a, b, (contextlib.nullcontext() if d is None else d):
         tw = time.monotonic()
         run_round(a, [("run", jobs[0])], on_result)  # the untimed first round: start-up, warm-up, a first run
         run_round(b, [("run", jobs[0]), ("run", jobs[1])], on_result)
+        if d is not None:
+            run_round(d, [("run", jobs[0]), ("run", jobs[1])], on_result)
         warm_s = time.monotonic() - tw
         print(f"pools started and warmed up in {warm_s:.2f} s", flush=True)
 
@@ -305,7 +360,7 @@ def main(argv=None) -> int:
                 cal = run_round(ca, [("calibrate", None)], lambda i, r: None)["results"][0]
                 run_round(cb, [("calibrate", None)] * 2, lambda i, r: None)
                 per_run_cpu = _mean(main_res["rounds"]["A"], "run_cpu_s")
-                for kind in ("jsbsim", "python"):
+                for kind in ("jsbsim", "python", "numpy"):
                     size = max(1, int(cal[kind] * per_run_cpu))
                     controls.append(measure(kind, {"A": (ca, True), "B": (cb, True)},
                                             lambda k, mode, kind=kind, size=size:
