@@ -92,16 +92,16 @@ def test_fc_process_differs_from_zero_delay_loop(forked):
 
 
 def test_estimator_divergence_in_the_child_ends_the_run_at_once(monkeypatch):
-    real = OnlineEstimator.update
+    real = OnlineEstimator.update_array
     calls = {"n": 0}
 
-    def update(self, frame):  # forked with the child: it diverges there, after 300 ticks
-        calls["n"] += 1
-        if calls["n"] > 300:
+    def update_array(self, frame):  # forked with the child: it diverges there, after 300 ticks
+        calls["n"] += 1  # (every tick's filter update but the first, which the Python filter runs)
+        if calls["n"] > 299:
             raise EstimatorDiverged("test: covariance blew up")
         return real(self, frame)
 
-    monkeypatch.setattr(OnlineEstimator, "update", update)
+    monkeypatch.setattr(OnlineEstimator, "update_array", update_array)
     t0 = time.perf_counter()
     res = run_flight(dataclasses.replace(CFG, fc_process=True, watchdog_s=5.0))
     assert res.status is ExitStatus.ESTIMATOR_DIVERGED, res.message

@@ -165,3 +165,31 @@ def test_direct_and_mavlink_transport_agree():
     # MAVLink carries float32 and integer units: the runs agree closely, not bit for bit
     assert a["bank_rms_err_deg"] == pytest.approx(b["bank_rms_err_deg"], abs=0.05)
     assert a["upsilon_flown_deg_s"] == pytest.approx(b["upsilon_flown_deg_s"], rel=0.02)
+
+
+@pytest.mark.parametrize("fc_process", [False, True])
+def test_the_fc_nodes_one_path_records_what_the_protocol_calls_record(monkeypatch, fc_process):
+    # FcNode's one path (the filter's and the controller's kernels, the records written in place) against the
+    # protocol's calls (EstimateState, TurnController.command, reference_at, rows from Python), on a lossy,
+    # delayed, gusty link: every series, the metrics and the controller's last diagnostics are the same
+    from harness.sim import loop
+
+    cfg = FlightConfig(heading_change_deg=-45.0, seed=5, link_loss_pct=5.0, link_latency_ms=15.0, link_jitter_ms=10.0,
+                       turbulence="light", wind_kt=10.0, wind_from_deg=300.0, fc_process=fc_process)
+    taken = []
+    real = loop._one_path
+    monkeypatch.setattr(loop, "_one_path", lambda *a: taken.append(real(*a)) or taken[-1])
+    one = run_flight(cfg)
+    monkeypatch.setattr(loop, "_one_path", lambda *a: False)
+    protocol = run_flight(cfg)
+    assert taken == [True]
+    assert one.status is protocol.status is ExitStatus.COMPLETED
+    for name in ("truth", "estimate", "sensors"):
+        a, b = getattr(one, name), getattr(protocol, name)
+        assert a.keys() == b.keys()
+        for k in a:
+            assert np.array_equal(a[k], b[k], equal_nan=True), (name, k)
+    assert one.metrics.keys() == protocol.metrics.keys()
+    for k, v in one.metrics.items():
+        if not k.endswith("wall_s") and k != "real_time_factor":
+            assert v == protocol.metrics[k] or (v != v and protocol.metrics[k] != protocol.metrics[k]), k

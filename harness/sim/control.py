@@ -314,6 +314,14 @@ class TurnController:
                                  float(est.phi_dot_rps), float(est.airspeed_mps), float(est.ay_mps2))
         return ActuatorCommand(r[0], r[1], r[2], r[3])
 
+    def command_array(self, t_s: float, a: np.ndarray, est_rec: np.ndarray, ref_rec: np.ndarray, k: int) -> tuple:
+        """:meth:`command` of the estimate that :meth:`OnlineEstimator.update` would make of ``a`` (its kernel's
+        array, ``update_array``) at ``t_s``, and row ``k`` of the flight computer's records of the estimate and of
+        :meth:`reference_at` (``engaged``) written, in one kernel call (:func:`control_kernel.command_array`:
+        the flight computer's one-path tick). Returns the kernel's tuple: the command (4), then the diagnostics."""
+        r = self._r = _k.command_array(self._s, self._prm, self._plan, t_s, a, est_rec, ref_rec, k)
+        return r
+
     def reference_at(self, t_s: float, engaged: bool) -> ControlReference:
         """What the controller flew to at ``t_s``: its last command's reference when ``engaged``, else
         (holding trim before it engages) the plan's reference at that time."""

@@ -290,6 +290,35 @@ def command(s, prm, plan, t_s, euler, v_ned, p_ned, omega, est_phi_dot, airspeed
             x_r, y_r, bank_corr, held)
 
 
+# the columns of the flight computer's records that command_array writes (harness.sim.loop._EST_COLUMNS and
+# _REF_COLUMNS, raw values)
+N_EST_REC, N_REF_REC = 13, 6
+
+
+@kernel
+def command_array(s, prm, plan, t, a, est_rec, ref_rec, k):
+    """:func:`command` on the estimator kernel's array ``a`` (``OnlineEstimator.update_array``: p, v, euler, omega,
+    phi_dot, filtered airspeed or NaN, ay) at estimate time ``t``, as ``TurnController.command`` flies the
+    :class:`EstimateState` that ``OnlineEstimator.update`` makes of it (airspeed: the filtered one, else the
+    horizontal speed, CPython's ``math.hypot``); also writes row ``k`` of the flight computer's records: the
+    estimate (``est_rec``, :data:`harness.sim.loop._EST_COLUMNS` raw) and the reference flown (``ref_rec``,
+    ``_REF_COLUMNS`` raw, as ``TurnController.reference_at`` gives it when engaged). Returns :func:`command`'s
+    tuple."""
+    speed = a[13]
+    if speed != speed:  # no airspeed sample yet
+        speed = _hypot(a[3], a[4])
+    r = command(s, prm, plan, t, a[6:9], a[3:6], a[0:3], a[9:12], a[12], speed, a[14])
+    e = est_rec[k]
+    e[0] = t
+    e[1], e[2], e[3] = a[0], a[1], a[2]
+    e[4], e[5], e[6] = a[6], a[7], a[8]
+    e[7], e[8], e[9] = a[12], speed, a[14]
+    e[10], e[11], e[12] = a[3], a[4], a[5]
+    f = ref_rec[k]
+    f[0], f[1], f[2], f[3], f[4], f[5] = r[R_TAU], r[R_PLAN_PHI], r[R_PLAN_PSI], r[R_REF_N], r[R_REF_E], r[R_PHI_CMD]
+    return r
+
+
 def warm() -> None:
     """Compile :func:`command` (or load it from numba's disk cache) for the argument types a flight passes."""
     import numpy as np
@@ -297,3 +326,5 @@ def warm() -> None:
     plan = np.array([[0.0, 1.0], [0.0, 36.0], [0.0, 0.0], [0.0, 0.0], [0.0, 0.0], [0.0, 0.0]])
     a = np.zeros(12)
     command(np.zeros(N_STATE), np.zeros(len(PRM_NAMES)), plan, 0.0, a[6:9], a[3:6], a[0:3], a[9:12], 0.0, 36.0, 0.0)
+    command_array(np.zeros(N_STATE), np.zeros(len(PRM_NAMES)), plan, 0.0, np.zeros(15), np.zeros((1, N_EST_REC)),
+                  np.zeros((1, N_REF_REC)), 0)

@@ -823,6 +823,17 @@ class OnlineEstimator:
                 return ref.update(frame)
             finally:
                 self._load(ref)
+        a = self.update_array(frame)
+        speed = a[13]
+        if speed != speed:  # no airspeed sample yet
+            speed = math.hypot(a[3], a[4])
+        return EstimateState(t_s=frame.t_s, p_ned_m=a[0:3], v_ned_mps=a[3:6], euler_rad=a[6:9], omega_b_rps=a[9:12],
+                             phi_dot_rps=float(a[12]), airspeed_mps=float(speed), ay_mps2=float(a[14]))
+
+    def update_array(self, frame: SensorFrame) -> np.ndarray:
+        """:meth:`update` after the first frame (``_ref`` is None), without the :class:`EstimateState`: the kernel's
+        array (p, v, euler, omega, phi_dot, filtered airspeed (NaN before the first sample), ay), which the flight
+        computer's one-path tick hands to the controller's kernel (:meth:`TurnController.command_array`)."""
         mag, baro, aspd, gp, gv = (frame.mag_b_gauss, frame.baro_alt_m, frame.airspeed_mps, frame.gps_p_ned_m,
                                    frame.gps_v_ned_mps)
         has = 0
@@ -850,11 +861,7 @@ class OnlineEstimator:
         code, a = _EK.update(*args, 0)
         while code:  # rare: an alignment or re-orthonormalisation in Python, or an error
             code, a = _EK.update(*args, self._handle(code, frame, mag))
-        speed = a[13]
-        if speed != speed:  # no airspeed sample yet
-            speed = math.hypot(a[3], a[4])
-        return EstimateState(t_s=frame.t_s, p_ned_m=a[0:3], v_ned_mps=a[3:6], euler_rad=a[6:9], omega_b_rps=a[9:12],
-                             phi_dot_rps=float(a[12]), airspeed_mps=float(speed), ay_mps2=float(a[14]))
+        return a
 
     def _run_pass(self, packed: tuple) -> np.ndarray:
         """``packed`` (:func:`_pack` of some frames) through the filter, in one kernel call (a few more where

@@ -145,6 +145,10 @@ class DirectLink:
     def send_actuators(self, step_index: int, t_s: float, cmd: ActuatorCommand) -> None:
         self._cmd = cmd
 
+    def send_command(self, t_s: float, collective: float, lateral: float, longitudinal: float, pedal: float) -> None:
+        """:meth:`send_actuators` of the command of these four values (the flight computer's one path)."""
+        self._cmd = ActuatorCommand(collective, lateral, longitudinal, pedal)
+
     def wait_actuators(self, step_index: int) -> ActuatorCommand:
         if self._cmd is None:
             raise LinkTimeout("direct link: controller did not answer")
@@ -230,6 +234,32 @@ class _TruthSeries(_Series):
 
 
 # ----------------------------------------------------------------------------- the flight-control node
+class _RowArray:
+    """:class:`_Series`'s record in a preallocated array: row ``k`` is written in place (by the controller's
+    kernel on the flight computer's one-path tick, else by :meth:`row`); ``out()`` as :class:`_Series`'s."""
+
+    def __init__(self, columns: tuple[tuple[str, float], ...], capacity: int) -> None:
+        self.keys = tuple(k for k, _ in columns)
+        self.scale = np.array([f for _, f in columns])
+        self.arr = np.empty((capacity, len(self.keys)))
+        self.n = 0  # rows recorded
+
+    def row(self, values: tuple[float, ...]) -> None:
+        self.arr[self.n] = values
+        self.n += 1
+
+    def pad(self, n_rows: int) -> None:
+        """NaN rows up to ``n_rows``."""
+        if n_rows > len(self.arr):
+            self.arr = np.concatenate((self.arr, np.empty((n_rows - len(self.arr), len(self.keys)))))
+        self.arr[self.n:n_rows] = math.nan
+        self.n = max(self.n, n_rows)
+
+    def out(self, n_rows: int | None = None) -> dict[str, np.ndarray]:
+        m = self.arr[:self.n][:n_rows] * self.scale
+        return {k: m[:, j].copy() for j, k in enumerate(self.keys)}
+
+
 class FcNode:
     """The flight-control node's side of one control step, and what it saw.
 
@@ -239,18 +269,25 @@ class FcNode:
     the tick carried a sample. The same object runs inline (one process) or
     forked (:mod:`harness.sim.fc_node`), whose records come back via
     :meth:`payload` / :meth:`absorb`.
+
+    One path: with the compiled filter (:class:`OnlineEstimator`) and a :class:`TurnController`, an engaged tick
+    is the filter's kernel (:meth:`OnlineEstimator.update_array`) and the controller's
+    (:meth:`TurnController.command_array`), which writes the tick's records in place: no ``EstimateState``,
+    ``ActuatorCommand`` or ``ControlReference`` is made, the same numbers are recorded (tested). Other parts,
+    and the ticks before ``t_engage``, go through the protocol's calls.
     """
 
     def __init__(self, link: FcLinkEnd, estimator: Estimator, controller: Controller,
-                 hold: ActuatorCommand, t_engage_s: float) -> None:
+                 hold: ActuatorCommand, t_engage_s: float, n_steps: int = 0) -> None:
         self.link, self.estimator, self.controller = link, estimator, controller
         self.hold, self.t_engage_s = hold, t_engage_s
         self.frames: list[SensorFrame] = []  # what the filter got, for the offline reconstruction
-        self.est = _Series(_EST_COLUMNS)
-        self.ref = _Series(_REF_COLUMNS)
+        self.est = _RowArray(_EST_COLUMNS, max(n_steps, 1))
+        self.ref = _RowArray(_REF_COLUMNS, max(n_steps, 1))
         self.received: list[bool] = []
         self.last_imu: SensorFrame | None = None
         self.link_stats: dict[str, Any] | None = None  # set by absorb (the child's counters)
+        self._one_path = _one_path(estimator, controller, link)
 
     def step(self, k: int, fallback: SensorFrame | None = None) -> None:
         """One tick. A tick without a sample coasts on the last IMU sample (``fallback``, else level at rest,
@@ -265,37 +302,61 @@ class FcNode:
             rx = replace(rx, t_s=t_fc)
         self.last_imu = rx
         self.frames.append(rx)
-        est = self.estimator.update(rx)
-        controller = self.controller
+        est_rec, ref_rec = self.est, self.ref
+        i = est_rec.n
+        if i == len(est_rec.arr):  # more ticks than the node was made for (a test's node): room for more
+            est_rec.pad(2 * i)
+            ref_rec.pad(2 * i)
+            est_rec.n = ref_rec.n = i
         engaged = t_fc >= self.t_engage_s
+        estimator, controller = self.estimator, self.controller
+        if engaged and self._one_path and estimator._ref is None:  # (see the class docstring)
+            r = controller.command_array(rx.t_s, estimator.update_array(rx), est_rec.arr, ref_rec.arr, i)
+            link.send_command(t_fc, r[0], r[1], r[2], r[3])
+            est_rec.n = ref_rec.n = i + 1
+            self.received.append(received)
+            return
+        est = estimator.update(rx)
         link.send_actuators(k, t_fc, controller.command(est) if engaged else self.hold)
         # -- record tick k (after the answer: in the forked node this is off the critical path)
         ref = controller.reference_at(t_fc, engaged)
-        self.ref.rows.append((ref.tau_s, ref.plan_phi_rad, ref.plan_psi_rad, ref.ref_n_m, ref.ref_e_m, ref.bank_cmd_rad))
-        self.est.rows.append((est.t_s, *est.p_ned_m.tolist(), *est.euler_rad.tolist(), est.phi_dot_rps,  # _EST_COLUMNS
-                              est.airspeed_mps, est.ay_mps2, *est.v_ned_mps.tolist()))
+        ref_rec.row((ref.tau_s, ref.plan_phi_rad, ref.plan_psi_rad, ref.ref_n_m, ref.ref_e_m, ref.bank_cmd_rad))
+        est_rec.row((est.t_s, *est.p_ned_m.tolist(), *est.euler_rad.tolist(), est.phi_dot_rps,  # _EST_COLUMNS
+                     est.airspeed_mps, est.ay_mps2, *est.v_ned_mps.tolist()))
         self.received.append(received)
 
     def payload(self, status: str | None, message: str | None, error: str | None) -> dict[str, Any]:
         """What the forked node sends back when it ends."""
         return {"status": status, "message": message, "error": error, "frames": self.frames,
-                "est": self.est.rows, "ref": self.ref.rows, "received": self.received,
+                "est": self.est.arr[:self.est.n], "ref": self.ref.arr[:self.ref.n], "received": self.received,
                 "stats": self.link.stats.as_dict()}
 
     def absorb(self, payload: dict[str, Any]) -> None:
         """Take over the records of the forked node (replacing this copy's, which never ran)."""
         self.frames, self.received = payload["frames"], payload["received"]
-        self.est.rows, self.ref.rows = payload["est"], payload["ref"]
+        for rec, arr in ((self.est, payload["est"]), (self.ref, payload["ref"])):
+            rec.arr, rec.n = arr, len(arr)
         self.link_stats = payload["stats"]
 
     def pad(self, n_rows: int) -> None:
         """NaN rows up to ``n_rows`` (the forked node died without sending its records)."""
         for series in (self.est, self.ref):
-            series.rows.extend([(math.nan,) * len(series.keys)] * (n_rows - len(series.rows)))
+            series.pad(n_rows)
         self.received.extend([False] * (n_rows - len(self.received)))
 
     def stats_dict(self) -> dict[str, Any]:
         return self.link_stats if self.link_stats is not None else self.link.stats.as_dict()
+
+
+def _one_path(estimator: Estimator, controller: Controller, link: FcLinkEnd) -> bool:
+    """Whether :class:`FcNode` takes the one path: the compiled filter, the turn controller and a link end that
+    sends a command from its four values (its class defines ``send_command``, which :meth:`FcNode.step` then calls
+    instead of ``send_actuators``: a wrapper that forwards other names to a link end does not qualify)."""
+    from .control import TurnController
+    from .estimator import OnlineEstimator
+
+    return (type(estimator) is OnlineEstimator and type(controller) is TurnController
+            and hasattr(type(link), "send_command"))
 
 
 _AT_REST = SensorFrame(t_s=0.0, gyro_rps=np.zeros(3), accel_mps2=np.array([0.0, 0.0, -G_MPS2]))
@@ -352,7 +413,7 @@ def fly(
     controller = computer.make_controller(truth)
     t_first = truth.t_s
     hold = vehicle.trim_command()
-    node = FcNode(fc_link, computer.estimator, controller, hold, truth.t_s + engage_s)
+    node = FcNode(fc_link, computer.estimator, controller, hold, truth.t_s + engage_s, n)
     trim_bank_deg = math.degrees(vehicle.trim_bank_rad)
     child = None
     if fc_process:
@@ -425,7 +486,7 @@ def fly(
         if fc_status is not None and status in (ExitStatus.COMPLETED, ExitStatus.LINK_LOST):
             status, message = ExitStatus(fc_status), fc_message or ""
     # rows the sim and the FC both recorded (a run that ended mid-step leaves one side a row ahead)
-    n_rows = min(len(tr.rows), len(node.ref.rows))
+    n_rows = min(len(tr.rows), node.ref.n)
     sensors_s = se.out(n_rows)
     sensors_s["received"] = np.array(node.received[:n_rows], dtype=float)
     flown = FlownRun(status=status, message=message, truth={**tr.out(n_rows), **node.ref.out(n_rows)},

@@ -175,6 +175,7 @@ _EXTRA_HS, _EXTRA_HAC = (bytes((ad.MAV.mavlink_map[mid].crc_extra,)) for mid in 
 _WIRE_HAC_USED = struct.Struct("<Q8xffff")  # HIL_ACTUATOR_CONTROLS's time_usec and controls[0..3], what the sim uses
 _OPEN = {mid: (bytes((ad.MAV.mavlink_map[mid].crc_extra,)), ad.MAV.mavlink_map[mid].unpacker)
          for mid in (_HIL_SENSOR, _HIL_GPS, _HIL_ACTUATOR_CONTROLS)}  # FastCodec.open's arguments: the full fields
+_ACT_HEAD, _ACT_TAIL = ad._ACT_HEAD.pack, ad._ACT_TAIL  # ad.actuator_payload, written out
 _PACK_HIL_SENSOR, _PACK_HIL_GPS, _PACK_HIL_STATE_QUATERNION = (
     ad.MAV.mavlink_map[mid].unpacker.pack for mid in (_HIL_SENSOR, _HIL_GPS, _HIL_STATE_QUATERNION))
 
@@ -608,9 +609,15 @@ class FcLink(_Endpoint):
 
     def send_actuators(self, step_index: int, t_s: float, cmd: ActuatorCommand) -> None:
         """Answer the tick at ``t_s`` [s] (as returned by recv_step) with ``cmd``."""
+        self.send_command(t_s, cmd.collective, cmd.lateral, cmd.longitudinal, cmd.pedal)
+
+    def send_command(self, t_s: float, collective: float, lateral: float, longitudinal: float, pedal: float) -> None:
+        """:meth:`send_actuators` of the command of these four values (the flight computer's one path: no
+        :class:`ActuatorCommand` made)."""
         if self.peer is None:  # (_send_datagram and _sealed, written out)
             raise RuntimeError("mavlink_link: no peer set up (connect_peer)")
-        pkt = self._seal(_HIL_ACTUATOR_CONTROLS, ad.actuator_payload(int(round(t_s * 1e6)), cmd))
+        pkt = self._seal(_HIL_ACTUATOR_CONTROLS, _ACT_HEAD(int(round(t_s * 1e6)), ad.LOCKSTEP_FLAG, collective, lateral,
+                                                           longitudinal, pedal) + _ACT_TAIL)
         n = self._sent_n
         if _NAME_HAC in n:
             n[_NAME_HAC] += 1
