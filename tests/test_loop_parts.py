@@ -135,10 +135,11 @@ def test_a_run_interrupted_in_its_first_step_is_kept_and_recorded(tmp_path, monk
     from harness.sim.sensors import SensorModel
     from harness.sim.types import RunInterrupted
 
-    def interrupted(self, truth):
+    def interrupted(self, truth, *rec):
         raise KeyboardInterrupt
 
     monkeypatch.setattr(SensorModel, "sample", interrupted)
+    monkeypatch.setattr(SensorModel, "sample_wire", interrupted)  # (the loop's one path)
     with pytest.raises(RunInterrupted) as info:
         run_flight(FlightConfig(heading_change_deg=30.0), transport="direct")
     result = info.value.result

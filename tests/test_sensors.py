@@ -201,3 +201,29 @@ def test_synthetic_truth_is_a_consistent_coordinated_turn(plan, truth):
     # positions: the plan's first node is passed 3 s in, at the plan's position
     k0 = int(round(3.0 / DT))
     assert truth[k0].p_ned_m[:2] == pytest.approx([plan.x[0], plan.y[0]], abs=1e-9)
+
+
+def test_sample_wire_gives_the_frames_the_hil_sensor_bytes_and_the_record_of_sample(truth):
+    # the sim node's one path (SensorModel.sample_wire) against sample + mavlink_adapter.hil_sensor_fields + the
+    # loop's record row: the same frames, HIL_SENSOR payloads byte for byte, the same record, on every sensor mix
+    from harness.sim import mavlink_adapter as ad
+    from harness.sim.loop import _NAN3
+
+    pack = ad.MAV.mavlink_map[ad.MSG_ID_HIL_SENSOR].unpacker.pack
+    _, frames = _frames(truth, 4)
+    model = SensorModel(load_sensor_config(), np.random.default_rng(4), 1 / DT)
+    rec = np.full((len(truth), 12), -1.0)
+    seen = set()
+    for k, s in enumerate(truth):
+        frame, bits, wire = model.sample_wire(s, rec, k)
+        ref = frames[k]
+        assert _same(frame, ref)
+        t_us = int(round(s.t_s * 1e6))
+        assert pack(t_us, *wire.tolist(), bits, 0) == pack(*ad.hil_sensor_fields(t_us, ref))
+        gps = ref.gps_p_ned_m
+        row = (s.t_s, *ref.gyro_rps.tolist(), *ref.accel_mps2.tolist(), *(_NAN3 if gps is None else gps.tolist()),
+               math.nan if ref.baro_alt_m is None else ref.baro_alt_m,
+               math.nan if ref.airspeed_mps is None else ref.airspeed_mps)
+        assert np.array_equal(rec[k], np.array(row), equal_nan=True)
+        seen.add((bits, gps is not None))
+    assert {(0x3F, False), (0x3F, True), (0x1FFF, False)} <= seen  # IMU alone, with GPS, with baro, mag and pitot

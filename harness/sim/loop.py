@@ -405,7 +405,14 @@ def fly(
     dt = 1.0 / control_hz
     n = int(round(duration_s * control_hz)) + 1
     tr = _TruthSeries()
-    se = _Series(_SENSOR_COLUMNS)
+    se = _RowArray(_SENSOR_COLUMNS, n)
+    from .sensors import SensorModel
+
+    # the sim node's one path: the sensor model's kernel also writes the step's sensor record and HIL_SENSOR's
+    # fields, which the MAVLink end packs as they are (SensorModel.sample_wire; the same frame, record and bytes)
+    sample_wire = sensors.sample_wire if type(sensors) is SensorModel else None
+    wire_link = getattr(type(sim_link), "takes_wire", False)
+    se_arr = se.arr
     status, message = ExitStatus.COMPLETED, "turn flown to its end"
     wall_reset = time.perf_counter()
     truth = vehicle.reset(*initial)
@@ -421,7 +428,7 @@ def fly(
 
         child = FcProcess(node, n, watchdog_s)
     applied = hold  # pipelined: the answer to the previous tick
-    truth_row, sensor_row = tr.rows.append, se.rows.append  # _Series.row without its call, on the hot path
+    truth_row = tr.rows.append  # _Series.row without its call, on the hot path
     gc_was_enabled = gc.isenabled()
     gc.disable()  # the loop makes no reference cycles; the collector's passes over a large heap cost ~1-2 %
     interrupted = False
@@ -430,8 +437,15 @@ def fly(
             child.start(sim_link)
         for k in range(n):
             t = truth.t_s
-            frame = sensors.sample(truth)
-            sim_link.send_step(k, t, frame, truth)
+            if sample_wire is None:
+                frame = sensors.sample(truth)
+                sim_link.send_step(k, t, frame, truth)
+            else:
+                frame, bits, wire = sample_wire(truth, se_arr, k)
+                if wire_link:
+                    sim_link.send_step(k, t, frame, truth, wire, bits)
+                else:
+                    sim_link.send_step(k, t, frame, truth)
             if child is None:  # the FC node's turn, then its answer applies over this step
                 node.step(k, frame)
                 if controller.finished:  # nothing more to fly: the run ends before this step is recorded
@@ -452,12 +466,15 @@ def fly(
                 truth.alt_msl_m, truth.airspeed_mps, truth.rotor_rpm, applied.collective, applied.lateral,
                 applied.longitudinal, applied.pedal,
             ))
-            gps = frame.gps_p_ned_m
-            sensor_row((  # _SENSOR_COLUMNS
-                t, *frame.gyro_rps.tolist(), *frame.accel_mps2.tolist(), *(_NAN3 if gps is None else gps.tolist()),
-                math.nan if frame.baro_alt_m is None else frame.baro_alt_m,
-                math.nan if frame.airspeed_mps is None else frame.airspeed_mps,
-            ))
+            if sample_wire is None:
+                gps = frame.gps_p_ned_m
+                se.row((  # _SENSOR_COLUMNS
+                    t, *frame.gyro_rps.tolist(), *frame.accel_mps2.tolist(), *(_NAN3 if gps is None else gps.tolist()),
+                    math.nan if frame.baro_alt_m is None else frame.baro_alt_m,
+                    math.nan if frame.airspeed_mps is None else frame.airspeed_mps,
+                ))
+            else:  # (row k written by the sensors' kernel)
+                se.n = k + 1
             if progress is not None and k % int(control_hz) == 0:
                 progress(t)
             if k == n - 1:

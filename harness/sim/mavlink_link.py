@@ -365,6 +365,8 @@ class SimLink(_Endpoint):
     hold_cmd : command applied before any actuator message took effect (trim).
     """
 
+    takes_wire = True  # send_step takes HIL_SENSOR's fields from the caller (the loop checks this class attribute)
+
     def __init__(self, config: LinkConfig, fc_address: tuple[str, int], rng: np.random.Generator | None = None,
                  tlog: "TlogWriter | None" = None, hold_cmd: ActuatorCommand | None = None) -> None:
         super().__init__(config, config.sim_port, SIM_SYSTEM_ID, SIM_COMPONENT_ID, (FC_SYSTEM_ID, FC_COMPONENT_ID))
@@ -387,8 +389,13 @@ class SimLink(_Endpoint):
         self._truth_every = config.truth_every_n_steps
         self._origin = config.origin
 
-    def send_step(self, step_index: int, t_s: float, frame: SensorFrame | None, truth: TruthState | None) -> None:
-        """Send the tick of ``step_index`` at sim time ``t_s`` [s] with this step's sensor sample and truth."""
+    def send_step(self, step_index: int, t_s: float, frame: SensorFrame | None, truth: TruthState | None,
+                  wire: np.ndarray | None = None, bits: int = 0) -> None:
+        """Send the tick of ``step_index`` at sim time ``t_s`` [s] with this step's sensor sample and truth.
+
+        ``wire``, ``bits``: HIL_SENSOR's float fields and ``fields_updated`` of ``frame``, if the caller has them
+        (:meth:`SensorModel.sample_wire`: the values :func:`ad.hil_sensor_fields` gives); used unless the
+        sensor impairment may send another frame."""
         pending = self._pending
         if len(pending) >= self.max_outstanding:
             raise RuntimeError(f"SimLink.send_step({step_index}): step(s) {sorted(pending)} still await "
@@ -396,7 +403,11 @@ class SimLink(_Endpoint):
         t_us = int(round(t_s * 1e6))  # ad.t_to_usec
         if self._sensor_impaired:
             frame = self._impair_sensor(step_index, frame)
-        sensor = self._seal(_HIL_SENSOR, _PACK_HIL_SENSOR(*ad.hil_sensor_fields(t_us, frame)))
+            wire = None
+        if wire is None:
+            sensor = self._seal(_HIL_SENSOR, _PACK_HIL_SENSOR(*ad.hil_sensor_fields(t_us, frame)))
+        else:
+            sensor = self._seal(_HIL_SENSOR, _PACK_HIL_SENSOR(t_us, *wire.tolist(), bits, 0))
         n = self._sent_n  # counted as _sealed counts
         if _NAME_HS in n:
             n[_NAME_HS] += 1

@@ -175,6 +175,9 @@ class _Schedule:
         return out
 
 
+# HIL_SENSOR's fields_updated (mavlink_adapter's bits, as hil_sensor_fields sets them) of sensors_kernel's flags
+_HIL_SENSOR_BITS = tuple(0x3F | (0x1C0 if f & 4 else 0) | (0x200 | 0x800 | 0x1000 if f & 2 else 0)
+                         | (0x400 if f & 8 else 0) for f in range(16))
 _BLOCK = 512  # ticks of sensor schedule, and standard normals, made at a time
 _MAX_DRAWS = 23  # normals one sample can take: IMU 12, GPS 6, baro 1, magnetometer 3, pitot 1
 
@@ -215,7 +218,7 @@ class SensorModel:
         self._due_t0 = 0
         from harness.sim import sensors_kernel as k  # numba: imported where a sensor model is made
 
-        self._k = k.sample
+        self._k, self._kw = k.sample, k.sample_wire
         # the kernel's array: the biases (drawn here, gyro then accelerometer), then the sigmas per sample of:
         # gyro and accel bias walk, gyro and accel white noise, GPS position, altitude, velocity, baro,
         # magnetometer, pitot; then the earth field
@@ -235,6 +238,30 @@ class SensorModel:
 
     def sample(self, truth: TruthState) -> SensorFrame:
         """The frame for this control step (IMU always; other sensors when due)."""
+        flags, z, i, p_old, v_old = self._due_now(truth)
+        out, self._zi, baro, aspd = self._k(self._st, z, i, flags, truth.omega_b_rps, truth.f_b_mps2, p_old, v_old,
+                                            truth.euler_rad, truth.alt_msl_m, truth.airspeed_mps)
+        return SensorFrame(truth.t_s, out[0:3], out[3:6], out[12:15] if flags & 4 else None,
+                           baro if flags & 2 else None, aspd if flags & 8 else None,
+                           out[6:9] if flags & 1 else None, out[9:12] if flags & 1 else None)
+
+    def sample_wire(self, truth: TruthState, rec: np.ndarray, k: int) -> tuple[SensorFrame, int, np.ndarray | None]:
+        """:meth:`sample` (the same frame, the same draws), and in the same kernel call what the sim node sends and
+        records of it (:func:`harness.sim.sensors_kernel.sample_wire`): row ``k`` of the loop's sensor record
+        ``rec`` written, and (frame, HIL_SENSOR's ``fields_updated``, its float fields in wire order) returned
+        (the fields None where :func:`harness.sim.mavlink_adapter.hil_sensor_fields` is to make them)."""
+        flags, z, i, p_old, v_old = self._due_now(truth)
+        out, self._zi, baro, aspd, wire, ok = self._kw(self._st, z, i, flags, truth.omega_b_rps, truth.f_b_mps2, p_old,
+                                                       v_old, truth.euler_rad, truth.alt_msl_m, truth.airspeed_mps,
+                                                       truth.t_s, rec, k)
+        return (SensorFrame(truth.t_s, out[0:3], out[3:6], out[12:15] if flags & 4 else None,
+                            baro if flags & 2 else None, aspd if flags & 8 else None,
+                            out[6:9] if flags & 1 else None, out[9:12] if flags & 1 else None),
+                _HIL_SENSOR_BITS[flags], wire if ok else None)
+
+    def _due_now(self, truth: TruthState) -> tuple[int, np.ndarray, int, np.ndarray, np.ndarray]:
+        """This tick's bookkeeping: (the sensors due, the block of normals, its next index, the GPS's delayed
+        position and velocity)."""
         tick = self._tick
         self._tick = tick + 1
         self._buffer.append(truth)
@@ -256,11 +283,7 @@ class SensorModel:
                 flags -= 1
             else:
                 p_old, v_old = old.p_ned_m, old.v_ned_mps
-        out, self._zi, baro, aspd = self._k(self._st, z, i, flags, truth.omega_b_rps, truth.f_b_mps2, p_old, v_old,
-                                            truth.euler_rad, truth.alt_msl_m, truth.airspeed_mps)
-        return SensorFrame(truth.t_s, out[0:3], out[3:6], out[12:15] if flags & 4 else None,
-                           baro if flags & 2 else None, aspd if flags & 8 else None,
-                           out[6:9] if flags & 1 else None, out[9:12] if flags & 1 else None)
+        return flags, z, i, p_old, v_old
 
     @property
     def gyro_bias_rps(self) -> np.ndarray:

@@ -80,8 +80,51 @@ def sample(st, z, i, flags, w, f, p_old, v_old, euler, alt, airspeed):
     return out, i, baro, aspd
 
 
+# HIL_SENSOR's ISA and pitot constants (harness.sim.mavlink_adapter's, which does not import numba)
+_P0_PA, _T0_K, _LAPSE_KPM, _ISA_EXP, _RHO0 = 101325.0, 288.15, 0.0065, 5.25588, 1.225
+N_WIRE = 13  # HIL_SENSOR's float fields in wire order after time_usec: accel, gyro, mag, abs/diff pressure, alt, temp
+
+
+@kernel
+def sample_wire(st, z, i, flags, w, f, p_old, v_old, euler, alt, airspeed, t, rec, k):
+    """:func:`sample`, and what the sim node sends and records of it: HIL_SENSOR's float fields (``wire``,
+    :data:`N_WIRE`: ``mavlink_adapter.hil_sensor_fields`` of the frame, the same operations; ``ok`` False where
+    that function would not give floats, the ISA pressure of a negative base, and the caller takes it) and row
+    ``k`` of the loop's sensor record ``rec`` (``harness.sim.loop._SENSOR_COLUMNS`` raw: t, gyro, accel, GPS
+    position or NaN, baro or NaN, pitot or NaN). Returns (values, next i, baro, pitot, wire, ok)."""
+    out, i, baro, aspd = sample(st, z, i, flags, w, f, p_old, v_old, euler, alt, airspeed)
+    wire = np.zeros(N_WIRE)
+    for j in range(3):
+        wire[j] = out[O_ACCEL + j]
+        wire[3 + j] = out[O_GYRO + j]
+    ok = True
+    if flags & MAG:
+        for j in range(3):
+            wire[6 + j] = out[O_MAG + j]
+    if flags & BARO:
+        base = 1.0 - _LAPSE_KPM * baro / _T0_K
+        if base < 0.0:
+            ok = False  # (Python's ** gives a complex number there)
+        wire[9] = _P0_PA * base ** _ISA_EXP / 100.0
+        wire[11] = baro
+        wire[12] = _T0_K - _LAPSE_KPM * baro - 273.15
+    if flags & PITOT:
+        wire[10] = math.copysign(0.5 * _RHO0 * aspd * aspd / 100.0, aspd)
+    r = rec[k]
+    r[0] = t
+    for j in range(6):
+        r[1 + j] = out[j]
+    for j in range(3):
+        r[7 + j] = out[O_GPS_P + j] if flags & GPS else math.nan
+    r[10] = baro
+    r[11] = aspd
+    return out, i, baro, aspd, wire, ok
+
+
 def warm() -> None:
     """Compile :func:`sample` (or load it from numba's disk cache) for the argument types a flight passes."""
     a = np.zeros(17)
     sample(np.zeros(N_ST), np.zeros(64), 0, GPS | BARO | MAG | PITOT, a[9:12], a[12:15], a[0:3], a[3:6], a[6:9],
            300.0, 36.0)
+    sample_wire(np.zeros(N_ST), np.zeros(64), 0, GPS | BARO | MAG | PITOT, a[9:12], a[12:15], a[0:3], a[3:6], a[6:9],
+                300.0, 36.0, 0.0, np.zeros((1, 12)), 0)
