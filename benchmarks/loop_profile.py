@@ -109,6 +109,7 @@ _TARGETS = (
     ("JSBSim frames (FGFDMExec.run)", None, None),
     ("vehicle adapter (commands, truth read, checks)", jv_mod.JsbsimVehicle, "step"),
     ("sensors (noise, schedules)", sensors_mod.SensorModel, "sample"),
+    ("sensors (noise, schedules)", sensors_mod.SensorModel, "sample_wire"),  # the sim node's one path
     ("MAVLink fields from frames/truth", ad, "hil_sensor_fields"),
     ("MAVLink fields from frames/truth", ad, "hil_gps_fields"),
     ("MAVLink fields from frames/truth", ad, "hil_state_quaternion_fields"),
@@ -121,9 +122,13 @@ _TARGETS = (
     ("MAVLink transport (UDP, split, counters)", link_mod.SimLink, "wait_actuators"),
     ("MAVLink transport (UDP, split, counters)", link_mod.FcLink, "recv_step"),
     ("MAVLink transport (UDP, split, counters)", link_mod.FcLink, "send_actuators"),
+    ("MAVLink transport (UDP, split, counters)", link_mod.FcLink, "send_command"),
     # the filter's strapdown, covariance predict and measurement update are one compiled kernel call per update
     ("estimator (one kernel: strapdown, predict, update)", est_mod.OnlineEstimator, "update"),
+    ("estimator (one kernel: strapdown, predict, update)", est_mod.OnlineEstimator, "update_array"),
     ("control (TurnController.command)", control_mod.TurnController, "command"),
+    # the FC node's one path: the command and the tick's records in one kernel
+    ("control (TurnController.command)", control_mod.TurnController, "command_array"),
     ("control reference for the record", control_mod.TurnController, "reference_at"),
     ("FC node step (records, coasting)", loop_mod.FcNode, "step"),
     ("loop, the rest (series rows, bookkeeping)", None, None),
