@@ -158,7 +158,7 @@ def test_control_sensor_and_recorder_kernels_come_from_the_disk_cache_in_a_new_p
 
     code = ("from harness.sim import flight, control_kernel as c, sensors_kernel as s, loop_kernel as l\n"
             "flight.warm_up_kernels()\n"
-            "ks = (c.command, s.sample, l.euler_roll_rate)\n"
+            "ks = (c.command, c.command_array, s.sample, s.sample_wire, l.euler_roll_rate)\n"
             "def counts():\n"
             "    return [sum(sum(k.stats.cache_misses.values()) for k in ks),"
             " sum(sum(k.stats.cache_hits.values()) for k in ks), sum(len(k.signatures) for k in ks)]\n"
@@ -169,4 +169,4 @@ def test_control_sensor_and_recorder_kernels_come_from_the_disk_cache_in_a_new_p
     runs = [subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=600) for _ in range(2)]
     for r in runs:
         assert r.returncode == 0, r.stderr[-2000:]
-    assert runs[1].stdout.split() == ["0", "3", "3", "0", "3", "3"], runs[1].stdout  # all three from the cache, once
+    assert runs[1].stdout.split() == ["0", "5", "5", "0", "5", "5"], runs[1].stdout  # all five from the cache, once
