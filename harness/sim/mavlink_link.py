@@ -175,6 +175,7 @@ _EXTRA_HS, _EXTRA_HAC = (bytes((ad.MAV.mavlink_map[mid].crc_extra,)) for mid in 
 _WIRE_HAC_USED = struct.Struct("<Q8xffff")  # HIL_ACTUATOR_CONTROLS's time_usec and controls[0..3], what the sim uses
 _OPEN = {mid: (bytes((ad.MAV.mavlink_map[mid].crc_extra,)), ad.MAV.mavlink_map[mid].unpacker)
          for mid in (_HIL_SENSOR, _HIL_GPS, _HIL_ACTUATOR_CONTROLS)}  # FastCodec.open's arguments: the full fields
+_ACT_HEAD, _ACT_TAIL = ad._ACT_HEAD.pack, ad._ACT_TAIL  # ad.actuator_payload, written out
 _PACK_HIL_SENSOR, _PACK_HIL_GPS, _PACK_HIL_STATE_QUATERNION = (
     ad.MAV.mavlink_map[mid].unpacker.pack for mid in (_HIL_SENSOR, _HIL_GPS, _HIL_STATE_QUATERNION))
 
@@ -364,6 +365,8 @@ class SimLink(_Endpoint):
     hold_cmd : command applied before any actuator message took effect (trim).
     """
 
+    takes_wire = True  # send_step takes HIL_SENSOR's fields from the caller (the loop checks this class attribute)
+
     def __init__(self, config: LinkConfig, fc_address: tuple[str, int], rng: np.random.Generator | None = None,
                  tlog: "TlogWriter | None" = None, hold_cmd: ActuatorCommand | None = None) -> None:
         super().__init__(config, config.sim_port, SIM_SYSTEM_ID, SIM_COMPONENT_ID, (FC_SYSTEM_ID, FC_COMPONENT_ID))
@@ -386,8 +389,13 @@ class SimLink(_Endpoint):
         self._truth_every = config.truth_every_n_steps
         self._origin = config.origin
 
-    def send_step(self, step_index: int, t_s: float, frame: SensorFrame | None, truth: TruthState | None) -> None:
-        """Send the tick of ``step_index`` at sim time ``t_s`` [s] with this step's sensor sample and truth."""
+    def send_step(self, step_index: int, t_s: float, frame: SensorFrame | None, truth: TruthState | None,
+                  wire: np.ndarray | None = None, bits: int = 0) -> None:
+        """Send the tick of ``step_index`` at sim time ``t_s`` [s] with this step's sensor sample and truth.
+
+        ``wire``, ``bits``: HIL_SENSOR's float fields and ``fields_updated`` of ``frame``, if the caller has them
+        (:meth:`SensorModel.sample_wire`: the values :func:`ad.hil_sensor_fields` gives); used unless the
+        sensor impairment may send another frame."""
         pending = self._pending
         if len(pending) >= self.max_outstanding:
             raise RuntimeError(f"SimLink.send_step({step_index}): step(s) {sorted(pending)} still await "
@@ -395,7 +403,11 @@ class SimLink(_Endpoint):
         t_us = int(round(t_s * 1e6))  # ad.t_to_usec
         if self._sensor_impaired:
             frame = self._impair_sensor(step_index, frame)
-        sensor = self._seal(_HIL_SENSOR, _PACK_HIL_SENSOR(*ad.hil_sensor_fields(t_us, frame)))
+            wire = None
+        if wire is None:
+            sensor = self._seal(_HIL_SENSOR, _PACK_HIL_SENSOR(*ad.hil_sensor_fields(t_us, frame)))
+        else:
+            sensor = self._seal(_HIL_SENSOR, _PACK_HIL_SENSOR(t_us, *wire.tolist(), bits, 0))
         n = self._sent_n  # counted as _sealed counts
         if _NAME_HS in n:
             n[_NAME_HS] += 1
@@ -608,9 +620,15 @@ class FcLink(_Endpoint):
 
     def send_actuators(self, step_index: int, t_s: float, cmd: ActuatorCommand) -> None:
         """Answer the tick at ``t_s`` [s] (as returned by recv_step) with ``cmd``."""
+        self.send_command(t_s, cmd.collective, cmd.lateral, cmd.longitudinal, cmd.pedal)
+
+    def send_command(self, t_s: float, collective: float, lateral: float, longitudinal: float, pedal: float) -> None:
+        """:meth:`send_actuators` of the command of these four values (the flight computer's one path: no
+        :class:`ActuatorCommand` made)."""
         if self.peer is None:  # (_send_datagram and _sealed, written out)
             raise RuntimeError("mavlink_link: no peer set up (connect_peer)")
-        pkt = self._seal(_HIL_ACTUATOR_CONTROLS, ad.actuator_payload(int(round(t_s * 1e6)), cmd))
+        pkt = self._seal(_HIL_ACTUATOR_CONTROLS, _ACT_HEAD(int(round(t_s * 1e6)), ad.LOCKSTEP_FLAG, collective, lateral,
+                                                           longitudinal, pedal) + _ACT_TAIL)
         n = self._sent_n
         if _NAME_HAC in n:
             n[_NAME_HAC] += 1
