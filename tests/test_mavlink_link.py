@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 import hashlib
+import math
 import struct
 import threading
 import time
@@ -61,6 +62,33 @@ def run_loop(sim: SimLink, fc: FcLink, n: int, gps_every: int = 10, rate_hz: flo
 
 
 # ---------------------------------------------------------------- adapter
+
+
+def test_truth_and_gps_fields_are_the_helpers_written_out():
+    """hil_state_quaternion_fields / hil_gps_fields write euler_to_quaternion, _i16 and _u16 out: the same values
+    and types as the helpers give, inside and beyond the int16/uint16 ranges (the clamps)."""
+    rng = np.random.default_rng(3)
+    for scale in (1.0, 30.0, 400.0, 1e5):  # 1e5: speeds and forces far beyond the fields' ranges, both signs
+        for _ in range(200):
+            a = rng.uniform(-1.0, 1.0, 15) * scale
+            tas = float(rng.uniform(-5.0, 2.0) * scale)
+            alt = float(rng.uniform(-100.0, 12000.0))
+            t = TruthState(0.0, a[0:3], a[3:6], a[6:9], a[9:12], a[12:15], tas, 0.0, alt, 0.0, 0.0, 0.0, 300.0)
+            lat, lon, h = ORIGIN.ned_to_geodetic(t.p_ned_m)
+            sigma = max(0.0, 1.0 - ad.LAPSE_KPM * alt / ad.T0_K) ** (ad.ISA_EXP - 1.0)
+            mg = 1000.0 / ad.G0_MPS2
+            want = (5, *ad.euler_to_quaternion(t.euler_rad), *t.omega_b_rps.tolist(), round(lat * 1e7),
+                    round(lon * 1e7), round(h * 1000.0), *(ad._i16(x * 100.0) for x in t.v_ned_mps.tolist()),
+                    ad._u16(tas * math.sqrt(sigma) * 100.0), ad._u16(tas * 100.0),
+                    *(ad._i16(x * mg) for x in t.f_b_mps2.tolist()))
+            got = ad.hil_state_quaternion_fields(5, t, ORIGIN)
+            assert got == want and [type(x) for x in got] == [type(x) for x in want]
+            vn, ve, vd = t.v_ned_mps.tolist()
+            want_gps = (5, round(lat * 1e7), round(lon * 1e7), round(h * 1000.0), 100, 100,
+                        ad._u16(math.hypot(vn, ve) * 100.0), ad._i16(vn * 100.0), ad._i16(ve * 100.0), ad._i16(vd * 100.0),
+                        round(math.degrees(math.atan2(ve, vn)) % 360.0 * 100.0) % 36000, 3, 10, 0, 0)
+            got_gps = ad.hil_gps_fields(5, t.p_ned_m, t.v_ned_mps, ORIGIN)
+            assert got_gps == want_gps and [type(x) for x in got_gps] == [type(x) for x in want_gps]
 
 
 def test_sensor_frame_round_trip_within_mavlink_resolution():

@@ -185,11 +185,14 @@ def hil_gps_fields(time_usec: int, p_ned_m: np.ndarray, v_ned_mps: np.ndarray, o
     lat, lon, alt = _ned_to_geodetic(origin, p_ned_m)
     vn, ve, vd = as_floats(v_ned_mps)
     cog = int(round(math.degrees(math.atan2(ve, vn)) % 360.0 * 100.0)) % 36000
-    # _u16 and _i16 written out (the same clamps)
+    # _u16 and _i16 written out (the same clamps, as comparisons of the rounded int instead of max/min calls)
+    g, i0, i1, i2 = (int(round(math.hypot(vn, ve) * 100.0)), int(round(vn * 100.0)), int(round(ve * 100.0)),
+                     int(round(vd * 100.0)))
     return (time_usec, int(round(lat * 1e7)), int(round(lon * 1e7)), int(round(alt * 1000.0)), 100, 100,
-            max(0, min(65534, int(round(math.hypot(vn, ve) * 100.0)))), max(-32767, min(32767, int(round(vn * 100.0)))),
-            max(-32767, min(32767, int(round(ve * 100.0)))), max(-32767, min(32767, int(round(vd * 100.0)))), cog, 3,
-            10, 0, 0)
+            g if 0 <= g <= 65534 else (65534 if g > 0 else 0),
+            i0 if -32767 <= i0 <= 32767 else (32767 if i0 > 0 else -32767),
+            i1 if -32767 <= i1 <= 32767 else (32767 if i1 > 0 else -32767),
+            i2 if -32767 <= i2 <= 32767 else (32767 if i2 > 0 else -32767), cog, 3, 10, 0, 0)
 
 
 def sensor_frame_from_fields(sensor: tuple, gps: tuple | None, origin: GeoOrigin) -> SensorFrame | None:
@@ -219,17 +222,27 @@ def hil_state_quaternion_fields(time_usec: int, truth: TruthState, origin: GeoOr
     w0, w1, w2 = as_floats(truth.omega_b_rps)
     v0, v1, v2 = as_floats(truth.v_ned_mps)
     f0, f1, f2 = as_floats(truth.f_b_mps2)
+    # euler_to_quaternion, written out (the same operations on the same floats)
+    e0, e1, e2 = as_floats(truth.euler_rad)
+    hp, ht, hs = 0.5 * e0, 0.5 * e1, 0.5 * e2
+    cp, sp, ct, st, cs, ss = math.cos(hp), math.sin(hp), math.cos(ht), math.sin(ht), math.cos(hs), math.sin(hs)
     sigma = max(0.0, 1.0 - LAPSE_KPM * truth.alt_msl_m / T0_K) ** (ISA_EXP - 1.0)
     mg = 1000.0 / G0_MPS2
     tas = truth.airspeed_mps
-    # _i16 and _u16 written out (the same clamps)
-    return (time_usec, *euler_to_quaternion(truth.euler_rad), w0, w1, w2,
+    # _i16 and _u16 written out (the same clamps, as comparisons of the rounded int instead of max/min calls)
+    i0, i1, i2 = int(round(v0 * 100.0)), int(round(v1 * 100.0)), int(round(v2 * 100.0))
+    u0, u1 = int(round(tas * math.sqrt(sigma) * 100.0)), int(round(tas * 100.0))
+    a0, a1, a2 = int(round(f0 * mg)), int(round(f1 * mg)), int(round(f2 * mg))
+    return (time_usec, cp * ct * cs + sp * st * ss, sp * ct * cs - cp * st * ss, cp * st * cs + sp * ct * ss,
+            cp * ct * ss - sp * st * cs, w0, w1, w2,
             int(round(lat * 1e7)), int(round(lon * 1e7)), int(round(alt * 1000.0)),
-            max(-32767, min(32767, int(round(v0 * 100.0)))), max(-32767, min(32767, int(round(v1 * 100.0)))),
-            max(-32767, min(32767, int(round(v2 * 100.0)))),
-            max(0, min(65534, int(round(tas * math.sqrt(sigma) * 100.0)))), max(0, min(65534, int(round(tas * 100.0)))),
-            max(-32767, min(32767, int(round(f0 * mg)))), max(-32767, min(32767, int(round(f1 * mg)))),
-            max(-32767, min(32767, int(round(f2 * mg)))))
+            i0 if -32767 <= i0 <= 32767 else (32767 if i0 > 0 else -32767),
+            i1 if -32767 <= i1 <= 32767 else (32767 if i1 > 0 else -32767),
+            i2 if -32767 <= i2 <= 32767 else (32767 if i2 > 0 else -32767),
+            u0 if 0 <= u0 <= 65534 else (65534 if u0 > 0 else 0), u1 if 0 <= u1 <= 65534 else (65534 if u1 > 0 else 0),
+            a0 if -32767 <= a0 <= 32767 else (32767 if a0 > 0 else -32767),
+            a1 if -32767 <= a1 <= 32767 else (32767 if a1 > 0 else -32767),
+            a2 if -32767 <= a2 <= 32767 else (32767 if a2 > 0 else -32767))
 
 
 def truth_from_state_quaternion(msg: Any, origin: GeoOrigin) -> dict[str, Any]:
