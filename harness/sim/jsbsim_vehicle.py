@@ -321,24 +321,7 @@ class JsbsimVehicle:
         run = fdm.run
         for _ in range(n):
             run()
-        # _read, written out (the same operations, in the same order; its method call, its tuple and the
-        # geodetic call cost ~0.3 us a step)
-        (g_lat, g_lon, g_h, g_psi, g_vn, g_ve, g_vd, g_phi, g_theta, g_p, g_q, g_r, g_ax, g_ay, g_az, g_vt, g_beta,
-         g_agl, g_rpm) = cache[1]
-        lat, lon, h_sl, psi_raw = g_lat(), g_lon(), g_h(), g_psi()
-        vn, ve, vd, phi, theta = g_vn(), g_ve(), g_vd(), g_phi(), g_theta()
-        p, q, r, ax, ay, az = g_p(), g_q(), g_r(), g_ax(), g_ay(), g_az()
-        vt, beta, h_agl, rpm = g_vt(), g_beta(), g_agl(), g_rpm()
-        origin = self._origin  # GeoOrigin.geodetic_to_ne, written out
-        r_m, r_n_cos = origin._scale
-        alt_m = h_sl * FT_TO_M
-        v = (math.radians(lat - origin.lat_deg) * r_m, math.radians(lon - origin.lon_deg) * r_n_cos, -alt_m,
-             vn * FT_TO_M, ve * FT_TO_M, vd * FT_TO_M, phi, theta, math.atan2(math.sin(psi_raw), math.cos(psi_raw)),
-             p, q, r, ax * FT_TO_M, ay * FT_TO_M, az * FT_TO_M, vt * FT_TO_M, rpm)
-        a = np.array(v)
-        agl = h_agl * FT_TO_M
-        truth = TruthState(fdm.get_sim_time() - self._t0_s, a[0:3], a[3:6], a[6:9], a[9:12], a[12:15], v[15], beta,
-                           alt_m, agl, lat, lon, rpm)
+        truth, v = self._read(fdm, cache[1])
         # Fast pre-check on the floats just read, against bounds a hair inside the limits (in the units of the
         # TruthState and of those floats); _check (exact, the one that words the error) only when it fails.
         fast = self._fast_cache
@@ -348,7 +331,7 @@ class JsbsimVehicle:
         _, (bank, pitch, rate, agl_m, rpm_lo, rpm_hi) = fast
         if not (math.isfinite(sum(v)) and abs(v[6]) < bank and abs(v[7]) < pitch
                 and abs(v[9]) < rate and abs(v[10]) < rate and abs(v[11]) < rate
-                and agl > agl_m and rpm_lo < rpm < rpm_hi):
+                and truth.agl_m > agl_m and rpm_lo < v[16] < rpm_hi):
             self._check(truth)
         return truth
 
