@@ -40,7 +40,9 @@ def test_mavproxy_watches_a_run(tmp_path):
                             cwd=tmp_path)
     try:
         time.sleep(3.0)  # MAVProxy binds its port
-        res = run_flight(FlightConfig(heading_change_deg=45.0, gcs_url=f"udpout:127.0.0.1:{port}"))
+        # paced, as a person watching in a ground station flies it (`--realtime`): MAVProxy answers at its own 1 Hz,
+        # and an unpaced run (~0.2 s of wall time) can end before its first heartbeat
+        res = run_flight(FlightConfig(heading_change_deg=45.0, gcs_url=f"udpout:127.0.0.1:{port}", realtime_factor=10.0))
         time.sleep(1.0)
     finally:
         proc.terminate()
