@@ -188,7 +188,6 @@ def _node_params(params: dict[str, Any]) -> Iterator[None]:
     if not params:
         yield
         return
-    own = cls.__dict__.get("__init__")  # None: inherited, and put back by removing ours
     original = cls.__init__
 
     @functools.wraps(original)
@@ -197,14 +196,26 @@ def _node_params(params: dict[str, Any]) -> Iterator[None]:
             kwargs.setdefault(k, v)
         original(self, *args, **kwargs)
 
-    cls.__init__ = init
+    with _swapped(cls, "__init__", init):
+        yield
+
+
+@contextlib.contextmanager
+def _swapped(cls: type, name: str, value: Any) -> Iterator[None]:
+    """``cls.<name>`` is ``value`` inside the block; afterwards what it was (an inherited attribute: by removing
+    ours again)."""
+    own = cls.__dict__.get(name, _MISSING)
+    setattr(cls, name, value)
     try:
         yield
     finally:
-        if own is None:
-            del cls.__init__
+        if own is _MISSING:
+            delattr(cls, name)
         else:
-            cls.__init__ = own
+            setattr(cls, name, own)
+
+
+_MISSING = object()
 
 
 @contextlib.contextmanager
@@ -214,9 +225,10 @@ def _no_dashboard_head(active: bool) -> Iterator[None]:
     that method starts as ray.init alone starts it."""
     try:
         from ray._private.node import Node
-        original = Node.__dict__["start_api_server"]
-    except (ImportError, AttributeError, KeyError):
+    except (ImportError, AttributeError):
         active = False
+    else:
+        active = active and "start_api_server" in Node.__dict__
     if not active:
         yield
         return
@@ -224,11 +236,8 @@ def _no_dashboard_head(active: bool) -> Iterator[None]:
     def start_api_server(self: Any, *args: Any, **kwargs: Any) -> None:
         self._webui_url = None
 
-    Node.start_api_server = start_api_server
-    try:
+    with _swapped(Node, "start_api_server", start_api_server):
         yield
-    finally:
-        Node.start_api_server = original
 
 
 def _free_port() -> int:
@@ -267,11 +276,8 @@ def _agent_ports_ahead(active: bool) -> Iterator[None]:
         persist(self._session_dir, self._node_id, runtime_env, params.runtime_env_agent_port)
         return original(self, *args, **kwargs)
 
-    Node.start_raylet = start_raylet
-    try:
+    with _swapped(Node, "start_raylet", start_raylet):
         yield
-    finally:
-        Node.start_raylet = original
 
 
 def _batch_size(remaining: int | None, workers: int) -> int:
