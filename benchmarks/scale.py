@@ -1,7 +1,7 @@
 """Scale of ``heliturn validate``: wall time, peak memory and disk use against the number of runs.
 
     python benchmarks/scale.py [--monte-carlo N [N ...]] [--workers W] [--repeat R] [--recycle on off]
-                               [--out FILE]
+                               [--executor local ray] [--out FILE]
 
 Each N runs ``heliturn validate WEIGHTS --demos DEMOS --monte-carlo N`` over the shipped 4-scenario
 validation suite (4 N flights) as a subprocess, sampling every 0.2 s the resident memory of the command
@@ -14,7 +14,11 @@ the runs done: ``worker_rss_by_decile`` is the largest worker's RSS over each te
 tenth against the last one is the growth in N), ``workers`` each worker process's first and peak RSS and
 the runs done while it lived, ``timeline`` a sample every ~2 s. ``--recycle off`` runs the same command
 with the local pool's worker recycling switched off (``harness.ci.executor.RECYCLE_AFTER_JOBS`` and
-``RECYCLE_ABOVE_RSS_MB`` set to None in the command's process), for an A/B in one sitting.
+``RECYCLE_ABOVE_RSS_MB`` set to None in the command's process), for an A/B in one sitting. ``--executor local
+ray`` runs each measurement with each executor in turn (``--executor ray``: Ray started and stopped by the
+command itself, as a user without a cluster runs it) and gives Ray's overhead against the local pool as the
+command's wall time, start-up and shut-down of each included, per repeat: the figure a user sees, where
+``benchmarks/parallel.py`` times ``run_jobs`` inside a process that has warmed up already.
 ``--report-runs`` then measures the reports alone (validate's report and plots, ``--json``, JUnit) over
 results files of 20, 100 and 1,000 runs made from the first measurement's, without flying them.
 """
@@ -104,12 +108,14 @@ def du(path: Path) -> int:
     return sum(p.stat().st_size for p in path.rglob("*") if p.is_file())
 
 
-def measure(weights: Path, demos: Path, n: int, workers: int, report: Path, recycle: bool = True) -> dict:
+def measure(weights: Path, demos: Path, n: int, workers: int, report: Path, recycle: bool = True,
+            executor: str = "local") -> dict:
     import psutil
 
     cli = _cli if recycle else _cli_no_recycle
     argv = cli("validate", str(weights), "--demos", str(demos), "--monte-carlo", str(n), "--report", str(report),
-               "--workers", str(workers), "--quiet", "--json", str(report.parent / f"{report.name}.json"))
+               "--workers", str(workers), "--executor", executor, "--quiet",
+               "--json", str(report.parent / f"{report.name}.json"))
     t0 = time.perf_counter()
     p = subprocess.Popen(argv, env=_env(), stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
     ps = psutil.Process(p.pid)
@@ -141,7 +147,8 @@ def measure(weights: Path, demos: Path, n: int, workers: int, report: Path, recy
     results = report / "runs" / "results.jsonl"
     # the pool's workers: processes that lived through at least one run (a short-lived helper is not one)
     pool = [w for w in workers_seen.values() if w.get("runs_done_to", 0) > w["runs_done_from"]]
-    return {"monte_carlo": n, "runs": 4 * n, "recycle": recycle, "exit": p.returncode, "wall_s": wall,
+    return {"monte_carlo": n, "runs": 4 * n, "recycle": recycle, "executor": executor, "exit": p.returncode,
+            "wall_s": wall,
             "peak_rss_parent_mb": peak_own / 2**20, "peak_rss_tree_mb": peak_tree / 2**20,
             "peak_rss_worker_mb": peak_child / 2**20,
             "worker_rss_by_decile_mb": [round(x, 1) for x in deciles],
@@ -149,6 +156,18 @@ def measure(weights: Path, demos: Path, n: int, workers: int, report: Path, recy
             "disk_report_mb": du(report) / 2**20,
             "disk_results_jsonl_mb": results.stat().st_size / 2**20 if results.exists() else 0.0,
             "kept_rrd": len(list((report / "runs").glob("*.rrd")))}
+
+
+def ray_overhead(res: list[dict]) -> dict[str, list[float]]:
+    """Per (N, recycling): the ray command's wall time over the local one's, less 1, for each repeat that has
+    both."""
+    walls = {(r["monte_carlo"], r["recycle"], r["repeat"], r["executor"]): r["wall_s"] for r in res}
+    out: dict[str, list[float]] = {}
+    for (n, rc, rep, ex), wall in walls.items():
+        local = walls.get((n, rc, rep, "local"))
+        if ex == "ray" and local:
+            out.setdefault(f"N={n} recycle {'on' if rc else 'off'}", []).append(wall / local - 1.0)
+    return out
 
 
 def probe_reports(src: Path, n: int, out: Path) -> dict:
@@ -202,6 +221,8 @@ def main(argv=None) -> int:
     ap.add_argument("--repeat", type=int, default=1, help="measurements of each N, interleaved")
     ap.add_argument("--recycle", nargs="+", choices=["on", "off"], default=["on"],
                     help="worker recycling of the local pool, one measurement each, interleaved (default: on)")
+    ap.add_argument("--executor", nargs="+", choices=["local", "ray"], default=["local"],
+                    help="executor of the command, one measurement each, interleaved (default: local)")
     ap.add_argument("--work", help="work folder (default: a temporary one, removed)")
     ap.add_argument("--out")
     args = ap.parse_args(argv)
@@ -215,26 +236,35 @@ def main(argv=None) -> int:
         for r in range(args.repeat):
             for n in args.monte_carlo:
                 for rc in args.recycle:
-                    row = measure(weights, demos, n, args.workers, work / f"report_mc{n}_r{r}_{rc}",
-                                  recycle=rc == "on") | {"repeat": r}
-                    res.append(row)
-                    print(f"N={n} recycle {rc} repeat {r}: {row['wall_s']:.1f} s, parent peak "
-                          f"{row['peak_rss_parent_mb']:.0f} MB, largest worker by tenth of the runs "
-                          f"{row['worker_rss_by_decile_mb']} MB", file=sys.stderr)
-        src = work / f"report_mc{args.monte_carlo[0]}_r0_{args.recycle[0]}" / "runs" / "results.jsonl"
+                    for ex in args.executor:
+                        row = measure(weights, demos, n, args.workers, work / f"report_mc{n}_r{r}_{rc}_{ex}",
+                                      recycle=rc == "on", executor=ex) | {"repeat": r}
+                        res.append(row)
+                        print(f"N={n} recycle {rc} {ex} repeat {r}: {row['wall_s']:.1f} s, parent peak "
+                              f"{row['peak_rss_parent_mb']:.0f} MB, largest worker by tenth of the runs "
+                              f"{row['worker_rss_by_decile_mb']} MB", file=sys.stderr)
+        src = (work / f"report_mc{args.monte_carlo[0]}_r0_{args.recycle[0]}_{args.executor[0]}" / "runs"
+               / "results.jsonl")
         reports = [probe_reports(src, n, work / f"reports_only_{n}") for n in args.report_runs]
-    cols = ["monte_carlo", "runs", "recycle", "repeat", "exit", "wall_s", "peak_rss_parent_mb", "peak_rss_tree_mb",
-            "peak_rss_worker_mb", "worker_processes", "disk_report_mb", "disk_results_jsonl_mb", "kept_rrd"]
-    print(table(["N", "runs", "recycle", "rep", "exit", "wall s", "peak RSS parent MB", "peak RSS tree MB",
+    cols = ["monte_carlo", "runs", "recycle", "executor", "repeat", "exit", "wall_s", "peak_rss_parent_mb",
+            "peak_rss_tree_mb", "peak_rss_worker_mb", "worker_processes", "disk_report_mb", "disk_results_jsonl_mb",
+            "kept_rrd"]
+    print(table(["N", "runs", "recycle", "executor", "rep", "exit", "wall s", "peak RSS parent MB", "peak RSS tree MB",
                  "peak RSS 1 worker MB", "worker procs", "report MB",
                  "results.jsonl MB", "kept .rrd"], [[r[c] for c in cols] for r in res]))
-    print(table(["N", "recycle", "rep"] + [f"worker MB, runs {10 * k}-{10 * k + 10} %" for k in range(10)],
-                [[r["monte_carlo"], r["recycle"], r["repeat"], *r["worker_rss_by_decile_mb"]] for r in res]))
+    print(table(["N", "recycle", "executor", "rep"] + [f"worker MB, runs {10 * k}-{10 * k + 10} %" for k in range(10)],
+                [[r["monte_carlo"], r["recycle"], r["executor"], r["repeat"], *r["worker_rss_by_decile_mb"]]
+                 for r in res]))
+    overhead = ray_overhead(res)
+    for key, per in overhead.items():
+        print(f"{key}: command wall time, --executor ray against local at {args.workers} workers, per repeat: "
+              + ", ".join(f"{x:+.1%}" for x in per))
     if reports:
         print(table(["runs in results.jsonl", "reports alone: peak RSS MB"],
                     [[r["runs"], r["peak_rss_mb"]] for r in reports]))
     write_result("scale", {"workers": args.workers, "suite": "shipped validation suite (4 scenarios)",
                            "sample_interval_s": SAMPLE_S, "results": res, "reports_only": reports,
+                           "ray_overhead_vs_local": overhead,
                            "note": "host shared with other engineers' work: compare rows of one run"}, args.out)
     return 0
 
