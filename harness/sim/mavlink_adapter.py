@@ -201,19 +201,18 @@ def sensor_frame_from_fields(sensor: tuple, gps: tuple | None, origin: GeoOrigin
      _abs_p, diff_p, p_alt, _temp, bits, _id) = sensor
     if not bits & IMU_BITS:
         return None
-    mag = np.array([xmag, ymag, zmag]) if bits & MAG_BITS else None
+    mag = np.array((xmag, ymag, zmag)) if bits & MAG_BITS else None
     baro = p_alt if bits & PRESSURE_ALT_BIT else None
     airspeed = None
     if bits & DIFF_PRESSURE_BIT:
         dp_pa = diff_p * 100.0
         airspeed = math.copysign(math.sqrt(2.0 * abs(dp_pa) / RHO0_KGPM3), dp_pa)
+    imu = np.array((xgyro, ygyro, zgyro, xacc, yacc, zacc))  # one array, two (3,) views: np.array is ~0.3 us a call
     if gps is None:  # (positional: SensorFrame's field order)
-        return SensorFrame(time_usec * 1e-6, np.array([xgyro, ygyro, zgyro]), np.array([xacc, yacc, zacc]), mag, baro,
-                           airspeed)
+        return SensorFrame(time_usec * 1e-6, imu[0:3], imu[3:6], mag, baro, airspeed)
     gps_p = origin.geodetic_to_ned(gps[1] * 1e-7, gps[2] * 1e-7, gps[3] * 1e-3)
-    gps_v = np.array([gps[7], gps[8], gps[9]]) * 0.01
-    return SensorFrame(time_usec * 1e-6, np.array([xgyro, ygyro, zgyro]), np.array([xacc, yacc, zacc]), mag, baro,
-                       airspeed, gps_p, gps_v)
+    gps_v = np.array((gps[7], gps[8], gps[9])) * 0.01
+    return SensorFrame(time_usec * 1e-6, imu[0:3], imu[3:6], mag, baro, airspeed, gps_p, gps_v)
 
 
 def hil_state_quaternion_fields(time_usec: int, truth: TruthState, origin: GeoOrigin) -> tuple:
