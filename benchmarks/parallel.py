@@ -14,7 +14,8 @@ daemons have settled, as a running cluster's have), ``-raydefaults`` (``rayN-ray
 ``rayN-raydefaults-up``) with Ray's own defaults where heliturn changes them
 (:data:`harness.ci.ray_pool.RAY_SYSTEM_CONFIG`, the actors' task events), to see what those settings buy;
 ``-dashhead``: with Ray's dashboard head process (not :data:`harness.ci.ray_pool.RAY_NO_DASHBOARD_HEAD`),
-``-recycle50``: actors recycled every 50 runs as the local pool's workers (not
+``-agents``: with Ray's dashboard and runtime-env agents (not the stand-ins of
+:data:`harness.ci.ray_pool.RAY_AGENT_STUBS`), ``-recycle50``: actors recycled every 50 runs as the local pool's workers (not
 :data:`harness.ci.ray_pool.RAY_RECYCLE_AFTER_JOBS`, what regress/validate use on Ray; the local modes use the pool's limits). Reports runs/s, the parallel efficiency
 (runs/s at 2 workers / (2 x runs/s at 1)), Ray's overhead against the local pool at equal workers, the
 busy fraction of the workers (sum of the runs' own wall times / (wall x workers)), the CPU time per run
@@ -105,7 +106,7 @@ def _fingerprint(outcomes) -> list:
              o.failures, o.checks) if not isinstance(o, JobError) else ("error", o.message) for o in outcomes]
 
 
-_FLAGS = ("raydefaults", "up", "dashhead", "recycle50")
+_FLAGS = ("raydefaults", "up", "dashhead", "agents", "recycle50")
 
 
 def _mode(name: str) -> tuple[str, int, set[str]]:
@@ -115,7 +116,7 @@ def _mode(name: str) -> tuple[str, int, set[str]]:
                 and len(set(flags)) == len(flags) and (ex == "ray" or not flags)):
             return ex, int(base[len(ex):]), set(flags)
     raise SystemExit(f"unknown mode {name!r} (expected localN, rayN, rayN-up, rayN-raydefaults or "
-                     "rayN-raydefaults-up, rayN-dashhead, rayN-recycle50)")
+                     "rayN-raydefaults-up, rayN-dashhead, rayN-agents, rayN-recycle50)")
 
 
 def _role(p: psutil.Process) -> str:
@@ -128,6 +129,7 @@ def _role(p: psutil.Process) -> str:
         return name
     cmd = " ".join(p.cmdline())
     for script, role in (("dashboard/dashboard.py", "dashboard head"), ("log_monitor.py", "log monitor"),
+                         ("ray_agent_stub.py", "agent stand-ins"),
                          ("autoscaler/_private/monitor.py", "autoscaler monitor"), ("default_worker.py", "ray worker"),
                          ("ray_process_reaper", "reaper")):
         if script in cmd:
@@ -262,6 +264,9 @@ def measure(mode: str, jobs: list[Job], use_warm_up: bool) -> dict:
     saved_head = ray_pool.RAY_NO_DASHBOARD_HEAD
     if "dashhead" in flags:
         ray_pool.RAY_NO_DASHBOARD_HEAD = False
+    saved_stubs = ray_pool.RAY_AGENT_STUBS
+    if "agents" in flags:
+        ray_pool.RAY_AGENT_STUBS = False
     if "up" in flags:
         ray = ray_pool.import_ray(None)
         ray_pool._init(ray, None, workers)  # as run_jobs would start it; run_jobs then finds it running
@@ -291,6 +296,7 @@ def measure(mode: str, jobs: list[Job], use_warm_up: bool) -> dict:
         if ray is not None:
             ray.shutdown()
         ray_pool.RAY_NO_DASHBOARD_HEAD = saved_head
+        ray_pool.RAY_AGENT_STUBS = saved_stubs
         if saved is not None:
             ray_pool.RAY_SYSTEM_CONFIG.update(saved[0])
             ray_pool.RAY_ACTOR_OPTIONS.update(saved[1])

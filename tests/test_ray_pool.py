@@ -84,42 +84,80 @@ def test_without_limits_two_actors_do_everything(monkeypatch):
 
 
 @pytest.mark.slow
-def test_a_ray_started_here_has_no_autoscaler_monitor_nor_log_monitor_nor_dashboard_head(monkeypatch):
+@pytest.mark.parametrize("stubs", [True, False], ids=["agent_stand_ins", "ray_agents"])
+def test_a_ray_started_here_has_no_autoscaler_monitor_nor_log_monitor_nor_dashboard_head(monkeypatch, stubs):
     """RAY_NODE_PARAMS reach the node that ray.init starts (Ray's RayParams is patched only while it does), and
-    the rest of Ray's processes are there and work."""
+    the rest of Ray's processes are there and work: the raylet's two agents, or with RAY_AGENT_STUBS the two
+    stand-ins in their place."""
     pytest.importorskip("ray")
     import psutil
 
     from harness.ci import ray_pool
 
     monkeypatch.delenv("RAY_ADDRESS", raising=False)
+    monkeypatch.setattr(ray_pool, "RAY_AGENT_STUBS", stubs)
     ray = ray_pool.import_ray(None)
+    from ray._private import services
     from ray._private.parameter import RayParams
 
     from ray._private.node import Node
 
     before, api_before, raylet_before = RayParams.__init__, Node.start_api_server, Node.start_raylet
+    process_before = services.start_ray_process
     assert not ray.is_initialized()
     assert ray_pool._init(ray, None, 2) is True
     try:
         assert RayParams.__init__ is before and Node.start_api_server is api_before
-        assert Node.start_raylet is raylet_before
+        assert Node.start_raylet is raylet_before and services.start_ray_process is process_before
         cmds = []
         for p in psutil.Process().children(recursive=True):
             try:
-                cmds.append(" ".join(p.cmdline()) or p.name())
+                cmds.append(p.cmdline() or [p.name()])
             except psutil.Error:
                 pass
-        assert any("raylet" in c for c in cmds) and any("gcs_server" in c for c in cmds), cmds
-        assert not [c for c in cmds if "log_monitor.py" in c or "autoscaler/_private/monitor.py" in c], cmds
-        # nor a dashboard head (RAY_NO_DASHBOARD_HEAD); the raylet's two agents are still there
-        assert not [c for c in cmds if "dashboard/dashboard.py" in c], cmds
-        assert any("dashboard/agent.py" in c or "DashboardAgent" in c for c in cmds), cmds
+        lines = [" ".join(c) for c in cmds]
+        assert any("raylet" in c for c in lines) and any("gcs_server" in c for c in lines), lines
+        assert not [c for c in lines if "log_monitor.py" in c or "autoscaler/_private/monitor.py" in c], lines
+        # nor a dashboard head (RAY_NO_DASHBOARD_HEAD)
+        assert not [c for c in lines if "dashboard/dashboard.py" in c], lines
+        # (the raylet's own command line holds their commands)
+        agents = [c for c in cmds if c[0].startswith(("ray::DashboardAgent", "ray::RuntimeEnvAgent"))
+                  or any(a.endswith(("dashboard/agent.py", "runtime_env/agent/main.py")) for a in c)]
+        stand_ins = [c for c in cmds if ray_pool._AGENT_STUB in c]
+        assert (len(agents), len(stand_ins)) == ((0, 2) if stubs else (2, 0)), lines
         assert ray.get(ray.remote(lambda: 7).remote()) == 7
-        # the runtime-env agent answers on the port written ahead (RAY_AGENT_PORTS_AHEAD): a task with a runtime
-        # env of its own runs
-        env_task = ray.remote(lambda: os.environ.get("HELITURN_RAY_TEST"))
-        assert ray.get(env_task.options(runtime_env={"env_vars": {"HELITURN_RAY_TEST": "1"}}).remote()) == "1"
+        if not stubs:
+            # the runtime-env agent answers on the port written ahead (RAY_AGENT_PORTS_AHEAD): a task with a
+            # runtime env of its own runs (with the stand-ins it cannot: nothing heliturn runs has one)
+            env_task = ray.remote(lambda: os.environ.get("HELITURN_RAY_TEST"))
+            assert ray.get(env_task.options(runtime_env={"env_vars": {"HELITURN_RAY_TEST": "1"}}).remote()) == "1"
+    finally:
+        ray.shutdown()
+
+
+@pytest.mark.slow
+def test_the_agent_stand_ins_end_with_their_raylet(monkeypatch):
+    """A stand-in (RAY_AGENT_STUBS) that outlived its raylet would be left behind: with the raylet killed by
+    SIGKILL (none of its own clean-up runs), its two stand-ins exit within a few seconds."""
+    pytest.importorskip("ray")
+    import signal
+
+    import psutil
+
+    from harness.ci import ray_pool
+
+    monkeypatch.delenv("RAY_ADDRESS", raising=False)
+    monkeypatch.setattr(ray_pool, "RAY_AGENT_STUBS", True)
+    ray = ray_pool.import_ray(None)
+    assert ray_pool._init(ray, None, 2) is True
+    try:
+        raylet = [p for p in psutil.Process().children(recursive=True) if p.name() == "raylet"]
+        assert len(raylet) == 1
+        stand_ins = [p for p in raylet[0].children() if ray_pool._AGENT_STUB in p.cmdline()]
+        assert len(stand_ins) == 2
+        raylet[0].send_signal(signal.SIGKILL)
+        _, alive = psutil.wait_procs(stand_ins, timeout=5)
+        assert not alive
     finally:
         ray.shutdown()
 

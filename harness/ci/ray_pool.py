@@ -17,7 +17,8 @@ dashboard, no logs forwarded to the driver, ``num_cpus`` = workers, Ray's
 INFO lines off; its workers are not niced and its metrics are off
 (:data:`RAY_SYSTEM_CONFIG`); no autoscaler monitor and no log monitor
 (:data:`RAY_NODE_PARAMS`), no dashboard head process (:data:`RAY_NO_DASHBOARD_HEAD`), and the raylet does
-not wait for its agents to start (:data:`RAY_AGENT_PORTS_AHEAD`). Per actor, on any cluster: no task events, one
+not wait for its agents to start (:data:`RAY_AGENT_PORTS_AHEAD`), which are stand-ins that serve nothing
+(:data:`RAY_AGENT_STUBS`). Per actor, on any cluster: no task events, one
 BLAS thread. It binds to 127.0.0.1 only (Ray binds every interface and
 the machine's address otherwise, measured here); that needs the setting
 before Ray is imported (see :func:`_loopback_only`). A cluster given by
@@ -92,6 +93,17 @@ RAY_NO_DASHBOARD_HEAD = True
 # does (the raylet would ask it to build a runtime env; heliturn's actors have none). The agents still start and
 # run as before. Measured: ray.init 1.95-3.19 -> 1.34-1.43 s (2 repeats each, 2 actors ready 0.2-0.3 s later).
 RAY_AGENT_PORTS_AHEAD = True
+# Also only for a Ray instance heliturn starts, and only with RAY_AGENT_PORTS_AHEAD (a stand-in writes no ports): the
+# raylet starts a stand-in (harness/ci/ray_agent_stub.py) in place of each of its two agents. It only stays alive
+# while the raylet does (the raylet exits when an agent exits) and serves nothing. What the agents would serve:
+# the dashboard agent, metrics (off, ports -1 above), the state API, logs and job submission for a dashboard (none);
+# the runtime-env agent, the raylet's requests to build a runtime env, which it makes only for a task or actor
+# with a non-empty runtime env (heliturn passes none; one would fail to start: its agent port refuses). Measured:
+# the agents took ~1.6 CPU s in their first seconds (DashboardAgent 1.1, RuntimeEnvAgent 0.5), on the 2 cores the
+# actors' warm-up and first runs need. A worker's crash is still reported (by the raylet and the GCS), and
+# ray.shutdown leaves no process behind (tests/test_ray_signals.py).
+RAY_AGENT_STUBS = True
+_AGENT_STUB = os.path.join(os.path.dirname(os.path.abspath(__file__)), "ray_agent_stub.py")
 # An actor is recycled on RSS alone (run_jobs' recycle_rss_mb), not after a number of runs as a local pool worker
 # is (executor.RECYCLE_AFTER_JOBS): a replacement on Ray is a new Ray worker process plus a full warm-up
 # (~1.2-1.6 CPU s, against a fork of the pool), and memory stays flat (issue-16 scale benchmark: workers
@@ -162,7 +174,7 @@ def _init(ray: Any, address: str | None, workers: int) -> bool:
     own = "_system_config" in kw
     try:
         with (_node_params(RAY_NODE_PARAMS if own else {}), _no_dashboard_head(own and RAY_NO_DASHBOARD_HEAD),
-              _agent_ports_ahead(own and RAY_AGENT_PORTS_AHEAD)):
+              _agent_ports_ahead(own and RAY_AGENT_PORTS_AHEAD, stubs=RAY_AGENT_STUBS)):
             ray.init(**kw)
     except BaseException:
         ray.shutdown()  # a start-up cut short (Ctrl-C) leaves no half-started node behind
@@ -201,9 +213,9 @@ def _node_params(params: dict[str, Any]) -> Iterator[None]:
 
 
 @contextlib.contextmanager
-def _swapped(cls: type, name: str, value: Any) -> Iterator[None]:
-    """``cls.<name>`` is ``value`` inside the block; afterwards what it was (an inherited attribute: by removing
-    ours again)."""
+def _swapped(cls: Any, name: str, value: Any) -> Iterator[None]:
+    """``cls.<name>`` (a class's or a module's) is ``value`` inside the block; afterwards what it was (an inherited
+    attribute: by removing ours again)."""
     own = cls.__dict__.get(name, _MISSING)
     setattr(cls, name, value)
     try:
@@ -248,15 +260,34 @@ def _free_port() -> int:
         return sock.getsockname()[1]
 
 
+def _stub_agents(command: list[str]) -> list[str] | None:
+    """The raylet's command with both agents' commands replaced by the stand-in's (:data:`RAY_AGENT_STUBS`);
+    None if it does not hold both of them as Ray 2.61 passes them."""
+    import subprocess
+    import sys
+
+    stub = "=" + subprocess.list2cmdline([sys.executable, "-I", "-S", _AGENT_STUB])
+    out = [c.split("=", 1)[0] + stub if c.startswith(_AGENT_COMMANDS) else c for c in command]
+    found = {c.split("=", 1)[0] for c in command if c.startswith(_AGENT_COMMANDS)}
+    return out if len(found) == len(_AGENT_COMMANDS) else None
+
+
+_AGENT_COMMANDS = ("--dashboard_agent_command=", "--runtime_env_agent_command=")
+
+
 @contextlib.contextmanager
-def _agent_ports_ahead(active: bool) -> Iterator[None]:
+def _agent_ports_ahead(active: bool, stubs: bool = False) -> Iterator[None]:
     """While ``ray.init`` starts a node: the agents' ports written before its raylet starts
-    (:data:`RAY_AGENT_PORTS_AHEAD`), through Ray's private ``Node.start_raylet`` and ``ray._raylet.persist_port``;
-    a Ray without them starts as ray.init alone starts it."""
+    (:data:`RAY_AGENT_PORTS_AHEAD`), through Ray's private ``Node.start_raylet`` and ``ray._raylet.persist_port``,
+    and with ``stubs`` the raylet given the stand-in for its agents (:data:`RAY_AGENT_STUBS`), through
+    ``services.start_ray_process``; a Ray without them starts as ray.init alone starts it."""
     try:
         from ray import _raylet
+        from ray._private import ray_constants, services
         from ray._private.node import Node
         original = Node.__dict__["start_raylet"]
+        start_process = services.__dict__["start_ray_process"]
+        raylet_type = ray_constants.PROCESS_TYPE_RAYLET
         unused = (_raylet.METRICS_AGENT_PORT_NAME, _raylet.METRICS_EXPORT_PORT_NAME,
                   _raylet.DASHBOARD_AGENT_LISTEN_PORT_NAME)
         runtime_env = _raylet.RUNTIME_ENV_AGENT_PORT_NAME
@@ -274,7 +305,15 @@ def _agent_ports_ahead(active: bool) -> Iterator[None]:
         for name in unused:
             persist(self._session_dir, self._node_id, name, -1)
         persist(self._session_dir, self._node_id, runtime_env, params.runtime_env_agent_port)
-        return original(self, *args, **kwargs)
+        if not stubs:
+            return original(self, *args, **kwargs)
+        with _swapped(services, "start_ray_process", start_ray_process):
+            return original(self, *args, **kwargs)
+
+    def start_ray_process(command: list[str], process_type: str, *args: Any, **kwargs: Any) -> Any:
+        if process_type == raylet_type:
+            command = _stub_agents(command) or command
+        return start_process(command, process_type, *args, **kwargs)
 
     with _swapped(Node, "start_raylet", start_raylet):
         yield
