@@ -103,6 +103,11 @@ RAY_AGENT_PORTS_AHEAD = True
 # actors' warm-up and first runs need. A worker's crash is still reported (by the raylet and the GCS), and
 # ray.shutdown leaves no process behind (tests/test_ray_signals.py).
 RAY_AGENT_STUBS = True
+# Tried and not kept: the warm-up run as each Ray worker starts (Ray's --worker-preload-modules), so that the raylet's
+# first workers, started while ray.init still runs, warm up during it: parallel.py --runs 40, interleaved, the start
+# gap stayed 1.0-1.2 s per actor and the wall moved 7.55 -> 7.37 s (within noise). The start is CPU-bound on 2 cores:
+# ~2.9 CPU s (two workers' Python and Ray start and warm-up, ~1.3 s each, of which numba's kernels loading from its
+# disk cache ~0.65 s; the GCS, raylet and driver) in init + gap ~1.6 s.
 _AGENT_STUB = os.path.join(os.path.dirname(os.path.abspath(__file__)), "ray_agent_stub.py")
 # An actor is recycled on RSS alone (run_jobs' recycle_rss_mb), not after a number of runs as a local pool worker
 # is (executor.RECYCLE_AFTER_JOBS): a replacement on Ray is a new Ray worker process plus a full warm-up
