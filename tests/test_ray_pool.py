@@ -185,3 +185,22 @@ def test_regress_recycles_ray_actors_on_rss_only_and_pool_workers_after_a_count(
     assert seen["ray"]["recycle_after"] is None and seen["ray"]["recycle_rss_mb"] == ex.RECYCLE_ABOVE_RSS_MB
     assert seen["local"]["recycle_after"] == ex.RECYCLE_AFTER_JOBS
     assert seen["local"]["recycle_rss_mb"] == ex.RECYCLE_ABOVE_RSS_MB
+
+
+def test_the_raylet_is_given_the_agent_stand_ins_only_where_its_command_holds_both_agents():
+    """RAY_AGENT_STUBS: both agents' commands replaced by the stand-in's, the rest of the raylet's command as it
+    was; a command without both (another Ray) is left as Ray gave it (None: not replaced)."""
+    import shlex
+    import sys
+
+    from harness.ci import ray_pool
+
+    cmd = ["/ray/raylet", "--dashboard_agent_command=/py /ray/dashboard/agent.py --node-id=1",
+           "--runtime_env_agent_command=/py /ray/_private/runtime_env/agent/main.py", "--head"]
+    out = ray_pool._stub_agents(cmd)
+    assert out is not None and (out[0], out[3]) == (cmd[0], cmd[3]) and len(out) == len(cmd)
+    for arg, name in zip(out[1:3], ("--dashboard_agent_command", "--runtime_env_agent_command")):
+        key, value = arg.split("=", 1)
+        assert key == name and shlex.split(value) == [sys.executable, "-I", "-S", ray_pool._AGENT_STUB]
+    assert ray_pool._stub_agents([cmd[0], cmd[1], cmd[3]]) is None
+    assert ray_pool._stub_agents([cmd[0], cmd[2], cmd[3]]) is None
