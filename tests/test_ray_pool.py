@@ -97,18 +97,19 @@ def test_a_ray_started_here_has_no_autoscaler_monitor_nor_log_monitor_nor_dashbo
     monkeypatch.delenv("RAY_ADDRESS", raising=False)
     monkeypatch.setattr(ray_pool, "RAY_AGENT_STUBS", stubs)
     ray = ray_pool.import_ray(None)
-    from ray._private import services
+    from ray._private import services, utils
     from ray._private.parameter import RayParams
 
     from ray._private.node import Node
 
     before, api_before, raylet_before = RayParams.__init__, Node.start_api_server, Node.start_raylet
-    process_before = services.start_ray_process
+    process_before, deps_before = services.start_ray_process, utils.get_dashboard_dependency_error
     assert not ray.is_initialized()
     assert ray_pool._init(ray, None, 2) is True
     try:
         assert RayParams.__init__ is before and Node.start_api_server is api_before
         assert Node.start_raylet is raylet_before and services.start_ray_process is process_before
+        assert utils.get_dashboard_dependency_error is deps_before
         cmds = []
         for p in psutil.Process().children(recursive=True):
             try:

@@ -280,6 +280,10 @@ def _stub_agents(command: list[str]) -> list[str] | None:
 _AGENT_COMMANDS = ("--dashboard_agent_command=", "--runtime_env_agent_command=")
 
 
+def _no_dependency_error() -> None:
+    return None
+
+
 @contextlib.contextmanager
 def _agent_ports_ahead(active: bool, stubs: bool = False) -> Iterator[None]:
     """While ``ray.init`` starts a node: the agents' ports written before its raylet starts
@@ -288,7 +292,7 @@ def _agent_ports_ahead(active: bool, stubs: bool = False) -> Iterator[None]:
     ``services.start_ray_process``; a Ray without them starts as ray.init alone starts it."""
     try:
         from ray import _raylet
-        from ray._private import ray_constants, services
+        from ray._private import ray_constants, services, utils
         from ray._private.node import Node
         original = Node.__dict__["start_raylet"]
         start_process = services.__dict__["start_ray_process"]
@@ -312,7 +316,13 @@ def _agent_ports_ahead(active: bool, stubs: bool = False) -> Iterator[None]:
         persist(self._session_dir, self._node_id, runtime_env, params.runtime_env_agent_port)
         if not stubs:
             return original(self, *args, **kwargs)
-        with _swapped(services, "start_ray_process", start_ray_process):
+        with contextlib.ExitStack() as stack:
+            stack.enter_context(_swapped(services, "start_ray_process", start_ray_process))
+            if "get_dashboard_dependency_error" in utils.__dict__:
+                # asked only to give the dashboard agent --minimal, whose command the stand-in's replaces; it imports
+                # the dashboard's dependencies (aiohttp, opentelemetry, pydantic...) to find out, in the driver before
+                # the raylet starts: 0.26 s the first time in a process. heliturn[ray] installs them (ray[default]).
+                stack.enter_context(_swapped(utils, "get_dashboard_dependency_error", _no_dependency_error))
             return original(self, *args, **kwargs)
 
     def start_ray_process(command: list[str], process_type: str, *args: Any, **kwargs: Any) -> Any:
