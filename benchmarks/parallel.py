@@ -15,7 +15,8 @@ daemons have settled, as a running cluster's have), ``-raydefaults`` (``rayN-ray
 (:data:`harness.ci.ray_pool.RAY_SYSTEM_CONFIG`, the actors' task events), to see what those settings buy;
 ``-dashhead``: with Ray's dashboard head process (not :data:`harness.ci.ray_pool.RAY_NO_DASHBOARD_HEAD`),
 ``-agents``: with Ray's dashboard and runtime-env agents (not the stand-ins of
-:data:`harness.ci.ray_pool.RAY_AGENT_STUBS`), ``-recycle50``: actors recycled every 50 runs as the local pool's workers (not
+:data:`harness.ci.ray_pool.RAY_AGENT_STUBS`), ``-inactor``: the runs flown in the actors themselves (not in
+the plain child process of :data:`harness.ci.ray_pool.RAY_CLEAN_PROCESS`), ``-recycle50``: actors recycled every 50 runs as the local pool's workers (not
 :data:`harness.ci.ray_pool.RAY_RECYCLE_AFTER_JOBS`, what regress/validate use on Ray; the local modes use the pool's limits). Reports runs/s, the parallel efficiency
 (runs/s at 2 workers / (2 x runs/s at 1)), Ray's overhead against the local pool at equal workers, the
 busy fraction of the workers (sum of the runs' own wall times / (wall x workers)), the CPU time per run
@@ -106,7 +107,7 @@ def _fingerprint(outcomes) -> list:
              o.failures, o.checks) if not isinstance(o, JobError) else ("error", o.message) for o in outcomes]
 
 
-_FLAGS = ("raydefaults", "up", "dashhead", "agents", "recycle50")
+_FLAGS = ("raydefaults", "up", "dashhead", "agents", "recycle50", "inactor")
 
 
 def _mode(name: str) -> tuple[str, int, set[str]]:
@@ -116,7 +117,7 @@ def _mode(name: str) -> tuple[str, int, set[str]]:
                 and len(set(flags)) == len(flags) and (ex == "ray" or not flags)):
             return ex, int(base[len(ex):]), set(flags)
     raise SystemExit(f"unknown mode {name!r} (expected localN, rayN, rayN-up, rayN-raydefaults or "
-                     "rayN-raydefaults-up, rayN-dashhead, rayN-agents, rayN-recycle50)")
+                     "rayN-raydefaults-up, rayN-dashhead, rayN-agents, rayN-recycle50, rayN-inactor)")
 
 
 def _role(p: psutil.Process) -> str:
@@ -130,6 +131,7 @@ def _role(p: psutil.Process) -> str:
     cmd = " ".join(p.cmdline())
     for script, role in (("dashboard/dashboard.py", "dashboard head"), ("log_monitor.py", "log monitor"),
                          ("ray_agent_stub.py", "agent stand-ins"),
+                         ("harness.ci.ray_child", "actors' flight processes"),
                          ("autoscaler/_private/monitor.py", "autoscaler monitor"), ("default_worker.py", "ray worker"),
                          ("ray_process_reaper", "reaper")):
         if script in cmd:
@@ -267,6 +269,9 @@ def measure(mode: str, jobs: list[Job], use_warm_up: bool) -> dict:
     saved_stubs = ray_pool.RAY_AGENT_STUBS
     if "agents" in flags:
         ray_pool.RAY_AGENT_STUBS = False
+    saved_clean = ray_pool.RAY_CLEAN_PROCESS
+    if "inactor" in flags:
+        ray_pool.RAY_CLEAN_PROCESS = False
     if "up" in flags:
         ray = ray_pool.import_ray(None)
         ray_pool._init(ray, None, workers)  # as run_jobs would start it; run_jobs then finds it running
@@ -297,6 +302,7 @@ def measure(mode: str, jobs: list[Job], use_warm_up: bool) -> dict:
             ray.shutdown()
         ray_pool.RAY_NO_DASHBOARD_HEAD = saved_head
         ray_pool.RAY_AGENT_STUBS = saved_stubs
+        ray_pool.RAY_CLEAN_PROCESS = saved_clean
         if saved is not None:
             ray_pool.RAY_SYSTEM_CONFIG.update(saved[0])
             ray_pool.RAY_ACTOR_OPTIONS.update(saved[1])

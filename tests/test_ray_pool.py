@@ -205,3 +205,60 @@ def test_the_raylet_is_given_the_agent_stand_ins_only_where_its_command_holds_bo
         assert key == name and shlex.split(value) == [sys.executable, "-I", "-S", ray_pool._AGENT_STUB]
     assert ray_pool._stub_agents([cmd[0], cmd[1], cmd[3]]) is None
     assert ray_pool._stub_agents([cmd[0], cmd[2], cmd[3]]) is None
+
+
+def _where(x: int) -> tuple[int, int, bool]:
+    import sys
+
+    if x < 0:
+        os._exit(3)  # a crash in native code, as the flight process sees it
+    return x, os.getpid(), "ray" in sys.modules
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("clean", [True, False], ids=["child_process", "in_the_actor"])
+def test_runs_fly_in_a_plain_child_process_of_each_actor(monkeypatch, clean):
+    """RAY_CLEAN_PROCESS: each actor flies its runs in a child process of its own that never imports Ray (one per
+    actor, kept for all its batches); without it, in the actor itself. The results are the same either way."""
+    pytest.importorskip("ray")
+    from harness.ci import ray_pool
+
+    monkeypatch.delenv("RAY_ADDRESS", raising=False)
+    monkeypatch.setattr(ray_pool, "RAY_CLEAN_PROCESS", clean)
+    out = run_jobs(_where, list(range(12)), executor="ray", workers=2, recycle_after=None, recycle_rss_mb=None)
+    assert [x for x, _, _ in out] == list(range(12))
+    assert len({pid for _, pid, _ in out}) == 2
+    assert {has_ray for _, _, has_ray in out} == {not clean}
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("clean", [True, False], ids=["child_process", "in_the_actor"])
+def test_a_crash_while_flying_is_the_same_error_with_or_without_the_child_process(monkeypatch, clean):
+    """A flight process that dies (here os._exit, as a crash in native code would) ends its actor, so that the
+    driver sees what it sees when an actor itself crashes."""
+    ray = pytest.importorskip("ray")
+    from harness.ci import ray_pool
+
+    monkeypatch.delenv("RAY_ADDRESS", raising=False)
+    monkeypatch.setattr(ray_pool, "RAY_CLEAN_PROCESS", clean)
+    with pytest.raises(ray.exceptions.ActorDiedError):
+        run_jobs(_where, [0, 1, -1, 2, 3], executor="ray", workers=1, recycle_after=None, recycle_rss_mb=None)
+
+
+def _failing_warm_up() -> None:
+    raise ValueError("warm-up failed: no planner for this aircraft")
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("clean", [True, False], ids=["child_process", "in_the_actor"])
+def test_a_failed_warm_up_is_the_same_error_with_or_without_the_child_process(monkeypatch, clean):
+    """The warm-up runs in the flight process; where it raises, the actor raises the same exception, as it did
+    when the warm-up ran in the actor itself."""
+    ray = pytest.importorskip("ray")
+    from harness.ci import ray_pool
+
+    monkeypatch.delenv("RAY_ADDRESS", raising=False)
+    monkeypatch.setattr(ray_pool, "RAY_CLEAN_PROCESS", clean)
+    with pytest.raises(ray.exceptions.RayActorError) as info:
+        run_jobs(_where, [0, 1], executor="ray", workers=1, warm_up=_failing_warm_up)
+    assert "warm-up failed: no planner for this aircraft" in str(info.value)

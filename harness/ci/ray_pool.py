@@ -1,7 +1,9 @@
 """The Ray path of :func:`harness.ci.executor.run_jobs`: long-lived actors, jobs sent in batches.
 
-One actor per worker, created once per ``run_jobs`` call; its constructor
-runs ``warm_up`` (imports, planner build), so that start-up is paid once
+One actor per worker, created once per ``run_jobs`` call. It flies its runs
+in a plain child process of its own (:mod:`harness.ci.ray_child`, which never
+imports Ray: :data:`RAY_CLEAN_PROCESS`), started by its constructor, which
+runs ``warm_up`` (imports, planner build) there, so that start-up is paid once
 per worker and not in each run. Jobs go to an actor in batches (a few runs
 per call: fewer round trips through Ray), one batch in flight per actor so
 that a worker that finishes early takes the next batch instead of waiting
@@ -43,6 +45,7 @@ import itertools
 import logging
 import os
 import signal
+import sys
 import threading
 import time
 from dataclasses import dataclass
@@ -108,6 +111,13 @@ RAY_AGENT_STUBS = True
 # gap stayed 1.0-1.2 s per actor and the wall moved 7.55 -> 7.37 s (within noise). The start is CPU-bound on 2 cores:
 # ~2.9 CPU s (two workers' Python and Ray start and warm-up, ~1.3 s each, of which numba's kernels loading from its
 # disk cache ~0.65 s; the GCS, raylet and driver) in init + gap ~1.6 s.
+# Every Ray actor flies its runs in a plain child process of its own (harness/ci/ray_child.py: started once per
+# actor, warmed up once, fed the actor's batches through a pipe), not in the Ray worker process itself. Measured:
+# two actors at once, 24 runs each, three interleaved rounds, the runs' thread CPU: 243-259 ms a run in the
+# actors, 230-240 ms in a clean child of each (a fork of an actor, or of the driver with Ray up, is not enough:
+# what slows a run is the Ray worker's state, when both cores are busy). Where the actor is killed, its child dies
+# with it (PR_SET_PDEATHSIG); where the child dies, the actor ends too, so that Ray reports it as a crash.
+RAY_CLEAN_PROCESS = True
 _AGENT_STUB = os.path.join(os.path.dirname(os.path.abspath(__file__)), "ray_agent_stub.py")
 # An actor is recycled on RSS alone (run_jobs' recycle_rss_mb), not after a number of runs as a local pool worker
 # is (executor.RECYCLE_AFTER_JOBS): a replacement on Ray is a new Ray worker process plus a full warm-up
@@ -120,30 +130,68 @@ RAY_ACTOR_OPTIONS: dict[str, Any] = {"num_cpus": 1, "max_restarts": 0, "enable_t
 
 
 class _Worker:
-    """One Ray actor: warmed up once, then runs batches of jobs."""
+    """One Ray actor: warmed up once, then runs batches of jobs, in a plain child process of its own
+    (:data:`RAY_CLEAN_PROCESS`, :mod:`harness.ci.ray_child`) or in itself."""
 
-    def __init__(self, warm_up: Callable[[], None] | None) -> None:
+    def __init__(self, warm_up: Callable[[], None] | None, clean_process: bool = True) -> None:
         # as the CLI does for itself and its pool: before numpy loads (a Ray worker has not imported it yet)
-        # and whatever environment the node was started with
+        # and whatever environment the node was started with; the child inherits it
         one_blas_thread()
         t0, c0 = time.perf_counter(), time.process_time()
+        self._child = None
+        if clean_process:
+            self._child = _start_child()
+            got = self._child_call(warm_up)
+            if isinstance(got, BaseException):  # the warm-up failed there: the same error as here
+                raise got
+            self._warm_up = (time.perf_counter() - t0, got[1])
+            return
         if warm_up is not None:
             warm_up()
         import gc
         gc.freeze()  # what warm-up built (Ray's modules, ours) is never collected: the collector skips it in every run
         self._warm_up = (time.perf_counter() - t0, time.process_time() - c0)
 
+    def _child_call(self, message: Any) -> Any:
+        """Send ``message`` to the child and return its answer. If the child is gone (a crash in native code,
+        the OOM killer), this actor ends too, so that Ray reports the actor's death as for a crash in the actor
+        itself."""
+        from . import ray_child
+
+        child = self._child
+        try:
+            ray_child.send(child.stdin, message)
+            return ray_child.recv(child.stdout)
+        except (EOFError, OSError):
+            code = child.wait()
+            print(f"heliturn: the actor's flight process (pid {child.pid}) ended with exit status {code}",
+                  file=sys.stderr, flush=True)
+            os._exit(1)
+
     def run(self, call: Callable, fn: Callable[[Any], Any], batch: list[tuple[int, Any]]
             ) -> tuple[list[tuple[int, Any]], dict[str, Any]]:
-        """The batch's results, and what it cost: the wall and CPU seconds this process spent on it (all its
-        threads, Ray's included; ``thread_cpu_s``: the runs' own thread only), its resident memory after it
-        (MB), and the warm-up's wall and CPU seconds."""
-        from .executor import _rss_mb
+        """The batch's results, and what it cost: the wall and CPU seconds the process that flew it spent on it
+        (all its threads; ``thread_cpu_s``: the runs' own thread only), its resident memory after it (MB), and
+        the warm-up's wall and CPU seconds."""
+        if self._child is not None:
+            out, stats = self._child_call((call, fn, batch))
+        else:
+            from .ray_child import run_batch
 
-        t0, c0, tc0 = time.perf_counter(), time.process_time(), time.thread_time()
-        out = [call(fn, i, job) for i, job in batch]
-        return out, {"wall_s": time.perf_counter() - t0, "cpu_s": time.process_time() - c0,
-                     "thread_cpu_s": time.thread_time() - tc0, "rss_mb": _rss_mb(), "warm_up": self._warm_up}
+            out, stats = run_batch(call, fn, batch)
+        stats["warm_up"] = self._warm_up
+        stats["pid"] = os.getpid() if self._child is None else self._child.pid
+        return out, stats
+
+
+def _start_child() -> Any:
+    """The actor's flight process (:mod:`harness.ci.ray_child`), started with the actor's interpreter and
+    import path."""
+    import subprocess
+
+    env = dict(os.environ, PYTHONPATH=os.pathsep.join(p for p in sys.path if p))
+    return subprocess.Popen([sys.executable, "-m", "harness.ci.ray_child", str(os.getpid())],
+                            stdin=subprocess.PIPE, stdout=subprocess.PIPE, env=env, close_fds=True)
 
 
 def _loopback_only(address: str | None) -> None:
@@ -385,7 +433,7 @@ def run_on_ray(call: Callable, fn: Callable[[Any], Any], jobs: Iterator[tuple[in
 
         def new_actor(prewarm: bool = False) -> _Actor:
             cls = actor_cls.options(num_cpus=0) if prewarm else actor_cls
-            a = _Actor(cls.remote(warm_up), since=time.perf_counter())
+            a = _Actor(cls.remote(warm_up, RAY_CLEAN_PROCESS), since=time.perf_counter())
             live.append(a)
             phases["actors"] += 1
             phases["prewarmed"] += prewarm

@@ -1,0 +1,88 @@
+"""The process a Ray actor flies its runs in (:data:`harness.ci.ray_pool.RAY_CLEAN_PROCESS`).
+
+A Ray worker process is heavy: Ray's own modules, threads and heap, under which the same run took 6-8 % more
+CPU than in a plain process when both cores were busy (measured: :mod:`harness.ci.ray_pool`). So each actor
+starts this process once, a plain Python that never imports Ray, warms it up, and hands it its batches.
+
+    python -m harness.ci.ray_child ACTOR_PID
+
+Protocol, on its stdin and stdout (anything the runs print goes to stderr, never into the protocol): each
+message is an 8-byte little-endian length and a pickle. In: the warm-up function (or None), then
+``(call, fn, batch)`` per batch. Out: ``(wall_s, cpu_s)`` of the warm-up (or the exception it raised, and the
+process ends), then per batch ``(results, stats)``
+as :meth:`harness.ci.ray_pool._Worker.run` returns them. It dies with the actor (``PR_SET_PDEATHSIG``), leaves
+Ctrl-C to the driver, and exits at the end of its input.
+"""
+
+from __future__ import annotations
+
+import os
+import pickle
+import struct
+import sys
+import time
+from typing import Any, BinaryIO
+
+_HEAD = struct.Struct("<Q")
+
+
+def send(fh: BinaryIO, obj: Any) -> None:
+    data = pickle.dumps(obj, protocol=pickle.HIGHEST_PROTOCOL)
+    fh.write(_HEAD.pack(len(data)))
+    fh.write(data)
+    fh.flush()
+
+
+def recv(fh: BinaryIO) -> Any:
+    """The next message; EOFError at the end of the stream (or in the middle of a message: the peer died)."""
+    head = fh.read(_HEAD.size)
+    if len(head) < _HEAD.size:
+        raise EOFError("end of stream")
+    (n,) = _HEAD.unpack(head)
+    data = fh.read(n)
+    if len(data) < n:
+        raise EOFError("stream cut inside a message")
+    return pickle.loads(data)
+
+
+def run_batch(call: Any, fn: Any, batch: list) -> tuple[list, dict[str, float]]:
+    """``call(fn, i, job)`` for each ``(i, job)`` of the batch, and what it cost in this process: wall and CPU
+    seconds (``thread_cpu_s``: the runs' thread alone) and the resident memory after it (MB)."""
+    from harness.ci.executor import _rss_mb
+
+    t0, c0, tc0 = time.perf_counter(), time.process_time(), time.thread_time()
+    out = [call(fn, i, job) for i, job in batch]
+    return out, {"wall_s": time.perf_counter() - t0, "cpu_s": time.process_time() - c0,
+                 "thread_cpu_s": time.thread_time() - tc0, "rss_mb": _rss_mb()}
+
+
+def main(argv: list[str]) -> int:
+    actor = int(argv[0])
+    inp, out = os.fdopen(os.dup(0), "rb"), os.fdopen(os.dup(1), "wb")
+    os.dup2(2, 1)  # print() and friends: to stderr (the actor's log), not into the protocol
+    devnull = os.open(os.devnull, os.O_RDONLY)
+    os.dup2(devnull, 0)
+    os.close(devnull)
+    from harness.sim.procs import one_blas_thread, worker_init
+
+    one_blas_thread()  # before numpy loads
+    t0, c0 = time.perf_counter(), time.process_time()
+    try:
+        worker_init(actor, recv(inp))  # dies with the actor, ignores SIGINT, warms up
+    except Exception as exc:  # the warm-up failed: the actor raises it as its own
+        send(out, exc)
+        return 1
+    import gc
+
+    gc.freeze()  # what the warm-up built is never collected again
+    send(out, (time.perf_counter() - t0, time.process_time() - c0))
+    while True:
+        try:
+            call, fn, batch = recv(inp)
+        except EOFError:
+            return 0
+        send(out, run_batch(call, fn, batch))
+
+
+if __name__ == "__main__":
+    sys.exit(main(sys.argv[1:]))
