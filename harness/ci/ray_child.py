@@ -6,8 +6,8 @@ starts this process once, a plain Python that never imports Ray, warms it up, an
 
     python -m harness.ci.ray_child ACTOR_PID
 
-Protocol, on its stdin and stdout (anything the runs print goes to stderr, never into the protocol): each
-message is an 8-byte little-endian length and a pickle. In: the warm-up function (or None), then
+Protocol, on its stdin and stdout (anything the runs print goes to stderr, never into the protocol): the
+messages of :class:`multiprocessing.connection.Connection` (a length and a pickle each). In: the warm-up function (or None), then
 ``(call, fn, batch)`` per batch. Out: ``(wall_s, cpu_s)`` of the warm-up (or the exception it raised, and the
 process ends), then per batch ``(results, stats)``
 as :meth:`harness.ci.ray_pool._Worker.run` returns them. It dies with the actor (``PR_SET_PDEATHSIG``), leaves
@@ -17,32 +17,15 @@ Ctrl-C to the driver, and exits at the end of its input.
 from __future__ import annotations
 
 import os
-import pickle
-import struct
 import sys
 import time
-from typing import Any, BinaryIO
-
-_HEAD = struct.Struct("<Q")
-
-
-def send(fh: BinaryIO, obj: Any) -> None:
-    data = pickle.dumps(obj, protocol=pickle.HIGHEST_PROTOCOL)
-    fh.write(_HEAD.pack(len(data)))
-    fh.write(data)
-    fh.flush()
+from multiprocessing.connection import Connection
+from typing import Any
 
 
-def recv(fh: BinaryIO) -> Any:
-    """The next message; EOFError at the end of the stream (or in the middle of a message: the peer died)."""
-    head = fh.read(_HEAD.size)
-    if len(head) < _HEAD.size:
-        raise EOFError("end of stream")
-    (n,) = _HEAD.unpack(head)
-    data = fh.read(n)
-    if len(data) < n:
-        raise EOFError("stream cut inside a message")
-    return pickle.loads(data)
+def pipes(read_fd: int, write_fd: int) -> tuple[Connection, Connection]:
+    """One-way connections on copies of a pipe's two ends: (to read from, to write to)."""
+    return Connection(os.dup(read_fd), writable=False), Connection(os.dup(write_fd), readable=False)
 
 
 def run_batch(call: Any, fn: Any, batch: list) -> tuple[list, dict[str, float]]:
@@ -58,7 +41,7 @@ def run_batch(call: Any, fn: Any, batch: list) -> tuple[list, dict[str, float]]:
 
 def main(argv: list[str]) -> int:
     actor = int(argv[0])
-    inp, out = os.fdopen(os.dup(0), "rb"), os.fdopen(os.dup(1), "wb")
+    inp, out = pipes(0, 1)
     os.dup2(2, 1)  # print() and friends: to stderr (the actor's log), not into the protocol
     devnull = os.open(os.devnull, os.O_RDONLY)
     os.dup2(devnull, 0)
@@ -68,20 +51,20 @@ def main(argv: list[str]) -> int:
     one_blas_thread()  # before numpy loads
     t0, c0 = time.perf_counter(), time.process_time()
     try:
-        worker_init(actor, recv(inp))  # dies with the actor, ignores SIGINT, warms up
+        worker_init(actor, inp.recv())  # dies with the actor, ignores SIGINT, warms up
     except Exception as exc:  # the warm-up failed: the actor raises it as its own
-        send(out, exc)
+        out.send(exc)
         return 1
     import gc
 
     gc.freeze()  # what the warm-up built is never collected again
-    send(out, (time.perf_counter() - t0, time.process_time() - c0))
+    out.send((time.perf_counter() - t0, time.process_time() - c0))
     while True:
         try:
-            call, fn, batch = recv(inp)
+            call, fn, batch = inp.recv()
         except EOFError:
             return 0
-        send(out, run_batch(call, fn, batch))
+        out.send(run_batch(call, fn, batch))
 
 
 if __name__ == "__main__":

@@ -140,7 +140,7 @@ class _Worker:
         t0, c0 = time.perf_counter(), time.process_time()
         self._child = None
         if clean_process:
-            self._child = _start_child()
+            self._child = _start_child()  # (process, (connection from it, connection to it))
             got = self._child_call(warm_up)
             if isinstance(got, BaseException):  # the warm-up failed there: the same error as here
                 raise got
@@ -156,12 +156,10 @@ class _Worker:
         """Send ``message`` to the child and return its answer. If the child is gone (a crash in native code,
         the OOM killer), this actor ends too, so that Ray reports the actor's death as for a crash in the actor
         itself."""
-        from . import ray_child
-
-        child = self._child
+        child, (answers, requests) = self._child
         try:
-            ray_child.send(child.stdin, message)
-            return ray_child.recv(child.stdout)
+            requests.send(message)
+            return answers.recv()
         except (EOFError, OSError):
             code = child.wait()
             print(f"heliturn: the actor's flight process (pid {child.pid}) ended with exit status {code}",
@@ -180,18 +178,23 @@ class _Worker:
 
             out, stats = run_batch(call, fn, batch)
         stats["warm_up"] = self._warm_up
-        stats["pid"] = os.getpid() if self._child is None else self._child.pid
         return out, stats
 
 
-def _start_child() -> Any:
+def _start_child() -> tuple[Any, tuple[Any, Any]]:
     """The actor's flight process (:mod:`harness.ci.ray_child`), started with the actor's interpreter and
-    import path."""
+    import path, and the connections to talk to it: (process, (from it, to it))."""
     import subprocess
 
+    from .ray_child import pipes
+
     env = dict(os.environ, PYTHONPATH=os.pathsep.join(p for p in sys.path if p))
-    return subprocess.Popen([sys.executable, "-m", "harness.ci.ray_child", str(os.getpid())],
-                            stdin=subprocess.PIPE, stdout=subprocess.PIPE, env=env, close_fds=True)
+    child = subprocess.Popen([sys.executable, "-m", "harness.ci.ray_child", str(os.getpid())],
+                             stdin=subprocess.PIPE, stdout=subprocess.PIPE, env=env, close_fds=True)
+    conns = pipes(child.stdout.fileno(), child.stdin.fileno())
+    child.stdin.close()  # the connections hold their own copies
+    child.stdout.close()
+    return child, conns
 
 
 def _loopback_only(address: str | None) -> None:
