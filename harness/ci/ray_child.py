@@ -28,6 +28,18 @@ def pipes(read_fd: int, write_fd: int) -> tuple[Connection, Connection]:
     return Connection(os.dup(read_fd), writable=False), Connection(os.dup(write_fd), readable=False)
 
 
+def warm(warm_up: Any) -> tuple[float, float]:
+    """``warm_up()`` (if any), then ``gc.freeze()`` of what it built (never collected again: the collector skips
+    it in every run); the wall and CPU seconds this took here."""
+    import gc
+
+    t0, c0 = time.perf_counter(), time.process_time()
+    if warm_up is not None:
+        warm_up()
+    gc.freeze()
+    return time.perf_counter() - t0, time.process_time() - c0
+
+
 def run_batch(call: Any, fn: Any, batch: list) -> tuple[list, dict[str, float]]:
     """``call(fn, i, job)`` for each ``(i, job)`` of the batch, and what it cost in this process: wall and CPU
     seconds (``thread_cpu_s``: the runs' thread alone) and the resident memory after it (MB)."""
@@ -49,16 +61,13 @@ def main(argv: list[str]) -> int:
     from harness.sim.procs import one_blas_thread, worker_init
 
     one_blas_thread()  # before numpy loads
-    t0, c0 = time.perf_counter(), time.process_time()
+    worker_init(actor)  # dies with the actor, leaves Ctrl-C to the driver
     try:
-        worker_init(actor, inp.recv())  # dies with the actor, ignores SIGINT, warms up
+        took = warm(inp.recv())
     except Exception as exc:  # the warm-up failed: the actor raises it as its own
         out.send(exc)
         return 1
-    import gc
-
-    gc.freeze()  # what the warm-up built is never collected again
-    out.send((time.perf_counter() - t0, time.process_time() - c0))
+    out.send(took)
     while True:
         try:
             call, fn, batch = inp.recv()

@@ -137,20 +137,18 @@ class _Worker:
         # as the CLI does for itself and its pool: before numpy loads (a Ray worker has not imported it yet)
         # and whatever environment the node was started with; the child inherits it
         one_blas_thread()
-        t0, c0 = time.perf_counter(), time.process_time()
         self._child = None
-        if clean_process:
-            self._child = _start_child()  # (process, (connection from it, connection to it))
-            got = self._child_call(warm_up)
-            if isinstance(got, BaseException):  # the warm-up failed there: the same error as here
-                raise got
-            self._warm_up = (time.perf_counter() - t0, got[1])
+        if not clean_process:
+            from .ray_child import warm
+
+            self._warm_up = warm(warm_up)  # (Ray's modules frozen too)
             return
-        if warm_up is not None:
-            warm_up()
-        import gc
-        gc.freeze()  # what warm-up built (Ray's modules, ours) is never collected: the collector skips it in every run
-        self._warm_up = (time.perf_counter() - t0, time.process_time() - c0)
+        t0 = time.perf_counter()
+        self._child = _start_child()  # (process, (connection from it, connection to it))
+        got = self._child_call(warm_up)
+        if isinstance(got, BaseException):  # the warm-up failed there: the same error as here
+            raise got
+        self._warm_up = (time.perf_counter() - t0, got[1])  # wall: the child's start included
 
     def _child_call(self, message: Any) -> Any:
         """Send ``message`` to the child and return its answer. If the child is gone (a crash in native code,
